@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>contiro_bringup</name>
+  <version>0.1.0</version>
+  <description>Graph launcher, rosbag2 record and replay, the demo run and its report</description>
+  <maintainer email="dev@contiro.invalid">contiro developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>contiro_model</exec_depend>
+  <exec_depend>contiro_ros_common</exec_depend>
+  <exec_depend>contiro_drivers</exec_depend>
+  <exec_depend>contiro_perception</exec_depend>
+  <exec_depend>contiro_planner</exec_depend>
+  <exec_depend>contiro_control</exec_depend>
+  <exec_depend>contiro_mock_hardware</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

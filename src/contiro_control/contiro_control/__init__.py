@@ -1,0 +1,1 @@
+"""ADO-RITSMC controller (with FNTSMC baseline), tension allocation and the controller node."""

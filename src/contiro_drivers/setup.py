@@ -1,0 +1,32 @@
+"""Package definition for contiro_drivers (ament_python; also pip-installable)."""
+
+from setuptools import find_packages, setup
+
+package_name = 'contiro_drivers'
+
+data_files = [
+    ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+    ('share/' + package_name, ['package.xml']),
+]
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    package_data={package_name: ['py.typed']},
+    data_files=data_files,
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='contiro developers',
+    maintainer_email='dev@contiro.invalid',
+    description='Device protocols and driver nodes: HC-SR04 board, GY-95T IMU, encoder board, Dynamixel bridge',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'hcsr04_node = contiro_drivers.hcsr04_node:main',
+            'gy95t_node = contiro_drivers.gy95t_node:main',
+            'encoder_node = contiro_drivers.encoder_node:main',
+            'dynamixel_bridge = contiro_drivers.dynamixel_bridge_node:main',
+        ]
+    },
+)

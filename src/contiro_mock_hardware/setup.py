@@ -1,0 +1,27 @@
+"""Package definition for contiro_mock_hardware (ament_python; also pip-installable)."""
+
+from setuptools import find_packages, setup
+
+package_name = 'contiro_mock_hardware'
+
+data_files = [
+    ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+    ('share/' + package_name, ['package.xml']),
+]
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    package_data={package_name: ['py.typed']},
+    data_files=data_files,
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='contiro developers',
+    maintainer_email='dev@contiro.invalid',
+    description='Plant simulation of the rig, serial device emulators on pseudo-terminals, and the mock hardware node',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': ['mock_hardware_node = contiro_mock_hardware.mock_hardware_node:main']
+    },
+)

@@ -1,0 +1,1 @@
+"""Super-twisting observer (with Kalman and finite-difference baselines) and the observer node."""

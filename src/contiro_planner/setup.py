@@ -1,0 +1,25 @@
+"""Package definition for contiro_planner (ament_python; also pip-installable)."""
+
+from setuptools import find_packages, setup
+
+package_name = 'contiro_planner'
+
+data_files = [
+    ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+    ('share/' + package_name, ['package.xml']),
+]
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    package_data={package_name: ['py.typed']},
+    data_files=data_files,
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='contiro developers',
+    maintainer_email='dev@contiro.invalid',
+    description='STO-MPC replanner (with GO-MPC and APF-MPC baselines) and the replanner node',
+    license='Apache-2.0',
+    entry_points={'console_scripts': ['replanner_node = contiro_planner.replanner_node:main']},
+)
