@@ -14,7 +14,7 @@ data_files = [
 
 # The repository-level config/ (rig.yaml, node YAMLs, graphs) is installed with bringup so
 # `ros2 run` users find it under share/contiro_bringup/config.
-_config = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', '..', 'config')
+_config = os.path.join('..', '..', 'config')  # relative: colcon refuses absolute paths
 data_files += [
     (os.path.join('share', package_name, 'config'), glob(os.path.join(_config, '*.yaml'))),
     (

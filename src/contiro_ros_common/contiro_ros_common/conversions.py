@@ -1,0 +1,129 @@
+"""Message <-> numpy conversions used by several nodes (one place for names, order and checks)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import Pose, Quaternion
+from numpy.typing import NDArray
+from sensor_msgs.msg import JointState
+
+ARM_JOINTS = ('bend_x', 'bend_y')
+SERVO_JOINTS = ('servo_0', 'servo_1', 'servo_2', 'servo_3')
+ENCODER_JOINTS = ('enc_0', 'enc_1', 'enc_2', 'enc_3')
+
+
+class MessageError(ValueError):
+    """A message that cannot be used: wrong names, sizes or non-finite values."""
+
+
+def stamp_to_s(stamp: TimeMsg) -> float:
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def s_to_stamp(t_s: float) -> TimeMsg:
+    sec = math.floor(t_s)
+    return TimeMsg(sec=sec, nanosec=int(round((t_s - sec) * 1e9)) % 1_000_000_000)
+
+
+def joint_state(
+    names: Sequence[str],
+    stamp: TimeMsg,
+    position: Sequence[float] | NDArray[np.float64] | None = None,
+    velocity: Sequence[float] | NDArray[np.float64] | None = None,
+    effort: Sequence[float] | NDArray[np.float64] | None = None,
+) -> JointState:
+    message = JointState()
+    message.header.stamp = stamp
+    message.name = list(names)
+    if position is not None:
+        message.position = [float(x) for x in position]
+    if velocity is not None:
+        message.velocity = [float(x) for x in velocity]
+    if effort is not None:
+        message.effort = [float(x) for x in effort]
+    return message
+
+
+def _field(message: JointState, field: str, order: list[int]) -> NDArray[np.float64] | None:
+    values = getattr(message, field)
+    if len(values) == 0:
+        return None
+    if len(values) != len(message.name):
+        raise MessageError(f'{field} has {len(values)} entries for {len(message.name)} names')
+    array = np.asarray(values, dtype=np.float64)[order]
+    if not np.all(np.isfinite(array)):
+        raise MessageError(f'non-finite {field}: {array.tolist()}')
+    return array
+
+
+def read_joint_state(
+    message: JointState, names: Sequence[str]
+) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None, NDArray[np.float64] | None]:
+    """(position, velocity, effort) reordered to ``names``; fields that are empty are None.
+
+    Raises MessageError for unknown or missing joints, size mismatches and non-finite values.
+    """
+    index = {name: i for i, name in enumerate(message.name)}
+    unknown = [n for n in message.name if n not in names]
+    if unknown:
+        raise MessageError('unknown joint(s): ' + ', '.join(unknown))
+    missing = [n for n in names if n not in index]
+    if missing:
+        raise MessageError('missing joint(s): ' + ', '.join(missing))
+    order = [index[n] for n in names]
+    return (
+        _field(message, 'position', order),
+        _field(message, 'velocity', order),
+        _field(message, 'effort', order),
+    )
+
+
+def rotation_to_quaternion(rotation: NDArray[np.float64]) -> Quaternion:
+    """3x3 rotation matrix -> geometry_msgs/Quaternion (Shepperd's method, w >= 0)."""
+    r = np.asarray(rotation, dtype=np.float64)
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    if trace > 0.0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        w, x, y, z = (
+            0.25 * s,
+            (r[2, 1] - r[1, 2]) / s,
+            (r[0, 2] - r[2, 0]) / s,
+            (r[1, 0] - r[0, 1]) / s,
+        )
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        w, x, y, z = (
+            (r[2, 1] - r[1, 2]) / s,
+            0.25 * s,
+            (r[0, 1] + r[1, 0]) / s,
+            (r[0, 2] + r[2, 0]) / s,
+        )
+    elif r[1, 1] > r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        w, x, y, z = (
+            (r[0, 2] - r[2, 0]) / s,
+            (r[0, 1] + r[1, 0]) / s,
+            0.25 * s,
+            (r[1, 2] + r[2, 1]) / s,
+        )
+    else:
+        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        w, x, y, z = (
+            (r[1, 0] - r[0, 1]) / s,
+            (r[0, 2] + r[2, 0]) / s,
+            (r[1, 2] + r[2, 1]) / s,
+            0.25 * s,
+        )
+    sign = 1.0 if w >= 0.0 else -1.0
+    return Quaternion(w=float(sign * w), x=float(sign * x), y=float(sign * y), z=float(sign * z))
+
+
+def pose(position: NDArray[np.float64], rotation: NDArray[np.float64]) -> Pose:
+    message = Pose()
+    message.position.x, message.position.y, message.position.z = (float(v) for v in position)
+    message.orientation = rotation_to_quaternion(rotation)
+    return message
