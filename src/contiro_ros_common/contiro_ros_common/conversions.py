@@ -26,7 +26,7 @@ def stamp_to_s(stamp: TimeMsg) -> float:
 
 def s_to_stamp(t_s: float) -> TimeMsg:
     sec = math.floor(t_s)
-    return TimeMsg(sec=sec, nanosec=int(round((t_s - sec) * 1e9)) % 1_000_000_000)
+    return TimeMsg(sec=sec, nanosec=round((t_s - sec) * 1e9) % 1_000_000_000)
 
 
 def joint_state(

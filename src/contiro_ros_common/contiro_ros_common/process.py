@@ -108,7 +108,8 @@ class NodeProcess:
         return self._process.poll() is None
 
     def output(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(encoding='utf-8', errors='replace')
 
     def signal(self, signum: int) -> None:
@@ -117,6 +118,9 @@ class NodeProcess:
 
     def stop(self, sigint_timeout_s: float = 10.0, sigterm_timeout_s: float = 5.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL the process group; return the exit code."""
+        if self._log.closed:  # stopped before
+            code = self._process.returncode
+            return int(code) if code is not None else -1
         for signum, timeout in (
             (signal.SIGINT, sigint_timeout_s),
             (signal.SIGTERM, sigterm_timeout_s),

@@ -1,0 +1,317 @@
+"""rosbag2 record, play and info on top of ``rosbags`` (MCAP) and rclpy raw messages.
+
+There is no ``ros2 bag`` on these machines; these tools write the same format it reads: an
+MCAP file plus ``metadata.yaml`` (rosbag2 version 9), ``pkg/msg/Type`` names, message
+definitions from the Jazzy type store, and ``offered_qos_profiles`` on every topic so that
+``ros2 bag play`` and Foxglove reproduce the original QoS (a latched /estop stays latched).
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+
+from contiro_ros_common.qos import qos_for_topic
+
+_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+_ZERO = QosTime(sec=0, nsec=0)
+
+
+def message_class(type_name: str) -> Any:
+    """``sensor_msgs/msg/Imu`` -> the rclpy message class."""
+    package, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{package}.{kind}'), name)
+
+
+def to_bag_qos(profile: QoSProfile) -> Qos:
+    """rclpy QoS -> the rosbag2 metadata record of it."""
+    return Qos(
+        history=QosHistory.KEEP_ALL
+        if profile.history == HistoryPolicy.KEEP_ALL
+        else QosHistory.KEEP_LAST,
+        depth=int(profile.depth),
+        reliability=QosReliability.BEST_EFFORT
+        if profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        else QosReliability.RELIABLE,
+        durability=QosDurability.TRANSIENT_LOCAL
+        if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else QosDurability.VOLATILE,
+        deadline=_ZERO,
+        lifespan=_ZERO,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=_ZERO,
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+def from_bag_qos(records: Iterable[Qos], topic: str) -> QoSProfile:
+    """The QoS a player offers: the first recorded offer, or the graph's profile for the topic."""
+    for record in records:
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=max(1, int(record.depth)),
+            reliability=ReliabilityPolicy.BEST_EFFORT
+            if record.reliability == QosReliability.BEST_EFFORT
+            else ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL
+            if record.durability == QosDurability.TRANSIENT_LOCAL
+            else DurabilityPolicy.VOLATILE,
+        )
+    return qos_for_topic(topic)
+
+
+class BagRecorder:
+    """Records topics of a live graph, as serialized CDR with receive stamps, into one bag.
+
+    ``topics`` may name topics that do not exist yet: they are subscribed when they appear.
+    Pass ``None`` to record every topic. Each message is written from its callback, so what
+    was received before ``close()`` is in the bag.
+    """
+
+    def __init__(
+        self,
+        output: str | Path,
+        topics: Iterable[str] | None = None,
+        storage: str = 'mcap',
+        node_name: str = 'contiro_bag_recorder',
+    ) -> None:
+        plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+        self.path = Path(output)
+        self._writer = Writer(self.path, version=9, storage_plugin=plugin)
+        self._writer.open()
+        self._wanted = set(topics) if topics is not None else None
+        self._lock = threading.Lock()
+        self._connections: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self._closed = False
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(node_name, context=self.context)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._discover()
+        self.node.create_timer(0.2, self._discover)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self._executor.spin()
+        except Exception:  # context shut down while closing
+            pass
+
+    def _discover(self) -> None:
+        for topic, types in self.node.get_topic_names_and_types():
+            if topic in self._connections or not types:
+                continue
+            if self._wanted is not None and topic not in self._wanted:
+                continue
+            if topic.startswith('/parameter_events') or topic == '/rosout':
+                if self._wanted is None:
+                    continue
+            self._subscribe(topic, types[0])
+
+    def _subscribe(self, topic: str, type_name: str) -> None:
+        profile = qos_for_topic(topic)
+        with self._lock:
+            if self._closed:
+                return
+            self._connections[topic] = self._writer.add_connection(
+                topic,
+                type_name,
+                typestore=_TYPESTORE,
+                offered_qos_profiles=[to_bag_qos(profile)],
+            )
+            self.counts[topic] = 0
+        self.node.create_subscription(
+            message_class(type_name),
+            topic,
+            lambda data, t=topic: self._write(t, data),
+            profile,
+            raw=True,
+        )
+
+    def _write(self, topic: str, data: bytes) -> None:
+        stamp_ns = self.node.get_clock().now().nanoseconds
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.write(self._connections[topic], stamp_ns, data)
+            self.counts[topic] += 1
+
+    def close(self) -> dict[str, int]:
+        """Stop receiving, then finish the bag (metadata.yaml written); returns counts."""
+        with self._lock:
+            if self._closed:
+                return dict(self.counts)
+            self._closed = True
+            self._writer.close()
+        self._executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)
+        return dict(self.counts)
+
+
+@dataclass
+class BagTopic:
+    topic: str
+    type_name: str
+    count: int
+    qos: list[Qos]
+
+
+def bag_info(path: str | Path) -> dict[str, Any]:
+    """Duration, message count and per-topic type/count/QoS of a bag."""
+    with Reader(Path(path)) as reader:
+        topics = {
+            c.topic: BagTopic(c.topic, c.msgtype, c.msgcount, list(c.ext.offered_qos_profiles))
+            for c in reader.connections
+        }
+        return {
+            'path': str(path),
+            'duration_s': reader.duration * 1e-9,
+            'start_ns': reader.start_time,
+            'message_count': reader.message_count,
+            'storage': ','.join(sorted({p.suffix for p in Path(path).glob('*.*')})),
+            'topics': topics,
+        }
+
+
+def read_messages(
+    path: str | Path, topics: Iterable[str] | None = None
+) -> list[tuple[str, int, Any]]:
+    """Every message of a bag (optionally of some topics) as (topic, stamp_ns, rclpy message)."""
+    from rclpy.serialization import deserialize_message
+
+    wanted = set(topics) if topics is not None else None
+    out: list[tuple[str, int, Any]] = []
+    with Reader(Path(path)) as reader:
+        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        classes = {c.topic: message_class(c.msgtype) for c in connections}
+        for connection, stamp_ns, data in reader.messages(connections=connections):
+            out.append(
+                (
+                    connection.topic,
+                    stamp_ns,
+                    deserialize_message(bytes(data), classes[connection.topic]),
+                )
+            )
+    return out
+
+
+class BagPlayer:
+    """Publishes a bag's messages back at their recorded pace (times ``rate``)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        rate: float = 1.0,
+        topics: Iterable[str] | None = None,
+        remap: Mapping[str, str] | None = None,
+        publish_clock: bool = False,
+        loop: bool = False,
+        node_name: str = 'contiro_bag_player',
+    ) -> None:
+        if not rate > 0.0:
+            raise ValueError(f'rate must be positive, got {rate}')
+        self.path = Path(path)
+        self.rate = rate
+        self.loop = loop
+        self._wanted = set(topics) if topics is not None else None
+        self._remap = dict(remap or {})
+        self._publish_clock = publish_clock
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(node_name, context=self.context)
+        self._publishers: dict[str, Any] = {}
+        self._clock_publisher = (
+            self.node.create_publisher(Clock, '/clock', 10) if publish_clock else None
+        )
+        self.published = 0
+
+    def _publisher_for(self, connection: Any) -> Any:
+        if connection.topic not in self._publishers:
+            target = self._remap.get(connection.topic, connection.topic)
+            self._publishers[connection.topic] = self.node.create_publisher(
+                message_class(connection.msgtype),
+                target,
+                from_bag_qos(connection.ext.offered_qos_profiles, connection.topic),
+            )
+        return self._publishers[connection.topic]
+
+    def play(
+        self,
+        should_stop: Callable[[], bool] = lambda: False,
+        wait_for_subscribers_s: float = 0.0,
+    ) -> int:
+        """Play the bag (once, or until stopped when looping); returns messages published.
+
+        With ``wait_for_subscribers_s`` > 0, playback starts once every publisher has matched a
+        subscriber (or that time has passed), so the first messages are not lost to discovery.
+        """
+        with Reader(self.path) as reader:
+            connections = [
+                c
+                for c in reader.connections
+                if (self._wanted is None or c.topic in self._wanted) and c.topic != '/clock'
+            ]
+            for connection in connections:
+                self._publisher_for(connection)
+            deadline = time.monotonic() + wait_for_subscribers_s
+            while time.monotonic() < deadline and any(
+                p.get_subscription_count() == 0 for p in self._publishers.values()
+            ):
+                time.sleep(0.02)
+            if wait_for_subscribers_s > 0.0:
+                # Discovery is asymmetric: the reader may match the writer a little later.
+                time.sleep(0.3)
+            while True:
+                start_wall = time.monotonic()
+                first_ns: int | None = None
+                for connection, stamp_ns, data in reader.messages(connections=connections):
+                    if should_stop():
+                        return self.published
+                    if first_ns is None:
+                        first_ns = stamp_ns
+                    due = start_wall + (stamp_ns - first_ns) * 1e-9 / self.rate
+                    delay = due - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    if self._clock_publisher is not None:
+                        clock = Clock()
+                        clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
+                        self._clock_publisher.publish(clock)
+                    self._publishers[connection.topic].publish(bytes(data))
+                    self.published += 1
+                if not self.loop or should_stop():
+                    return self.published
+
+    def close(self, ack_timeout_s: float = 2.0) -> None:
+        """Wait until reliable subscribers acknowledged what was published, then stop."""
+        from rclpy.duration import Duration
+
+        for publisher in self._publishers.values():
+            publisher.wait_for_all_acked(Duration(seconds=ack_timeout_s))
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
