@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from contiro_ros_common.qos import qos_for_topic
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (
@@ -30,8 +31,6 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
-
-from contiro_ros_common.qos import qos_for_topic
 
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _ZERO = QosTime(sec=0, nsec=0)
@@ -126,9 +125,9 @@ class BagRecorder:
                 continue
             if self._wanted is not None and topic not in self._wanted:
                 continue
-            if topic.startswith('/parameter_events') or topic == '/rosout':
-                if self._wanted is None:
-                    continue
+            internal = topic.startswith('/parameter_events') or topic == '/rosout'
+            if internal and self._wanted is None:
+                continue
             self._subscribe(topic, types[0])
 
     def _subscribe(self, topic: str, type_name: str) -> None:
