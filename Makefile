@@ -20,6 +20,9 @@ $(STAMP): requirements.txt $(wildcard src/*/setup.py) $(wildcard src/*/package.x
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
 	  $(addprefix -e ,$(PACKAGES))
+	@# ament's setup.cfg installs executables in lib/<pkg>/ (where `ros2 run` looks);
+	@# link them into bin/ as well so the venv has them on PATH.
+	for exe in $(VENV)/lib/contiro_*/*; do ln -sf "$$PWD/$$exe" $(VENV)/bin/; done
 	touch $(STAMP)
 
 demo: $(STAMP)

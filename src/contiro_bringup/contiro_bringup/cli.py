@@ -1,0 +1,158 @@
+"""The ``contiro`` command: run graphs, record and replay bags, run the demo.
+
+contiro up GRAPH [--duration S]       start a graph (config/graphs/GRAPH.yaml)
+contiro graph GRAPH                   print what a graph starts
+contiro bag record OUT [TOPIC ...]    record topics (all when none) until Ctrl-C
+contiro bag play BAG [--rate R] [--topics ...] [--remap a:=b] [--loop] [--clock]
+contiro bag info BAG
+contiro demo                          the main job: full graph on the mock, then a report
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+from contiro_ros_common.process import reserve_domain_id
+
+
+def _up(args: argparse.Namespace) -> int:
+    from contiro_bringup.launcher import load_graph, run_graph
+
+    graph = load_graph(args.graph)
+    log_dir = Path(args.log_dir or f'runs/{datetime.now():%Y%m%d-%H%M%S}-{graph.name}/logs')
+    return run_graph(graph, log_dir, args.duration, echo=None if args.quiet else print)
+
+
+def _graph(args: argparse.Namespace) -> int:
+    from contiro_bringup.launcher import describe, load_graph
+
+    for line in describe(load_graph(args.graph)):
+        print(line)
+    return 0
+
+
+def _wait_for_signal() -> threading.Event:
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    return stop
+
+
+def _bag_record(args: argparse.Namespace) -> int:
+    from contiro_bringup.bag import BagRecorder
+
+    stop = _wait_for_signal()
+    recorder = BagRecorder(args.output, topics=args.topics or None, storage=args.storage)
+    print(f'recording to {args.output} (Ctrl-C to stop)', flush=True)
+    started = time.monotonic()
+    while not stop.is_set():
+        if args.duration is not None and time.monotonic() - started >= args.duration:
+            break
+        time.sleep(0.1)
+    counts = recorder.close()
+    print(f'wrote {sum(counts.values())} messages on {len(counts)} topics to {args.output}')
+    return 0
+
+
+def _bag_play(args: argparse.Namespace) -> int:
+    from contiro_bringup.bag import BagPlayer
+
+    remap = dict(item.split(':=', 1) for item in args.remap)
+    stop = _wait_for_signal()
+    player = BagPlayer(
+        args.bag,
+        rate=args.rate,
+        topics=args.topics or None,
+        remap=remap,
+        publish_clock=args.clock,
+        loop=args.loop,
+    )
+    try:
+        count = player.play(should_stop=stop.is_set, wait_for_subscribers_s=args.wait)
+    finally:
+        player.close()
+    print(f'published {count} messages')
+    return 0
+
+
+def _bag_info(args: argparse.Namespace) -> int:
+    from contiro_bringup.bag import bag_info
+
+    info = bag_info(args.bag)
+    print(f'bag:       {info["path"]}')
+    print(f'duration:  {info["duration_s"]:.3f} s')
+    print(f'messages:  {info["message_count"]}')
+    for topic in sorted(info['topics'].values(), key=lambda t: t.topic):
+        qos = topic.qos[0] if topic.qos else None
+        offered = f'{qos.reliability.name}/{qos.durability.name}/depth {qos.depth}' if qos else '-'
+        print(f'  {topic.topic:32s} {topic.type_name:36s} {topic.count:8d}  {offered}')
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from contiro_bringup.demo import run_demo
+
+    return run_demo(duration_s=args.duration, output_root=Path(args.output))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='contiro', description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    commands = parser.add_subparsers(dest='command', required=True)
+
+    up = commands.add_parser('up', help='start a graph, one process per node')
+    up.add_argument('graph')
+    up.add_argument('--duration', type=float, default=None, help='stop after S seconds')
+    up.add_argument('--log-dir', default=None)
+    up.add_argument('--quiet', action='store_true', help='do not echo node output')
+    up.set_defaults(func=_up)
+
+    graph = commands.add_parser('graph', help='print the nodes of a graph')
+    graph.add_argument('graph')
+    graph.set_defaults(func=_graph)
+
+    bag = commands.add_parser('bag', help='rosbag2 record / play / info (MCAP)')
+    verbs = bag.add_subparsers(dest='verb', required=True)
+    record = verbs.add_parser('record')
+    record.add_argument('output')
+    record.add_argument('topics', nargs='*')
+    record.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
+    record.add_argument('--duration', type=float, default=None)
+    record.set_defaults(func=_bag_record)
+    play = verbs.add_parser('play')
+    play.add_argument('bag')
+    play.add_argument('--rate', type=float, default=1.0)
+    play.add_argument('--topics', nargs='*', default=[])
+    play.add_argument('--remap', nargs='*', default=[], help='old:=new')
+    play.add_argument('--loop', action='store_true')
+    play.add_argument('--clock', action='store_true', help='publish /clock from the bag')
+    play.add_argument('--wait', type=float, default=2.0, help='wait for subscribers [s]')
+    play.set_defaults(func=_bag_play)
+    info = verbs.add_parser('info')
+    info.add_argument('bag')
+    info.set_defaults(func=_bag_info)
+
+    demo = commands.add_parser('demo', help='the main job: run the mock rig and report')
+    demo.add_argument('--duration', type=float, default=20.0)
+    demo.add_argument('--output', default='runs')
+    demo.set_defaults(func=_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    # A command that talks DDS holds its own domain unless the caller chose one.
+    import os
+
+    if 'ROS_DOMAIN_ID' not in os.environ:
+        reservation = reserve_domain_id()
+        os.environ['ROS_DOMAIN_ID'] = str(reservation.domain_id)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    sys.exit(args.func(args))

@@ -1,0 +1,313 @@
+"""Start a graph of contiro nodes, one process each, from a graph description (YAML).
+
+A graph file (config/graphs/*.yaml) lists nodes in start order::
+
+    name: sim
+    nodes:
+      - name: mock_hardware              # node name (also the log prefix)
+        package: contiro_mock_hardware   # for the ros2 launch file
+        executable: mock_hardware_node
+        params: [rig.yaml, mock_hardware.yaml]   # relative to the config directory
+        parameters: {interface: serial}          # -p overrides
+        ready: [/mock/tip_pose]                  # topics whose publishers mean "up"
+        safe_stop: false                         # stopped first on shutdown (the bridge)
+
+``ros2 launch contiro_bringup graph.launch.py graph:=sim`` reads the same file, so the two
+ways of starting the graph cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from contiro_ros_common.process import (
+    NodeProcess,
+    config_dir,
+    node_command,
+    reserve_domain_id,
+    ros_environment,
+)
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str
+    package: str
+    executable: str
+    params: tuple[str, ...] = ()
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+    ready: tuple[str, ...] = ()
+    safe_stop: bool = False
+
+
+@dataclass(frozen=True)
+class Graph:
+    name: str
+    nodes: tuple[NodeSpec, ...]
+    description: str = ''
+
+    def node(self, name: str) -> NodeSpec:
+        for spec in self.nodes:
+            if spec.name == name:
+                return spec
+        raise KeyError(name)
+
+
+def graph_path(name_or_path: str | Path) -> Path:
+    """A graph file by path, or by name in config/graphs/."""
+    path = Path(name_or_path)
+    if path.suffix in ('.yaml', '.yml') and path.is_file():
+        return path
+    candidate = config_dir() / 'graphs' / f'{name_or_path}.yaml'
+    if candidate.is_file():
+        return candidate
+    raise FileNotFoundError(f'no graph {name_or_path!r} (looked for {path} and {candidate})')
+
+
+def load_graph(name_or_path: str | Path) -> Graph:
+    """Read and check a graph description; errors name the node and the key."""
+    path = graph_path(name_or_path)
+    document = yaml.safe_load(path.read_text(encoding='utf-8'))
+    if not isinstance(document, dict) or not isinstance(document.get('nodes'), list):
+        raise ValueError(f'{path}: a graph needs a list under "nodes"')
+    nodes = []
+    seen: set[str] = set()
+    for index, entry in enumerate(document['nodes']):
+        where = f'{path}: nodes[{index}]'
+        if not isinstance(entry, dict):
+            raise ValueError(f'{where} must be a mapping')
+        for key in ('name', 'package', 'executable'):
+            if not isinstance(entry.get(key), str) or not entry[key]:
+                raise ValueError(f'{where}: "{key}" is required')
+        unknown = set(entry) - {
+            'name',
+            'package',
+            'executable',
+            'params',
+            'parameters',
+            'ready',
+            'safe_stop',
+        }
+        if unknown:
+            raise ValueError(f'{where}: unknown key(s) {sorted(unknown)}')
+        if entry['name'] in seen:
+            raise ValueError(f'{where}: duplicate node name {entry["name"]!r}')
+        seen.add(entry['name'])
+        for params_file in entry.get('params', []):
+            if not (config_dir() / params_file).is_file():
+                raise ValueError(f'{where}: params file {params_file!r} not in {config_dir()}')
+        nodes.append(
+            NodeSpec(
+                name=entry['name'],
+                package=entry['package'],
+                executable=entry['executable'],
+                params=tuple(entry.get('params', [])),
+                parameters=dict(entry.get('parameters', {}) or {}),
+                ready=tuple(entry.get('ready', [])),
+                safe_stop=bool(entry.get('safe_stop', False)),
+            )
+        )
+    return Graph(
+        name=str(document.get('name', path.stem)),
+        nodes=tuple(nodes),
+        description=str(document.get('description', '')),
+    )
+
+
+class NodeDied(RuntimeError):
+    """A node of the graph exited while the graph was running."""
+
+    def __init__(self, name: str, code: int | None, tail: str) -> None:
+        super().__init__(f'node {name!r} exited with code {code}')
+        self.name = name
+        self.code = code
+        self.tail = tail
+
+
+class GraphRunner:
+    """Runs a graph: start, wait until up, watch, and stop cleanly (safe-stop nodes first)."""
+
+    def __init__(
+        self,
+        graph: Graph,
+        log_dir: str | Path,
+        domain_id: int | None = None,
+        extra_env: Mapping[str, str] | None = None,
+        echo: Callable[[str], None] | None = None,
+        overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    ) -> None:
+        self.graph = graph
+        self.log_dir = Path(log_dir)
+        # The graph and this process's own probes share one domain: the caller's, if set.
+        self._reservation = None
+        if domain_id is None and 'ROS_DOMAIN_ID' in os.environ:
+            domain_id = int(os.environ['ROS_DOMAIN_ID'])
+        else:
+            self._reservation = reserve_domain_id(domain_id)
+            domain_id = self._reservation.domain_id
+            os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.domain_id = domain_id
+        self.env = ros_environment(self.domain_id, extra_env)
+        self.processes: dict[str, NodeProcess] = {}
+        self._echo = echo
+        self._overrides = overrides or {}
+        self._echo_threads: list[threading.Thread] = []
+        self._stopping = threading.Event()
+
+    def start(self) -> None:
+        config = config_dir()
+        for spec in self.graph.nodes:
+            parameters = dict(spec.parameters)
+            parameters.update(self._overrides.get(spec.name, {}))
+            command = node_command(
+                spec.executable,
+                params_files=[config / p for p in spec.params],
+                parameters=parameters,
+                node_name=spec.name,
+            )
+            process = NodeProcess(spec.name, command, self.env, self.log_dir)
+            self.processes[spec.name] = process
+            if self._echo is not None:
+                thread = threading.Thread(target=self._follow, args=(process,), daemon=True)
+                thread.start()
+                self._echo_threads.append(thread)
+
+    def _follow(self, process: NodeProcess) -> None:
+        """Echo a node's log lines with a ``[name]`` prefix while the graph runs."""
+        assert self._echo is not None
+        offset = 0
+        while not self._stopping.is_set() or process.is_running():
+            try:
+                with open(process.log_path, encoding='utf-8', errors='replace') as stream:
+                    stream.seek(offset)
+                    chunk = stream.read()
+                    offset = stream.tell()
+            except FileNotFoundError:
+                chunk = ''
+            for line in chunk.splitlines():
+                self._echo(f'[{process.name}] {line}')
+            if not chunk:
+                if self._stopping.is_set() and not process.is_running():
+                    break
+                time.sleep(0.1)
+
+    def check_alive(self) -> None:
+        for name, process in self.processes.items():
+            if not process.is_running():
+                raise NodeDied(name, process.returncode, process.output()[-3000:])
+
+    def wait_ready(self, timeout_s: float = 30.0) -> float:
+        """Wait until every node's ready topics have publishers; returns the time it took."""
+        from contiro_ros_common.probe import RosProbe
+
+        started = time.monotonic()
+        wanted = {topic for spec in self.graph.nodes for topic in spec.ready}
+        probe = RosProbe('contiro_launcher_probe')
+        try:
+            while True:
+                self.check_alive()
+                missing = [t for t in wanted if probe.publisher_count(t) == 0]
+                if not missing:
+                    return time.monotonic() - started
+                if time.monotonic() - started > timeout_s:
+                    owners = [s.name for s in self.graph.nodes if set(s.ready) & set(missing)]
+                    raise TimeoutError(
+                        f'graph not up after {timeout_s:.0f} s: no publisher on '
+                        f'{sorted(missing)} (nodes {owners})'
+                    )
+                time.sleep(0.1)
+        finally:
+            probe.close()
+
+    def stop(self) -> dict[str, int]:
+        """Stop safe-stop nodes (the servo bridge) first, then the rest in reverse order."""
+        self._stopping.set()
+        order = [s.name for s in self.graph.nodes if s.safe_stop]
+        order += [s.name for s in reversed(self.graph.nodes) if not s.safe_stop]
+        codes = {name: self.processes[name].stop() for name in order if name in self.processes}
+        for thread in self._echo_threads:
+            thread.join(timeout=2.0)
+        if self._reservation is not None:
+            self._reservation.release()
+        return codes
+
+
+def run_graph(
+    graph: Graph,
+    log_dir: Path,
+    duration_s: float | None,
+    on_tick: Callable[[float], None] | None = None,
+    echo: Callable[[str], None] | None = print,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    ready_timeout_s: float = 60.0,
+    on_ready: Callable[[GraphRunner], None] | None = None,
+) -> int:
+    """Run a graph until ``duration_s`` passes, Ctrl-C/SIGTERM, or a node dies.
+
+    Returns 0 on a clean stop, 1 when a node died (named on stderr), 2 if it never came up.
+    """
+    runner = GraphRunner(graph, log_dir, echo=echo, overrides=overrides)
+    stop_requested = threading.Event()
+
+    def request_stop(signum: int, _frame: object) -> None:
+        stop_requested.set()
+
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    code = 0
+    try:
+        runner.start()
+        try:
+            runner.wait_ready(ready_timeout_s)
+        except TimeoutError as error:
+            print(f'[contiro] {error}', file=sys.stderr)
+            return 2
+        if on_ready is not None:
+            on_ready(runner)
+        started = time.monotonic()
+        while not stop_requested.is_set():
+            runner.check_alive()
+            elapsed = time.monotonic() - started
+            if on_tick is not None:
+                on_tick(elapsed)
+            if duration_s is not None and elapsed >= duration_s:
+                break
+            time.sleep(0.1)
+    except NodeDied as died:
+        print(f'[contiro] {died}; last output:\n{died.tail}', file=sys.stderr)
+        code = 1
+    finally:
+        codes = runner.stop()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        bad = {n: c for n, c in codes.items() if c not in (0, -2, -15)}
+        if bad and code == 0:
+            print(f'[contiro] nodes exited uncleanly: {bad}', file=sys.stderr)
+    return code
+
+
+def launch_arguments(spec: NodeSpec, config: Path) -> dict[str, Any]:
+    """What a launch_ros Node action needs for ``spec`` (used by graph.launch.py)."""
+    parameters: list[Any] = [str(config / p) for p in spec.params]
+    if spec.parameters:
+        parameters.append(dict(spec.parameters))
+    return {
+        'package': spec.package,
+        'executable': spec.executable,
+        'name': spec.name,
+        'parameters': parameters,
+        'output': 'screen',
+    }
+
+
+def describe(graph: Graph) -> Sequence[str]:
+    return [f'{s.name}: {s.package}/{s.executable} {" ".join(s.params)}' for s in graph.nodes]
