@@ -47,12 +47,18 @@ def run_node(
         except rclpy.exceptions.ParameterException as error:
             print(f'[contiro] invalid parameter: {error}', file=sys.stderr, flush=True)
             return EXIT_STARTUP_FAILURE
-        if threads > 1:
-            executor = MultiThreadedExecutor(num_threads=threads)
-            executor.add_node(node)
-            executor.spin()
-        else:
-            rclpy.spin(node)
+        try:
+            if threads > 1:
+                executor = MultiThreadedExecutor(num_threads=threads)
+                executor.add_node(node)
+                executor.spin()
+            else:
+                rclpy.spin(node)
+        except Exception:
+            # A callback that was running when SIGINT/SIGTERM shut the context down fails to
+            # publish: that is the shutdown, not an error. Anything else is re-raised.
+            if rclpy.ok():
+                raise
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -65,6 +65,8 @@ def ros_environment(domain_id: int, extra: Mapping[str, str] | None = None) -> d
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env.pop('ROS_LOCALHOST_ONLY', None)  # deprecated on Jazzy; the range above replaces it
     env['PYTHONUNBUFFERED'] = '1'
+    # Many numpy processes share 2 cores: threaded BLAS only adds contention.
+    env.setdefault('OPENBLAS_NUM_THREADS', '1')
     env.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
     if extra:
         env.update(extra)
@@ -196,8 +198,10 @@ def node_command(
     command = [resolved, '--ros-args']
     for path in params_files:
         command += ['--params-file', str(path)]
+    # A bare `-p key:=v` is a wildcard rule and loses to a node-scoped YAML value: scope it.
+    scope = f'{node_name}:' if node_name else ''
     for key, value in (parameters or {}).items():
-        command += ['-p', f'{key}:={_param_literal(value)}']
+        command += ['-p', f'{scope}{key}:={_param_literal(value)}']
     if node_name:
         command += ['-r', f'__node:={node_name}']
     for old, new in (remaps or {}).items():

@@ -1,0 +1,27 @@
+# mock_hardware_node: the simulated rig (see docs/mock_hardware.md).
+mock_hardware:
+  ros__parameters:
+    interface: serial            # serial: emulated ports under device_dir; topics: no serial layer
+    device_dir: /tmp/contiro     # pty symlinks: dynamixel, gy95t, sonar, encoders
+    dynamixel_model: 311         # 310 = Protocol 1.0 firmware, 311 = 2.0 firmware
+    physics_step_s: 0.001        # 1 kHz fixed-step plant
+    real_time_factor: 1.0
+    publish_clock: false
+    flex_mode: true              # first flexible bending mode on
+    seed: 0
+    truth_rate_hz: 100.0
+    sensor_rate_hz: 100.0        # topic interface only
+    camera_rate_hz: 30.0         # noisy obstacle positions on /camera/obstacles
+    camera_noise_m: 0.002
+    scenario:
+      # The paper's O-path set-up: a 50 mm static post just outside the 0.2 m tip circle and a
+      # 50 mm ball on a slider crossing the circle at tip height.
+      static_ids: [static_0]
+      static_kinds: [cylinder]
+      static_positions_m: [0.26, 0.0, 0.0]
+      static_diameters_m: [0.05]
+      slider_ids: [slider_0]
+      # origin xyz, axis xyz, s_min, s_max, speed [m/s], start s, start time [s]
+      slider_values: [0.0, 0.0, 0.55, 0.0, 1.0, 0.0, -0.25, 0.25, 0.1, -0.25, 0.0]
+      slider_profiles: [back_and_forth]
+      initial_u: [0.0, 0.0]

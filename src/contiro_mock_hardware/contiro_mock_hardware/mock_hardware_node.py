@@ -1,0 +1,362 @@
+"""mock_hardware_node: the simulated rig, standing in for the robot.
+
+interface=serial: the four devices appear as pseudo-terminals under ``device_dir``
+(dynamixel, gy95t, sonar, encoders) and the real drivers talk to them.
+interface=topics: no serial layer; the node publishes the driver topics itself and takes
+/servo/command directly (fast tests).
+Always: ground truth under /mock/..., a noisy "camera" position per obstacle on
+/camera/obstacles (the paper's USB camera), fault commands on /mock/fault (std_msgs/String,
+see MockRig.inject), optional /clock for sim time.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+from contiro_ros_common.conversions import (
+    ARM_JOINTS,
+    ENCODER_JOINTS,
+    SERVO_JOINTS,
+    MessageError,
+    joint_state,
+    pose,
+    read_joint_state,
+    rotation_to_quaternion,
+    s_to_stamp,
+)
+from contiro_ros_common.node_main import main_for
+from contiro_ros_common.params import (
+    ParamSpec,
+    add_validation,
+    declare_parameters,
+    declare_rig_parameters,
+)
+from contiro_ros_common.qos import SENSOR_QOS, STATE_QOS, qos_for_topic
+from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState, Range
+from std_msgs.msg import Bool, Float64, String
+
+from contiro_mock_hardware.mock_rig import MockRig, parse_scenario
+from contiro_mock_hardware.plant import ServoMode
+from contiro_ros_common import diagnostics as diag
+
+PARAMS = (
+    ParamSpec(
+        'interface',
+        'serial',
+        'serial: emulated ports; topics: publish driver topics',
+        read_only=True,
+        choices=('serial', 'topics'),
+    ),
+    ParamSpec('device_dir', '/tmp/contiro', 'directory of the pty symlinks', read_only=True),
+    ParamSpec(
+        'dynamixel_model',
+        311,
+        'servo firmware: 310 (Protocol 1.0) or 311 (2.0)',
+        310,
+        311,
+        read_only=True,
+    ),
+    ParamSpec(
+        'physics_step_s', 0.001, 'fixed plant integration step [s]', 1.0e-5, 0.002, read_only=True
+    ),
+    ParamSpec(
+        'real_time_factor', 1.0, 'simulated seconds per wall second', 0.05, 10.0, read_only=True
+    ),
+    ParamSpec('publish_clock', False, 'publish /clock (run the graph on sim time)', read_only=True),
+    ParamSpec('flex_mode', True, 'simulate the first flexible bending mode', read_only=True),
+    ParamSpec('seed', 0, 'random seed of noise and disturbances', 0, 2**31 - 1, read_only=True),
+    ParamSpec('truth_rate_hz', 100.0, 'rate of /mock/* ground truth [Hz]', 1.0, 500.0),
+    ParamSpec(
+        'sensor_rate_hz',
+        100.0,
+        'topic interface: IMU/encoder/servo rate [Hz]',
+        1.0,
+        500.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        'camera_rate_hz', 30.0, 'obstacle camera rate [Hz] (0: off)', 0.0, 120.0, read_only=True
+    ),
+    ParamSpec('camera_noise_m', 0.002, 'obstacle camera position noise (1 sigma) [m]', 0.0, 0.1),
+    ParamSpec('scenario.static_ids', ['static_0'], 'static obstacle ids', read_only=True),
+    ParamSpec(
+        'scenario.static_kinds',
+        ['cylinder'],
+        'cylinder | sphere per static obstacle',
+        read_only=True,
+    ),
+    ParamSpec(
+        'scenario.static_positions_m',
+        [0.26, 0.0, 0.0],
+        'x y z per static obstacle (cylinder: axis x y) [m]',
+        read_only=True,
+    ),
+    ParamSpec(
+        'scenario.static_diameters_m', [0.05], 'diameter per static obstacle [m]', read_only=True
+    ),
+    ParamSpec('scenario.slider_ids', ['slider_0'], 'dynamic obstacle ids', read_only=True),
+    ParamSpec(
+        'scenario.slider_values',
+        [0.0, 0.0, 0.55, 0.0, 1.0, 0.0, -0.25, 0.25, 0.1, -0.25, 0.0],
+        'per slider: origin xyz, axis xyz, s_min, s_max, speed, start (nan=mid), t0',
+        read_only=True,
+    ),
+    ParamSpec(
+        'scenario.slider_profiles',
+        ['back_and_forth'],
+        'constant | back_and_forth | stop_and_go per slider',
+        read_only=True,
+    ),
+    ParamSpec('scenario.initial_u', [0.0, 0.0], 'initial bending vector [rad]', read_only=True),
+)
+
+
+class MockHardwareNode(Node):
+    def __init__(self) -> None:
+        super().__init__('mock_hardware')
+        self.rig = declare_rig_parameters(self)
+        p = declare_parameters(self, PARAMS)
+        add_validation(self, PARAMS)
+        self.params = p
+        scenario = parse_scenario(
+            p['scenario.static_ids'],
+            p['scenario.static_kinds'],
+            p['scenario.static_positions_m'],
+            p['scenario.static_diameters_m'],
+            p['scenario.slider_ids'],
+            p['scenario.slider_values'],
+            p['scenario.slider_profiles'],
+            p['scenario.initial_u'],
+        )
+        self.serial = p['interface'] == 'serial'
+        self.mock = MockRig(
+            self.rig,
+            scenario,
+            serial=self.serial,
+            device_dir=p['device_dir'],
+            dynamixel_model=p['dynamixel_model'],
+            physics_step_s=p['physics_step_s'],
+            flex_mode=p['flex_mode'],
+            seed=p['seed'],
+        )
+        self._rng = np.random.default_rng(p['seed'] + 100)
+        self._rtf = p['real_time_factor']
+        self._sim_time = p['publish_clock']
+        self.diagnostics = diag.DiagnosticsReporter(self, hardware_id='mock_rig')
+        self.diagnostics.set_value('interface', p['interface'])
+        if self.serial:
+            for name, device in self.mock.emulators.devices.items():  # type: ignore[union-attr]
+                self.diagnostics.set_value(f'port_{name}', device.link_path)
+
+        # ground truth
+        self.pub_tip = self.create_publisher(PoseStamped, '/mock/tip_pose', qos_for_topic(''))
+        self.pub_arm = self.create_publisher(JointState, '/mock/arm_state', qos_for_topic(''))
+        self.pub_obstacles = self.create_publisher(Odometry, '/mock/obstacles', STATE_QOS)
+        self.pub_clearance = self.create_publisher(Float64, '/mock/min_clearance', 10)
+        self.pub_contact = self.create_publisher(Bool, '/mock/contact', 10)
+        self.pub_tensions = self.create_publisher(JointState, '/mock/cable_tensions', 10)
+        self.pub_accel = self.create_publisher(Vector3Stamped, '/mock/tip_specific_force', 10)
+        self.pub_camera = self.create_publisher(PointStamped, '/camera/obstacles', STATE_QOS)
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self._sim_time else None
+        self.create_subscription(String, '/mock/fault', self._on_fault, 10)
+        self.create_timer(1.0 / p['truth_rate_hz'], self._publish_truth)
+        if p['camera_rate_hz'] > 0.0:
+            self.create_timer(1.0 / p['camera_rate_hz'], self._publish_camera)
+
+        if not self.serial:
+            self.pub_imu = self.create_publisher(Imu, '/tip/imu', SENSOR_QOS)
+            self.pub_range = self.create_publisher(Range, '/tip/range', SENSOR_QOS)
+            self.pub_enc = self.create_publisher(JointState, '/encoders/joint_states', SENSOR_QOS)
+            self.pub_servo = self.create_publisher(JointState, '/servo/joint_states', SENSOR_QOS)
+            self.create_subscription(
+                JointState, '/servo/command', self._on_command, qos_for_topic('/servo/command')
+            )
+            self.create_timer(1.0 / p['sensor_rate_hz'], self._publish_sensors)
+            self.create_timer(self.rig.sonar_cycle_s, self._publish_range)
+
+        self._stop = threading.Event()
+        self._wall_start = time.monotonic()
+        self._physics = threading.Thread(target=self._run_physics, daemon=True)
+        self._physics.start()
+        self.diagnostics.set_status(diag.OK, 'simulating')
+
+    # ------------------------------------------------------------------ physics thread
+    def _run_physics(self) -> None:
+        """Keep the plant at wall time x real-time factor; emulators are served on the way."""
+        while not self._stop.is_set():
+            target = (time.monotonic() - self._wall_start) * self._rtf
+            try:
+                self.mock.advance_to(target)
+            except Exception as error:  # report, keep the rig alive for the drivers
+                self.diagnostics.error(f'physics: {error}')
+                self.diagnostics.set_status(diag.ERROR, f'physics error: {error}')
+                time.sleep(0.01)
+            if self.pub_clock is not None:
+                clock = Clock()
+                clock.clock = s_to_stamp(self.mock.plant.time_s)
+                try:
+                    self.pub_clock.publish(clock)
+                except Exception:
+                    return
+            time.sleep(0.0005)
+
+    def _stamp(self):  # type: ignore[no-untyped-def]
+        if self._sim_time:
+            return s_to_stamp(self.mock.plant.time_s)
+        return self.get_clock().now().to_msg()
+
+    # ------------------------------------------------------------------ ground truth
+    def _publish_truth(self) -> None:
+        with self.mock.lock:
+            state = self.mock.plant.state
+        stamp = self._stamp()
+        message = PoseStamped()
+        message.header.stamp = stamp
+        message.header.frame_id = 'world'
+        message.pose = pose(state.tip_position_m, state.tip_rotation)
+        self.pub_tip.publish(message)
+        self.pub_arm.publish(joint_state(ARM_JOINTS, stamp, state.u, state.du))
+        for obstacle in state.obstacles:
+            odom = Odometry()
+            odom.header.stamp = stamp
+            odom.header.frame_id = 'world'
+            odom.child_frame_id = obstacle.obstacle_id
+            odom.pose.pose.position.x, odom.pose.pose.position.y, odom.pose.pose.position.z = (
+                float(v) for v in obstacle.position_m
+            )
+            odom.pose.pose.orientation.w = 1.0
+            vx, vy, vz = (float(v) for v in obstacle.velocity_m_s)
+            odom.twist.twist.linear.x, odom.twist.twist.linear.y = vx, vy
+            odom.twist.twist.linear.z = vz
+            self.pub_obstacles.publish(odom)
+        self.pub_clearance.publish(Float64(data=float(min(state.min_clearance_m, 1.0e9))))
+        self.pub_contact.publish(Bool(data=bool(state.contacts)))
+        cables = ('cable_0', 'cable_1', 'cable_2', 'cable_3')
+        self.pub_tensions.publish(joint_state(cables, stamp, effort=state.cable_tension_n))
+        accel = Vector3Stamped()
+        accel.header.stamp = stamp
+        accel.header.frame_id = 'tip'
+        accel.vector.x, accel.vector.y, accel.vector.z = (
+            float(v) for v in state.imu_specific_force_m_s2
+        )
+        self.pub_accel.publish(accel)
+        self.diagnostics.set_value('sim_time_s', f'{state.time_s:.3f}')
+        self.diagnostics.set_value('min_clearance_m', f'{state.min_clearance_m:.4f}')
+        if state.contacts:
+            self.diagnostics.count('contact_samples')
+
+    def _publish_camera(self) -> None:
+        with self.mock.lock:
+            snapshots = self.mock.plant.obstacle_field.snapshots(self.mock.plant.time_s)
+        noise = self.params['camera_noise_m']
+        stamp = self._stamp()
+        for obstacle in snapshots:
+            point = PointStamped()
+            point.header.stamp = stamp
+            point.header.frame_id = obstacle.obstacle_id
+            measured = obstacle.position_m + self._rng.normal(0.0, noise, 3)
+            point.point.x, point.point.y, point.point.z = (float(v) for v in measured)
+            self.pub_camera.publish(point)
+
+    # ------------------------------------------------------------------ topic interface
+    def _publish_sensors(self) -> None:
+        with self.mock.lock:
+            servos = self.mock.plant.servo_state
+            specific, rate = self.mock.plant.imu_reading()
+            _position, rotation = self.mock.plant.tip_pose()
+            encoders = self.mock.encoder_angles_rad()
+        stamp = self._stamp()
+        self.pub_servo.publish(
+            joint_state(
+                SERVO_JOINTS,
+                stamp,
+                servos.angle_measured_rad,
+                servos.velocity_rad_s,
+                servos.torque_nm,
+            )
+        )
+        resolution = 2.0 * math.pi / self.rig.encoder_counts_per_rev
+        quantised = np.round(encoders / resolution) * resolution
+        self.pub_enc.publish(joint_state(ENCODER_JOINTS, stamp, quantised))
+        imu = Imu()
+        imu.header.stamp = stamp
+        imu.header.frame_id = 'tip_imu'
+        accel_sigma = self.rig.imu_accel_accuracy_m_s2
+        gyro_sigma = self.rig.imu_gyro_accuracy_rad_s
+        a = specific + self._rng.normal(0.0, accel_sigma, 3)
+        w = rate + self._rng.normal(0.0, gyro_sigma, 3)
+        imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = (
+            float(v) for v in a
+        )
+        imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = (
+            float(v) for v in w
+        )
+        imu.orientation = rotation_to_quaternion(rotation)
+        imu.linear_acceleration_covariance = list(np.diag([accel_sigma**2] * 3).ravel())
+        imu.angular_velocity_covariance = list(np.diag([gyro_sigma**2] * 3).ravel())
+        imu.orientation_covariance = list(np.diag([math.radians(0.5) ** 2] * 3).ravel())
+        self.pub_imu.publish(imu)
+
+    def _publish_range(self) -> None:
+        with self.mock.lock:
+            distance = self.mock.plant.sonar_range_m()
+        message = Range()
+        message.header.stamp = self._stamp()
+        message.header.frame_id = 'tip_sonar'
+        message.radiation_type = Range.ULTRASOUND
+        message.field_of_view = float(self.rig.sonar_field_of_view_rad)
+        message.min_range = float(self.rig.sonar_min_range_m)
+        message.max_range = float(self.rig.sonar_max_range_m)
+        message.variance = float(self.rig.sonar_accuracy_m**2)
+        if distance is None or distance > self.rig.sonar_max_range_m:
+            message.range = math.inf
+        elif distance < self.rig.sonar_min_range_m:
+            message.range = -math.inf
+        else:
+            message.range = float(distance + self._rng.normal(0.0, self.rig.sonar_accuracy_m))
+        self.pub_range.publish(message)
+
+    def _on_command(self, message: JointState) -> None:
+        try:
+            position, _velocity, effort = read_joint_state(message, SERVO_JOINTS)
+        except MessageError as error:
+            self.diagnostics.count('commands_rejected')
+            self.diagnostics.error(f'/servo/command: {error}')
+            return
+        with self.mock.lock:
+            for index in range(4):
+                if effort is not None:
+                    self.mock.plant.set_servo_command(index, ServoMode.TORQUE, float(effort[index]))
+                elif position is not None:
+                    self.mock.plant.set_servo_command(
+                        index, ServoMode.POSITION, float(position[index])
+                    )
+                else:
+                    self.mock.plant.set_servo_command(index, ServoMode.OFF)
+        self.diagnostics.tick('commands')
+
+    # ------------------------------------------------------------------ faults, shutdown
+    def _on_fault(self, message: String) -> None:
+        try:
+            done = self.mock.inject(message.data)
+        except ValueError as error:
+            self.get_logger().warning(f'fault command refused: {error}')
+            self.diagnostics.error(f'fault {message.data!r}: {error}')
+            return
+        self.get_logger().info(f'fault: {done}')
+        self.diagnostics.count('faults_injected')
+
+    def shutdown(self) -> None:
+        self._stop.set()
+        self._physics.join(timeout=2.0)
+        self.mock.close()
+
+
+main = main_for(MockHardwareNode)

@@ -1,0 +1,381 @@
+"""The mock rig: the plant coupled to its device emulators, a scenario and fault injection.
+
+ROS-free. The mock node owns one :class:`MockRig` and calls :meth:`MockRig.advance_to` from its
+physics thread; everything the drivers see goes through the emulated ports
+(``interface='serial'``), or the node reads :meth:`MockRig.plant` directly and publishes the
+driver topics itself (``interface='topics'``).
+
+Coupling per physics tick (1 kHz by default):
+- Dynamixel bus -> plant: each servo's control-table command (torque enable, operating mode,
+  goal current or goal position) becomes the plant servo's command; the plant's measured shaft
+  angle, velocity, current and temperature go back into the present-value registers; a plant
+  hardware alarm (overload, overheating) trips the emulated servo's alarm, and a reboot of the
+  emulated servo clears the plant's.
+- GY-95T: specific force and angular rate at the tip, orientation of the tip frame.
+- HC-SR04 board: the plant's cone range along the tip z axis.
+- Encoder board: each channel measures its cable's displacement at the base on an idler of
+  the pulley's radius, i.e. the same angle convention as the servo (q = -dl / r_pulley), but
+  without the servo side's cable stretch and backlash.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from contiro_model.rig import RigParameters
+
+from contiro_mock_hardware.dynamixel_bus import DynamixelBus, DynamixelBusEmulator
+from contiro_mock_hardware.dynamixel_tables import OperatingMode
+from contiro_mock_hardware.gy95t_emulator import Gy95tEmulator, ImuPhysicalState
+from contiro_mock_hardware.obstacles import SliderMotion
+from contiro_mock_hardware.plant import Plant, PlantConfig, ServoMode
+from contiro_mock_hardware.pty_device import FaultConfig, PtyDevice
+from contiro_mock_hardware.sensor_board_emulator import (
+    EmulatorBinding,
+    EncoderBoardEmulator,
+    EncoderPhysicalState,
+    SonarBoardEmulator,
+    SonarPhysicalState,
+)
+from contiro_model import cables
+
+DEVICES = ('dynamixel', 'gy95t', 'sonar', 'encoders')
+
+# Dynamixel 2.0 Hardware Error Status bits (facts §1.3) -> emulator alarm kinds.
+_ALARM_KINDS = {0x01: 'input_voltage', 0x04: 'overheating', 0x20: 'overload'}
+
+
+@dataclass(frozen=True)
+class StaticObstacle:
+    obstacle_id: str
+    kind: str  # 'cylinder' (vertical, from the base plane) or 'sphere'
+    position_m: tuple[float, float, float]  # cylinder: axis x, y (z ignored); sphere: centre
+    diameter_m: float
+
+
+@dataclass(frozen=True)
+class SliderObstacle:
+    obstacle_id: str
+    origin_m: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    travel_m: tuple[float, float]  # s_min, s_max along the axis
+    speed_m_s: float
+    profile: str  # constant | back_and_forth | stop_and_go
+    start_m: float | None = None
+    start_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    static: tuple[StaticObstacle, ...] = ()
+    sliders: tuple[SliderObstacle, ...] = ()
+    initial_u: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass
+class EmulatorSet:
+    """The four emulated ports (serial interface only)."""
+
+    bus: DynamixelBus
+    bus_server: DynamixelBusEmulator
+    imu: EmulatorBinding[ImuPhysicalState]
+    sonar: EmulatorBinding[SonarPhysicalState]
+    encoders: EmulatorBinding[EncoderPhysicalState]
+    devices: dict[str, PtyDevice] = field(default_factory=dict)
+
+
+class MockRig:
+    """Plant + emulators + scenario, advanced in fixed physics steps; thread-safe."""
+
+    def __init__(
+        self,
+        rig: RigParameters,
+        scenario: Scenario,
+        *,
+        serial: bool,
+        device_dir: str | Path = '/tmp/contiro',
+        dynamixel_model: int = 311,
+        physics_step_s: float = 1e-3,
+        flex_mode: bool = True,
+        seed: int = 0,
+    ) -> None:
+        self.rig = rig
+        overrides: dict[str, object] = {'dt_s': physics_step_s}
+        if not flex_mode:
+            # A stiff, heavily damped mode: the plant without residual vibration.
+            overrides.update(flex_mode_frequency_hz=150.0, flex_mode_damping_ratio=1.0)
+        self.plant = Plant(PlantConfig.from_rig(rig, **overrides), seed=seed)
+        self.plant.reset(u=scenario.initial_u)
+        self.lock = threading.RLock()
+        self._torque_constant = self.plant.config.servo_torque_constant_nm_per_a
+        self._apply_scenario(scenario)
+        self.emulators: EmulatorSet | None = None
+        self._alarm_forwarded = [False] * 4
+        if serial:
+            self.emulators = self._make_emulators(Path(device_dir), dynamixel_model, seed)
+
+    # ------------------------------------------------------------------ set-up
+    def _apply_scenario(self, scenario: Scenario) -> None:
+        for obstacle in scenario.static:
+            if obstacle.kind == 'cylinder':
+                self.plant.add_static_cylinder(
+                    obstacle.obstacle_id, obstacle.position_m[:2], obstacle.diameter_m
+                )
+            elif obstacle.kind == 'sphere':
+                self.plant.add_static_sphere(
+                    obstacle.obstacle_id, obstacle.position_m, obstacle.diameter_m
+                )
+            else:
+                raise ValueError(f'obstacle {obstacle.obstacle_id}: unknown kind {obstacle.kind!r}')
+        for slider in scenario.sliders:
+            motion = SliderMotion(
+                origin_m=slider.origin_m,
+                axis=slider.axis,
+                s_min_m=slider.travel_m[0],
+                s_max_m=slider.travel_m[1],
+                speed_m_s=slider.speed_m_s,
+                profile=slider.profile,  # type: ignore[arg-type]
+                s0_m=slider.start_m,
+                t0_s=slider.start_time_s,
+            )
+            self.plant.add_slider_obstacle(slider.obstacle_id, motion)
+
+    def _make_emulators(self, device_dir: Path, model: int, seed: int) -> EmulatorSet:
+        devices = {name: PtyDevice(name, device_dir) for name in DEVICES}
+        bus = DynamixelBus(model_number=model, ids=self.rig.servo_ids, return_delay_time=0)
+        server = DynamixelBusEmulator(bus, devices['dynamixel'], honour_return_delay=True)
+        for name in ('gy95t', 'sonar', 'encoders'):
+            devices[name].open()
+        imu = EmulatorBinding(devices['gy95t'], Gy95tEmulator(self.rig, seed=seed + 1))
+        sonar = EmulatorBinding(devices['sonar'], SonarBoardEmulator(self.rig, seed=seed + 2))
+        encoders = EmulatorBinding(devices['encoders'], EncoderBoardEmulator(self.rig))
+        server.start()
+        return EmulatorSet(bus, server, imu, sonar, encoders, devices)
+
+    # ------------------------------------------------------------------ stepping
+    def advance_to(self, t_s: float) -> None:
+        """Step the plant (and serve the emulators once per physics step) up to ``t_s``."""
+        with self.lock:
+            dt = self.plant.config.dt_s
+            while self.plant.time_s + 0.5 * dt <= t_s:
+                if self.emulators is not None:
+                    self._sync_servos()
+                self.plant.step()
+            if self.emulators is not None:
+                self._serve_sensors()
+
+    def _sync_servos(self) -> None:
+        assert self.emulators is not None
+        servo_state = self.plant.servo_state
+        for index, servo in enumerate(self.emulators.bus.servos):
+            plant_error = servo_state.error_flags[index]
+            servo_alarm = servo.hardware_error_status or servo.p1_alarm_bits
+            if plant_error and not self._alarm_forwarded[index]:
+                for bit, kind in _ALARM_KINDS.items():
+                    if plant_error & bit:
+                        servo.inject_hardware_error(kind)
+                self._alarm_forwarded[index] = True
+            elif self._alarm_forwarded[index] and not servo_alarm:
+                self.plant.reboot_servo(index)  # the emulated servo was rebooted (or reset)
+                self._alarm_forwarded[index] = False
+            command = servo.command()
+            if not command.torque_enabled:
+                self.plant.set_servo_command(index, ServoMode.OFF)
+            elif command.operating_mode == OperatingMode.CURRENT:
+                torque = command.goal_current_a * self._torque_constant
+                self.plant.set_servo_command(index, ServoMode.TORQUE, torque)
+            elif command.operating_mode in (
+                OperatingMode.POSITION,
+                OperatingMode.EXTENDED_POSITION,
+                OperatingMode.CURRENT_BASED_POSITION,
+            ):
+                self.plant.set_servo_command(index, ServoMode.POSITION, command.goal_position_rad)
+            else:
+                self.plant.set_servo_command(index, ServoMode.OFF)
+            servo.set_measured(
+                position_rad=servo_state.angle_rad[index],
+                velocity_rad_s=servo_state.velocity_rad_s[index],
+                current_a=servo_state.current_a[index],
+                temperature_c=servo_state.temperature_degc[index],
+            )
+
+    def _serve_sensors(self) -> None:
+        assert self.emulators is not None
+        now = self.plant.time_s
+        specific, rate = self.plant.imu_reading()
+        _position, rotation = self.plant.tip_pose()
+        self.emulators.imu.step(
+            now,
+            ImuPhysicalState(
+                specific_force_m_s2=tuple(specific),
+                angular_rate_rad_s=tuple(rate),
+                orientation_wxyz=tuple(rotation_to_wxyz(rotation)),
+            ),
+        )
+        distance = self.plant.sonar_range_m()
+        self.emulators.sonar.step(
+            now, SonarPhysicalState(distance_m=math.inf if distance is None else distance)
+        )
+        self.emulators.encoders.step(
+            now, EncoderPhysicalState(angles_rad=tuple(self.encoder_angles_rad()))
+        )
+
+    # ------------------------------------------------------------------ ground truth
+    def encoder_angles_rad(self) -> np.ndarray:
+        """What the 4 cable encoders measure: q_i = -dl_i / r_pulley of the true bending."""
+        return np.asarray(cables.servo_angles_from_bending_vector(self.plant.u, self.rig))
+
+    # ------------------------------------------------------------------ faults
+    def device(self, name: str) -> PtyDevice:
+        if self.emulators is None:
+            raise ValueError('faults on ports need interface=serial')
+        if name not in self.emulators.devices:
+            raise ValueError(f'unknown device {name!r} (one of {", ".join(DEVICES)})')
+        return self.emulators.devices[name]
+
+    def inject(self, command: str) -> str:
+        """Apply a fault command; returns what was done (ValueError for a bad command).
+
+        Commands: ``unplug DEV``, ``replug DEV``, ``corrupt DEV PROB`` (byte corruption
+        probability on outgoing bytes, 0 turns it off), ``drop DEV PROB``, ``freeze DEV on|off``,
+        ``dropout DEV on|off`` (sonar, encoders), ``overload ID`` (servo alarm),
+        ``badcrc DEV N`` (sonar, encoders: next N frames).
+        """
+        words = command.split()
+        if not words:
+            raise ValueError('empty fault command')
+        verb, args = words[0], words[1:]
+        with self.lock:
+            if verb in ('unplug', 'replug') and len(args) == 1:
+                if self.emulators is None:
+                    raise ValueError('faults on ports need interface=serial')
+                binding = self._binding(args[0])
+                if args[0] == 'dynamixel':
+                    getattr(self.emulators.bus_server, verb)()
+                elif binding is not None:
+                    getattr(binding, verb)()
+                return f'{verb}ged {args[0]}'
+            if verb in ('corrupt', 'drop') and len(args) == 2:
+                probability = float(args[1])
+                if not 0.0 <= probability <= 1.0:
+                    raise ValueError('probability must be in [0, 1]')
+                faults = (
+                    FaultConfig(corrupt_probability=probability)
+                    if verb == 'corrupt'
+                    else FaultConfig(drop_probability=probability)
+                )
+                self.device(args[0]).set_faults(faults)
+                return f'{verb} {args[0]} p={probability}'
+            if verb in ('freeze', 'dropout') and len(args) == 2 and args[1] in ('on', 'off'):
+                binding = self._binding(args[0])
+                emulator = getattr(binding, 'emulator', None)
+                if emulator is None or not hasattr(emulator, verb):
+                    raise ValueError(f'{args[0]} has no {verb} fault')
+                getattr(emulator, verb)(args[1] == 'on')
+                return f'{verb} {args[0]} {args[1]}'
+            if verb == 'badcrc' and len(args) == 2:
+                binding = self._binding(args[0])
+                emulator = getattr(binding, 'emulator', None)
+                if emulator is None or not hasattr(emulator, 'corrupt_crc'):
+                    raise ValueError(f'{args[0]} has no CRC to corrupt')
+                emulator.corrupt_crc(int(args[1]))
+                return f'bad crc on {args[0]} x{args[1]}'
+            if verb == 'overload' and len(args) == 1:
+                if self.emulators is None:
+                    raise ValueError('servo alarms need interface=serial')
+                self.emulators.bus.inject_hardware_error(int(args[0]), 'overload')
+                return f'overload on servo id {args[0]}'
+        raise ValueError(f'unknown fault command {command!r}')
+
+    def _binding(self, name: str) -> EmulatorBinding[object] | None:
+        if self.emulators is None:
+            raise ValueError('faults on ports need interface=serial')
+        bindings = {
+            'gy95t': self.emulators.imu,
+            'sonar': self.emulators.sonar,
+            'encoders': self.emulators.encoders,
+        }
+        if name == 'dynamixel':
+            return None
+        if name not in bindings:
+            raise ValueError(f'unknown device {name!r} (one of {", ".join(DEVICES)})')
+        return bindings[name]  # type: ignore[return-value]
+
+    def close(self) -> None:
+        if self.emulators is None:
+            return
+        self.emulators.bus_server.close()
+        for name, device in self.emulators.devices.items():
+            if name != 'dynamixel':
+                device.close()
+
+
+def rotation_to_wxyz(rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
+    from contiro_mock_hardware.plant import rotation_to_quaternion_xyzw
+
+    x, y, z, w = rotation_to_quaternion_xyzw(rotation)
+    return np.array([w, x, y, z])
+
+
+def parse_scenario(
+    static_ids: Sequence[str],
+    static_kinds: Sequence[str],
+    static_positions_m: Sequence[float],
+    static_diameters_m: Sequence[float],
+    slider_ids: Sequence[str],
+    slider_values: Sequence[float],
+    slider_profiles: Sequence[str],
+    initial_u: Sequence[float],
+) -> Scenario:
+    """Build a scenario from flat parameter arrays (ROS parameters cannot nest lists).
+
+    ``static_positions_m``: 3 numbers per static obstacle. ``slider_values``: 11 numbers per
+    slider: origin xyz, axis xyz, s_min, s_max, speed, start (NaN = middle), start time.
+    """
+    n = len(static_ids)
+    if not (
+        len(static_kinds) == n and len(static_diameters_m) == n and len(static_positions_m) == 3 * n
+    ):
+        raise ValueError(
+            'static obstacle arrays must have n ids, n kinds, n diameters, 3n positions'
+        )
+    static = tuple(
+        StaticObstacle(
+            static_ids[i],
+            static_kinds[i],
+            (
+                static_positions_m[3 * i],
+                static_positions_m[3 * i + 1],
+                static_positions_m[3 * i + 2],
+            ),
+            static_diameters_m[i],
+        )
+        for i in range(n)
+    )
+    m = len(slider_ids)
+    if not (len(slider_values) == 11 * m and len(slider_profiles) == m):
+        raise ValueError('slider arrays must have m ids, m profiles and 11 m values')
+    sliders = []
+    for i in range(m):
+        v = slider_values[11 * i : 11 * i + 11]
+        sliders.append(
+            SliderObstacle(
+                slider_ids[i],
+                (v[0], v[1], v[2]),
+                (v[3], v[4], v[5]),
+                (v[6], v[7]),
+                v[8],
+                slider_profiles[i],
+                None if math.isnan(v[9]) else v[9],
+                v[10],
+            )
+        )
+    if len(initial_u) != 2:
+        raise ValueError('initial_u must have 2 entries')
+    return Scenario(static, tuple(sliders), (float(initial_u[0]), float(initial_u[1])))
