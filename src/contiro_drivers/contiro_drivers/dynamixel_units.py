@@ -105,9 +105,10 @@ P1_CURRENT_A_PER_UNIT: Final = 4.5e-3  # Current(68): I = 4.5 mA * (raw - 2048)
 P1_CURRENT_ZERO_RAW: Final = 2048
 P1_MAGNITUDE_MAX: Final = 1023
 # Present Load / Max Torque / Torque Limit: raw value meaning 100 % of the maximum torque.
-# emanual: "about 0.1 %/unit", "1023 = about 100 %"; 1023 is used (1000 would be the literal
-# 0.1 %/unit reading, 2.3 % different). Every function takes ``full_scale_raw`` to override.
-P1_FULL_SCALE_RAW: Final = 1023
+# The facts file's tables give 0.1 %/unit, so 1000 = 100 % (the emanual also says "1023 is
+# about 100 %", 2.3 % apart). The mock uses the same reading, so both sides agree; every
+# function takes ``full_scale_raw`` to override.
+P1_FULL_SCALE_RAW: Final = 1000
 P1_DIRECTION_BIT: Final = 0x400
 
 # 2.0 firmware (model 311)

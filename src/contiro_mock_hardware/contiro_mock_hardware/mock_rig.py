@@ -86,6 +86,9 @@ class EmulatorSet:
     imu: EmulatorBinding[ImuPhysicalState]
     sonar: EmulatorBinding[SonarPhysicalState]
     encoders: EmulatorBinding[EncoderPhysicalState]
+    imu_emulator: Gy95tEmulator
+    sonar_emulator: SonarBoardEmulator
+    encoder_emulator: EncoderBoardEmulator
     devices: dict[str, PtyDevice] = field(default_factory=dict)
 
 
@@ -116,6 +119,12 @@ class MockRig:
         self._apply_scenario(scenario)
         self.emulators: EmulatorSet | None = None
         self._alarm_forwarded = [False] * 4
+        self.servo_sync_period_s = 2.0 * physics_step_s
+        self._next_servo_sync_s = 0.0
+        self._next_due_s = {'gy95t': 0.0, 'sonar': 0.0, 'encoders': 0.0, 'poll': 0.0}
+        self._last_imu = ImuPhysicalState()
+        self._last_sonar = SonarPhysicalState()
+        self._last_encoders = EncoderPhysicalState()
         if serial:
             self.emulators = self._make_emulators(Path(device_dir), dynamixel_model, seed)
 
@@ -151,20 +160,32 @@ class MockRig:
         server = DynamixelBusEmulator(bus, devices['dynamixel'], honour_return_delay=True)
         for name in ('gy95t', 'sonar', 'encoders'):
             devices[name].open()
-        imu = EmulatorBinding(devices['gy95t'], Gy95tEmulator(self.rig, seed=seed + 1))
-        sonar = EmulatorBinding(devices['sonar'], SonarBoardEmulator(self.rig, seed=seed + 2))
-        encoders = EmulatorBinding(devices['encoders'], EncoderBoardEmulator(self.rig))
+        imu_emulator = Gy95tEmulator(self.rig, seed=seed + 1)
+        sonar_emulator = SonarBoardEmulator(self.rig, seed=seed + 2)
+        encoder_emulator = EncoderBoardEmulator(self.rig)
         server.start()
-        return EmulatorSet(bus, server, imu, sonar, encoders, devices)
+        return EmulatorSet(
+            bus,
+            server,
+            EmulatorBinding(devices['gy95t'], imu_emulator),
+            EmulatorBinding(devices['sonar'], sonar_emulator),
+            EmulatorBinding(devices['encoders'], encoder_emulator),
+            imu_emulator,
+            sonar_emulator,
+            encoder_emulator,
+            devices,
+        )
 
     # ------------------------------------------------------------------ stepping
     def advance_to(self, t_s: float) -> None:
-        """Step the plant (and serve the emulators once per physics step) up to ``t_s``."""
+        """Step the plant up to ``t_s``; the bus registers follow every ``servo_sync_period_s``,
+        and each sensor emulator is served when its next frame is due."""
         with self.lock:
             dt = self.plant.config.dt_s
             while self.plant.time_s + 0.5 * dt <= t_s:
-                if self.emulators is not None:
+                if self.emulators is not None and self.plant.time_s >= self._next_servo_sync_s:
                     self._sync_servos()
+                    self._next_servo_sync_s += self.servo_sync_period_s
                 self.plant.step()
             if self.emulators is not None:
                 self._serve_sensors()
@@ -205,25 +226,41 @@ class MockRig:
             )
 
     def _serve_sensors(self) -> None:
-        assert self.emulators is not None
+        """Give each emulator the physical state when its next frame is due (computing the
+        IMU and sonar state costs more than the plant step, so it is done only then); the
+        emulator's own schedule then decides the frame."""
+        emulators = self.emulators
+        assert emulators is not None
         now = self.plant.time_s
-        specific, rate = self.plant.imu_reading()
-        _position, rotation = self.plant.tip_pose()
-        self.emulators.imu.step(
-            now,
-            ImuPhysicalState(
+        due = self._next_due_s
+        if now >= due['gy95t']:
+            specific, rate = self.plant.imu_reading()
+            _position, rotation = self.plant.tip_pose()
+            self._last_imu = ImuPhysicalState(
                 specific_force_m_s2=tuple(specific),
                 angular_rate_rad_s=tuple(rate),
                 orientation_wxyz=tuple(rotation_to_wxyz(rotation)),
-            ),
-        )
-        distance = self.plant.sonar_range_m()
-        self.emulators.sonar.step(
-            now, SonarPhysicalState(distance_m=math.inf if distance is None else distance)
-        )
-        self.emulators.encoders.step(
-            now, EncoderPhysicalState(angles_rad=tuple(self.encoder_angles_rad()))
-        )
+            )
+            emulators.imu.step(now, self._last_imu)
+            due['gy95t'] = _next(due['gy95t'], now, 1.0 / emulators.imu_emulator.rate_hz)
+        if now >= due['sonar']:
+            distance = self.plant.sonar_range_m()
+            self._last_sonar = SonarPhysicalState(
+                distance_m=math.inf if distance is None else distance
+            )
+            emulators.sonar.step(now, self._last_sonar)
+            due['sonar'] = _next(due['sonar'], now, emulators.sonar_emulator.period_s)
+        if now >= due['encoders']:
+            self._last_encoders = EncoderPhysicalState(angles_rad=tuple(self.encoder_angles_rad()))
+            emulators.encoders.step(now, self._last_encoders)
+            due['encoders'] = _next(due['encoders'], now, emulators.encoder_emulator.period_s)
+        # Host commands (rate changes, SET_PERIOD, IMU queries) are answered between frames
+        # too, with the last physical state (at most one poll period old).
+        if now >= due['poll']:
+            emulators.imu.step(now, self._last_imu)
+            emulators.sonar.step(now, self._last_sonar)
+            emulators.encoders.step(now, self._last_encoders)
+            due['poll'] = _next(due['poll'], now, 0.005)
 
     # ------------------------------------------------------------------ ground truth
     def encoder_angles_rad(self) -> np.ndarray:
@@ -313,6 +350,12 @@ class MockRig:
         for name, device in self.emulators.devices.items():
             if name != 'dynamixel':
                 device.close()
+
+
+def _next(due_s: float, now_s: float, period_s: float) -> float:
+    """The next due time on a fixed grid (skipping slots that were missed)."""
+    due_s += period_s
+    return due_s if due_s > now_s else now_s + period_s
 
 
 def rotation_to_wxyz(rotation: np.ndarray) -> np.ndarray:

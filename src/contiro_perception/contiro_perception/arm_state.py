@@ -1,0 +1,262 @@
+"""Arm state estimate ``u, du`` from servo/encoder angles and the tip IMU (paper Sec. 2.4).
+
+Paper Sec. 2.4: the STO also "estimates the robot's own motion state from the motion state
+feedback". Pipeline (all ROS-free, SI):
+
+1. Cable-side bending vector from the servo shaft angles ``q`` (4,) [rad] by the least-squares
+   inverse of paper eq. (3) (``contiro_model.cables.bending_vector_from_servo_angles``), and/or
+   from the external encoders, read as cable take-up angles on spools of radius
+   ``encoder_pulley_radius_m`` (default: the servo pulley) after subtracting
+   ``encoder_offsets_rad``: ``q_equiv = (enc - offset) * r_enc / r_pulley``. When both sources
+   are fresh (age <= ``max_source_age_s``) they are blended with ``encoder_weight``.
+2. Optional attitude correction (complementary blend): the tip z axis ``t`` (backbone tangent,
+   paper eq. (1)) from the IMU orientation gives ``theta = atan2(|t_xy|, t_z)``,
+   ``alpha = atan2(t_y, t_x)``, i.e. ``u_imu = theta t_xy / |t_xy|``. The measurement fed to the
+   observer is ``(1 - w) u_cable + w u_imu`` with ``w = imu_weight`` (0 = cables only) while the
+   IMU sample is fresh. The cable map is biased by cable stretch and friction; the IMU is not,
+   but is noisier and needs a yaw reference: ``imu_orientation`` must be world <- IMU (the driver
+   aligns the yaw); ``tip_from_imu`` (3, 3) is the IMU mounting rotation (tip <- IMU).
+3. ``du`` by the vectorised super-twisting differentiator
+   (:class:`~contiro_perception.super_twisting.SuperTwistingDifferentiator`, implicit
+   discretisation, gains from ``lipschitz_bound_rad_s2`` >= ``|u''|``).
+
+Every update returns ``True`` if used; non-finite or stale input returns ``False`` and is counted
+(``rejected``). A finite cable sample older than the newest one fed (servo and encoder stamps
+interleave) is not fed to the observer (``False``) but still kept for the blend of the next
+sample. ``accepted`` counts cable samples fed to the observer (IMU samples only correct them).
+Before the first sample the state is ``u = du = 0``; outputs are always finite.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from contiro_model.rig import RigParameters
+from numpy.typing import ArrayLike, NDArray
+
+from contiro_model import cables
+from contiro_perception.super_twisting import SuperTwistingDifferentiator
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    'ArmStateEstimator',
+    'bending_vector_from_tip_rotation',
+    'rotation_from_quaternion_xyzw',
+]
+
+
+def rotation_from_quaternion_xyzw(q: ArrayLike) -> FloatArray:
+    """Rotation matrix (3, 3) of a quaternion ``(x, y, z, w)`` (ROS order; normalised here).
+
+    Raises ``ValueError`` for a non-finite or zero quaternion.
+    """
+    arr = np.asarray(q, dtype=np.float64)
+    if arr.shape != (4,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f'quaternion must be finite (4,), got {arr!r}')
+    n = float(np.linalg.norm(arr))
+    if n < 1e-9:
+        raise ValueError('quaternion must be non-zero')
+    x, y, z, w = arr / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def bending_vector_from_tip_rotation(rotation: ArrayLike) -> FloatArray:
+    """Bending vector (..., 2) [rad] whose constant-curvature tip tangent is ``R[..., :, 2]``.
+
+    Inverse of the tangent of paper eq. (1): ``t = (sin th cos al, sin th sin al, cos th)``.
+    Torsion about the tangent does not affect the result. ``u = 0`` when ``t`` is vertical.
+    """
+    r = np.asarray(rotation, dtype=np.float64)
+    if r.shape[-2:] != (3, 3) or not np.all(np.isfinite(r)):
+        raise ValueError(f'rotation must be finite (..., 3, 3), got shape {r.shape}')
+    t = r[..., :, 2]
+    rho = np.hypot(t[..., 0], t[..., 1])
+    theta = np.arctan2(rho, t[..., 2])
+    safe = np.where(rho > 1e-12, rho, 1.0)
+    scale = np.where(rho > 1e-12, theta / safe, 0.0)
+    out: FloatArray = np.stack([scale * t[..., 0], scale * t[..., 1]], axis=-1)
+    return out
+
+
+class ArmStateEstimator:
+    """Bending vector ``u`` and rate ``du`` (each (2,)) from the arm's sensors (module doc)."""
+
+    def __init__(
+        self,
+        rig: RigParameters,
+        *,
+        lipschitz_bound_rad_s2: float = 20.0,
+        imu_weight: float = 0.0,
+        encoder_weight: float = 0.5,
+        encoder_pulley_radius_m: float | None = None,
+        encoder_offsets_rad: ArrayLike = (0.0, 0.0, 0.0, 0.0),
+        tip_from_imu: ArrayLike | None = None,
+        max_source_age_s: float = 0.05,
+        max_coast_s: float = 1.0,
+    ) -> None:
+        for name, value, lo, hi in (
+            ('imu_weight', imu_weight, 0.0, 1.0),
+            ('encoder_weight', encoder_weight, 0.0, 1.0),
+        ):
+            if not (math.isfinite(float(value)) and lo <= float(value) <= hi):
+                raise ValueError(f'{name} must be in [{lo}, {hi}], got {value!r}')
+        if not math.isfinite(float(max_source_age_s)) or float(max_source_age_s) <= 0.0:
+            raise ValueError(f'max_source_age_s must be finite and > 0, got {max_source_age_s!r}')
+        self.rig = rig
+        self.imu_weight = float(imu_weight)
+        self.encoder_weight = float(encoder_weight)
+        self.max_source_age_s = float(max_source_age_s)
+        if not math.isfinite(float(max_coast_s)) or float(max_coast_s) < 0.0:
+            raise ValueError(f'max_coast_s must be finite and >= 0, got {max_coast_s!r}')
+        self.max_coast_s = float(max_coast_s)
+        r_enc = rig.pulley_radius_m if encoder_pulley_radius_m is None else encoder_pulley_radius_m
+        if not math.isfinite(float(r_enc)) or float(r_enc) <= 0.0:
+            raise ValueError(f'encoder_pulley_radius_m must be > 0, got {r_enc!r}')
+        self.encoder_scale = float(r_enc) / rig.pulley_radius_m
+        off = np.asarray(encoder_offsets_rad, dtype=np.float64)
+        if off.shape != (4,) or not np.all(np.isfinite(off)):
+            raise ValueError(f'encoder_offsets_rad must be finite (4,), got {off!r}')
+        self.encoder_offsets_rad = off
+        rot = np.eye(3) if tip_from_imu is None else np.asarray(tip_from_imu, dtype=np.float64)
+        if rot.shape != (3, 3) or not np.all(np.isfinite(rot)):
+            raise ValueError('tip_from_imu must be a finite (3, 3) rotation')
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
+            raise ValueError('tip_from_imu must be orthonormal')
+        self.tip_from_imu = rot
+        self._diff = SuperTwistingDifferentiator(lipschitz_bound_rad_s2, (2,))
+        self._started = False
+        self._t_s = -math.inf
+        self._t_query_s = -math.inf
+        self._servo: tuple[float, FloatArray] | None = None
+        self._encoder: tuple[float, FloatArray] | None = None
+        self._imu: tuple[float, FloatArray] | None = None
+        self.accepted = 0
+        self.rejected = 0
+
+    # ------------------------------------------------------------------ inputs
+    def update_servo_angles(self, t_s: float, servo_angles_rad: ArrayLike) -> bool:
+        """Servo shaft angles (4,) [rad] stamped ``t_s`` [s]."""
+        q = self._finite4(servo_angles_rad, 'servo_angles_rad')
+        if q is None or not math.isfinite(float(t_s)):
+            self.rejected += 1
+            return False
+        u = cables.bending_vector_from_servo_angles(q, self.rig)
+        self._servo = (float(t_s), u)
+        return self._feed(float(t_s))
+
+    def update_encoder_angles(self, t_s: float, encoder_angles_rad: ArrayLike) -> bool:
+        """External encoder angles (4,) [rad] stamped ``t_s`` [s]."""
+        a = self._finite4(encoder_angles_rad, 'encoder_angles_rad')
+        if a is None or not math.isfinite(float(t_s)):
+            self.rejected += 1
+            return False
+        q = (a - self.encoder_offsets_rad) * self.encoder_scale
+        u = cables.bending_vector_from_servo_angles(q, self.rig)
+        self._encoder = (float(t_s), u)
+        return self._feed(float(t_s))
+
+    def update_imu_orientation(self, t_s: float, orientation: ArrayLike) -> bool:
+        """IMU attitude, world <- IMU, as a quaternion ``(x, y, z, w)`` or a (3, 3) matrix.
+
+        Only stored; it corrects the next cable sample(s) while fresh. Returns ``False`` (counted)
+        for non-finite or degenerate input.
+        """
+        arr = np.asarray(orientation, dtype=np.float64)
+        if arr.shape not in ((4,), (3, 3)):
+            raise ValueError(f'orientation must be (4,) or (3, 3), got {arr.shape}')
+        if not math.isfinite(float(t_s)) or not np.all(np.isfinite(arr)):
+            self.rejected += 1
+            return False
+        if arr.shape == (4,):
+            if float(np.linalg.norm(arr)) < 1e-9:
+                self.rejected += 1
+                return False
+            r_wi = rotation_from_quaternion_xyzw(arr)
+        else:
+            r_wi = arr
+        r_wt = r_wi @ self.tip_from_imu.T
+        self._imu = (float(t_s), bending_vector_from_tip_rotation(r_wt))
+        return True
+
+    def predict(self, t_s: float) -> None:
+        """Move the query time to ``t_s``: ``state`` becomes ``u + (t_s - t_last) du``.
+
+        The observer itself is not advanced (its next step spans the whole interval since the
+        last sample, so the result does not depend on how often ``predict`` is called). Times
+        before the last sample evaluate at the last sample; the extrapolation stops after
+        ``max_coast_s`` without samples (the state then holds).
+        """
+        t = float(t_s)
+        if not math.isfinite(t):
+            raise ValueError(f't_s must be finite, got {t_s!r}')
+        self._t_query_s = max(t, self._t_s)
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def state(self) -> tuple[FloatArray, FloatArray]:
+        """``(u, du)`` (2,) [rad], [rad/s] at the latest sample/prediction time."""
+        if not self._started:
+            return np.zeros(2), np.zeros(2)
+        dt = min(self._t_query_s - self._t_s, self.max_coast_s)
+        return self._diff.z0 + dt * self._diff.z1, self._diff.z1.copy()
+
+    @property
+    def t_s(self) -> float:
+        """Time [s] of ``state`` (``-inf`` before the first sample)."""
+        return self._t_query_s
+
+    # ------------------------------------------------------------------ internals
+    def _finite4(self, value: ArrayLike, name: str) -> FloatArray | None:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != (4,):
+            raise ValueError(f'{name} must have shape (4,), got {arr.shape}')
+        return arr if np.all(np.isfinite(arr)) else None
+
+    def _fresh(self, sample: tuple[float, FloatArray] | None, t: float) -> FloatArray | None:
+        if sample is None or abs(t - sample[0]) > self.max_source_age_s:
+            return None
+        return sample[1]
+
+    def _measurement(self, t: float) -> FloatArray:
+        us = self._fresh(self._servo, t)
+        ue = self._fresh(self._encoder, t)
+        if us is not None and ue is not None:
+            u = (1.0 - self.encoder_weight) * us + self.encoder_weight * ue
+        else:
+            u = us if us is not None else ue  # type: ignore[assignment]
+        ui = self._fresh(self._imu, t)
+        if ui is not None and self.imu_weight > 0.0:
+            u = (1.0 - self.imu_weight) * u + self.imu_weight * ui
+        return u
+
+    def _feed(self, t: float) -> bool:
+        if self._started and t <= self._t_s:
+            self.rejected += 1
+            return False
+        u = self._measurement(t)
+        if not np.all(np.isfinite(u)):
+            self.rejected += 1
+            return False
+        if not self._started:
+            self._diff.reset(u)
+            self._started = True
+        else:
+            z0, z1 = self._diff.z0.copy(), self._diff.z1.copy()
+            with np.errstate(over='ignore', invalid='ignore'):  # checked just below
+                self._diff.step(u, t - self._t_s)
+            if not (np.all(np.isfinite(self._diff.z0)) and np.all(np.isfinite(self._diff.z1))):
+                self._diff.z0, self._diff.z1 = z0, z1
+                self.rejected += 1
+                return False
+        self._t_s = t
+        self._t_query_s = max(self._t_query_s, t)
+        self.accepted += 1
+        return True
