@@ -1,0 +1,44 @@
+# The real rig. Ports are the udev names recommended in README.md (rig checklist).
+name: real_rig
+description: the rig's servos, IMU and sensor boards; observer, STO-MPC, ADO-RITSMC
+nodes:
+  - name: dynamixel_bridge
+    package: contiro_drivers
+    executable: dynamixel_bridge
+    params: [rig.yaml, dynamixel_bridge.yaml]
+    parameters: {port: /dev/ttyUSB0}
+    ready: [/servo/joint_states]
+    safe_stop: true
+  - name: gy95t
+    package: contiro_drivers
+    executable: gy95t_node
+    params: [rig.yaml, gy95t.yaml]
+    parameters: {port: /dev/ttyUSB1}
+    ready: [/tip/imu]
+  - name: hcsr04
+    package: contiro_drivers
+    executable: hcsr04_node
+    params: [rig.yaml, hcsr04.yaml]
+    parameters: {port: /dev/ttyACM0}
+    ready: [/tip/range]
+  - name: encoder
+    package: contiro_drivers
+    executable: encoder_node
+    params: [rig.yaml, encoder.yaml]
+    parameters: {port: /dev/ttyACM1}
+    ready: [/encoders/joint_states]
+  - name: observer
+    package: contiro_perception
+    executable: observer_node
+    params: [rig.yaml, observer.yaml]
+    ready: [/arm/state, /obstacles/odom]
+  - name: replanner
+    package: contiro_planner
+    executable: replanner_node
+    params: [rig.yaml, replanner.yaml]
+    ready: [/planner/reference]
+  - name: controller
+    package: contiro_control
+    executable: controller_node
+    params: [rig.yaml, controller.yaml]
+    ready: [/servo/command]
