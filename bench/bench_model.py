@@ -18,9 +18,10 @@ from collections.abc import Callable
 from typing import TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
+
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.rig import load_rig
-from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 T = TypeVar('T')

@@ -29,10 +29,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from contiro_perception.obstacle_estimator import EstimatorKind, make_estimator
 from numpy.typing import NDArray
 
 from contiro_model import metrics
+from contiro_perception.obstacle_estimator import EstimatorKind, make_estimator
 
 FloatArray = NDArray[np.float64]
 

@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
 from contiro_ros_common.process import (
     NodeProcess,
     node_command,

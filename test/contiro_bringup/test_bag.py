@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+
 from contiro_ros_common.process import wait_until
 
 SMOKE = Path(__file__).resolve().parents[1] / 'support' / 'smoke_nodes.py'
@@ -15,8 +16,9 @@ SMOKE = Path(__file__).resolve().parents[1] / 'support' / 'smoke_nodes.py'
 
 @pytest.mark.ros
 def test_record_info_play_round_trip(launcher, probe, tmp_path: Path) -> None:
-    from contiro_bringup.bag import BagPlayer, BagRecorder, bag_info, read_messages
     from std_msgs.msg import String
+
+    from contiro_bringup.bag import BagPlayer, BagRecorder, bag_info, read_messages
 
     bag_path = tmp_path / 'chatter_bag'
     recorder = BagRecorder(bag_path, topics=['/smoke/chatter'])

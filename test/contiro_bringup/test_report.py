@@ -7,21 +7,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from contiro_model import kinematics
 from contiro_model.references import o_trajectory
 from contiro_model.rig import load_rig
 
 
 def write_bag(path: Path) -> dict[str, float]:
-    from contiro_bringup.bag import _TYPESTORE, to_bag_qos
-    from contiro_ros_common.conversions import s_to_stamp
-    from contiro_ros_common.qos import qos_for_topic
     from geometry_msgs.msg import PoseStamped, Vector3Stamped
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
     from std_msgs.msg import Float64, Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from contiro_bringup.bag import _TYPESTORE, to_bag_qos
+    from contiro_ros_common.conversions import s_to_stamp
+    from contiro_ros_common.qos import qos_for_topic
 
     rig = load_rig()
     task = o_trajectory(rig=rig)

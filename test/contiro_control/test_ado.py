@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from contiro_control.ado import (
     AdaptiveSwitchingGain,
     MomentumDisturbanceObserver,

@@ -7,16 +7,16 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from contiro_control.allocation import (
     TensionAllocator,
     position_commands,
     servo_torques_from_tensions,
 )
-from contiro_model.rig import load_rig
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
 from contiro_model import cables
+from contiro_model.rig import load_rig
 
 RIG = load_rig()
 ALLOC = TensionAllocator(RIG)

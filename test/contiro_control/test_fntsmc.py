@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from contiro_control.fntsmc import FntsmcController, FntsmcGains
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.rig import load_rig
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 RIG = load_rig()
 DYN = NominalDynamics(RIG)

@@ -16,6 +16,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from contiro_control.controller import Controller, ControlOutput
 from contiro_control.fntsmc import FntsmcController
 from contiro_control.ritsmc import (
@@ -25,13 +28,10 @@ from contiro_control.ritsmc import (
     lyapunov_value,
     terminal_exponents,
 )
+from contiro_model import metrics
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.references import blend_from, o_trajectory
 from contiro_model.rig import RigParameters, load_rig
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from contiro_model import metrics
 
 RIG = load_rig()
 DT = 0.01

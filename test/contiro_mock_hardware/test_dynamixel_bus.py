@@ -10,6 +10,24 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from dynamixel_sdk import (
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    DXL_HIBYTE,
+    DXL_HIWORD,
+    DXL_LOBYTE,
+    DXL_LOWORD,
+    GroupBulkRead,
+    GroupBulkWrite,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
+from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from contiro_mock_hardware.dynamixel_bus import (
     DynamixelBus,
     DynamixelBusEmulator,
@@ -35,23 +53,6 @@ from contiro_mock_hardware.dynamixel_tables import (
     to_signed,
     to_unsigned,
 )
-from dynamixel_sdk import (
-    COMM_RX_TIMEOUT,
-    COMM_SUCCESS,
-    DXL_HIBYTE,
-    DXL_HIWORD,
-    DXL_LOBYTE,
-    DXL_LOWORD,
-    GroupBulkRead,
-    GroupBulkWrite,
-    GroupSyncRead,
-    GroupSyncWrite,
-    PacketHandler,
-    PortHandler,
-)
-from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 IDS = (1, 2, 3, 4)
 # 2.0 table addresses (facts §1.3)

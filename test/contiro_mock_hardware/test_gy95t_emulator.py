@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from contiro_mock_hardware.gy95t_emulator import (
     Gy95tConfig,
     Gy95tEmulator,
@@ -24,8 +27,6 @@ from contiro_mock_hardware.gy95t_emulator import (
     range_register,
 )
 from contiro_model.rig import load_rig
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 VECTORS = json.loads(
     (Path(__file__).resolve().parents[1] / 'vectors' / 'gy95t_frames.json').read_text()

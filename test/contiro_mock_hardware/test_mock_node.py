@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from contiro_ros_common.process import wait_until
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
@@ -102,7 +103,7 @@ def test_serial_interface_serves_the_unmodified_sdk(
         faults.publish(String(data='unplug dynamixel'))
         assert wait_until(lambda: not (device_dir / 'dynamixel').exists(), timeout_s=5.0)
         faults.publish(String(data='replug dynamixel'))
-        assert wait_until(lambda: (device_dir / 'dynamixel').exists(), timeout_s=5.0)
+        assert wait_until((device_dir / "dynamixel").exists, timeout_s=5.0)
     finally:
         port.closePort()
     port = sdk.PortHandler(str(device_dir / 'dynamixel'))

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import serial
+
 from contiro_mock_hardware.pty_device import FaultConfig, FaultInjector, PtyDevice
 
 

@@ -15,6 +15,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from contiro_mock_hardware.sensor_board_emulator import (
     EmulatorBinding,
     EncoderBoardEmulator,
@@ -29,8 +32,6 @@ from contiro_mock_hardware.sensor_board_emulator import (
     speed_of_sound_m_s,
 )
 from contiro_model.rig import load_rig
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 VECTORS = json.loads(
     (Path(__file__).resolve().parents[1] / 'vectors' / 'board_frames.json').read_text()

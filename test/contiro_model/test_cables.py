@@ -6,6 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
 from contiro_model.cables import (
     bending_vector_from_cable_changes,
     bending_vector_from_servo_angles,
@@ -15,9 +19,6 @@ from contiro_model.cables import (
     servo_angles_from_bending_vector,
 )
 from contiro_model.rig import RigParameters, load_rig
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from hypothesis.extra.numpy import arrays
 
 RIG = load_rig()
 SETTINGS = settings(derandomize=True, deadline=None, max_examples=150, database=None)

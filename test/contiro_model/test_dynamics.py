@@ -7,11 +7,12 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.kinematics import backbone_points, tip_position
 from contiro_model.rig import load_rig
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 RIG = load_rig()
 MODEL = NominalDynamics(RIG)

@@ -6,6 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from contiro_model.kinematics import (
     backbone_point_derivatives,
     backbone_points,
@@ -18,8 +21,6 @@ from contiro_model.kinematics import (
     tip_rotation,
     validate_bending_vector,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 LENGTH_M = 0.6
 MAX_BEND = math.pi / 2

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+
 from contiro_model.rig import RIG_FIELD_SPECS, RigParameters, load_rig, rig_from_mapping
 
 REPO = Path(__file__).resolve().parents[2]

@@ -6,16 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from contiro_model import cables, kinematics
 from contiro_model.rig import load_rig
 from contiro_perception.arm_state import (
     ArmStateEstimator,
     bending_vector_from_tip_rotation,
     rotation_from_quaternion_xyzw,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from contiro_model import cables, kinematics
 
 RIG = load_rig()
 

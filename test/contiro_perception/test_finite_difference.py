@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from contiro_perception.finite_difference import (
     FiniteDifferenceObstacleEstimator,
     low_pass_coefficient,

@@ -8,6 +8,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from contiro_model import metrics
 from contiro_perception.finite_difference import FiniteDifferenceObstacleEstimator
 from contiro_perception.kalman import KalmanObstacleEstimator
 from contiro_perception.obstacle_estimator import (
@@ -19,10 +23,6 @@ from contiro_perception.obstacle_estimator import (
     white_acceleration_noise,
 )
 from contiro_perception.super_twisting import SuperTwistingObstacleEstimator
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from contiro_model import metrics
 
 KINDS: tuple[EstimatorKind, ...] = ('super_twisting', 'kalman', 'finite_difference')
 SPEED = 0.3

@@ -7,6 +7,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from contiro_model import kinematics
 from contiro_perception.obstacle_measurement import (
     RailLine,
     SonarMount,
@@ -20,10 +24,6 @@ from contiro_perception.obstacle_measurement import (
     sensor_ray,
     sensor_ray_from_tip_pose,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from contiro_model import kinematics
 
 L_ARM = 0.6
 

@@ -6,16 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from contiro_model import metrics
 from contiro_perception.super_twisting import (
     SuperTwistingDifferentiator,
     levant_gains,
     sto_step_explicit,
     sto_step_implicit,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from contiro_model import metrics
 
 
 def test_levant_gains() -> None:

@@ -6,10 +6,11 @@ from __future__ import annotations
 import sys
 
 import rclpy
-from contiro_ros_common.node_main import run_node
-from contiro_ros_common.qos import COMMAND_QOS
 from rclpy.node import Node
 from std_msgs.msg import String
+
+from contiro_ros_common.node_main import run_node
+from contiro_ros_common.qos import COMMAND_QOS
 
 
 class Talker(Node):

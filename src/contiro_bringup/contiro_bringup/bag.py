@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from contiro_ros_common.qos import qos_for_topic
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (
@@ -31,6 +30,8 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
+
+from contiro_ros_common.qos import qos_for_topic
 
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _ZERO = QosTime(sec=0, nsec=0)

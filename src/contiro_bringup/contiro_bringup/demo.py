@@ -15,9 +15,8 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from contiro_model.rig import load_rig
-
 from contiro_bringup.launcher import GraphRunner, NodeDied, load_graph
+from contiro_model.rig import load_rig
 
 RECORDED_TOPICS = [
     '/mock/tip_pose',
@@ -67,11 +66,11 @@ def task_reference(rig: object) -> object:
 def run_demo(
     duration_s: float = 20.0, output_root: Path = Path('runs'), graph_name: str = 'sim'
 ) -> int:
-    from contiro_ros_common.probe import RosProbe
     from std_msgs.msg import Float64
 
     from contiro_bringup.bag import BagRecorder
     from contiro_bringup.report import write_report
+    from contiro_ros_common.probe import RosProbe
 
     run_dir = output_root / f'{datetime.now():%Y%m%d-%H%M%S}'
     run_dir.mkdir(parents=True, exist_ok=True)

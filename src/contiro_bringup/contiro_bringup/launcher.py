@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
 from contiro_ros_common.process import (
     NodeProcess,
     config_dir,

@@ -20,12 +20,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from contiro_model.references import Reference
-from contiro_model.rig import RigParameters
-from contiro_ros_common.conversions import stamp_to_s
 
 from contiro_bringup.bag import read_messages
 from contiro_model import kinematics, metrics
+from contiro_model.references import Reference
+from contiro_model.rig import RigParameters
+from contiro_ros_common.conversions import stamp_to_s
 
 G0 = 9.80665
 

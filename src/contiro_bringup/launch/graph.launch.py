@@ -6,12 +6,13 @@ It reads the same graph description as ``contiro up`` (config/graphs/<graph>.yam
 cannot drift apart: one launch_ros Node per graph node, with the same params files.
 """
 
-from contiro_bringup.launcher import launch_arguments, load_graph
-from contiro_ros_common.process import config_dir
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from contiro_bringup.launcher import launch_arguments, load_graph
+from contiro_ros_common.process import config_dir
 
 
 def _nodes(context, *args, **kwargs):

@@ -63,8 +63,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from contiro_model.dynamics import NominalDynamics
 from numpy.typing import ArrayLike, NDArray
+
+from contiro_model.dynamics import NominalDynamics
 
 FloatArray = NDArray[np.float64]
 

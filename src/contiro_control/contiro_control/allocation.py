@@ -31,9 +31,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from contiro_model.cables import generalized_force_from_tensions, servo_angles_from_bending_vector
 from contiro_model.rig import RigParameters
-from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 

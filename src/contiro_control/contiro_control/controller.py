@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from contiro_model.rig import RigParameters
 from numpy.typing import ArrayLike, NDArray
 
 from contiro_control.allocation import TensionAllocator, servo_torques_from_tensions
+from contiro_model.rig import RigParameters
 
 FloatArray = NDArray[np.float64]
 

@@ -28,8 +28,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from contiro_model.dynamics import NominalDynamics
-from contiro_model.rig import RigParameters
 from numpy.typing import ArrayLike, NDArray
 
 from contiro_control.allocation import TensionAllocator
@@ -42,6 +40,8 @@ from contiro_control.controller import (
     finish_output,
     sig,
 )
+from contiro_model.dynamics import NominalDynamics
+from contiro_model.rig import RigParameters
 
 FloatArray = NDArray[np.float64]
 

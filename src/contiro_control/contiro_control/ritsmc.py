@@ -60,9 +60,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from contiro_model.dynamics import NominalDynamics
-from contiro_model.kinematics import tip_jacobian, tip_rotation
-from contiro_model.rig import RigParameters
 from numpy.typing import ArrayLike, NDArray
 
 from contiro_control.ado import AdaptiveSwitchingGain, MomentumDisturbanceObserver
@@ -77,6 +74,9 @@ from contiro_control.controller import (
     finish_output,
     sig,
 )
+from contiro_model.dynamics import NominalDynamics
+from contiro_model.kinematics import tip_jacobian, tip_rotation
+from contiro_model.rig import RigParameters
 
 FloatArray = NDArray[np.float64]
 

@@ -32,6 +32,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
 from contiro_model.rig import RigParameters, load_rig
 
 STANDARD_GRAVITY_M_S2 = 9.80665

@@ -16,6 +16,16 @@ import threading
 import time
 
 import numpy as np
+from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState, Range
+from std_msgs.msg import Bool, Float64, String
+
+from contiro_mock_hardware.mock_rig import MockRig, parse_scenario
+from contiro_mock_hardware.plant import ServoMode
+from contiro_ros_common import diagnostics as diag
 from contiro_ros_common.conversions import (
     ARM_JOINTS,
     ENCODER_JOINTS,
@@ -35,16 +45,6 @@ from contiro_ros_common.params import (
     declare_rig_parameters,
 )
 from contiro_ros_common.qos import SENSOR_QOS, STATE_QOS, qos_for_topic
-from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
-from nav_msgs.msg import Odometry
-from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Imu, JointState, Range
-from std_msgs.msg import Bool, Float64, String
-
-from contiro_mock_hardware.mock_rig import MockRig, parse_scenario
-from contiro_mock_hardware.plant import ServoMode
-from contiro_ros_common import diagnostics as diag
 
 PARAMS = (
     ParamSpec(

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from contiro_model.rig import RigParameters
 
 from contiro_mock_hardware.dynamixel_bus import DynamixelBus, DynamixelBusEmulator
 from contiro_mock_hardware.dynamixel_tables import OperatingMode
@@ -43,6 +42,7 @@ from contiro_mock_hardware.sensor_board_emulator import (
     SonarPhysicalState,
 )
 from contiro_model import cables
+from contiro_model.rig import RigParameters
 
 DEVICES = ('dynamixel', 'gy95t', 'sonar', 'encoders')
 

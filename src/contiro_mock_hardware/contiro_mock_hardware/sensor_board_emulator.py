@@ -22,6 +22,7 @@ from enum import IntEnum
 from typing import Generic, Protocol, TypeVar
 
 import numpy as np
+
 from contiro_model.rig import RigParameters, load_rig
 
 SYNC = b'\xa5\x5a'

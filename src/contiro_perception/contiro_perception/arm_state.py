@@ -32,10 +32,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from contiro_model.rig import RigParameters
 from numpy.typing import ArrayLike, NDArray
 
 from contiro_model import cables
+from contiro_model.rig import RigParameters
 from contiro_perception.super_twisting import SuperTwistingDifferentiator
 
 FloatArray = NDArray[np.float64]

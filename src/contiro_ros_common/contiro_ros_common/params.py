@@ -13,7 +13,6 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from contiro_model.rig import RIG_FIELD_SPECS, RIG_PREFIX, RigParameters, load_rig, rig_from_mapping
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -23,6 +22,7 @@ from rcl_interfaces.msg import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from contiro_model.rig import RIG_FIELD_SPECS, RIG_PREFIX, RigParameters, load_rig, rig_from_mapping
 from contiro_ros_common.node_main import StartupError
 
 
