@@ -15,13 +15,13 @@ mock_hardware:
     camera_noise_m: 0.002
     scenario:
       # The paper's O-path set-up: a 50 mm static post just outside the 0.2 m tip circle and a
-      # 50 mm ball on a slider crossing the circle at tip height.
+      # 50 mm ball on a slider crossing the circle at tip height (x = 0.1 m, clear of the straight arm).
       static_ids: [static_0]
       static_kinds: [cylinder]
       static_positions_m: [0.26, 0.0, 0.0]
       static_diameters_m: [0.05]
       slider_ids: [slider_0]
       # origin xyz, axis xyz, s_min, s_max, speed [m/s], start s, start time [s]
-      slider_values: [0.0, 0.0, 0.55, 0.0, 1.0, 0.0, -0.25, 0.25, 0.1, -0.25, 0.0]
+      slider_values: [0.1, 0.0, 0.55, 0.0, 1.0, 0.0, -0.25, 0.25, 0.1, -0.25, 0.0]
       slider_profiles: [back_and_forth]
       initial_u: [0.0, 0.0]

@@ -103,7 +103,7 @@ def test_serial_interface_serves_the_unmodified_sdk(
         faults.publish(String(data='unplug dynamixel'))
         assert wait_until(lambda: not (device_dir / 'dynamixel').exists(), timeout_s=5.0)
         faults.publish(String(data='replug dynamixel'))
-        assert wait_until((device_dir / "dynamixel").exists, timeout_s=5.0)
+        assert wait_until((device_dir / 'dynamixel').exists, timeout_s=5.0)
     finally:
         port.closePort()
     port = sdk.PortHandler(str(device_dir / 'dynamixel'))

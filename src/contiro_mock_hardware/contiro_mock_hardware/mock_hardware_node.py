@@ -104,7 +104,7 @@ PARAMS = (
     ParamSpec('scenario.slider_ids', ['slider_0'], 'dynamic obstacle ids', read_only=True),
     ParamSpec(
         'scenario.slider_values',
-        [0.0, 0.0, 0.55, 0.0, 1.0, 0.0, -0.25, 0.25, 0.1, -0.25, 0.0],
+        [0.1, 0.0, 0.55, 0.0, 1.0, 0.0, -0.25, 0.25, 0.1, -0.25, 0.0],
         'per slider: origin xyz, axis xyz, s_min, s_max, speed, start (nan=mid), t0',
         read_only=True,
     ),

@@ -110,8 +110,7 @@ class MockRig:
         self.rig = rig
         overrides: dict[str, object] = {'dt_s': physics_step_s}
         if not flex_mode:
-            # A stiff, heavily damped mode: the plant without residual vibration.
-            overrides.update(flex_mode_frequency_hz=150.0, flex_mode_damping_ratio=1.0)
+            overrides['flex_mode_enabled'] = False  # the mode frozen at zero: a rigid CC arm
         self.plant = Plant(PlantConfig.from_rig(rig, **overrides), seed=seed)
         self.plant.reset(u=scenario.initial_u)
         self.lock = threading.RLock()
