@@ -113,3 +113,30 @@ def test_serial_interface_serves_the_unmodified_sdk(
     finally:
         port.closePort()
     assert process.is_running()
+
+
+@pytest.mark.ros
+def test_sim_time_clock_runs_at_the_real_time_factor(launcher, probe, tmp_path: Path) -> None:
+    from rosgraph_msgs.msg import Clock
+
+    from contiro_ros_common.conversions import stamp_to_s
+
+    clock = probe.record('/clock', Clock)
+    launcher.start(
+        'mock_hardware',
+        'mock_hardware_node',
+        PARAMS,
+        {
+            'interface': 'topics',
+            'device_dir': str(tmp_path / 'dev'),
+            'publish_clock': True,
+            'real_time_factor': 0.5,
+        },
+    )
+    assert wait_until(lambda: clock.count() > 50, timeout_s=30.0)
+    first = stamp_to_s(clock.last().clock)
+    started = time.monotonic()
+    time.sleep(2.0)
+    advanced = stamp_to_s(clock.last().clock) - first
+    wall = time.monotonic() - started
+    assert advanced == pytest.approx(0.5 * wall, rel=0.15)
