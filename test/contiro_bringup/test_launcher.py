@@ -1,0 +1,146 @@
+"""contiro up: graph files are checked, nodes start as processes, readiness by topics, a dying
+node is named, the stop is clean; graph.launch.py builds the same nodes for ros2 launch."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import types
+from pathlib import Path
+
+import pytest
+import yaml
+
+from contiro_bringup.launcher import GraphRunner, NodeDied, launch_arguments, load_graph, run_graph
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def write_graph(tmp_path: Path, nodes: list[dict]) -> Path:
+    path = tmp_path / 'graph.yaml'
+    path.write_text(yaml.safe_dump({'name': 'test', 'nodes': nodes}))
+    return path
+
+
+MOCK = {
+    'name': 'mock_hardware',
+    'package': 'contiro_mock_hardware',
+    'executable': 'mock_hardware_node',
+    'params': ['rig.yaml', 'mock_hardware.yaml'],
+    'parameters': {'interface': 'topics'},
+    'ready': ['/mock/tip_pose'],
+}
+
+
+@pytest.mark.parametrize('name', ['sim', 'sim_topics', 'real_rig'])
+def test_shipped_graphs_load(name: str) -> None:
+    graph = load_graph(name)
+    assert graph.nodes
+    names = [n.name for n in graph.nodes]
+    assert len(names) == len(set(names))
+    assert {'observer', 'replanner', 'controller'} <= set(names)
+    if name != 'sim_topics':
+        assert graph.node('dynamixel_bridge').safe_stop
+
+
+@pytest.mark.parametrize(
+    ('node', 'words'),
+    [
+        ({'name': 'x', 'package': 'p'}, '"executable" is required'),
+        ({'name': 'x', 'package': 'p', 'executable': 'e', 'params': ['nope.yaml']}, 'nope.yaml'),
+        ({'name': 'x', 'package': 'p', 'executable': 'e', 'colour': 'red'}, 'unknown key'),
+    ],
+)
+def test_bad_graphs_are_refused_with_the_reason(tmp_path: Path, node: dict, words: str) -> None:
+    with pytest.raises(ValueError, match=words):
+        load_graph(write_graph(tmp_path, [node]))
+
+
+@pytest.mark.ros
+def test_runner_starts_waits_and_stops_cleanly(tmp_path: Path) -> None:
+    graph = load_graph(write_graph(tmp_path, [MOCK]))
+    runner = GraphRunner(graph, tmp_path / 'logs')
+    try:
+        runner.start()
+        assert runner.wait_ready(timeout_s=60.0) < 60.0
+        runner.check_alive()
+    finally:
+        codes = runner.stop()
+    assert codes == {'mock_hardware': 0}, runner.processes['mock_hardware'].output()
+    assert not runner.processes['mock_hardware'].is_running()
+
+
+@pytest.mark.ros
+def test_a_node_that_dies_is_named(tmp_path: Path) -> None:
+    broken = dict(MOCK, name='mock_hardware', parameters={'interface': 'carrier-pigeon'})
+    graph = load_graph(write_graph(tmp_path, [broken]))
+    runner = GraphRunner(graph, tmp_path / 'logs')
+    runner.start()
+    try:
+        with pytest.raises(NodeDied) as died:
+            runner.wait_ready(timeout_s=60.0)
+    finally:
+        runner.stop()
+    assert died.value.name == 'mock_hardware'
+    assert died.value.code == 2  # start-up refused
+    assert 'interface' in died.value.tail
+
+
+@pytest.mark.ros
+def test_run_graph_returns_after_its_duration(tmp_path: Path) -> None:
+    graph = load_graph(write_graph(tmp_path, [MOCK]))
+    ticks: list[float] = []
+    code = run_graph(graph, tmp_path / 'logs', duration_s=1.0, on_tick=ticks.append, echo=None)
+    assert code == 0
+    assert ticks and ticks[-1] >= 1.0
+
+
+def _fake_launch_modules(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
+    """Stand-ins for launch / launch_ros (not installable here) that record what is built."""
+    created: list[dict] = []
+    launch = types.ModuleType('launch')
+    launch.LaunchDescription = lambda entities: entities
+    actions = types.ModuleType('launch.actions')
+    actions.DeclareLaunchArgument = lambda name, **kw: ('arg', name, kw)
+    actions.OpaqueFunction = lambda function: ('opaque', function)
+    substitutions = types.ModuleType('launch.substitutions')
+
+    class LaunchConfiguration:
+        def __init__(self, name: str) -> None:
+            self.name = name
+
+        def perform(self, context: dict) -> str:
+            return context[self.name]
+
+    substitutions.LaunchConfiguration = LaunchConfiguration
+    launch_ros = types.ModuleType('launch_ros')
+    ros_actions = types.ModuleType('launch_ros.actions')
+    ros_actions.Node = lambda **kw: created.append(kw) or kw
+    for name, module in {
+        'launch': launch,
+        'launch.actions': actions,
+        'launch.substitutions': substitutions,
+        'launch_ros': launch_ros,
+        'launch_ros.actions': ros_actions,
+    }.items():
+        monkeypatch.setitem(sys.modules, name, module)
+    return created
+
+
+@pytest.mark.parametrize('graph_name', ['sim', 'real_rig'])
+def test_launch_file_builds_the_graph_nodes(
+    monkeypatch: pytest.MonkeyPatch, graph_name: str
+) -> None:
+    created = _fake_launch_modules(monkeypatch)
+    path = REPO / 'src' / 'contiro_bringup' / 'launch' / 'graph.launch.py'
+    spec = importlib.util.spec_from_file_location('graph_launch', path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    opaque = next(e for e in description if e[0] == 'opaque')
+    nodes = opaque[1]({'graph': graph_name})
+    graph = load_graph(graph_name)
+    assert [n['name'] for n in created] == [s.name for s in graph.nodes]
+    for spec_, built in zip(graph.nodes, nodes, strict=True):
+        assert built == launch_arguments(spec_, REPO / 'config')
+        assert built['parameters'][0].endswith('rig.yaml')
