@@ -74,8 +74,9 @@ def test_bit10_round_trip(v: int) -> None:
 def test_p1_speed_and_load_signs() -> None:
     k = 0.114 * 2 * math.pi / 60
     np.testing.assert_allclose(dx.p1_speed_raw_to_rad_s([100, 1124, 1024]), [100 * k, -100 * k, 0])
-    np.testing.assert_allclose(dx.p1_load_raw_to_fraction([1023, 2047, 512]), [1, -1, 512 / 1023])
-    assert float(dx.p1_load_raw_to_nm(1023 + 1024)) == pytest.approx(-6.0)
+    # 0.1 %/unit (facts tables): 1000 = 100 %, the bit-10 direction gives the sign
+    np.testing.assert_allclose(dx.p1_load_raw_to_fraction([1000, 2024, 500]), [1, -1, 0.5])
+    assert float(dx.p1_load_raw_to_nm(1000 + 1024)) == pytest.approx(-6.0)
 
 
 # --------------------------------------------------------------------------- Protocol 1.0
@@ -141,13 +142,13 @@ def test_p1_goal_torque_limits() -> None:
 
 
 def test_p1_torque_limit() -> None:
-    assert int(dx.p1_torque_limit_fraction_to_raw(1.0)) == 1023
-    assert int(dx.p1_torque_limit_fraction_to_raw(0.5)) == 512
-    assert float(dx.p1_torque_limit_raw_to_fraction(1023)) == 1.0
+    assert int(dx.p1_torque_limit_fraction_to_raw(1.0)) == 1000
+    assert int(dx.p1_torque_limit_fraction_to_raw(0.5)) == 500
+    assert float(dx.p1_torque_limit_raw_to_fraction(1000)) == 1.0
     with pytest.raises(ValueError, match='torque limit'):
         dx.p1_torque_limit_fraction_to_raw(1.2)
-    # the 0.1 %/unit literal reading is available as an override
-    assert int(dx.p1_torque_limit_fraction_to_raw(1.0, full_scale_raw=1000)) == 1000
+    # the emanual's "1023 is about 100 %" reading is available as an override
+    assert int(dx.p1_torque_limit_fraction_to_raw(1.0, full_scale_raw=1023)) == 1023
     assert float(dx.p1_load_raw_to_fraction(1500, full_scale_raw=1000)) == pytest.approx(-0.476)
     with pytest.raises(ValueError, match='full_scale_raw'):
         dx.p1_load_raw_to_nm(0, full_scale_raw=0)

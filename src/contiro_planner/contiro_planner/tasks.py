@@ -7,8 +7,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from contiro_model.references import TipPathReference, o_trajectory, v_trajectory
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from contiro_model import kinematics
+from contiro_model.references import Reference, TipPathReference, o_trajectory, v_trajectory
 from contiro_model.rig import RigParameters, default_rig_path, read_ros_params_yaml
+
+FloatArray = NDArray[np.float64]
 
 # Parameter name (under the replanner's ``task.``) -> default.
 TASK_DEFAULTS: dict[str, Any] = {
@@ -54,3 +60,66 @@ def task_reference_from_yaml(
     source = Path(path) if path is not None else default_rig_path().parent / 'replanner.yaml'
     values = read_ros_params_yaml(source) if source.is_file() else {}
     return task_reference(values, rig)
+
+
+class ShiftedReference:
+    """A reference started at ``start_s`` on some clock: ``sample(t) = reference(t - start_s)``."""
+
+    def __init__(self, reference: Reference, start_s: float) -> None:
+        self.reference = reference
+        self.start_s = float(start_s)
+
+    @property
+    def duration_s(self) -> float:
+        return self.reference.duration_s
+
+    def sample(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return self.reference.sample(np.asarray(t_s, dtype=np.float64) - self.start_s)
+
+    def tip(self, t_s: ArrayLike) -> FloatArray:
+        return self.reference.tip(np.asarray(t_s, dtype=np.float64) - self.start_s)
+
+
+class TimedPathReference:
+    """A reference from a timed tip path (e.g. a nav_msgs/Path with stamps), through IK.
+
+    ``times_s`` (T,) strictly increasing, ``tip_xyz_m`` (T, 3). u(t) is linear between the
+    inverse-kinematics solutions of the samples; du and ddu are central differences of that
+    (held at the ends). Raises ValueError for non-finite, non-increasing or unreachable input.
+    """
+
+    def __init__(self, times_s: ArrayLike, tip_xyz_m: ArrayLike, rig: RigParameters) -> None:
+        t = np.asarray(times_s, dtype=np.float64)
+        tips = np.asarray(tip_xyz_m, dtype=np.float64)
+        if t.ndim != 1 or t.size < 2 or tips.shape != (t.size, 3):
+            raise ValueError('a path reference needs >= 2 stamped points (times (T,), tips (T, 3))')
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(tips))):
+            raise ValueError('path reference: non-finite time or position')
+        if np.any(np.diff(t) <= 0.0):
+            raise ValueError('path reference: stamps must be strictly increasing')
+        lo, hi = np.asarray(rig.workspace_min_m), np.asarray(rig.workspace_max_m)
+        outside = np.any((tips < lo) | (tips > hi), axis=1)
+        if outside.any():
+            raise ValueError(
+                f'path reference: point {int(np.argmax(outside))} leaves the workspace'
+            )
+        self._t = t - t[0]
+        self._u = kinematics.inverse_kinematics(tips, rig.arm_length_m, rig.max_bending_rad)
+        self._du = np.gradient(self._u, self._t, axis=0)
+        self._ddu = np.gradient(self._du, self._t, axis=0)
+        self._length_m = rig.arm_length_m
+
+    @property
+    def duration_s(self) -> float:
+        return float(self._t[-1])
+
+    def _interp(self, values: FloatArray, t_s: ArrayLike) -> FloatArray:
+        t = np.clip(np.asarray(t_s, dtype=np.float64), 0.0, self._t[-1])
+        out = np.stack([np.interp(t, self._t, values[:, k]) for k in range(2)], axis=-1)
+        return np.asarray(out, dtype=np.float64)
+
+    def sample(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return self._interp(self._u, t_s), self._interp(self._du, t_s), self._interp(self._ddu, t_s)
+
+    def tip(self, t_s: ArrayLike) -> FloatArray:
+        return kinematics.tip_position(self._interp(self._u, t_s), self._length_m)

@@ -1,0 +1,15 @@
+# Encoder board driver (contiro_drivers/encoder_node). Load after config/rig.yaml:
+#   encoder_node --ros-args --params-file config/rig.yaml --params-file config/encoder.yaml
+# angle_k = directions[k] * (unwrapped count - offset_counts[k]) * 2 pi / 4096  [rad]
+encoder:
+  ros__parameters:
+    port: /dev/ttyACM1                # the mock: /tmp/contiro/encoders
+    baud_rate: 115200                 # nominal on USB-CDC
+    period_ms: 10                     # SET_PERIOD sent on every connect (100 Hz)
+    offset_counts: [0, 0, 0, 0]       # raw count meaning 0 rad, enc_0..enc_3 (0..4095)
+    directions: [1, 1, 1, 1]          # +1 or -1 per channel
+    read_rate_hz: 250.0
+    reconnect_min_backoff_s: 0.05
+    reconnect_max_backoff_s: 0.5
+    stale_timeout_s: 0.2
+    diagnostics_period_s: 1.0

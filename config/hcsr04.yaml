@@ -1,0 +1,15 @@
+# HC-SR04 sonar board driver (contiro_drivers/hcsr04_node). Load after config/rig.yaml:
+#   hcsr04_node --ros-args --params-file config/rig.yaml --params-file config/hcsr04.yaml
+# Range limits, field of view and variance come from rig.sonar_* (rig.yaml), not from here.
+hcsr04:
+  ros__parameters:
+    port: /dev/ttyACM0                # sonar board (USB-CDC); the mock: /tmp/contiro/sonar
+    baud_rate: 115200                 # nominal on USB-CDC
+    period_ms: 60                     # SET_PERIOD sent on every connect (= rig.sonar_cycle_s; min 60)
+    temperature_compensation: true    # speed of sound from the board thermometer, else 343.0 m/s
+    frame_id: tip_sonar
+    read_rate_hz: 250.0               # port polling timer
+    reconnect_min_backoff_s: 0.05     # first retry after an unplug/failed open
+    reconnect_max_backoff_s: 0.5      # backoff cap (doubling); a reappearing port is retried at once
+    stale_timeout_s: 0.5              # no valid frame this long -> diagnostics WARN
+    diagnostics_period_s: 1.0

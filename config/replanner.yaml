@@ -1,0 +1,29 @@
+# replanner_node: STO-MPC (or the GO-MPC / APF-MPC baselines) in a receding horizon.
+replanner:
+  ros__parameters:
+    planner: sto_mpc            # sto_mpc | go_mpc | apf_mpc
+    replan_rate_hz: 20.0        # paper: 10-100 Hz
+    blend_s: 3.0                # smooth approach from the start pose to the task path [s]
+    start_delay_s: 1.0          # wait after the first /arm/state before moving [s]
+    path_topic: ''              # a nav_msgs/Path task instead of task.* ('' = use task.*)
+    state_timeout_s: 0.2
+    obstacle_timeout_s: 5.0
+    obstacles:
+      ids: [static_0, slider_0]
+      radii_m: [0.025, 0.025]   # 50 mm obstacles (paper)
+    samples: 1024               # K
+    horizon_steps: 0            # 0 = rig.mpc_horizon_steps (paper N = 10)
+    step_s: 0.0                 # 0 = rig.mpc_step_s (paper dt = 0.05 s)
+    confidence: 0.95            # chance-constraint level (paper: 95-99 %)
+    safety_distance_m: 0.01
+    seed: 0
+    task:
+      kind: o                   # o: the paper's O-shaped path; v: the V-shaped path
+      o_radius_m: 0.2
+      o_period_s: 20.0
+      o_centre_xy_m: [0.0, 0.0]
+      o_revolutions: 1.0
+      v_start_xy_m: [-0.15, 0.15]
+      v_vertex_xy_m: [0.0, -0.1]
+      v_end_xy_m: [0.15, 0.15]
+      v_leg_duration_s: 5.0

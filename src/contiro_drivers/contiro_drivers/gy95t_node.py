@@ -1,0 +1,350 @@
+"""GY-95T IMU driver: UART frames -> /tip/imu (sensor_msgs/Imu, SI, REP 145).
+
+Thin node over :mod:`contiro_drivers.gy95t_protocol` (parser, commands, SI scaling) and
+:mod:`contiro_drivers.serial_link` (reconnecting port). On every (re)connect (the module may
+have been power-cycled) it configures the module: update rate (reg 0x02) from
+``rig.imu_rate_hz``, mode/range register 0x07 written explicitly (``accel_range_idx``,
+``gyro_range_idx``, ``mag_range_idx``, ``horizontal_mount``; the factory ranges are
+UNCONFIRMED), continuous output (reg 0x03 = 0), then optionally accel/gyro calibration and save.
+
+Frames are only published once the module has echoed the range command (so the scale is the
+one written; earlier frames count as ``frames_before_config``). Unacknowledged commands are
+re-sent every ``config_timeout_s``; with ``require_config_echo: false`` publishing starts one
+``config_timeout_s`` after the commands were sent even without echoes. While a calibration
+runs (``calibration_duration_s``) nothing is published (the module must be kept still).
+
+Message: linear_acceleration in m/s^2 (specific force, +g up at rest), angular_velocity in
+rad/s, orientation = the module's quaternion (w, x, y, z) when ``orientation_source`` is
+'quaternion' and |q| is within ``quaternion_tolerance`` of 1 (else orientation_covariance[0] =
+-1, "not provided", counted as ``quaternion_invalid``). Covariances (REP 145, row-major, x y z):
+diag(``rig.imu_accel_accuracy_m_s2``^2) and diag(``rig.imu_gyro_accuracy_rad_s``^2);
+orientation diag(``orientation_stddev_rad``^2), all zeros (= unknown) when that is 0. Axes are
+the module's; the mounting belongs in TF (frame ``tip_imu``). Stamped on the node clock when
+the bytes were read (frames that queued up in one read are back-dated by 1 / rate, so stamps
+strictly increase). Non-finite values are never published.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from builtin_interfaces.msg import Time
+from rclpy.node import Node
+from sensor_msgs.msg import Imu
+
+from contiro_drivers.gy95t_protocol import (
+    CMD_CALIBRATE_ACCEL_GYRO,
+    CMD_CONTINUOUS_OUTPUT,
+    CMD_SAVE,
+    RATE_CODES,
+    REG_MODE,
+    CommandEcho,
+    Gy95tFrame,
+    Gy95tParser,
+    ModeConfig,
+    decode_sample,
+    is_echo_of,
+    mode_command,
+    rate_command,
+)
+from contiro_drivers.serial_link import LinkHealth, SerialLink, receipt_stamps_ns
+from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.params import (
+    ParamSpec,
+    add_validation,
+    declare_parameters,
+    declare_rig_parameters,
+)
+from contiro_ros_common.qos import SENSOR_QOS
+
+LEVELS = {'OK': OK, 'WARN': WARN, 'ERROR': ERROR}
+
+
+def parameter_specs() -> list[ParamSpec]:
+    """This node's parameters (the rig.* ones are declared separately)."""
+    return [
+        ParamSpec('port', '/dev/ttyUSB1', 'serial device of the GY-95T', read_only=True),
+        ParamSpec('baud_rate', 115200, 'UART speed (module default 115200)', 1200, 921600, True),
+        ParamSpec('accel_range_idx', 1, 'accelerometer range index: +-2^(idx+1) g', 0, 3, True),
+        ParamSpec('gyro_range_idx', 1, 'gyro range index: +-250*2^idx deg/s', 0, 3, True),
+        ParamSpec('mag_range_idx', 0, 'magnetometer range index (reg 0x07 bits 5:4)', 0, 3, True),
+        ParamSpec('horizontal_mount', True, 'reg 0x07 bit 7 (horizontal mounting)', read_only=True),
+        ParamSpec(
+            'calibrate_on_start',
+            False,
+            'run the accel/gyro calibration (05 57) after every connect; keep the arm still',
+            read_only=True,
+        ),
+        ParamSpec(
+            'calibration_duration_s', 7.0, 'no output while calibrating [s]', 0.0, 60.0, True
+        ),
+        ParamSpec('save_settings', False, 'send save (05 55) after configuring', read_only=True),
+        ParamSpec(
+            'config_timeout_s', 0.5, 're-send unacknowledged commands after [s]', 0.05, 10.0, True
+        ),
+        ParamSpec(
+            'require_config_echo',
+            True,
+            'publish only after the module echoed the range command',
+            read_only=True,
+        ),
+        ParamSpec(
+            'orientation_source',
+            'quaternion',
+            'orientation field: module quaternion, or none (covariance[0] = -1)',
+            read_only=True,
+            choices=('quaternion', 'none'),
+        ),
+        ParamSpec(
+            'orientation_stddev_rad',
+            0.0,
+            'orientation 1-sigma per axis [rad]; 0 = unknown (zero covariance)',
+            0.0,
+            math.pi,
+            True,
+        ),
+        ParamSpec('quaternion_tolerance', 0.05, 'accept | |q| - 1 | up to this', 0.0, 0.5, True),
+        ParamSpec('frame_id', 'tip_imu', 'frame_id of the Imu messages', read_only=True),
+        ParamSpec('read_rate_hz', 250.0, 'port polling rate [Hz]', 20.0, 2000.0, True),
+        ParamSpec('reconnect_min_backoff_s', 0.05, 'first reconnect delay [s]', 0.001, 10.0, True),
+        ParamSpec('reconnect_max_backoff_s', 0.5, 'reconnect delay cap [s]', 0.001, 60.0, True),
+        ParamSpec(
+            'stale_timeout_s', 0.2, 'no valid frame for this long -> WARN [s]', 0.01, 60.0, True
+        ),
+        ParamSpec(
+            'diagnostics_period_s', 1.0, '/diagnostics publishing period [s]', 0.1, 60.0, True
+        ),
+    ]
+
+
+def _diagonal(value: float) -> list[float]:
+    return [value, 0.0, 0.0, 0.0, value, 0.0, 0.0, 0.0, value]
+
+
+class Gy95tNode(Node):
+    """Driver of the GY-95T attitude module (see the module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__('gy95t')
+        self.rig = declare_rig_parameters(self)
+        specs = parameter_specs()
+        p = declare_parameters(self, specs)
+        add_validation(self, specs)
+        if p['reconnect_min_backoff_s'] > p['reconnect_max_backoff_s']:
+            raise StartupError('reconnect_min_backoff_s must be <= reconnect_max_backoff_s')
+        rate_hz = self.rig.imu_rate_hz
+        if not float(rate_hz).is_integer() or int(rate_hz) not in RATE_CODES:
+            raise StartupError(
+                f'rig.imu_rate_hz = {rate_hz} is not a GY-95T rate ({sorted(RATE_CODES)} Hz)'
+            )
+        self._mode = ModeConfig(
+            horizontal=bool(p['horizontal_mount']),
+            gyro_range_idx=int(p['gyro_range_idx']),
+            accel_range_idx=int(p['accel_range_idx']),
+            mag_range_idx=int(p['mag_range_idx']),
+        )
+        self._mode_cmd = mode_command(self._mode)
+        self._commands = [rate_command(int(rate_hz)), self._mode_cmd, CMD_CONTINUOUS_OUTPUT]
+        self._calibrate = bool(p['calibrate_on_start'])
+        if self._calibrate:
+            self._commands.append(CMD_CALIBRATE_ACCEL_GYRO)
+        if p['save_settings']:
+            self._commands.append(CMD_SAVE)
+        self._calibration_s = float(p['calibration_duration_s'])
+        self._config_timeout_s = float(p['config_timeout_s'])
+        self._require_echo = bool(p['require_config_echo'])
+        self._use_quaternion = p['orientation_source'] == 'quaternion'
+        self._q_tolerance = float(p['quaternion_tolerance'])
+        self._frame_id = str(p['frame_id'])
+        self._accel_cov = _diagonal(self.rig.imu_accel_accuracy_m_s2**2)
+        self._gyro_cov = _diagonal(self.rig.imu_gyro_accuracy_rad_s**2)
+        self._orientation_cov = _diagonal(float(p['orientation_stddev_rad']) ** 2)
+        self._no_orientation_cov = [-1.0] + [0.0] * 8
+        self._parser = Gy95tParser()
+        self._period_ns = round(1e9 / rate_hz)
+        self._last_ns: int | None = None
+        # Configuration state of the current connection.
+        self._pending: list[bytes] = []
+        self._sent_s = 0.0
+        self._configured = False
+        self._calibrating_until_s = -math.inf
+        self._diag = DiagnosticsReporter(
+            self,
+            hardware_id=f'gy-95t at {p["port"]}',
+            period_s=float(p['diagnostics_period_s']),
+        )
+        self._diag.set_value('port', p['port'])
+        self._diag.set_value('mode_register', f'0x{self._mode.to_byte():02X}')
+        self._diag.set_value('rate_hz', rate_hz)
+        self._publisher = self.create_publisher(Imu, '/tip/imu', SENSOR_QOS)
+        self._link = SerialLink(
+            str(p['port']),
+            int(p['baud_rate']),
+            reconnect_min_s=float(p['reconnect_min_backoff_s']),
+            reconnect_max_s=float(p['reconnect_max_backoff_s']),
+            on_connect=self._on_connect,
+            on_disconnect=self._on_disconnect,
+        )
+        self._health = LinkHealth(self._link, float(p['stale_timeout_s']))
+        if not self._link.open():
+            self.get_logger().warning(
+                f'{self._link.path} not available ({self._link.stats.last_error}); retrying'
+            )
+        self._update_status()
+        self.create_timer(1.0 / float(p['read_rate_hz']), self._on_read_timer)
+
+    # ------------------------------------------------------------------ configuration
+    def _on_connect(self) -> None:
+        self._parser.reset()
+        self._configured = False
+        self._calibrating_until_s = -math.inf
+        self._pending = list(self._commands)
+        self._send_pending(time.monotonic())
+        self.get_logger().info(f'connected to {self._link.path}, configuring the module')
+
+    def _send_pending(self, now_s: float) -> None:
+        self._sent_s = now_s
+        for command in self._pending:
+            self._link.write(command)
+
+    def _on_echo(self, echo: CommandEcho, now_s: float) -> None:
+        for command in self._pending:
+            if is_echo_of(echo, command):
+                self._pending.remove(command)
+                if command == self._mode_cmd:
+                    self._configured = True
+                if command == CMD_CALIBRATE_ACCEL_GYRO:
+                    self._calibrating_until_s = now_s + self._calibration_s
+                return
+        self._diag.count('unexpected_echoes')
+
+    def _check_config(self, now_s: float) -> None:
+        if not self._pending or now_s - self._sent_s < self._config_timeout_s:
+            return
+        if not self._require_echo and not self._configured:
+            self._configured = True  # the module does not echo: trust the commands
+            if self._calibrate:
+                self._calibrating_until_s = self._sent_s + self._calibration_s
+            self._pending = []
+            return
+        self._diag.count('config_retries')
+        self._send_pending(now_s)
+
+    def _on_disconnect(self, reason: str) -> None:
+        self._diag.error(reason)
+        self._configured = False
+        self.get_logger().warning(f'lost {self._link.path}: {reason}; reconnecting')
+
+    # ------------------------------------------------------------------ reading
+    def _on_read_timer(self) -> None:
+        data = self._link.poll()
+        now_s = time.monotonic()
+        if data:
+            items = self._parser.feed(data)
+            stamps = iter(self._stamps(sum(isinstance(i, Gy95tFrame) for i in items)))
+            for item in items:
+                if isinstance(item, CommandEcho):
+                    self._on_echo(item, now_s)
+                else:
+                    self._on_frame(item, next(stamps), now_s)
+            self._sync_counters()
+        if self._link.connected:
+            self._check_config(now_s)
+        self._update_status()
+
+    def _stamps(self, count: int) -> list[Time]:
+        """Receipt stamps on the node clock; frames that queued up are back-dated."""
+        now_ns = self.get_clock().now().nanoseconds
+        stamps = receipt_stamps_ns(now_ns, count, self._period_ns, self._last_ns)
+        if stamps:
+            self._last_ns = stamps[-1]
+        return [Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000) for ns in stamps]
+
+    def _on_frame(self, frame: Gy95tFrame, stamp: Time, now_s: float) -> None:
+        self._health.frame_received(now_s)  # the module is alive (even if not yet usable)
+        if not self._configured:
+            self._diag.count('frames_before_config')
+            return
+        if now_s < self._calibrating_until_s:
+            self._diag.count('frames_while_calibrating')
+            return
+        if frame.covers(REG_MODE) and frame.register(REG_MODE) != self._mode.to_byte():
+            self._diag.count('mode_mismatch')
+            self._diag.error(f'frame reports reg 0x07 = 0x{frame.register(REG_MODE):02X}')
+            return
+        sample = decode_sample(frame, self._mode, quaternion_tolerance=self._q_tolerance)
+        accel, gyro = sample.accel_m_s2, sample.gyro_rad_s
+        if accel is None or gyro is None:
+            self._diag.count('frames_incomplete')
+            return
+        if not all(math.isfinite(v) for v in (*accel, *gyro)):
+            self._diag.count('invalid_readings')
+            return
+        message = Imu()
+        message.header.stamp = stamp
+        message.header.frame_id = self._frame_id
+        a, w = message.linear_acceleration, message.angular_velocity
+        a.x, a.y, a.z = (float(v) for v in accel)
+        w.x, w.y, w.z = (float(v) for v in gyro)
+        message.linear_acceleration_covariance = self._accel_cov
+        message.angular_velocity_covariance = self._gyro_cov
+        q = sample.quaternion_wxyz
+        if self._use_quaternion and sample.quaternion_valid and q is not None:
+            o = message.orientation
+            o.w, o.x, o.y, o.z = (float(v) for v in q)
+            message.orientation_covariance = self._orientation_cov
+        else:
+            if self._use_quaternion:
+                self._diag.count('quaternion_invalid')
+            message.orientation_covariance = self._no_orientation_cov
+        self._publisher.publish(message)
+        self._diag.tick('published')
+        if sample.temperature_c is not None:
+            self._diag.set_value('temperature_c', f'{sample.temperature_c:.2f}')
+
+    # ------------------------------------------------------------------ diagnostics
+    def _sync_counters(self) -> None:
+        counters = self._diag.counters
+        stats = self._parser.stats
+        counters['frames_ok'] = stats.frames_ok
+        counters['checksum_errors'] = stats.checksum_errors
+        counters['length_errors'] = stats.length_errors
+        counters['echoes'] = stats.echoes
+        counters['bytes_discarded'] = stats.bytes_discarded
+        link = self._link.stats
+        counters['reconnects'] = link.reconnects
+        counters['disconnects'] = link.disconnects
+        counters['open_failures'] = link.open_failures
+        counters['write_errors'] = link.write_errors
+
+    def _warning(self, now_s: float) -> str:
+        if not self._configured:
+            return 'configuring the module (waiting for its echo)'
+        if now_s < self._calibrating_until_s:
+            return 'calibrating accelerometer and gyro: keep still'
+        return ''
+
+    def _update_status(self) -> None:
+        now_s = time.monotonic()
+        level, message, changed = self._health.evaluate(now_s, self._warning(now_s))
+        if changed:
+            self._sync_counters()
+            if not self._link.connected:
+                self._diag.last_error = self._link.stats.last_error
+            self._diag.set_value('link', self._link.state)
+            self._diag.set_value('configured', self._configured)
+            self._diag.set_status(LEVELS[level], message)
+            self._diag.publish()
+        elif level != 'OK':  # keep text and counters current for the periodic report
+            self._diag.message = message
+            if not self._link.connected:
+                self._sync_counters()
+                self._diag.last_error = self._link.stats.last_error
+
+    def shutdown(self) -> None:
+        self._link.close()
+
+
+main = main_for(Gy95tNode)

@@ -1,0 +1,403 @@
+"""replanner_node: STO-MPC (or the GO-MPC / APF-MPC baselines) in a receding horizon.
+
+Inputs: /arm/state (bend_x, bend_y), /obstacles/odom (one Odometry per obstacle), and the task
+reference: the O or V path from parameters, or a nav_msgs/Path on ``path_topic``.
+Outputs: /planner/reference (JointTrajectory over the horizon: positions, velocities,
+accelerations), /planner/path (the planned tip path), /planner/markers, /planner/stats
+(Float64MultiArray, layout in STATS_LAYOUT) and /diagnostics.
+
+Each cycle runs in a worker thread. When a cycle's solve is still running at the next tick, the
+previous plan is shifted to the current time and republished, and the overrun is counted.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Duration as DurationMsg
+from geometry_msgs.msg import Point, PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from visualization_msgs.msg import Marker, MarkerArray
+
+from contiro_model.references import blend_from
+from contiro_planner.planner import PLANNER_KINDS, ObstaclePrediction, Plan, make_planner
+from contiro_planner.tasks import (
+    TASK_DEFAULTS,
+    ShiftedReference,
+    TimedPathReference,
+    task_reference,
+)
+from contiro_ros_common import diagnostics as diag
+from contiro_ros_common.conversions import (
+    ARM_JOINTS,
+    MessageError,
+    read_joint_state,
+    s_to_stamp,
+    stamp_to_s,
+)
+from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.params import (
+    ParamSpec,
+    add_validation,
+    declare_parameters,
+    declare_rig_parameters,
+)
+from contiro_ros_common.qos import COMMAND_QOS, DEFAULT_QOS, STATE_QOS
+
+STATS_LAYOUT = (
+    'solve_time_s',
+    'cost',
+    'min_clearance_m',
+    'min_margin_m',
+    'feasible',
+    'violating_samples',
+    'used_fallback',
+    'overruns',
+)
+
+_TASK_DESCRIPTIONS = {
+    'task.kind': 'task path: o (circle) or v (two legs, sharp turn)',
+    'task.o_radius_m': 'O path: radius of the tip circle [m]',
+    'task.o_period_s': 'O path: period [s]',
+    'task.o_centre_xy_m': 'O path: centre in the x-y plane [m]',
+    'task.o_revolutions': 'O path: revolutions',
+    'task.v_start_xy_m': 'V path: start point (x, y) [m]',
+    'task.v_vertex_xy_m': 'V path: vertex (x, y) [m]',
+    'task.v_end_xy_m': 'V path: end point (x, y) [m]',
+    'task.v_leg_duration_s': 'V path: duration of each leg [s]',
+}
+
+PARAMS = (
+    ParamSpec('planner', 'sto_mpc', 'planning method', read_only=True, choices=PLANNER_KINDS),
+    ParamSpec(
+        'replan_rate_hz', 20.0, 'replanning rate [Hz] (paper: 10-100)', 10.0, 100.0, read_only=True
+    ),
+    ParamSpec(
+        'blend_s',
+        3.0,
+        'smooth approach from the start pose to the task [s]',
+        0.5,
+        30.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        'start_delay_s',
+        1.0,
+        'wait after the first state before moving [s]',
+        0.0,
+        60.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        'path_topic', '', 'nav_msgs/Path task reference topic ("" = use task.*)', read_only=True
+    ),
+    ParamSpec('state_timeout_s', 0.2, '/arm/state older than this: no plan [s]', 0.01, 5.0),
+    ParamSpec(
+        'obstacle_timeout_s', 5.0, 'forget an obstacle not seen for this long [s]', 0.1, 600.0
+    ),
+    ParamSpec('obstacles.ids', ['static_0', 'slider_0'], 'known obstacle ids', read_only=True),
+    ParamSpec(
+        'obstacles.radii_m',
+        [0.025, 0.025],
+        'radius per known obstacle id [m]',
+        0.001,
+        1.0,
+        read_only=True,
+    ),
+    ParamSpec('samples', 1024, 'STO-MPC: sampled control sequences K', 8, 65536, read_only=True),
+    ParamSpec('horizon_steps', 0, 'horizon N (0 = rig.mpc_horizon_steps)', 0, 500, read_only=True),
+    ParamSpec('step_s', 0.0, 'horizon step dt [s] (0 = rig.mpc_step_s)', 0.0, 1.0, read_only=True),
+    ParamSpec('confidence', 0.95, 'chance-constraint confidence level', 0.5, 0.999, read_only=True),
+    ParamSpec(
+        'safety_distance_m',
+        0.01,
+        'required surface clearance before uncertainty [m]',
+        0.0,
+        0.2,
+        read_only=True,
+    ),
+    ParamSpec('seed', 0, 'sampling seed (same seed, same plans)', 0, 2**31 - 1, read_only=True),
+    *(
+        ParamSpec(
+            name,
+            default,
+            _TASK_DESCRIPTIONS[name],
+            read_only=True,
+            choices=('o', 'v') if name == 'task.kind' else (),
+        )
+        for name, default in TASK_DEFAULTS.items()
+    ),
+)
+
+
+def _duration(seconds: float) -> DurationMsg:
+    whole = math.floor(seconds)
+    return DurationMsg(sec=int(whole), nanosec=round((seconds - whole) * 1e9) % 1_000_000_000)
+
+
+def shift_plan(plan: Plan, now_s: float) -> tuple[np.ndarray, ...] | None:
+    """The part of ``plan`` from ``now_s`` on: (times, u, du, ddu), or None if it ran out."""
+    keep = plan.times_s >= now_s - 1e-9
+    if keep.sum() < 2:
+        return None
+    return plan.times_s[keep], plan.u[keep], plan.du[keep], plan.ddu[keep]
+
+
+class ReplannerNode(Node):
+    def __init__(self) -> None:
+        super().__init__('replanner')
+        self.rig = declare_rig_parameters(self)
+        p = declare_parameters(self, PARAMS)
+        add_validation(self, PARAMS)
+        self.p = p
+        if len(p['obstacles.ids']) != len(p['obstacles.radii_m']):
+            raise StartupError('parameter obstacles.radii_m needs one radius per obstacles.ids')
+        self.radii = dict(zip(p['obstacles.ids'], p['obstacles.radii_m'], strict=True))
+        try:
+            self.task = None if p['path_topic'] else task_reference(p, self.rig)
+        except ValueError as error:
+            raise StartupError(f'task reference refused: {error}') from None
+        planner_params: dict[str, Any] = {
+            'confidence': p['confidence'],
+            'safety_distance_m': p['safety_distance_m'],
+        }
+        if p['horizon_steps'] > 0:
+            planner_params['horizon_steps'] = p['horizon_steps']
+        if p['step_s'] > 0.0:
+            planner_params['step_s'] = p['step_s']
+        if p['planner'] == 'sto_mpc':
+            planner_params.update(num_samples=p['samples'], seed=p['seed'])
+        try:
+            self.planner = make_planner(p['planner'], self.rig, **planner_params)
+        except ValueError as error:
+            raise StartupError(f'planner parameters refused: {error}') from None
+
+        self.diagnostics = diag.DiagnosticsReporter(self, hardware_id=p['planner'])
+        self.diagnostics.set_value('planner', p['planner'])
+        self.pub_reference = self.create_publisher(
+            JointTrajectory, '/planner/reference', COMMAND_QOS
+        )
+        self.pub_path = self.create_publisher(Path, '/planner/path', DEFAULT_QOS)
+        self.pub_markers = self.create_publisher(MarkerArray, '/planner/markers', DEFAULT_QOS)
+        self.pub_stats = self.create_publisher(Float64MultiArray, '/planner/stats', DEFAULT_QOS)
+        self.create_subscription(JointState, '/arm/state', self._on_state, COMMAND_QOS)
+        self.create_subscription(Odometry, '/obstacles/odom', self._on_obstacle, STATE_QOS)
+        if p['path_topic']:
+            self.create_subscription(Path, p['path_topic'], self._on_path, COMMAND_QOS)
+
+        self._lock = threading.Lock()
+        self._state: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._obstacles: dict[str, tuple[float, ObstaclePrediction]] = {}
+        self._reference: ShiftedReference | None = None
+        self._first_state_s: float | None = None
+        self._last_plan: Plan | None = None
+        self._worker: threading.Thread | None = None
+        self.overruns = 0
+        self._solve_times: list[float] = []
+        self.create_timer(1.0 / p['replan_rate_hz'], self._tick)
+        self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
+
+    # ------------------------------------------------------------------ inputs
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_state(self, message: JointState) -> None:
+        try:
+            u, du, _ = read_joint_state(message, ARM_JOINTS)
+        except MessageError as error:
+            self.diagnostics.count('state_rejected')
+            self.diagnostics.error(f'/arm/state: {error}')
+            return
+        if u is None or du is None:
+            self.diagnostics.count('state_rejected')
+            return
+        now = self._now_s()
+        with self._lock:
+            self._state = (now, u, du)
+            if self._first_state_s is None:
+                self._first_state_s = now
+        self.diagnostics.tick('state')
+
+    def _on_obstacle(self, message: Odometry) -> None:
+        obstacle_id = message.child_frame_id
+        p, v = message.pose.pose.position, message.twist.twist.linear
+        pose_cov = np.asarray(message.pose.covariance, dtype=np.float64).reshape(6, 6)[:3, :3]
+        twist_cov = np.asarray(message.twist.covariance, dtype=np.float64).reshape(6, 6)[:3, :3]
+        radius = self.radii.get(obstacle_id, 0.5 * self.rig.static_obstacle_diameter_m)
+        try:
+            prediction = ObstaclePrediction(
+                position_m=np.array([p.x, p.y, p.z]),
+                velocity_m_s=np.array([v.x, v.y, v.z]),
+                radius_m=radius,
+                stamp_s=stamp_to_s(message.header.stamp),
+                position_cov_m2=pose_cov,
+                velocity_cov_m2_s2=twist_cov,
+                obstacle_id=obstacle_id,
+            )
+        except ValueError as error:
+            self.diagnostics.count('obstacle_rejected')
+            self.diagnostics.error(f'/obstacles/odom {obstacle_id!r}: {error}')
+            return
+        with self._lock:
+            self._obstacles[obstacle_id] = (self._now_s(), prediction)
+        self.diagnostics.tick('obstacle')
+
+    def _on_path(self, message: Path) -> None:
+        times = [stamp_to_s(pose.header.stamp) for pose in message.poses]
+        tips = [[q.pose.position.x, q.pose.position.y, q.pose.position.z] for q in message.poses]
+        try:
+            path = TimedPathReference(times, tips, self.rig)
+        except ValueError as error:
+            self.diagnostics.count('path_rejected')
+            self.diagnostics.error(f'{self.p["path_topic"]}: {error}')
+            return
+        with self._lock:
+            self._reference = ShiftedReference(path, times[0])
+        self.diagnostics.count('paths_accepted')
+
+    # ------------------------------------------------------------------ cycle
+    def _tick(self) -> None:
+        now = self._now_s()
+        with self._lock:
+            state = self._state
+            busy = self._worker is not None and self._worker.is_alive()
+        if state is None or now - state[0] > self.p['state_timeout_s']:
+            self.diagnostics.set_status(diag.WARN, 'no fresh /arm/state: not planning')
+            return
+        if busy:
+            self.overruns += 1
+            self.diagnostics.count('overruns')
+            if self._last_plan is not None:
+                shifted = shift_plan(self._last_plan, now)
+                if shifted is not None:
+                    self._publish_reference(now, *shifted)
+            return
+        self._worker = threading.Thread(target=self._solve, args=(now, state), daemon=True)
+        self._worker.start()
+
+    def _current_reference(self, now: float, u: np.ndarray) -> ShiftedReference | None:
+        if self._reference is not None or self.task is None:
+            return self._reference
+        assert self._first_state_s is not None
+        start = self._first_state_s + self.p['start_delay_s']
+        if now < start:
+            return None
+        # Approach the task from wherever the arm is, then follow it.
+        blended = blend_from(u, self.task, self.p['blend_s'], self.rig)
+        self._reference = ShiftedReference(blended, now)
+        self.diagnostics.set_value('task_start_s', f'{now:.3f}')
+        return self._reference
+
+    def _solve(self, now: float, state: tuple[float, np.ndarray, np.ndarray]) -> None:
+        _stamp, u, du = state
+        with self._lock:
+            fresh = {
+                k: o
+                for k, (seen, o) in self._obstacles.items()
+                if now - seen <= self.p['obstacle_timeout_s']
+            }
+            for k in set(self._obstacles) - set(fresh):
+                del self._obstacles[k]
+                self.diagnostics.count('obstacles_forgotten')
+            reference = self._current_reference(now, u)
+        if reference is None:
+            self.diagnostics.set_status(diag.OK, 'holding until the task starts')
+            return
+        started = time.perf_counter()
+        try:
+            plan = self.planner.plan(now, u, du, reference, list(fresh.values()))
+        except ValueError as error:
+            self.diagnostics.count('plan_errors')
+            self.diagnostics.error(f'plan: {error}')
+            return
+        solve_s = time.perf_counter() - started
+        self._last_plan = plan
+        self._publish_reference(now, plan.times_s, plan.u, plan.du, plan.ddu)
+        self._publish_extras(now, plan, solve_s)
+
+    # ------------------------------------------------------------------ outputs
+    def _publish_reference(
+        self, now: float, times: np.ndarray, u: np.ndarray, du: np.ndarray, ddu: np.ndarray
+    ) -> None:
+        message = JointTrajectory()
+        message.header.stamp = s_to_stamp(now)
+        message.header.frame_id = 'world'
+        message.joint_names = list(ARM_JOINTS)
+        for k in range(len(times)):
+            point = JointTrajectoryPoint()
+            point.positions = [float(x) for x in u[k]]
+            point.velocities = [float(x) for x in du[k]]
+            point.accelerations = [float(x) for x in ddu[k]]
+            point.time_from_start = _duration(float(times[k] - now))
+            message.points.append(point)
+        try:
+            self.pub_reference.publish(message)
+        except Exception:  # shutting down
+            return
+        self.diagnostics.tick('plans')
+
+    def _publish_extras(self, now: float, plan: Plan, solve_s: float) -> None:
+        stamp = s_to_stamp(now)
+        path = Path()
+        path.header.stamp = stamp
+        path.header.frame_id = 'world'
+        for tip in plan.tip_m:
+            pose = PoseStamped()
+            pose.header = path.header
+            pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
+                float(v) for v in tip
+            )
+            pose.pose.orientation.w = 1.0
+            path.poses.append(pose)
+        marker = Marker(ns='planner', id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
+        marker.header = path.header
+        marker.scale.x = 0.004
+        marker.color.g, marker.color.a = 0.8, 1.0
+        marker.pose.orientation.w = 1.0
+        marker.points = [Point(x=float(t[0]), y=float(t[1]), z=float(t[2])) for t in plan.tip_m]
+        stats = plan.stats
+        values = [
+            solve_s,
+            plan.cost,
+            plan.min_clearance_m,
+            plan.min_margin_m,
+            float(plan.feasible),
+            float(stats.num_violating_samples),
+            float(stats.used_fallback),
+            float(self.overruns),
+        ]
+        stats_message = Float64MultiArray(data=[v if math.isfinite(v) else 1.0e9 for v in values])
+        stats_message.layout.dim = [
+            MultiArrayDimension(label=','.join(STATS_LAYOUT), size=len(values), stride=1)
+        ]
+        try:
+            self.pub_path.publish(path)
+            self.pub_markers.publish(MarkerArray(markers=[marker]))
+            self.pub_stats.publish(stats_message)
+        except Exception:
+            return
+        self._solve_times.append(solve_s)
+        recent = self._solve_times[-200:]
+        self.diagnostics.set_value('solve_time_p50_ms', f'{1e3 * np.percentile(recent, 50):.2f}')
+        self.diagnostics.set_value('solve_time_max_ms', f'{1e3 * max(recent):.2f}')
+        self.diagnostics.set_value('min_clearance_m', f'{plan.min_clearance_m:.4f}')
+        if plan.feasible:
+            self.diagnostics.set_status(diag.OK, 'planning')
+        else:
+            self.diagnostics.count('infeasible')
+            self.diagnostics.set_status(diag.WARN, 'no feasible plan: stopping the arm safely')
+
+    def shutdown(self) -> None:
+        if self._worker is not None:
+            self._worker.join(timeout=2.0)
+
+
+main = main_for(ReplannerNode)
