@@ -144,11 +144,21 @@ def _duration(seconds: float) -> DurationMsg:
 
 
 def shift_plan(plan: Plan, now_s: float) -> tuple[np.ndarray, ...] | None:
-    """The part of ``plan`` from ``now_s`` on: (times, u, du, ddu), or None if it ran out."""
-    keep = plan.times_s >= now_s - 1e-9
-    if keep.sum() < 2:
+    """``plan`` from ``now_s`` on, starting with its state at ``now_s`` (constant acceleration
+    between knots, as planned): (times, u, du, ddu), or None when less than one step is left."""
+    times = plan.times_s
+    k = int(np.searchsorted(times, now_s, side='right')) - 1
+    if k < 0 or k >= len(times) - 1:
         return None
-    return plan.times_s[keep], plan.u[keep], plan.du[keep], plan.ddu[keep]
+    tau = now_s - times[k]
+    u_now = plan.u[k] + plan.du[k] * tau + 0.5 * plan.ddu[k] * tau * tau
+    du_now = plan.du[k] + plan.ddu[k] * tau
+    return (
+        np.concatenate([[now_s], times[k + 1 :]]),
+        np.vstack([u_now, plan.u[k + 1 :]]),
+        np.vstack([du_now, plan.du[k + 1 :]]),
+        np.vstack([plan.ddu[k], plan.ddu[k + 1 :]]),
+    )
 
 
 class ReplannerNode(Node):

@@ -1,0 +1,106 @@
+"""replanner_node as a real process against the mock (topic interface): plans at the replanning
+rate, well-formed references, bad inputs refused and counted, an impossible task refused."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from pathlib import Path
+
+import pytest
+
+from contiro_ros_common.process import wait_until
+
+CONFIG = Path(__file__).resolve().parents[2] / 'config'
+
+
+def diagnostics_value(recording, name: str, key: str) -> str | None:
+    for message in reversed(recording.snapshot()[0]):
+        for status in message.status:
+            if name in status.name:
+                for kv in status.values:
+                    if kv.key == key:
+                        return kv.value
+    return None
+
+
+@pytest.mark.ros
+def test_replanner_plans_and_refuses_bad_input(launcher, probe, tmp_path: Path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    state_out = probe.publisher('/arm/state', JointState)
+    obstacles_out = probe.publisher('/obstacles/odom', Odometry)
+    relay = {'on': True}
+
+    def forward_state(message: JointState) -> None:
+        if relay['on']:
+            state_out.publish(message)
+
+    probe.node.create_subscription(JointState, '/mock/arm_state', forward_state, 10)
+    probe.node.create_subscription(Odometry, '/mock/obstacles', obstacles_out.publish, 10)
+    references = probe.record('/planner/reference', JointTrajectory)
+    stats = probe.record('/planner/stats', Float64MultiArray)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    launcher.start(
+        'mock_hardware',
+        'mock_hardware_node',
+        (CONFIG / 'rig.yaml', CONFIG / 'mock_hardware.yaml'),
+        {'interface': 'topics', 'device_dir': str(tmp_path / 'dev')},
+    )
+    launcher.start('replanner', 'replanner_node', (CONFIG / 'rig.yaml', CONFIG / 'replanner.yaml'))
+    assert wait_until(lambda: references.count() >= 40, timeout_s=60.0)
+    messages, times = references.snapshot()
+    recent = times[-30:]
+    assert (len(recent) - 1) / (recent[-1] - recent[0]) >= 10.0, 'replanning below 10 Hz'
+    fresh = 0
+    for message in messages:
+        assert message.joint_names == ['bend_x', 'bend_y']
+        offsets = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in message.points]
+        assert len(offsets) >= 2
+        assert offsets[0] == pytest.approx(0.0, abs=1e-6), 'every plan starts now'
+        assert all(b > a for a, b in itertools.pairwise(offsets))
+        for point in message.points:
+            values = list(point.positions) + list(point.velocities) + list(point.accelerations)
+            assert len(values) == 6 and all(math.isfinite(v) for v in values)
+            assert math.hypot(*point.positions) <= math.pi / 2
+        if abs(offsets[-1] - 0.5) < 1e-6:  # a fresh solve: N + 1 knots over N dt = 10 x 0.05 s
+            assert len(offsets) == 11
+            fresh += 1
+        else:  # a reused plan, shifted to start now: shorter than the horizon
+            assert offsets[-1] < 0.5
+    assert fresh >= 10, 'most cycles should be fresh solves, not reused plans'
+    assert stats.last().data[4] == 1.0, 'the plan should be feasible'
+
+    # Non-finite state: refused and counted. (The relay pauses: /arm/state is keep-last-1, so a
+    # bad sample interleaved with 100 Hz good ones may be superseded before delivery.)
+    relay['on'] = False
+    bad = JointState(name=['bend_x', 'bend_y'], position=[math.nan, 0.0], velocity=[0.0, 0.0])
+    for _ in range(3):
+        state_out.publish(bad)
+        time.sleep(0.1)
+    assert wait_until(
+        lambda: int(diagnostics_value(diagnostics, 'replanner', 'state_rejected') or 0) >= 3,
+        timeout_s=10.0,
+    )
+    # Without fresh state the planner stops planning (the controller then holds).
+    time.sleep(0.5)
+    count = references.count()
+    time.sleep(0.5)
+    assert references.count() == count, 'no plans from a stale state'
+
+
+@pytest.mark.ros
+def test_a_task_outside_the_workspace_is_refused_at_start(launcher) -> None:
+    process = launcher.start(
+        'replanner',
+        'replanner_node',
+        (CONFIG / 'rig.yaml', CONFIG / 'replanner.yaml'),
+        {'task.o_radius_m': 0.4},
+    )
+    assert process.wait(timeout_s=30.0) == 2
+    assert 'task reference refused' in process.output()
