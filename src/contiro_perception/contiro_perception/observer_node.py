@@ -1,0 +1,636 @@
+"""observer_node: arm state and obstacle states for the planners (paper Sec. 2.2, 2.4).
+
+Thin ROS wrapper around the ROS-free estimators (docs/perception.md):
+
+* arm: :class:`~contiro_perception.arm_state.ArmStateEstimator` on /encoders/joint_states and/or
+  /servo/joint_states (``arm.source``: the primary stream; the other one is only fed while the
+  primary is stale, or both are blended with ``arm.encoder_weight``), optional /tip/imu attitude
+  blend (``arm.imu_weight``) -> /arm/state (bend_x, bend_y: position + velocity; published on
+  every accepted sample, and from the timer while coasting) and /arm/tip_pose (paper eq. (1));
+* obstacles: one estimator per configured obstacle (``estimator``: super_twisting | kalman |
+  finite_difference, :func:`~contiro_perception.obstacle_estimator.make_estimator`, paper eq. (9)),
+  fed by the external camera (/camera/obstacles, PointStamped, header.frame_id = obstacle id,
+  world coordinates) and by the tip sonar (/tip/range, centre along the beam from the estimated
+  tip pose, associated to the predicted obstacle with the smallest Mahalanobis distance).
+  Sliders (``obstacles.dynamic``) have their measurements projected on their rail. A vertical
+  cylinder's axis has no height: a sonar hit only informs x, y (z is taken from the track).
+  -> /obstacles/odom (one Odometry per obstacle, child_frame_id = id, twist in world axes,
+  pose/twist covariance from the estimator) at ``publish_rate_hz``, /obstacles/markers.
+
+Bad input (NaN/inf, REP 117 +-inf ranges, stamps older than ``stale_timeout_s`` or in the future,
+out of order, outside the gate, unknown ids) is rejected and counted per source and reason on
+/diagnostics; estimates then coast with growing covariance. Nothing non-finite is published.
+Output stamps come from the node clock; the estimates are extrapolated to that time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import Point, PointStamped, PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import Imu, JointState, Range
+from visualization_msgs.msg import Marker, MarkerArray
+
+from contiro_model import kinematics
+from contiro_perception.arm_state import ArmStateEstimator
+from contiro_perception.obstacle_estimator import CHI2_3DOF_99_99, make_estimator
+from contiro_perception.obstacle_measurement import (
+    RailLine,
+    SonarMount,
+    obstacle_measurement_from_range,
+    project_covariance_onto_line,
+    project_onto_line,
+    range_is_valid,
+)
+from contiro_ros_common import diagnostics as diag
+from contiro_ros_common.conversions import (
+    ARM_JOINTS,
+    ENCODER_JOINTS,
+    SERVO_JOINTS,
+    MessageError,
+    joint_state,
+    pose,
+    read_joint_state,
+    s_to_stamp,
+    stamp_to_s,
+)
+from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.params import (
+    ParamSpec,
+    add_validation,
+    declare_parameters,
+    declare_rig_parameters,
+)
+from contiro_ros_common.qos import (
+    COMMAND_QOS,
+    DEFAULT_QOS,
+    SENSOR_QOS,
+    STATE_QOS,
+    qos_for_topic,
+)
+
+KINDS = ('super_twisting', 'kalman', 'finite_difference')
+UNKNOWN_ROTATION_VAR = 1.0e6  # Odometry orientation / angular-rate blocks: not estimated
+
+PARAMS = (
+    ParamSpec('estimator', 'super_twisting', 'obstacle state estimator', choices=KINDS),
+    ParamSpec('publish_rate_hz', 100.0, '/obstacles/odom rate (and arm coasting) [Hz]', 1.0, 500.0),
+    ParamSpec('markers_rate_hz', 10.0, '/obstacles/markers rate [Hz] (0: off)', 0.0, 100.0),
+    ParamSpec(
+        'stale_timeout_s', 0.5, 'inputs stamped older than this are rejected [s]', 1e-3, 60.0
+    ),
+    ParamSpec('max_future_s', 0.1, 'inputs stamped further ahead are rejected [s]', 0.0, 10.0),
+    ParamSpec(
+        'obstacle_timeout_s', 2.0, 'WARN when an obstacle has no update for [s]', 0.01, 3600.0
+    ),
+    # obstacles
+    ParamSpec('obstacles.ids', ['static_0', 'slider_0'], 'obstacle ids (= camera frame_id)'),
+    ParamSpec('obstacles.kinds', ['cylinder', 'sphere'], 'cylinder (vertical) | sphere per id'),
+    ParamSpec('obstacles.radii_m', [0.025, 0.025], 'radius per obstacle [m]', 0.0, 10.0),
+    ParamSpec('obstacles.dynamic', [False, True], 'per obstacle: moves on a rail (slider)'),
+    ParamSpec(
+        'obstacles.rail_values',
+        [0.1, 0.0, 0.55, 0.0, 1.0, 0.0],
+        'per dynamic obstacle, in order: rail point xyz [m], direction xyz',
+    ),
+    ParamSpec(
+        'obstacles.rail_floor_variance_m2', 1.0e-8, 'variance kept off-rail [m^2]', 1e-12, 1.0
+    ),
+    ParamSpec('obstacles.cylinder_height_m', 0.6, 'cylinder marker height [m]', 0.0, 10.0),
+    # external source
+    ParamSpec('camera.enabled', True, 'use the external obstacle positions'),
+    ParamSpec('camera.topic', '/camera/obstacles', 'PointStamped per obstacle (world)'),
+    ParamSpec('camera.noise_m', 0.002, 'camera position noise, 1 sigma per axis [m]', 1e-6, 1.0),
+    # sonar
+    ParamSpec('sonar.enabled', True, 'use /tip/range'),
+    ParamSpec('sonar.mount_offset_m', [0.0, 0.0, 0.0], 'sonar origin in the tip frame [m]'),
+    ParamSpec('sonar.mount_axis', [0.0, 0.0, 1.0], 'sonar beam axis in the tip frame'),
+    ParamSpec(
+        'sonar.association_gate_chi2',
+        CHI2_3DOF_99_99,
+        'squared Mahalanobis gate for associating a sonar centre',
+        0.1,
+        1.0e6,
+    ),
+    # estimator tuning (dynamic obstacles; static_* for the static ones)
+    ParamSpec('gate_chi2', CHI2_3DOF_99_99, 'estimator Mahalanobis gate', 0.1, 1.0e6),
+    ParamSpec('max_consecutive_rejections', 8, 'gate rejections before re-init', 1, 10000),
+    ParamSpec('initial_velocity_std_m_s', 0.1, 'initial velocity sigma [m/s]', 1e-6, 10.0),
+    ParamSpec('max_coast_s', 60.0, 'extrapolation limit without measurements [s]', 0.01, 3600.0),
+    ParamSpec('coast_accel_psd_m2_s3', 1.0e-4, 'STO/FD: coasting covariance PSD', 0.0, 100.0),
+    ParamSpec('residual_tau_s', 0.5, 'STO/FD: residual covariance time constant [s]', 1e-3, 100.0),
+    ParamSpec('velocity_std_floor_m_s', 1.0e-4, 'STO/FD: velocity sigma floor [m/s]', 1e-9, 1.0),
+    ParamSpec('super_twisting.lipschitz_bound_m_s2', 1.0, 'STO L, dynamic [m/s^2]', 1e-6, 1e4),
+    ParamSpec('super_twisting.static_lipschitz_bound_m_s2', 0.02, 'STO L, static', 1e-6, 1e4),
+    ParamSpec('kalman.accel_psd_m2_s3', 3.0e-3, 'KF process noise q, dynamic', 1e-12, 100.0),
+    ParamSpec('kalman.static_accel_psd_m2_s3', 1.0e-6, 'KF process noise q, static', 1e-12, 100.0),
+    ParamSpec('finite_difference.cutoff_hz', 1.0, 'FD low-pass cut-off, dynamic', 1e-4, 100.0),
+    ParamSpec('finite_difference.static_cutoff_hz', 0.1, 'FD cut-off, static', 1e-4, 100.0),
+    # arm
+    ParamSpec(
+        'arm.source',
+        'encoders',
+        'primary arm stream; the other is fed only while it is stale (blend: both)',
+        choices=('encoders', 'servo', 'blend'),
+    ),
+    ParamSpec('arm.encoder_weight', 0.5, 'blend weight of the encoders', 0.0, 1.0),
+    ParamSpec('arm.imu_weight', 0.0, 'IMU attitude blend weight (0: off)', 0.0, 1.0),
+    ParamSpec('arm.lipschitz_bound_rad_s2', 20.0, "arm STO bound on |u''|", 1e-3, 1e5),
+    ParamSpec('arm.encoder_pulley_radius_m', 0.0, 'encoder spool radius (0: rig pulley)', 0.0, 1.0),
+    ParamSpec('arm.encoder_offsets_rad', [0.0, 0.0, 0.0, 0.0], 'encoder zero offsets [rad]'),
+    ParamSpec('arm.max_source_age_s', 0.05, 'sample age for blending [s]', 1e-3, 10.0),
+    ParamSpec(
+        'arm.fallback_timeout_s',
+        0.3,
+        'feed the other stream when the primary one is silent this long [s]',
+        0.0,
+        3600.0,
+    ),
+    ParamSpec('arm.max_coast_s', 0.5, 'arm extrapolation limit [s]', 0.0, 10.0),
+)
+
+
+class _Track:
+    """One configured obstacle and its estimator."""
+
+    def __init__(
+        self,
+        obstacle_id: str,
+        kind: str,
+        radius_m: float,
+        rail: RailLine | None,
+        estimator: object,
+    ) -> None:
+        self.obstacle_id = obstacle_id
+        self.kind = kind
+        self.radius_m = radius_m
+        self.rail = rail
+        self.estimator = estimator
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+class ObserverNode(Node):
+    def __init__(self) -> None:
+        super().__init__('observer')
+        self.rig = declare_rig_parameters(self)
+        p = declare_parameters(self, PARAMS)
+        add_validation(self, PARAMS)
+        self.p = p
+        self.kind = p['estimator']
+        self.diagnostics = diag.DiagnosticsReporter(self, hardware_id='observer')
+        self.diagnostics.set_value('estimator', self.kind)
+        self.diagnostics.set_value('arm_source', p['arm.source'])
+        self.tracks = self._make_tracks(p)
+        self.by_id = {t.obstacle_id: t for t in self.tracks}
+        self.camera_var_m2 = float(p['camera.noise_m']) ** 2
+
+        try:
+            self.mount = SonarMount(
+                tuple(float(v) for v in p['sonar.mount_offset_m']),  # type: ignore[arg-type]
+                tuple(float(v) for v in p['sonar.mount_axis']),  # type: ignore[arg-type]
+            )
+        except (ValueError, TypeError) as error:
+            raise StartupError(f'sonar mount: {error}') from None
+
+        source = p['arm.source']
+        weight = {'encoders': 1.0, 'servo': 0.0, 'blend': p['arm.encoder_weight']}[source]
+        r_enc = p['arm.encoder_pulley_radius_m']
+        self.arm = ArmStateEstimator(
+            self.rig,
+            lipschitz_bound_rad_s2=p['arm.lipschitz_bound_rad_s2'],
+            imu_weight=p['arm.imu_weight'],
+            encoder_weight=weight,
+            encoder_pulley_radius_m=r_enc if r_enc > 0.0 else None,
+            encoder_offsets_rad=p['arm.encoder_offsets_rad'],
+            max_source_age_s=p['arm.max_source_age_s'],
+            max_coast_s=p['arm.max_coast_s'],
+        )
+        self.arm_source = source
+        self._last_stamp = {'servo': -math.inf, 'encoders': -math.inf}
+        self._last_arm_publish_s = -math.inf
+        self.period_s = 1.0 / p['publish_rate_hz']
+
+        self.pub_arm = self.create_publisher(JointState, '/arm/state', COMMAND_QOS)
+        self.pub_tip = self.create_publisher(PoseStamped, '/arm/tip_pose', DEFAULT_QOS)
+        self.pub_odom = self.create_publisher(Odometry, '/obstacles/odom', STATE_QOS)
+        self.pub_markers = self.create_publisher(MarkerArray, '/obstacles/markers', DEFAULT_QOS)
+
+        self.create_subscription(
+            JointState, '/servo/joint_states', self._on_servo, qos_for_topic('/servo/joint_states')
+        )
+        self.create_subscription(
+            JointState,
+            '/encoders/joint_states',
+            self._on_encoders,
+            qos_for_topic('/encoders/joint_states'),
+        )
+        if p['arm.imu_weight'] > 0.0:
+            self.create_subscription(Imu, '/tip/imu', self._on_imu, SENSOR_QOS)
+        if p['sonar.enabled']:
+            self.create_subscription(Range, '/tip/range', self._on_range, SENSOR_QOS)
+        if p['camera.enabled']:
+            self.create_subscription(PointStamped, p['camera.topic'], self._on_camera, STATE_QOS)
+        self.create_timer(self.period_s, self._on_timer)
+        if p['markers_rate_hz'] > 0.0:
+            self.create_timer(1.0 / p['markers_rate_hz'], self._publish_markers)
+        self.diagnostics.set_status(diag.WARN, 'waiting for input')
+
+    # ------------------------------------------------------------------ set-up
+    def _make_tracks(self, p: dict[str, object]) -> list[_Track]:
+        ids = list(p['obstacles.ids'])  # type: ignore[call-overload]
+        kinds = list(p['obstacles.kinds'])  # type: ignore[call-overload]
+        radii = [float(r) for r in p['obstacles.radii_m']]  # type: ignore[attr-defined]
+        dynamic = [bool(d) for d in p['obstacles.dynamic']]  # type: ignore[attr-defined]
+        rails = [float(v) for v in p['obstacles.rail_values']]  # type: ignore[attr-defined]
+        n = len(ids)
+        if not (len(kinds) == len(radii) == len(dynamic) == n):
+            raise StartupError(
+                'obstacles.ids, kinds, radii_m and dynamic must have the same length '
+                f'({n}, {len(kinds)}, {len(radii)}, {len(dynamic)})'
+            )
+        if len(set(ids)) != n:
+            raise StartupError(f'obstacles.ids must be unique, got {ids}')
+        bad = [k for k in kinds if k not in ('cylinder', 'sphere')]
+        if bad:
+            raise StartupError(f'obstacles.kinds must be cylinder or sphere, got {bad}')
+        if len(rails) != 6 * sum(dynamic):
+            raise StartupError(
+                f'obstacles.rail_values needs 6 values per dynamic obstacle ({6 * sum(dynamic)}),'
+                f' got {len(rails)}'
+            )
+        tracks = []
+        k = 0
+        for obstacle_id, kind, radius, moving in zip(ids, kinds, radii, dynamic, strict=True):
+            rail = None
+            if moving:
+                v = rails[6 * k : 6 * k + 6]
+                k += 1
+                try:
+                    rail = RailLine(
+                        (v[0], v[1], v[2]),
+                        (v[3], v[4], v[5]),
+                        float(p['obstacles.rail_floor_variance_m2']),  # type: ignore[arg-type]
+                    )
+                except ValueError as error:
+                    raise StartupError(f'rail of {obstacle_id}: {error}') from None
+            tracks.append(
+                _Track(obstacle_id, kind, radius, rail, self._make_estimator(p, static=not moving))
+            )
+        return tracks
+
+    def _make_estimator(self, p: dict[str, object], static: bool) -> object:
+        common: dict[str, object] = {
+            'gate_chi2': p['gate_chi2'],
+            'max_consecutive_rejections': p['max_consecutive_rejections'],
+            'initial_velocity_std_m_s': p['initial_velocity_std_m_s'],
+            'max_coast_s': p['max_coast_s'],
+            'default_variance_m2': float(p['camera.noise_m']) ** 2,  # type: ignore[arg-type]
+        }
+        prefix = 'static_' if static else ''
+        if self.kind == 'kalman':
+            common['accel_psd_m2_s3'] = p[f'kalman.{prefix}accel_psd_m2_s3']
+        else:
+            common['accel_psd_m2_s3'] = p['coast_accel_psd_m2_s3']
+            common['residual_tau_s'] = p['residual_tau_s']
+            common['velocity_std_floor_m_s'] = p['velocity_std_floor_m_s']
+            if self.kind == 'super_twisting':
+                common['lipschitz_bound_m_s2'] = p[f'super_twisting.{prefix}lipschitz_bound_m_s2']
+            else:
+                common['cutoff_hz'] = p[f'finite_difference.{prefix}cutoff_hz']
+        try:
+            return make_estimator(self.kind, **common)
+        except (ValueError, TypeError) as error:
+            raise StartupError(f'estimator parameters: {error}') from None
+
+    # ------------------------------------------------------------------ helpers
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _reject(self, source: str, reason: str) -> None:
+        self.diagnostics.count(f'{source}_rejected_{reason}')
+
+    def _check_stamp(self, source: str, t_s: float) -> bool:
+        """Stamp sanity against the node clock (stale / future); counts the rejection."""
+        now = self._now_s()
+        if not math.isfinite(t_s):
+            self._reject(source, 'nonfinite')
+            return False
+        if t_s < now - self.p['stale_timeout_s']:
+            self._reject(source, 'stale')
+            return False
+        if t_s > now + self.p['max_future_s']:
+            self._reject(source, 'future')
+            return False
+        return True
+
+    def _offer(
+        self, source: str, track: _Track, t_s: float, z: np.ndarray, var: np.ndarray
+    ) -> bool:
+        """Give a centre measurement to a track's estimator; count the outcome by reason."""
+        est = track.estimator
+        before = est.stats  # type: ignore[attr-defined]
+        counts = (before.rejected_nonfinite, before.rejected_stale, before.rejected_gate)
+        if est.update(t_s, z, var):  # type: ignore[attr-defined]
+            self.diagnostics.tick(f'{source}_accepted')
+            return True
+        after = est.stats  # type: ignore[attr-defined]
+        if after.rejected_gate > counts[2]:
+            self._reject(source, 'gate')
+        elif after.rejected_stale > counts[1]:
+            self._reject(source, 'out_of_order')
+        else:
+            self._reject(source, 'nonfinite')
+        return False
+
+    # ------------------------------------------------------------------ arm inputs
+    def _on_servo(self, message: JointState) -> None:
+        self._on_arm_sample('servo', message, SERVO_JOINTS)
+
+    def _on_encoders(self, message: JointState) -> None:
+        self._on_arm_sample('encoders', message, ENCODER_JOINTS)
+
+    def _on_arm_sample(self, source: str, message: JointState, names: tuple[str, ...]) -> None:
+        t = stamp_to_s(message.header.stamp)
+        try:
+            position, _velocity, _effort = read_joint_state(message, names)
+        except MessageError:
+            self._reject(source, 'nonfinite')
+            return
+        if position is None:
+            self._reject(source, 'no_position')
+            return
+        if not self._check_stamp(source, t):
+            return
+        if t <= self._last_stamp[source]:
+            self._reject(source, 'out_of_order')
+            return
+        self._last_stamp[source] = t
+        primary_age_s = t - self._last_stamp.get(self.arm_source, -math.inf)
+        if self.arm_source not in ('blend', source) and (
+            primary_age_s <= self.p['arm.fallback_timeout_s']
+        ):
+            # Fallback stream: used only while the primary one has been silent for a while
+            # (servo angles include cable stretch, so switching costs a small jump).
+            self.diagnostics.count(f'{source}_standby')
+            return
+        update = (
+            self.arm.update_servo_angles if source == 'servo' else self.arm.update_encoder_angles
+        )
+        if update(t, position):
+            self.diagnostics.tick(f'{source}_accepted')
+            self._publish_arm(t)
+        else:
+            # Same stamp as the partner stream (kept for the blend) or non-finite result.
+            self.diagnostics.count(f'{source}_not_fed')
+
+    def _on_imu(self, message: Imu) -> None:
+        t = stamp_to_s(message.header.stamp)
+        q = message.orientation
+        quat = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+        if not np.all(np.isfinite(quat)) or float(np.linalg.norm(quat)) < 1e-6:
+            self._reject('imu', 'nonfinite')
+            return
+        if not self._check_stamp('imu', t):
+            return
+        if self.arm.update_imu_orientation(t, quat):
+            self.diagnostics.tick('imu_accepted')
+        else:
+            self._reject('imu', 'nonfinite')
+
+    # ------------------------------------------------------------------ obstacle inputs
+    def _on_camera(self, message: PointStamped) -> None:
+        track = self.by_id.get(message.header.frame_id)
+        if track is None:
+            self._reject('camera', 'unknown_id')
+            return
+        t = stamp_to_s(message.header.stamp)
+        z = np.array([message.point.x, message.point.y, message.point.z], dtype=np.float64)
+        if not np.all(np.isfinite(z)):
+            self._reject('camera', 'nonfinite')
+            return
+        if not self._check_stamp('camera', t):
+            return
+        cov = self.camera_var_m2 * np.eye(3)
+        if track.rail is not None:
+            z = project_onto_line(z, track.rail.point_m, track.rail.direction)
+            cov = project_covariance_onto_line(
+                cov, track.rail.direction, track.rail.floor_variance_m2
+            )
+        self._offer('camera', track, t, z, np.diag(cov).copy())
+
+    def _on_range(self, message: Range) -> None:
+        r = float(message.range)
+        if math.isnan(r):
+            self._reject('sonar', 'nonfinite')
+            return
+        if r == math.inf:
+            self._reject('sonar', 'no_return')
+            return
+        if r == -math.inf:
+            self._reject('sonar', 'too_close')
+            return
+        t = stamp_to_s(message.header.stamp)
+        if not self._check_stamp('sonar', t):
+            return
+        lo = float(message.min_range) if _finite(message.min_range) else self.rig.sonar_min_range_m
+        hi = float(message.max_range) if _finite(message.max_range) else self.rig.sonar_max_range_m
+        if not range_is_valid(r, lo, hi):
+            self._reject('sonar', 'out_of_range')
+            return
+        fov = float(message.field_of_view)
+        if not (_finite(fov) and 0.0 < fov < math.pi):
+            fov = self.rig.sonar_field_of_view_rad
+        var = float(message.variance)
+        # measurement_covariance reads the accuracy as a uniform +-a (variance a^2/3).
+        accuracy = math.sqrt(3.0 * var) if _finite(var) and var > 0.0 else self.rig.sonar_accuracy_m
+        self.arm.predict(t)
+        u, _du = self.arm.state
+        length = self.rig.arm_length_m
+        tip_p, tip_r = kinematics.tip_position(u, length), kinematics.tip_rotation(u, length)
+        best: tuple[float, _Track, np.ndarray, np.ndarray] | None = None
+        for track in self.tracks:
+            est = track.estimator
+            if not est.initialised:  # type: ignore[attr-defined]
+                continue
+            meas = obstacle_measurement_from_range(
+                r,
+                tip_p,
+                tip_r,
+                mount=self.mount,
+                obstacle_radius_m=track.radius_m,
+                accuracy_m=accuracy,
+                field_of_view_rad=fov,
+                min_range_m=lo,
+                max_range_m=hi,
+                rail=track.rail,
+            )
+            if meas is None:
+                continue
+            centre, cov = meas
+            est.predict(t)  # type: ignore[attr-defined]
+            st = est.state  # type: ignore[attr-defined]
+            if track.kind == 'cylinder':
+                # The axis of a vertical cylinder has no height: keep the track's z.
+                centre = centre.copy()
+                centre[2] = st.position_m[2]
+                cov = cov.copy()
+                cov[2, :] = 0.0
+                cov[:, 2] = 0.0
+                cov[2, 2] = max(float(st.position_cov_m2[2, 2]), 1e-8)
+            nu = centre - st.position_m
+            try:
+                d2 = float(nu @ np.linalg.solve(st.position_cov_m2 + cov, nu))
+            except np.linalg.LinAlgError:
+                continue
+            if math.isfinite(d2) and (best is None or d2 < best[0]):
+                best = (d2, track, centre, cov)
+        if best is None or best[0] > self.p['sonar.association_gate_chi2']:
+            self._reject('sonar', 'unassociated')
+            return
+        _d2, track, centre, cov = best
+        if self._offer('sonar', track, t, centre, np.diag(cov).copy()):
+            self.diagnostics.tick(f'sonar_associated_{track.obstacle_id}')
+
+    # ------------------------------------------------------------------ outputs
+    def _publish_arm(self, t_s: float | None = None) -> None:
+        """Publish the arm state at the sample time ``t_s`` or, coasting, at the node clock."""
+        now = self._now_s() if t_s is None else t_s
+        self.arm.predict(now)
+        u, du = self.arm.state
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(du))):
+            self.diagnostics.count('output_nonfinite_suppressed')
+            return
+        stamp = s_to_stamp(now)
+        self.pub_arm.publish(joint_state(ARM_JOINTS, stamp, u, du))
+        length = self.rig.arm_length_m
+        message = PoseStamped()
+        message.header.stamp = stamp
+        message.header.frame_id = 'world'
+        message.pose = pose(kinematics.tip_position(u, length), kinematics.tip_rotation(u, length))
+        self.pub_tip.publish(message)
+        self._last_arm_publish_s = self._now_s()
+        self.diagnostics.tick('arm_published')
+
+    def _on_timer(self) -> None:
+        now = self._now_s()
+        if self.arm.t_s > -math.inf and now - self._last_arm_publish_s > 1.5 * self.period_s:
+            self._publish_arm()  # coasting: no arm sample for more than a period
+        stamp = s_to_stamp(now)
+        lost = []
+        for track in self.tracks:
+            est = track.estimator
+            if not est.initialised:  # type: ignore[attr-defined]
+                continue
+            est.predict(now)  # type: ignore[attr-defined]
+            if est.time_since_update_s > self.p['obstacle_timeout_s']:  # type: ignore[attr-defined]
+                lost.append(track.obstacle_id)
+            odom = self._odometry(track, stamp)
+            if odom is None:
+                self.diagnostics.count('output_nonfinite_suppressed')
+                continue
+            self.pub_odom.publish(odom)
+            self.diagnostics.tick('odom_published')
+        self._update_status(lost)
+
+    def _odometry(self, track: _Track, stamp: object) -> Odometry | None:
+        st = track.estimator.state  # type: ignore[attr-defined]
+        values = (st.position_m, st.velocity_m_s, st.position_cov_m2, st.velocity_cov_m2_s2)
+        if not all(np.all(np.isfinite(v)) for v in values):
+            return None
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.header.frame_id = 'world'
+        odom.child_frame_id = track.obstacle_id
+        pos = odom.pose.pose.position
+        pos.x, pos.y, pos.z = (float(v) for v in st.position_m)
+        odom.pose.pose.orientation.w = 1.0
+        lin = odom.twist.twist.linear
+        lin.x, lin.y, lin.z = (float(v) for v in st.velocity_m_s)
+        odom.pose.covariance = _covariance6(st.position_cov_m2)
+        odom.twist.covariance = _covariance6(st.velocity_cov_m2_s2)
+        return odom
+
+    def _update_status(self, lost: list[str]) -> None:
+        started = [t for t in self.tracks if t.estimator.initialised]  # type: ignore[attr-defined]
+        for track in self.tracks:
+            s = track.estimator.stats  # type: ignore[attr-defined]
+            self.diagnostics.set_value(
+                f'obstacle_{track.obstacle_id}',
+                f'accepted={s.accepted} nonfinite={s.rejected_nonfinite} stale={s.rejected_stale}'
+                f' gate={s.rejected_gate} reinitialised={s.reinitialised}',
+            )
+        self.diagnostics.set_value('arm_accepted', self.arm.accepted)
+        self.diagnostics.set_value('arm_rejected', self.arm.rejected)
+        if len(started) < len(self.tracks):
+            missing = [t.obstacle_id for t in self.tracks if t not in started]
+            self.diagnostics.set_status(diag.WARN, 'no measurement yet: ' + ', '.join(missing))
+        elif lost:
+            self.diagnostics.set_status(diag.WARN, 'coasting: ' + ', '.join(lost))
+        else:
+            self.diagnostics.set_status(diag.OK, f'tracking {len(self.tracks)} obstacles')
+
+    def _publish_markers(self) -> None:
+        stamp = s_to_stamp(self._now_s())
+        array = MarkerArray()
+        for i, track in enumerate(self.tracks):
+            if not track.estimator.initialised:  # type: ignore[attr-defined]
+                continue
+            st = track.estimator.state  # type: ignore[attr-defined]
+            p, v = st.position_m, st.velocity_m_s
+            if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+                continue
+            body = Marker()
+            body.header.stamp = stamp
+            body.header.frame_id = 'world'
+            body.ns = 'obstacles'
+            body.id = 2 * i
+            body.action = Marker.ADD
+            d = 2.0 * track.radius_m
+            body.pose.orientation.w = 1.0
+            body.pose.position.x, body.pose.position.y = float(p[0]), float(p[1])
+            if track.kind == 'cylinder':
+                h = float(self.p['obstacles.cylinder_height_m'])
+                body.type = Marker.CYLINDER
+                body.pose.position.z = float(p[2]) + 0.5 * h
+                body.scale.x, body.scale.y, body.scale.z = d, d, max(h, 1e-3)
+            else:
+                body.type = Marker.SPHERE
+                body.pose.position.z = float(p[2])
+                body.scale.x = body.scale.y = body.scale.z = max(d, 1e-3)
+            body.color.r, body.color.g, body.color.b, body.color.a = (
+                (0.9, 0.4, 0.1, 0.8) if track.rail is not None else (0.5, 0.5, 0.5, 0.8)
+            )
+            arrow = Marker()
+            arrow.header = body.header
+            arrow.ns = 'obstacle_velocity'
+            arrow.id = 2 * i + 1
+            arrow.type = Marker.ARROW
+            arrow.action = Marker.ADD
+            arrow.pose.orientation.w = 1.0
+            start = Point()
+            start.x, start.y, start.z = (float(x) for x in p)
+            end = Point()
+            end.x, end.y, end.z = (float(x) for x in p + 1.0 * v)  # 1 s of motion
+            arrow.points = [start, end]
+            arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.005, 0.01, 0.01
+            arrow.color.g, arrow.color.a = 0.8, 1.0
+            array.markers += [body, arrow]
+        self.pub_markers.publish(array)
+
+
+def _covariance6(cov3: np.ndarray) -> list[float]:
+    """Odometry 6x6 row-major covariance: the 3x3 linear block, rotation blocks unknown."""
+    out = np.zeros((6, 6))
+    sym = 0.5 * (cov3 + cov3.T)
+    out[0:3, 0:3] = sym
+    out[3:6, 3:6] = UNKNOWN_ROTATION_VAR * np.eye(3)
+    return [float(x) for x in out.ravel()]
+
+
+main = main_for(ObserverNode)
