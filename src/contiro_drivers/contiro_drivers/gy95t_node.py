@@ -28,9 +28,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 
 from builtin_interfaces.msg import Time
-from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
 from contiro_drivers.gy95t_protocol import (
@@ -48,25 +48,22 @@ from contiro_drivers.gy95t_protocol import (
     mode_command,
     rate_command,
 )
-from contiro_drivers.serial_link import LinkHealth, SerialLink, receipt_stamps_ns
-from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from contiro_ros_common.node_main import StartupError, main_for
-from contiro_ros_common.params import (
-    ParamSpec,
-    add_validation,
-    declare_parameters,
-    declare_rig_parameters,
+from contiro_drivers.ros_serial_driver import (
+    SerialDriverNode,
+    link_parameter_specs,
+    port_parameter_specs,
 )
+from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.params import ParamSpec
 from contiro_ros_common.qos import SENSOR_QOS
-
-LEVELS = {'OK': OK, 'WARN': WARN, 'ERROR': ERROR}
 
 
 def parameter_specs() -> list[ParamSpec]:
     """This node's parameters (the rig.* ones are declared separately)."""
     return [
-        ParamSpec('port', '/dev/ttyUSB1', 'serial device of the GY-95T', read_only=True),
-        ParamSpec('baud_rate', 115200, 'UART speed (module default 115200)', 1200, 921600, True),
+        *port_parameter_specs(
+            '/dev/ttyUSB1', 'GY-95T', 'UART speed (module default 115200)', 921600
+        ),
         ParamSpec('accel_range_idx', 1, 'accelerometer range index: +-2^(idx+1) g', 0, 3, True),
         ParamSpec('gyro_range_idx', 1, 'gyro range index: +-250*2^idx deg/s', 0, 3, True),
         ParamSpec('mag_range_idx', 0, 'magnetometer range index (reg 0x07 bits 5:4)', 0, 3, True),
@@ -107,15 +104,7 @@ def parameter_specs() -> list[ParamSpec]:
         ),
         ParamSpec('quaternion_tolerance', 0.05, 'accept | |q| - 1 | up to this', 0.0, 0.5, True),
         ParamSpec('frame_id', 'tip_imu', 'frame_id of the Imu messages', read_only=True),
-        ParamSpec('read_rate_hz', 250.0, 'port polling rate [Hz]', 20.0, 2000.0, True),
-        ParamSpec('reconnect_min_backoff_s', 0.05, 'first reconnect delay [s]', 0.001, 10.0, True),
-        ParamSpec('reconnect_max_backoff_s', 0.5, 'reconnect delay cap [s]', 0.001, 60.0, True),
-        ParamSpec(
-            'stale_timeout_s', 0.2, 'no valid frame for this long -> WARN [s]', 0.01, 60.0, True
-        ),
-        ParamSpec(
-            'diagnostics_period_s', 1.0, '/diagnostics publishing period [s]', 0.1, 60.0, True
-        ),
+        *link_parameter_specs(stale_timeout_s=0.2),
     ]
 
 
@@ -123,17 +112,12 @@ def _diagonal(value: float) -> list[float]:
     return [value, 0.0, 0.0, 0.0, value, 0.0, 0.0, 0.0, value]
 
 
-class Gy95tNode(Node):
+class Gy95tNode(SerialDriverNode):
     """Driver of the GY-95T attitude module (see the module docstring)."""
 
     def __init__(self) -> None:
         super().__init__('gy95t')
-        self.rig = declare_rig_parameters(self)
-        specs = parameter_specs()
-        p = declare_parameters(self, specs)
-        add_validation(self, specs)
-        if p['reconnect_min_backoff_s'] > p['reconnect_max_backoff_s']:
-            raise StartupError('reconnect_min_backoff_s must be <= reconnect_max_backoff_s')
+        p = self.declare_driver_parameters(parameter_specs())
         rate_hz = self.rig.imu_rate_hz
         if not float(rate_hz).is_integer() or int(rate_hz) not in RATE_CODES:
             raise StartupError(
@@ -163,40 +147,21 @@ class Gy95tNode(Node):
         self._orientation_cov = _diagonal(float(p['orientation_stddev_rad']) ** 2)
         self._no_orientation_cov = [-1.0] + [0.0] * 8
         self._parser = Gy95tParser()
-        self._period_ns = round(1e9 / rate_hz)
-        self._last_ns: int | None = None
         # Configuration state of the current connection.
         self._pending: list[bytes] = []
         self._sent_s = 0.0
         self._configured = False
         self._calibrating_until_s = -math.inf
-        self._diag = DiagnosticsReporter(
-            self,
-            hardware_id=f'gy-95t at {p["port"]}',
-            period_s=float(p['diagnostics_period_s']),
-        )
-        self._diag.set_value('port', p['port'])
-        self._diag.set_value('mode_register', f'0x{self._mode.to_byte():02X}')
-        self._diag.set_value('rate_hz', rate_hz)
         self._publisher = self.create_publisher(Imu, '/tip/imu', SENSOR_QOS)
-        self._link = SerialLink(
-            str(p['port']),
-            int(p['baud_rate']),
-            reconnect_min_s=float(p['reconnect_min_backoff_s']),
-            reconnect_max_s=float(p['reconnect_max_backoff_s']),
-            on_connect=self._on_connect,
-            on_disconnect=self._on_disconnect,
+        self.start_driver(
+            p,
+            hardware='gy-95t',
+            frame_period_ns=round(1e9 / rate_hz),
+            values={'mode_register': f'0x{self._mode.to_byte():02X}', 'rate_hz': rate_hz},
         )
-        self._health = LinkHealth(self._link, float(p['stale_timeout_s']))
-        if not self._link.open():
-            self.get_logger().warning(
-                f'{self._link.path} not available ({self._link.stats.last_error}); retrying'
-            )
-        self._update_status()
-        self.create_timer(1.0 / float(p['read_rate_hz']), self._on_read_timer)
 
     # ------------------------------------------------------------------ configuration
-    def _on_connect(self) -> None:
+    def on_connected(self) -> None:
         self._parser.reset()
         self._configured = False
         self._calibrating_until_s = -math.inf
@@ -232,35 +197,22 @@ class Gy95tNode(Node):
         self._diag.count('config_retries')
         self._send_pending(now_s)
 
-    def _on_disconnect(self, reason: str) -> None:
-        self._diag.error(reason)
+    def on_disconnected(self, reason: str) -> None:
         self._configured = False
-        self.get_logger().warning(f'lost {self._link.path}: {reason}; reconnecting')
 
     # ------------------------------------------------------------------ reading
-    def _on_read_timer(self) -> None:
-        data = self._link.poll()
-        now_s = time.monotonic()
-        if data:
-            items = self._parser.feed(data)
-            stamps = iter(self._stamps(sum(isinstance(i, Gy95tFrame) for i in items)))
-            for item in items:
-                if isinstance(item, CommandEcho):
-                    self._on_echo(item, now_s)
-                else:
-                    self._on_frame(item, next(stamps), now_s)
-            self._sync_counters()
+    def on_bytes(self, data: bytes, now_s: float) -> None:
+        items = self._parser.feed(data)
+        stamps = iter(self.receipt_stamps(sum(isinstance(i, Gy95tFrame) for i in items)))
+        for item in items:
+            if isinstance(item, CommandEcho):
+                self._on_echo(item, now_s)
+            else:
+                self._on_frame(item, next(stamps), now_s)
+
+    def on_poll(self, now_s: float) -> None:
         if self._link.connected:
             self._check_config(now_s)
-        self._update_status()
-
-    def _stamps(self, count: int) -> list[Time]:
-        """Receipt stamps on the node clock; frames that queued up are back-dated."""
-        now_ns = self.get_clock().now().nanoseconds
-        stamps = receipt_stamps_ns(now_ns, count, self._period_ns, self._last_ns)
-        if stamps:
-            self._last_ns = stamps[-1]
-        return [Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000) for ns in stamps]
 
     def _on_frame(self, frame: Gy95tFrame, stamp: Time, now_s: float) -> None:
         self._health.frame_received(now_s)  # the module is alive (even if not yet usable)
@@ -305,46 +257,25 @@ class Gy95tNode(Node):
             self._diag.set_value('temperature_c', f'{sample.temperature_c:.2f}')
 
     # ------------------------------------------------------------------ diagnostics
-    def _sync_counters(self) -> None:
-        counters = self._diag.counters
+    def parser_counters(self) -> Mapping[str, int]:
         stats = self._parser.stats
-        counters['frames_ok'] = stats.frames_ok
-        counters['checksum_errors'] = stats.checksum_errors
-        counters['length_errors'] = stats.length_errors
-        counters['echoes'] = stats.echoes
-        counters['bytes_discarded'] = stats.bytes_discarded
-        link = self._link.stats
-        counters['reconnects'] = link.reconnects
-        counters['disconnects'] = link.disconnects
-        counters['open_failures'] = link.open_failures
-        counters['write_errors'] = link.write_errors
+        return {
+            'frames_ok': stats.frames_ok,
+            'checksum_errors': stats.checksum_errors,
+            'length_errors': stats.length_errors,
+            'echoes': stats.echoes,
+            'bytes_discarded': stats.bytes_discarded,
+        }
 
-    def _warning(self, now_s: float) -> str:
+    def status_warning(self, now_s: float) -> str:
         if not self._configured:
             return 'configuring the module (waiting for its echo)'
         if now_s < self._calibrating_until_s:
             return 'calibrating accelerometer and gyro: keep still'
         return ''
 
-    def _update_status(self) -> None:
-        now_s = time.monotonic()
-        level, message, changed = self._health.evaluate(now_s, self._warning(now_s))
-        if changed:
-            self._sync_counters()
-            if not self._link.connected:
-                self._diag.last_error = self._link.stats.last_error
-            self._diag.set_value('link', self._link.state)
-            self._diag.set_value('configured', self._configured)
-            self._diag.set_status(LEVELS[level], message)
-            self._diag.publish()
-        elif level != 'OK':  # keep text and counters current for the periodic report
-            self._diag.message = message
-            if not self._link.connected:
-                self._sync_counters()
-                self._diag.last_error = self._link.stats.last_error
-
-    def shutdown(self) -> None:
-        self._link.close()
+    def status_details(self) -> Mapping[str, object]:
+        return {'configured': self._configured}
 
 
 main = main_for(Gy95tNode)

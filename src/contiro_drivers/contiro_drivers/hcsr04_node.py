@@ -21,10 +21,9 @@ frames, CRC/length errors, lost frames (SEQ), reconnects, the last error and the
 from __future__ import annotations
 
 import math
-import time
+from collections.abc import Mapping
 
 from builtin_interfaces.msg import Time
-from rclpy.node import Node
 from sensor_msgs.msg import Range
 
 from contiro_drivers.board_protocol import (
@@ -42,25 +41,22 @@ from contiro_drivers.board_protocol import (
     encode_set_period,
     range_for_message,
 )
-from contiro_drivers.serial_link import LinkHealth, SerialLink, receipt_stamps_ns
-from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
-from contiro_ros_common.node_main import StartupError, main_for
-from contiro_ros_common.params import (
-    ParamSpec,
-    add_validation,
-    declare_parameters,
-    declare_rig_parameters,
+from contiro_drivers.ros_serial_driver import (
+    SerialDriverNode,
+    link_parameter_specs,
+    port_parameter_specs,
 )
+from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.params import ParamSpec
 from contiro_ros_common.qos import SENSOR_QOS
-
-LEVELS = {'OK': OK, 'WARN': WARN, 'ERROR': ERROR}
 
 
 def parameter_specs(default_period_ms: int) -> list[ParamSpec]:
     """This node's parameters (the rig.* ones are declared separately)."""
     return [
-        ParamSpec('port', '/dev/ttyACM0', 'serial device of the sonar board', read_only=True),
-        ParamSpec('baud_rate', 115200, 'line speed (nominal on USB-CDC)', 1200, 4_000_000, True),
+        *port_parameter_specs(
+            '/dev/ttyACM0', 'sonar board', 'line speed (nominal on USB-CDC)', 4_000_000
+        ),
         ParamSpec(
             'period_ms',
             default_period_ms,
@@ -76,29 +72,16 @@ def parameter_specs(default_period_ms: int) -> list[ParamSpec]:
             read_only=True,
         ),
         ParamSpec('frame_id', 'tip_sonar', 'frame_id of the Range messages', read_only=True),
-        ParamSpec('read_rate_hz', 250.0, 'port polling rate [Hz]', 20.0, 2000.0, True),
-        ParamSpec('reconnect_min_backoff_s', 0.05, 'first reconnect delay [s]', 0.001, 10.0, True),
-        ParamSpec('reconnect_max_backoff_s', 0.5, 'reconnect delay cap [s]', 0.001, 60.0, True),
-        ParamSpec(
-            'stale_timeout_s', 0.5, 'no valid frame for this long -> WARN [s]', 0.01, 60.0, True
-        ),
-        ParamSpec(
-            'diagnostics_period_s', 1.0, '/diagnostics publishing period [s]', 0.1, 60.0, True
-        ),
+        *link_parameter_specs(stale_timeout_s=0.5),
     ]
 
 
-class Hcsr04Node(Node):
+class Hcsr04Node(SerialDriverNode):
     """Driver of the HC-SR04 sensor board (see the module docstring)."""
 
     def __init__(self) -> None:
         super().__init__('hcsr04')
-        self.rig = declare_rig_parameters(self)
-        specs = parameter_specs(round(self.rig.sonar_cycle_s * 1000.0))
-        p = declare_parameters(self, specs)
-        add_validation(self, specs)
-        if p['reconnect_min_backoff_s'] > p['reconnect_max_backoff_s']:
-            raise StartupError('reconnect_min_backoff_s must be <= reconnect_max_backoff_s')
+        p = self.declare_driver_parameters(parameter_specs(round(self.rig.sonar_cycle_s * 1000.0)))
         self._period_ms = int(p['period_ms'])
         if p['stale_timeout_s'] <= 2e-3 * self._period_ms:
             raise StartupError('stale_timeout_s must exceed two measurement periods (period_ms)')
@@ -107,34 +90,17 @@ class Hcsr04Node(Node):
         self._variance = self.rig.sonar_accuracy_m**2
         self._decoder = BoardFrameDecoder()
         self._host_seq = 0
-        self._last_ns: int | None = None
         self._wrong_board = ''
-        self._diag = DiagnosticsReporter(
-            self,
-            hardware_id=f'hc-sr04 board at {p["port"]}',
-            period_s=float(p['diagnostics_period_s']),
-        )
-        self._diag.set_value('port', p['port'])
-        self._diag.set_value('period_ms', self._period_ms)
         self._publisher = self.create_publisher(Range, '/tip/range', SENSOR_QOS)
-        self._link = SerialLink(
-            str(p['port']),
-            int(p['baud_rate']),
-            reconnect_min_s=float(p['reconnect_min_backoff_s']),
-            reconnect_max_s=float(p['reconnect_max_backoff_s']),
-            on_connect=self._on_connect,
-            on_disconnect=self._on_disconnect,
+        self.start_driver(
+            p,
+            hardware='hc-sr04 board',
+            frame_period_ns=self._period_ms * 1_000_000,
+            values={'period_ms': self._period_ms},
         )
-        self._health = LinkHealth(self._link, float(p['stale_timeout_s']))
-        if not self._link.open():
-            self.get_logger().warning(
-                f'{self._link.path} not available ({self._link.stats.last_error}); retrying'
-            )
-        self._update_status()
-        self.create_timer(1.0 / float(p['read_rate_hz']), self._on_read_timer)
 
     # ------------------------------------------------------------------ link events
-    def _on_connect(self) -> None:
+    def on_connected(self) -> None:
         self._decoder.reset()
         self._wrong_board = ''
         frame = encode_set_period(
@@ -146,37 +112,21 @@ class Hcsr04Node(Node):
             f'connected to {self._link.path}, SET_PERIOD {self._period_ms} ms sent'
         )
 
-    def _on_disconnect(self, reason: str) -> None:
-        self._diag.error(reason)
-        self.get_logger().warning(f'lost {self._link.path}: {reason}; reconnecting')
-
     # ------------------------------------------------------------------ reading
-    def _on_read_timer(self) -> None:
-        data = self._link.poll()
-        if data:
-            frames = self._decoder.feed(data)
-            stamps = iter(self._stamps(sum(f.frame_type == TYPE_RANGE for f in frames)))
-            for frame in frames:
-                try:
-                    if frame.frame_type == TYPE_RANGE:
-                        self._publish_range(decode_range(frame), next(stamps))
-                    elif frame.frame_type == TYPE_HEARTBEAT:
-                        self._on_heartbeat(decode_heartbeat(frame))
-                    else:
-                        self._diag.count('unexpected_frames')
-                except FrameDecodeError as error:
-                    self._diag.count('payload_errors')
-                    self._diag.error(str(error))
-            self._sync_counters()
-        self._update_status()
-
-    def _stamps(self, count: int) -> list[Time]:
-        """Receipt stamps on the node clock; frames that queued up are back-dated."""
-        now_ns = self.get_clock().now().nanoseconds
-        stamps = receipt_stamps_ns(now_ns, count, self._period_ms * 1_000_000, self._last_ns)
-        if stamps:
-            self._last_ns = stamps[-1]
-        return [Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000) for ns in stamps]
+    def on_bytes(self, data: bytes, now_s: float) -> None:
+        frames = self._decoder.feed(data)
+        stamps = iter(self.receipt_stamps(sum(f.frame_type == TYPE_RANGE for f in frames)))
+        for frame in frames:
+            try:
+                if frame.frame_type == TYPE_RANGE:
+                    self._publish_range(decode_range(frame), next(stamps), now_s)
+                elif frame.frame_type == TYPE_HEARTBEAT:
+                    self._on_heartbeat(decode_heartbeat(frame))
+                else:
+                    self._diag.count('unexpected_frames')
+            except FrameDecodeError as error:
+                self._diag.count('payload_errors')
+                self._diag.error(str(error))
 
     def _distance_m(self, echo_us: int, temperature_c: float | None) -> float | None:
         try:
@@ -186,8 +136,8 @@ class Hcsr04Node(Node):
             self._diag.error(str(error))
             return echo_time_to_range_m(echo_us, None, compensate=False)
 
-    def _publish_range(self, reading: RangeReading, stamp: Time) -> None:
-        self._health.frame_received(time.monotonic())
+    def _publish_range(self, reading: RangeReading, stamp: Time, now_s: float) -> None:
+        self._health.frame_received(now_s)
         distance = self._distance_m(reading.echo_us, reading.temperature_c)
         value = range_for_message(distance, self.rig.sonar_min_range_m, self.rig.sonar_max_range_m)
         if math.isnan(value):
@@ -221,37 +171,18 @@ class Hcsr04Node(Node):
             self._wrong_board = ''
 
     # ------------------------------------------------------------------ diagnostics
-    def _sync_counters(self) -> None:
-        counters = self._diag.counters
+    def parser_counters(self) -> Mapping[str, int]:
         stats = self._decoder.stats
-        counters['frames_ok'] = stats.frames_ok
-        counters['crc_errors'] = stats.crc_errors
-        counters['length_errors'] = stats.length_errors
-        counters['bytes_discarded'] = stats.bytes_discarded
-        counters['frames_lost'] = stats.frames_lost
-        link = self._link.stats
-        counters['reconnects'] = link.reconnects
-        counters['disconnects'] = link.disconnects
-        counters['open_failures'] = link.open_failures
-        counters['write_errors'] = link.write_errors
+        return {
+            'frames_ok': stats.frames_ok,
+            'crc_errors': stats.crc_errors,
+            'length_errors': stats.length_errors,
+            'bytes_discarded': stats.bytes_discarded,
+            'frames_lost': stats.frames_lost,
+        }
 
-    def _update_status(self) -> None:
-        level, message, changed = self._health.evaluate(time.monotonic(), self._wrong_board)
-        if changed:
-            self._sync_counters()
-            if not self._link.connected:
-                self._diag.last_error = self._link.stats.last_error
-            self._diag.set_value('link', self._link.state)
-            self._diag.set_status(LEVELS[level], message)
-            self._diag.publish()
-        elif level != 'OK':  # keep text and counters current for the periodic report
-            self._diag.message = message
-            if not self._link.connected:
-                self._sync_counters()
-                self._diag.last_error = self._link.stats.last_error
-
-    def shutdown(self) -> None:
-        self._link.close()
+    def status_warning(self, now_s: float) -> str:
+        return self._wrong_board
 
 
 main = main_for(Hcsr04Node)

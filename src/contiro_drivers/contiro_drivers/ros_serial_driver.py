@@ -1,0 +1,213 @@
+"""The scaffolding shared by the streaming serial sensor drivers (sonar board, GY-95T, encoders).
+
+:class:`SerialDriverNode` owns what the three drivers did alike: the common parameters
+(:func:`port_parameter_specs`, :func:`link_parameter_specs`), the /diagnostics reporter, the
+reconnecting :class:`~contiro_drivers.serial_link.SerialLink` with its
+:class:`~contiro_drivers.serial_link.LinkHealth`, the read timer, the OK / WARN / ERROR status
+update, the link and parser counters, receipt stamps on the node clock and the shutdown.
+
+A driver subclasses it in two steps: ``__init__`` calls ``super().__init__(name)`` (declares
+the ``rig.*`` parameters into ``self.rig``), then :meth:`declare_driver_parameters` with its
+specs, sets up its own state and publisher, and calls :meth:`start_driver` last (that opens
+the port, so ``on_connected`` may run inside it). At run time the base calls the hooks:
+
+* :meth:`on_bytes` with every non-empty read (parse, publish; stamps from
+  :meth:`receipt_stamps`); :meth:`on_poll` after every poll, data or not;
+* :meth:`on_connected` on every (re)connect (reset the parser, configure the device),
+  :meth:`on_disconnected` after a lost connection was recorded;
+* :meth:`parser_counters` (merged into the diagnostics counters with the link's),
+  :meth:`status_warning` (forces WARN while non-empty) and :meth:`status_details` (extra
+  diagnostics values refreshed on a status change).
+
+(No paper equation is implemented here; this is device plumbing.)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from rclpy.node import Node
+
+from contiro_drivers.serial_link import LinkHealth, SerialLink, receipt_stamps_ns
+from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
+from contiro_ros_common.node_main import StartupError
+from contiro_ros_common.params import (
+    ParamSpec,
+    add_validation,
+    declare_parameters,
+    declare_rig_parameters,
+)
+
+LEVELS = {'OK': OK, 'WARN': WARN, 'ERROR': ERROR}
+
+
+def port_parameter_specs(
+    default_port: str, device: str, baud_description: str, max_baud: int
+) -> tuple[ParamSpec, ...]:
+    """``port`` and ``baud_rate`` (115200 default), the first parameters of every driver."""
+    return (
+        ParamSpec('port', default_port, f'serial device of the {device}', read_only=True),
+        ParamSpec('baud_rate', 115200, baud_description, 1200, max_baud, True),
+    )
+
+
+def link_parameter_specs(stale_timeout_s: float) -> tuple[ParamSpec, ...]:
+    """Polling, reconnect backoff, staleness and /diagnostics period, the last parameters."""
+    return (
+        ParamSpec('read_rate_hz', 250.0, 'port polling rate [Hz]', 20.0, 2000.0, True),
+        ParamSpec('reconnect_min_backoff_s', 0.05, 'first reconnect delay [s]', 0.001, 10.0, True),
+        ParamSpec('reconnect_max_backoff_s', 0.5, 'reconnect delay cap [s]', 0.001, 60.0, True),
+        ParamSpec(
+            'stale_timeout_s',
+            stale_timeout_s,
+            'no valid frame for this long -> WARN [s]',
+            0.01,
+            60.0,
+            True,
+        ),
+        ParamSpec(
+            'diagnostics_period_s', 1.0, '/diagnostics publishing period [s]', 0.1, 60.0, True
+        ),
+    )
+
+
+class SerialDriverNode(Node):
+    """Base of the serial sensor drivers (see the module docstring)."""
+
+    def __init__(self, node_name: str) -> None:
+        super().__init__(node_name)
+        self.rig = declare_rig_parameters(self)
+        self._frame_period_ns = 1
+        self._last_ns: int | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def declare_driver_parameters(self, specs: Sequence[ParamSpec]) -> dict[str, Any]:
+        """Declare and validate ``specs`` (live changes too); return ``{name: value}``."""
+        p = declare_parameters(self, specs)
+        add_validation(self, specs)
+        if p['reconnect_min_backoff_s'] > p['reconnect_max_backoff_s']:
+            raise StartupError('reconnect_min_backoff_s must be <= reconnect_max_backoff_s')
+        return p
+
+    def start_driver(
+        self,
+        p: Mapping[str, Any],
+        hardware: str,
+        frame_period_ns: int,
+        values: Mapping[str, object],
+    ) -> None:
+        """Diagnostics, link and read timer; call last in the subclass ``__init__``.
+
+        ``hardware`` names the device in the diagnostics hardware_id (``'<hardware> at
+        <port>'``), ``frame_period_ns`` is the nominal frame period queued frames are
+        back-dated by, ``values`` are constant diagnostics values (besides ``port``).
+        """
+        self._frame_period_ns = frame_period_ns
+        self._diag = DiagnosticsReporter(
+            self,
+            hardware_id=f'{hardware} at {p["port"]}',
+            period_s=float(p['diagnostics_period_s']),
+        )
+        self._diag.set_value('port', p['port'])
+        for key, value in values.items():
+            self._diag.set_value(key, value)
+        self._link = SerialLink(
+            str(p['port']),
+            int(p['baud_rate']),
+            reconnect_min_s=float(p['reconnect_min_backoff_s']),
+            reconnect_max_s=float(p['reconnect_max_backoff_s']),
+            on_connect=self.on_connected,
+            on_disconnect=self._on_disconnect,
+        )
+        self._health = LinkHealth(self._link, float(p['stale_timeout_s']))
+        if not self._link.open():
+            self.get_logger().warning(
+                f'{self._link.path} not available ({self._link.stats.last_error}); retrying'
+            )
+        self._update_status()
+        self.create_timer(1.0 / float(p['read_rate_hz']), self._on_read_timer)
+
+    # ------------------------------------------------------------------ hooks
+    def on_bytes(self, data: bytes, now_s: float) -> None:
+        """Parse and publish ``data`` read at ``now_s`` (time.monotonic)."""
+        raise NotImplementedError
+
+    def on_poll(self, now_s: float) -> None:
+        """Called after every poll (and after :meth:`on_bytes`), with or without data."""
+
+    def on_connected(self) -> None:
+        """The port (re)opened: reset the parser, (re)configure the device."""
+
+    def on_disconnected(self, reason: str) -> None:
+        """The connection was lost (already recorded as the last error)."""
+
+    def parser_counters(self) -> Mapping[str, int]:
+        """The parser's counters for /diagnostics."""
+        return {}
+
+    def status_warning(self, now_s: float) -> str:
+        """A reason to report WARN at ``now_s`` while connected and fresh ('' = none)."""
+        return ''
+
+    def status_details(self) -> Mapping[str, object]:
+        """Extra diagnostics values refreshed on each status change."""
+        return {}
+
+    # ------------------------------------------------------------------ link events
+    def _on_disconnect(self, reason: str) -> None:
+        self._diag.error(reason)
+        self.on_disconnected(reason)
+        self.get_logger().warning(f'lost {self._link.path}: {reason}; reconnecting')
+
+    # ------------------------------------------------------------------ reading
+    def _on_read_timer(self) -> None:
+        data = self._link.poll()
+        now_s = time.monotonic()
+        if data:
+            self.on_bytes(data, now_s)
+            self._sync_counters()
+        self.on_poll(now_s)
+        self._update_status()
+
+    def receipt_stamps(self, count: int) -> list[Time]:
+        """Receipt stamps on the node clock now; frames that queued up are back-dated."""
+        now_ns = self.get_clock().now().nanoseconds
+        stamps = receipt_stamps_ns(now_ns, count, self._frame_period_ns, self._last_ns)
+        if stamps:
+            self._last_ns = stamps[-1]
+        return [Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000) for ns in stamps]
+
+    # ------------------------------------------------------------------ diagnostics
+    def _sync_counters(self) -> None:
+        counters = self._diag.counters
+        for key, value in self.parser_counters().items():  # set, not add (Counter.update)
+            counters[key] = value
+        link = self._link.stats
+        counters['reconnects'] = link.reconnects
+        counters['disconnects'] = link.disconnects
+        counters['open_failures'] = link.open_failures
+        counters['write_errors'] = link.write_errors
+
+    def _update_status(self) -> None:
+        now_s = time.monotonic()
+        level, message, changed = self._health.evaluate(now_s, self.status_warning(now_s))
+        if changed:
+            self._sync_counters()
+            if not self._link.connected:
+                self._diag.last_error = self._link.stats.last_error
+            self._diag.set_value('link', self._link.state)
+            for key, value in self.status_details().items():
+                self._diag.set_value(key, value)
+            self._diag.set_status(LEVELS[level], message)
+            self._diag.publish()
+        elif level != 'OK':  # keep text and counters current for the periodic report
+            self._diag.message = message
+            if not self._link.connected:
+                self._sync_counters()
+                self._diag.last_error = self._link.stats.last_error
+
+    def shutdown(self) -> None:
+        self._link.close()
