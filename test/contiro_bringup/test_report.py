@@ -14,7 +14,8 @@ from contiro_model.rig import load_rig
 
 
 def write_bag(path: Path) -> dict[str, float]:
-    from geometry_msgs.msg import PoseStamped, Vector3Stamped
+    from builtin_interfaces.msg import Duration
+    from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
@@ -35,6 +36,7 @@ def write_bag(path: Path) -> dict[str, float]:
         '/planner/stats': 'std_msgs/msg/Float64MultiArray',
         '/mock/tip_specific_force': 'geometry_msgs/msg/Vector3Stamped',
         '/mock/obstacles': 'nav_msgs/msg/Odometry',
+        '/planner/task_tip': 'geometry_msgs/msg/PointStamped',
         '/obstacles/odom': 'nav_msgs/msg/Odometry',
     }
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
@@ -55,10 +57,21 @@ def write_bag(path: Path) -> dict[str, float]:
     for k in range(200):
         t = 0.05 * k
         u, _, _ = task.sample(np.array(t))
+        u_next, _, _ = task.sample(np.array(t + 0.05))
         reference = JointTrajectory(joint_names=['bend_x', 'bend_y'])
         reference.header.stamp = s_to_stamp(t)
-        reference.points = [JointTrajectoryPoint(positions=[float(u[0]), float(u[1])])]
+        reference.points = [
+            JointTrajectoryPoint(positions=[float(u[0]), float(u[1])]),
+            JointTrajectoryPoint(
+                positions=[float(u_next[0]), float(u_next[1])],
+                time_from_start=Duration(sec=0, nanosec=50_000_000),
+            ),
+        ]
         put('/planner/reference', t, reference)
+        task_tip = PointStamped()
+        task_tip.header.stamp = s_to_stamp(t)
+        task_tip.point.x, task_tip.point.y, task_tip.point.z = (float(v) for v in task.tip(t))
+        put('/planner/task_tip', t, task_tip)
         tip = kinematics.tip_position(u, rig.arm_length_m) + offset
         pose = PoseStamped()
         pose.header.stamp = s_to_stamp(t + 1e-4)
@@ -89,6 +102,7 @@ def test_report_from_a_synthetic_bag(tmp_path: Path) -> None:
     summary = summarize(load_series(tmp_path / 'bag'), rig, task)
     assert summary['tracking_rmse_m'] == pytest.approx(expected['tracking_rmse_m'], rel=0.02)
     assert summary['tracking_max_ae_m'] == pytest.approx(0.005, rel=0.02)
+    assert summary['task_rmse_m'] == pytest.approx(0.005, rel=0.02)
     assert summary['min_clearance_m'] == pytest.approx(0.01, abs=1e-3)
     assert summary['solve_max_s'] == pytest.approx(0.010)
     assert summary['peak_vibration_g'] == pytest.approx(4.9 / 9.80665, rel=1e-6)
@@ -97,7 +111,7 @@ def test_report_from_a_synthetic_bag(tmp_path: Path) -> None:
 
     report = write_report(tmp_path, tmp_path / 'bag', rig, task, title='synthetic')
     text = report.read_text()
-    assert '| tip tracking RMSE vs planned reference | 5.00 mm |' in text
+    assert '| tip vs task trajectory: RMSE / MAE / MaxAE | 5.00 / 5.00 / 5.00 mm |' in text
     for png in (
         'tip_path.png',
         'tracking_error.png',

@@ -2,8 +2,11 @@
 
 Everything is measured from the recorded topics (nothing is taken from parameters except the
 task path the tip was asked to follow):
-- tip tracking: /mock/tip_pose (ground truth) against the tip of the planner's reference
-  (first point of each /planner/reference, through the CC kinematics), RMSE / MAE / MaxAE;
+- tip tracking of the plan: /mock/tip_pose (ground truth) against the tip of each
+  /planner/reference one knot ahead (the state the controller is asked to reach next; the
+  first knot is the measured state itself), through the CC kinematics; RMSE / MAE / MaxAE;
+- tip tracking of the task: the true tip against /planner/task_tip (the O or V trajectory at
+  that time; includes the planned detours around obstacles, as the paper's Table 2 does);
 - deviation from the task path: distance of the true tip to the O or V path (time-free);
 - clearance: /mock/min_clearance (backbone tube to the nearest obstacle), contacts;
 - planner solve times: /planner/stats data[0];
@@ -38,6 +41,8 @@ class RunSeries:
     tip_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     ref_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     ref_u: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    task_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    task_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     clearance_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     clearance_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     contact_samples: int = 0
@@ -59,6 +64,7 @@ def load_series(bag: str | Path) -> RunSeries:
     series = RunSeries()
     tips: list[tuple[float, list[float]]] = []
     refs: list[tuple[float, list[float]]] = []
+    tasks: list[tuple[float, list[float]]] = []
     clear: list[tuple[float, float]] = []
     solves: list[tuple[float, float]] = []
     accels: list[tuple[float, list[float]]] = []
@@ -71,9 +77,13 @@ def load_series(bag: str | Path) -> RunSeries:
         if topic == '/mock/tip_pose':
             p = message.pose.position
             tips.append((stamp_to_s(message.header.stamp), [p.x, p.y, p.z]))
-        elif topic == '/planner/reference' and message.points:
-            first = message.points[0]
-            refs.append((stamp_to_s(message.header.stamp), list(first.positions)[:2]))
+        elif topic == '/planner/reference' and len(message.points) >= 2:
+            ahead = message.points[1]
+            offset = ahead.time_from_start.sec + 1e-9 * ahead.time_from_start.nanosec
+            refs.append((stamp_to_s(message.header.stamp) + offset, list(ahead.positions)[:2]))
+        elif topic == '/planner/task_tip':
+            q = message.point
+            tasks.append((stamp_to_s(message.header.stamp), [q.x, q.y, q.z]))
         elif topic == '/mock/min_clearance':
             clear.append((receive_s, float(message.data)))
         elif topic == '/mock/contact' and message.data:
@@ -99,6 +109,9 @@ def load_series(bag: str | Path) -> RunSeries:
     if refs:
         series.ref_t = np.array([t for t, _ in refs])
         series.ref_u = np.array([u for _, u in refs])
+    if tasks:
+        series.task_t = np.array([t for t, _ in tasks])
+        series.task_xyz = np.array([x for _, x in tasks])
     if clear:
         series.clearance_t = np.array([t for t, _ in clear])
         series.clearance_m = np.array([c for _, c in clear])
@@ -114,15 +127,28 @@ def load_series(bag: str | Path) -> RunSeries:
     return series
 
 
-def reference_tip(series: RunSeries, rig: RigParameters) -> tuple[np.ndarray, np.ndarray]:
-    """The planner's reference tip at the tip-pose times (zero-order hold of the latest plan),
-    and a mask of the samples a reference existed for."""
-    if series.ref_t.size == 0 or series.tip_t.size == 0:
-        return np.zeros((0, 3)), np.zeros(series.tip_t.shape, dtype=bool)
-    index = np.searchsorted(series.ref_t, series.tip_t, side='right') - 1
-    valid = index >= 0
-    u = series.ref_u[np.clip(index, 0, None)]
-    return kinematics.tip_position(u, rig.arm_length_m), valid
+def _interpolate_tip(times: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    return np.stack([np.interp(at, times, values[:, k]) for k in range(3)], axis=1)
+
+
+def plan_tracking_error(series: RunSeries, rig: RigParameters) -> tuple[np.ndarray, np.ndarray]:
+    """Times and error vectors (T, 3) of the true tip against each plan's next knot [m]."""
+    if series.ref_t.size == 0 or series.tip_t.size < 2:
+        return np.zeros(0), np.zeros((0, 3))
+    inside = (series.ref_t >= series.tip_t[0]) & (series.ref_t <= series.tip_t[-1])
+    times = series.ref_t[inside]
+    desired = kinematics.tip_position(series.ref_u[inside], rig.arm_length_m)
+    return times, _interpolate_tip(series.tip_t, series.tip_xyz, times) - desired
+
+
+def task_tracking_error(series: RunSeries) -> tuple[np.ndarray, np.ndarray]:
+    """Times and error vectors (T, 3) of the true tip against the task trajectory [m]."""
+    if series.task_t.size == 0 or series.tip_t.size < 2:
+        return np.zeros(0), np.zeros((0, 3))
+    inside = (series.task_t >= series.tip_t[0]) & (series.task_t <= series.tip_t[-1])
+    times = series.task_t[inside]
+    actual = _interpolate_tip(series.tip_t, series.tip_xyz, times)
+    return times, actual - series.task_xyz[inside]
 
 
 def path_deviation_m(tip_xyz: np.ndarray, task: Reference, samples: int = 4000) -> np.ndarray:
@@ -160,19 +186,19 @@ def summarize(series: RunSeries, rig: RigParameters, task: Reference | None) -> 
     """The numbers of the report's table (SI units; NaN where a series is missing)."""
     nan = float('nan')
     summary: dict[str, Any] = {'topic_counts': series.topic_counts}
-    ref_tip, valid = reference_tip(series, rig)
-    if valid.any():
-        error = series.tip_xyz[valid] - ref_tip[valid]
-        summary.update(
-            tracking_rmse_m=metrics.rmse(error),
-            tracking_mae_m=metrics.mae(error),
-            tracking_max_ae_m=metrics.max_ae(error),
-            tracking_samples=int(valid.sum()),
-        )
-    else:
-        summary.update(
-            tracking_rmse_m=nan, tracking_mae_m=nan, tracking_max_ae_m=nan, tracking_samples=0
-        )
+    for prefix, (_, error) in (
+        ('tracking', plan_tracking_error(series, rig)),
+        ('task', task_tracking_error(series)),
+    ):
+        if len(error):
+            summary[f'{prefix}_rmse_m'] = metrics.rmse(error)
+            summary[f'{prefix}_mae_m'] = metrics.mae(error)
+            summary[f'{prefix}_max_ae_m'] = metrics.max_ae(error)
+            summary[f'{prefix}_samples'] = len(error)
+        else:
+            for key in ('rmse_m', 'mae_m', 'max_ae_m'):
+                summary[f'{prefix}_{key}'] = nan
+            summary[f'{prefix}_samples'] = 0
     if task is not None and series.tip_xyz.size:
         deviation = path_deviation_m(series.tip_xyz, task)
         summary.update(path_rmse_m=metrics.rmse(deviation), path_max_m=float(deviation.max()))
@@ -233,11 +259,13 @@ def write_report(
     fig.savefig(run_dir / plots[-1][0], dpi=110)
     plt.close(fig)
 
-    ref_tip, valid = reference_tip(series, rig)
     fig, ax = plt.subplots(figsize=(7, 3))
-    if valid.any():
-        error = np.linalg.norm(series.tip_xyz[valid] - ref_tip[valid], axis=1)
-        ax.plot(series.tip_t[valid] - t0, 1e3 * error, lw=0.8, label='vs planned reference')
+    for label, (times, error) in (
+        ('vs plan (next knot)', plan_tracking_error(series, rig)),
+        ('vs task trajectory', task_tracking_error(series)),
+    ):
+        if len(error):
+            ax.plot(times - t0, 1e3 * np.linalg.norm(error, axis=1), lw=0.8, label=label)
     if task is not None and series.tip_xyz.size:
         ax.plot(
             series.tip_t - t0,
@@ -294,9 +322,11 @@ def write_report(
         '',
         '| quantity | value |',
         '|---|---|',
-        f'| tip tracking RMSE vs planned reference | {_fmt(summary["tracking_rmse_m"], 1e3)} mm |',
-        f'| tip tracking MAE | {_fmt(summary["tracking_mae_m"], 1e3)} mm |',
-        f'| tip tracking MaxAE | {_fmt(summary["tracking_max_ae_m"], 1e3)} mm |',
+        f'| tip vs task trajectory: RMSE / MAE / MaxAE | {_fmt(summary["task_rmse_m"], 1e3)} / '
+        f'{_fmt(summary["task_mae_m"], 1e3)} / {_fmt(summary["task_max_ae_m"], 1e3)} mm |',
+        f'| tip vs plan (next knot): RMSE / MAE / MaxAE | {_fmt(summary["tracking_rmse_m"], 1e3)}'
+        f' / {_fmt(summary["tracking_mae_m"], 1e3)} / {_fmt(summary["tracking_max_ae_m"], 1e3)}'
+        ' mm |',
         f'| deviation from task path, RMS / max | {_fmt(summary.get("path_rmse_m", math.nan), 1e3)}'
         f' / {_fmt(summary.get("path_max_m", math.nan), 1e3)} mm |',
         f'| minimum clearance (backbone to obstacles) | '

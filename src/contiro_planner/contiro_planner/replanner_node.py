@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Duration as DurationMsg
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import Point, PointStamped, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -198,6 +198,8 @@ class ReplannerNode(Node):
         self.pub_path = self.create_publisher(Path, '/planner/path', DEFAULT_QOS)
         self.pub_markers = self.create_publisher(MarkerArray, '/planner/markers', DEFAULT_QOS)
         self.pub_stats = self.create_publisher(Float64MultiArray, '/planner/stats', DEFAULT_QOS)
+        # The task trajectory's tip now (before replanning): what the arm was asked to follow.
+        self.pub_task_tip = self.create_publisher(PointStamped, '/planner/task_tip', DEFAULT_QOS)
         self.create_subscription(JointState, '/arm/state', self._on_state, COMMAND_QOS)
         self.create_subscription(Odometry, '/obstacles/odom', self._on_obstacle, STATE_QOS)
         if p['path_topic']:
@@ -320,6 +322,15 @@ class ReplannerNode(Node):
             reference = self._current_reference(now, u)
         if reference is None:
             self.diagnostics.set_status(diag.OK, 'holding until the task starts')
+            return
+        task_tip = reference.tip(np.array(now))
+        point = PointStamped()
+        point.header.stamp = s_to_stamp(now)
+        point.header.frame_id = 'world'
+        point.point.x, point.point.y, point.point.z = (float(v) for v in task_tip)
+        try:
+            self.pub_task_tip.publish(point)
+        except Exception:
             return
         started = time.perf_counter()
         try:

@@ -53,6 +53,8 @@ TOPIC_QOS: dict[str, QoSProfile] = {
     '/obstacles/markers': DEFAULT_QOS,
     '/planner/reference': COMMAND_QOS,
     '/planner/path': DEFAULT_QOS,
+    '/planner/task_tip': DEFAULT_QOS,
+    '/planner/stats': DEFAULT_QOS,
     '/planner/markers': DEFAULT_QOS,
     '/controller/debug': DEFAULT_QOS,
     '/estop': LATCHED_QOS,
