@@ -1,0 +1,510 @@
+"""STO-MPC: gradient-free stochastic trajectory optimisation in receding horizon (ROS-free).
+
+Paper Sec. 2.2 and 3.2 (1): at every cycle K candidate control sequences are drawn by Gaussian
+sampling around the nominal, rolled out over the horizon, scored by a cost with probabilistic
+obstacle constraints, and combined by weighted screening into the next nominal; only the first
+control is applied. Obstacles move with constant velocity over the horizon (paper eq. (9)); the
+obstacle cost is paper eq. (10)-(11); hard constraints become chance constraints with a 95-99 %
+confidence (Sec. 2.4); the bending (curvature) limit, the joint speed limit and a tip
+acceleration limit (residual vibration) are constraints (clipping in the rollout + penalties).
+
+Formulation (details in docs/planner.md and :mod:`contiro_planner.problem`):
+
+* control: joint acceleration ``ddu`` of the bending vector [rad/s^2], piecewise constant;
+  kinematic double-integrator rollout, batched over K samples and N steps ((2, N, K) arrays).
+* sampling: ``eps = sigma * clip(F xi, -z_c, z_c)``, ``xi ~ N(0, I)`` (Box-Muller on the
+  uniforms of a seeded ``numpy.random.Generator``), ``F`` (N, N) a unit-variance smoothing
+  filter across the horizon (AR(1) low-pass, Savitzky-Golay, or identity),
+  ``z_c = Phi^-1((1 + 0.95) / 2) = 1.96`` (the paper's 95 % interval);
+  ``v = clip(U + eps, +-a_max)`` (joint limits).
+* special samples (deterministic, always evaluated): the shifted nominal (``eps = 0``), a
+  critically damped reference tracker, a braking sequence, and the RRT seed while it is fresh.
+* update (MPPI "weighted screening", Williams et al. 2017): ``w_k = softmax(-(S_k - min S) /
+  lambda)``, ``U <- sum_k w_k v_k`` over the *effective* (saturated) controls, optional
+  Savitzky-Golay smoothing of ``U``; the control cost ``gamma U^T Sigma^-1 eps`` of MPPI.
+* feasibility: if the updated nominal breaks a chance constraint, the best non-violating
+  sample is used instead; if every sample violates, an RRT path in configuration space
+  (:mod:`contiro_planner.rrt`) seeds a new round of sampling; if that fails too, the plan
+  brakes the arm to rest (``feasible=False``).
+* warm start: the nominal is shifted by the number of steps elapsed since the last call.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.signal import savgol_filter
+
+from contiro_model.dynamics import NominalDynamics
+from contiro_model.rig import RigParameters, load_rig
+from contiro_planner.problem import (
+    BoolArray,
+    Evaluation,
+    FloatArray,
+    ObstaclePrediction,
+    Plan,
+    PlannerConfig,
+    PlanStats,
+    ProblemContext,
+    ReferenceLike,
+    TrajectoryEvaluator,
+    build_plan,
+    chance_quantile,
+    evaluate_controls,
+    rollout,
+    stopping_controls,
+    stopping_plan,
+    validate_obstacles,
+    validate_state,
+)
+from contiro_planner.rrt import FreeFn, RrtConfig, rrt_plan
+
+__all__ = ['StoMpc', 'StoMpcConfig', 'noise_filter_matrix']
+
+_SMOOTHING_KINDS = ('none', 'lowpass', 'savgol')
+_BRAKE_INDEX = 2  # sample columns: 0 nominal, 1 reference tracker, 2 brake, 3 RRT seed
+
+
+@dataclass(frozen=True)
+class StoMpcConfig(PlannerConfig):
+    """STO-MPC settings on top of the shared :class:`PlannerConfig`."""
+
+    num_samples: int = 1024
+    noise_std_rad_s2: float = 3.0  # sigma of the sampled accelerations (both axes)
+    noise_clip_confidence: float = 0.95  # samples clipped to this central interval
+    temperature: float = 0.5  # lambda of the softmax weights
+    control_cost_gamma: float = 0.01  # MPPI control-cost weight
+    iterations: int = 1
+    noise_smoothing: str = 'lowpass'  # 'none' | 'lowpass' | 'savgol'
+    lowpass_correlation: float = 0.7  # AR(1) correlation of consecutive noise steps
+    savgol_window: int = 5
+    savgol_order: int = 2
+    smooth_update: bool = False  # Savitzky-Golay on the updated nominal
+    seed: int = 0
+    tracking_bandwidth_rad_s: float = 4.0  # omega of the reference-tracking special sample
+    rrt_fallback: bool = True
+    rrt_lookahead_s: float = 2.0  # how far along the reference a free goal is searched
+    rrt_speed_rad_s: float = 0.8  # speed along the RRT path of the seed trajectory
+    rrt_max_iterations: int = 1500
+    batch_float32: bool = True  # sample rollouts in float32 (the plan itself is float64)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.num_samples, int) or self.num_samples < 8:
+            raise ValueError(f'num_samples must be an integer >= 8, got {self.num_samples!r}')
+        if not isinstance(self.iterations, int) or self.iterations < 1:
+            raise ValueError(f'iterations must be an integer >= 1, got {self.iterations!r}')
+        if self.noise_std_rad_s2 <= 0.0 or self.temperature <= 0.0:
+            raise ValueError('noise_std_rad_s2 and temperature must be > 0')
+        if not 0.5 < self.noise_clip_confidence < 1.0:
+            raise ValueError(
+                f'noise_clip_confidence must be in (0.5, 1), got {self.noise_clip_confidence!r}'
+            )
+        if self.noise_smoothing not in _SMOOTHING_KINDS:
+            raise ValueError(
+                f'noise_smoothing must be one of {_SMOOTHING_KINDS}, got {self.noise_smoothing!r}'
+            )
+        if not 0.0 <= self.lowpass_correlation < 1.0:
+            raise ValueError(
+                f'lowpass_correlation must be in [0, 1), got {self.lowpass_correlation!r}'
+            )
+        if self.savgol_window < 3 or self.savgol_window % 2 == 0:
+            raise ValueError(f'savgol_window must be odd and >= 3, got {self.savgol_window!r}')
+        if not 0 <= self.savgol_order < self.savgol_window:
+            raise ValueError('savgol_order must be in [0, savgol_window)')
+        if self.tracking_bandwidth_rad_s <= 0 or self.rrt_speed_rad_s <= 0:
+            raise ValueError('tracking_bandwidth_rad_s and rrt_speed_rad_s must be > 0')
+
+
+def noise_filter_matrix(
+    kind: str, steps: int, correlation: float, window: int, order: int
+) -> FloatArray:
+    """Linear filter F (N, N) across the horizon with unit-norm rows (unit-variance output).
+
+    ``lowpass``: stationary AR(1), ``y_k = rho y_{k-1} + sqrt(1 - rho^2) x_k``;
+    ``savgol``: Savitzky-Golay smoothing (``mode='interp'``), rows renormalised;
+    ``none``: identity.
+    """
+    if kind == 'none':
+        return np.eye(steps)
+    if kind == 'lowpass':
+        out = np.zeros((steps, steps))
+        gain = math.sqrt(1.0 - correlation * correlation)
+        for k in range(steps):
+            out[k, 0] = correlation**k
+            for i in range(1, k + 1):
+                out[k, i] = gain * correlation ** (k - i)
+        return out
+    win = min(window, steps if steps % 2 else steps - 1)
+    if win <= order:
+        return np.eye(steps)
+    mat = np.asarray(savgol_filter(np.eye(steps), win, order, axis=0, mode='interp'))
+    mat /= np.linalg.norm(mat, axis=1, keepdims=True)
+    return mat
+
+
+class StoMpc:
+    """STO-MPC replanner (see the module docstring). ``plan`` is the entry point."""
+
+    name = 'sto_mpc'
+
+    def __init__(self, config: StoMpcConfig | None = None, rig: RigParameters | None = None):
+        self.config = config or StoMpcConfig()
+        self.rig = rig if rig is not None else load_rig()
+        self.evaluator = TrajectoryEvaluator(self.config, self.rig)
+        cfg = self.config
+        ev = self.evaluator
+        n = ev.horizon_steps
+        k = cfg.num_samples
+        self._filter = noise_filter_matrix(
+            cfg.noise_smoothing, n, cfg.lowpass_correlation, cfg.savgol_window, cfg.savgol_order
+        )
+        self._clip = chance_quantile(0.5 + 0.5 * cfg.noise_clip_confidence) * cfg.noise_std_rad_s2
+        # component-major buffers (axis, step, sample): the filter is one GEMM per axis
+        self._xi = np.empty((2, n, k), dtype=np.float32)
+        self._u1 = np.empty(n * k, dtype=np.float32)  # Box-Muller uniforms (2 n k / 2 each)
+        self._u2 = np.empty(n * k, dtype=np.float32)
+        self._eps = np.empty((2, n, k), dtype=np.float32)
+        # sigma folded into the filter: eps = (sigma F) xi, then clipped at +-z_c sigma
+        self._filter32 = (cfg.noise_std_rad_s2 * self._filter).astype(np.float32)
+        self._dtype: type = np.float32 if cfg.batch_float32 else np.float64
+        self._v: NDArray[Any] = np.empty((2, n, k), dtype=self._dtype)
+        self._dynamics = NominalDynamics(self.rig) if cfg.check_torque else None
+        self._torque_limit_nm = self.rig.cable_hole_radius_m * self.rig.cable_max_tension_n
+        self.reset()
+
+    # ---------------------------------------------------------------- protocol
+    @property
+    def horizon_steps(self) -> int:
+        return self.evaluator.horizon_steps
+
+    @property
+    def step_s(self) -> float:
+        return self.evaluator.step_s
+
+    def reset(self) -> None:
+        """Forget the warm start and re-seed the generator (same seed -> same plans)."""
+        self._rng = np.random.default_rng(self.config.seed)
+        self._nominal: FloatArray | None = None
+        self._rrt_seed: FloatArray | None = None
+        self._rrt_age = 0  # knots the RRT seed has been shifted (dropped after N)
+        self._last_t: float | None = None
+        self._prev_ddu = np.zeros(2)
+
+    # ---------------------------------------------------------------- helpers
+    def _shift(self, controls: FloatArray, steps: int) -> FloatArray:
+        if steps <= 0:
+            return controls
+        n = controls.shape[0]
+        if steps >= n:
+            return np.repeat(controls[-1:], n, axis=0)
+        return np.concatenate([controls[steps:], np.repeat(controls[-1:], steps, axis=0)])
+
+    def _tracking_controls(self, ctx: ProblemContext) -> FloatArray:
+        """Critically damped tracker of the reference: e(t) = (e0 + (de0 + w e0) t) e^{-w t}."""
+        n = self.horizon_steps
+        dt = self.step_s
+        omega = self.config.tracking_bandwidth_rad_s
+        e0 = ctx.u0 - ctx.u_ref[0]
+        de0 = ctx.du0 - ctx.du_ref[0]
+        b = de0 + omega * e0
+        tau = (np.arange(n) + 0.5) * dt
+        decay = np.exp(-omega * tau)[:, None]
+        dde = (omega * omega * (e0 + b * tau[:, None]) - 2.0 * omega * b) * decay
+        ff = 0.5 * (ctx.ddu_ref[:-1] + ctx.ddu_ref[1:])
+        out: FloatArray = np.clip(
+            ff + dde, -self.config.joint_accel_limit_rad_s2, self.config.joint_accel_limit_rad_s2
+        )
+        return out
+
+    def _standard_normal(self, out: NDArray[np.float32]) -> None:
+        """Fill ``out`` (even size) with N(0, 1) by Box-Muller on float32 uniforms.
+
+        Exact Gaussian (up to the 24-bit uniforms, i.e. |z| <= 5.8, far beyond the 1.96 clip),
+        3-4x faster here than ``Generator.standard_normal`` since log / sqrt / cos / sin are
+        SIMD-vectorised in float32. Deterministic for the seed.
+        """
+        flat = out.reshape(-1)
+        half = flat.size // 2
+        radius, angle = self._u1[:half], self._u2[:half]
+        self._rng.random(dtype=np.float32, out=radius)
+        self._rng.random(dtype=np.float32, out=angle)
+        np.subtract(np.float32(1.0), radius, out=radius)  # (0, 1]
+        np.log(radius, out=radius)
+        radius *= np.float32(-2.0)
+        np.sqrt(radius, out=radius)
+        angle *= np.float32(2.0 * math.pi)
+        np.cos(angle, out=flat[:half])
+        flat[:half] *= radius
+        np.sin(angle, out=flat[half:])
+        flat[half:] *= radius
+
+    def _sample(self, nominal: FloatArray, specials: Sequence[FloatArray]) -> NDArray[Any]:
+        """Fill and return the candidate controls (2, N, K), component-major."""
+        cfg = self.config
+        self._standard_normal(self._xi)
+        np.matmul(self._filter32, self._xi, out=self._eps)
+        np.clip(self._eps, -self._clip, self._clip, out=self._eps)
+        np.add(self._eps, nominal.T.astype(self._dtype)[:, :, None], out=self._v)
+        limit = cfg.joint_accel_limit_rad_s2
+        np.clip(self._v, -limit, limit, out=self._v)
+        self._v[:, :, 0] = nominal.T
+        for index, special in enumerate(specials, start=1):
+            self._v[:, :, index] = special.T
+        return self._v
+
+    def _iterate(
+        self, ctx: ProblemContext, nominal: FloatArray, specials: Sequence[FloatArray]
+    ) -> tuple[FloatArray, FloatArray, Evaluation, float]:
+        """One sampling round: returns (updated nominal, effective samples, evaluation, ESS)."""
+        cfg = self.config
+        ev = self.evaluator
+        v = self._sample(nominal, specials)
+        # the batch runs in float32 (halves the memory traffic); the plan is re-evaluated in
+        # float64 by evaluate_controls
+        ws = ev.workspace(ev.horizon_steps, cfg.num_samples, self._dtype)
+        u, du, eff, speed_ex, bend_ex = rollout(
+            ctx.u0, ctx.du0, v, ev.step_s, ev.speed_limit_rad_s, ev.max_bending_rad, ws
+        )
+        result = ev.evaluate(ctx, u, du, eff, speed_ex, bend_ex, ws=ws)
+        if cfg.control_cost_gamma > 0.0:
+            # gamma U^T Sigma^-1 (v - U) summed over the horizon: one GEMV over the samples
+            flat_u = nominal.T.reshape(-1)
+            ctrl = flat_u.astype(eff.dtype) @ eff.reshape(flat_u.size, -1)
+            ctrl -= float(flat_u @ flat_u)
+            result.cost += (cfg.control_cost_gamma / cfg.noise_std_rad_s2**2) * ctrl
+        cost = result.cost
+        weights = np.exp(-(cost - cost.min()) / cfg.temperature)
+        weights /= weights.sum()
+        updated = np.asarray((eff @ weights.astype(eff.dtype)).T, dtype=np.float64)
+        if cfg.smooth_update:
+            updated = self._smooth(updated)
+        ess = float(1.0 / np.sum(weights * weights))
+        return updated, eff, result, ess
+
+    def _smooth(self, controls: FloatArray) -> FloatArray:
+        cfg = self.config
+        n = controls.shape[0]
+        win = min(cfg.savgol_window, n if n % 2 else n - 1)
+        if win <= cfg.savgol_order:
+            return controls
+        out: FloatArray = np.asarray(
+            savgol_filter(controls, win, cfg.savgol_order, axis=0, mode='nearest')
+        )
+        return out
+
+    # ---------------------------------------------------------------- RRT fallback
+    def _free_predicate(
+        self, ctx: ProblemContext, obstacles: Sequence[ObstaclePrediction], window_s: float
+    ) -> FreeFn:
+        ev = self.evaluator
+        times = ctx.t_s + np.arange(0.0, window_s + 1e-9, 0.5 * ev.step_s)
+        centres = []
+        needed = []
+        for obstacle in obstacles:
+            c, cov = obstacle.predict(times)
+            sigma = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
+            centres.append(c)
+            needed.append(
+                obstacle.radius_m
+                + ev.sphere_radius_m
+                + ev.config.safety_distance_m
+                + ev.z_quantile * sigma
+                + 0.005  # slack so that the sampler has room around the seed
+            )
+        o = np.concatenate(centres)  # (T J, 3)
+        need = np.concatenate(needed)
+        two_l = 2.0 * ev.length_m
+        o2 = np.einsum('ti,ti->t', o, o)
+
+        def is_free(configs: FloatArray) -> BoolArray:
+            c_xy, c_z = ev.coefficients(configs)  # (M, P)
+            a = two_l - 2.0 * configs @ o[:, :2].T  # (M, T)
+            d2 = c_xy[:, :, None] * a[:, None, :] - 2.0 * c_z[:, :, None] * o[:, 2] + o2
+            d = np.sqrt(np.maximum(d2.min(axis=1), 0.0))  # (M, T)
+            free: BoolArray = np.all(d >= need, axis=1)
+            return free
+
+        return is_free
+
+    def _rrt_seed_controls(
+        self, ctx: ProblemContext, reference: ReferenceLike, obstacles: Sequence[ObstaclePrediction]
+    ) -> FloatArray | None:
+        cfg = self.config
+        ev = self.evaluator
+        n = ev.horizon_steps
+        window = max(cfg.rrt_lookahead_s, n * ev.step_s)
+        is_free = self._free_predicate(ctx, obstacles, n * ev.step_s)
+        goal_times = ctx.t_s + np.arange(n * ev.step_s, window + 1e-9, ev.step_s)
+        goals, _, _ = reference.sample(goal_times)
+        free = is_free(np.asarray(goals))
+        if not np.any(free):
+            return None
+        goal = np.asarray(goals)[int(np.argmax(free))]
+        path = rrt_plan(
+            ctx.u0,
+            goal,
+            is_free,
+            ev.max_bending_rad,
+            self._rng,
+            RrtConfig(max_iterations=cfg.rrt_max_iterations),
+        )
+        if path is None:
+            return None
+        # waypoints along the path at rrt_speed, tracked by a PD law in the rollout model
+        seg = np.hypot(*np.diff(path, axis=0).T)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        s = np.minimum(cfg.rrt_speed_rad_s * ev.step_s * np.arange(1, n + 1), arc[-1])
+        way = np.stack([np.interp(s, arc, path[:, 0]), np.interp(s, arc, path[:, 1])], axis=1)
+        omega = 2.0 * cfg.tracking_bandwidth_rad_s
+        u = ctx.u0.copy()
+        du = ctx.du0.copy()
+        out = np.empty((n, 2))
+        dt = ev.step_s
+        limit = cfg.joint_accel_limit_rad_s2
+        for k in range(n):
+            acc = np.clip(omega * omega * (way[k] - u) - 2.0 * omega * du, -limit, limit)
+            out[k] = acc
+            du_next = du + acc * dt
+            u = u + 0.5 * (du + du_next) * dt
+            du = du_next
+        return out
+
+    # ---------------------------------------------------------------- plan
+    def plan(
+        self,
+        t_s: float,
+        u: ArrayLike,
+        du: ArrayLike,
+        reference: ReferenceLike,
+        obstacles: Sequence[ObstaclePrediction],
+    ) -> Plan:
+        """Plan from ``(u, du)`` at ``t_s`` around ``reference`` avoiding ``obstacles``.
+
+        Raises ``ValueError`` for non-finite / ill-shaped state or obstacle input. Returns a
+        :class:`Plan` with N + 1 knots; ``feasible=False`` marks the braking plan.
+        """
+        start = time.perf_counter()
+        cfg = self.config
+        ev = self.evaluator
+        n = ev.horizon_steps
+        t, u0, du0 = validate_state(t_s, u, du, ev.max_bending_rad, cfg.state_tolerance_rad)
+        obstacles = list(obstacles)
+        validate_obstacles(obstacles)
+        ctx = ev.context(t, u0, du0, self._prev_ddu, reference, obstacles)
+        tracking = self._tracking_controls(ctx)
+        brake = stopping_controls(du0, n, ev.step_s, cfg.joint_accel_limit_rad_s2)
+        if self._nominal is None or self._last_t is None:
+            nominal = tracking
+        else:
+            steps = round((t - self._last_t) / ev.step_s)
+            if steps >= n or steps < 0:
+                nominal = tracking
+                self._rrt_seed = None
+            else:
+                nominal = self._shift(self._nominal, steps)
+                if self._rrt_seed is not None and steps:
+                    self._rrt_age += steps
+                    self._rrt_seed = (
+                        self._shift(self._rrt_seed, steps) if self._rrt_age < n else None
+                    )
+        specials: list[FloatArray] = [tracking, brake]
+        if self._rrt_seed is not None:
+            specials.append(self._rrt_seed)
+        iterations = 0
+        used_fallback = False
+        status = 'ok'
+        chosen: tuple[FloatArray, FloatArray, FloatArray, Evaluation] | None = None
+        result: Evaluation | None = None
+        ess = 0.0
+        for attempt in range(2):
+            for _ in range(cfg.iterations):
+                nominal, eff, result, ess = self._iterate(ctx, nominal, specials)
+                iterations += 1
+            assert result is not None
+            feasible_mask = result.violations == 0
+            feasible_mask[_BRAKE_INDEX] = False  # stopping is the last resort, not a plan
+            if np.any(feasible_mask):
+                single = evaluate_controls(ev, ctx, nominal)
+                if single[3].violations[0] == 0:
+                    chosen = single
+                else:
+                    best = int(np.argmin(np.where(feasible_mask, result.cost, np.inf)))
+                    chosen = evaluate_controls(ev, ctx, eff[:, :, best].T.copy())
+                    status = 'best_sample'
+                break
+            # blocked: every sample except braking breaks a chance constraint
+            if attempt == 0 and cfg.rrt_fallback and obstacles and ctx.start_slack_m >= 0.0:
+                seed = self._rrt_seed_controls(ctx, reference, obstacles)
+                if seed is None:
+                    break
+                used_fallback = True
+                self._rrt_seed = seed
+                self._rrt_age = 0
+                nominal = seed
+                specials = [tracking, brake, seed]
+                status = 'rrt_seed'
+                continue
+            break
+        num_violating = int(np.count_nonzero(result.violations)) if result is not None else 0
+        feasible = True
+        escape = cfg.escape_when_violating and ctx.start_slack_m < 0.0
+        if chosen is None and result is not None and escape:
+            # every plan violates already at the start: take the least-penalty sample
+            best = int(np.argmin(result.cost))
+            chosen = evaluate_controls(ev, ctx, eff[:, :, best].T.copy())
+            status = 'escape_start_violates'
+            feasible = False
+        if chosen is None:
+            plan = stopping_plan(ev, self.name, ctx, 'stop_no_feasible_sample')
+            self._nominal = None
+            self._rrt_seed = None
+        else:
+            u_traj, du_traj, ddu_traj, evaluation = chosen
+            self._nominal = ddu_traj.copy()
+            plan = build_plan(
+                ev, self.name, ctx, u_traj, du_traj, ddu_traj, evaluation, feasible, status
+            )
+        self._last_t = t
+        self._prev_ddu = plan.ddu[0].copy()
+        torque_ok, max_torque = self._torque_check(plan)
+        solve_time_s = time.perf_counter() - start
+        sample_steps = cfg.num_samples * n * max(iterations, 1)
+        stats = PlanStats(
+            solve_time_s=solve_time_s,
+            num_samples=cfg.num_samples,
+            num_violating_samples=num_violating,
+            iterations=iterations,
+            effective_sample_size=ess,
+            used_fallback=used_fallback,
+            status=plan.stats.status,
+            ns_per_sample_step=1e9 * solve_time_s / sample_steps,
+            max_torque_nm=max_torque,
+            torque_ok=torque_ok,
+        )
+        return Plan(
+            times_s=plan.times_s,
+            u=plan.u,
+            du=plan.du,
+            ddu=plan.ddu,
+            tip_m=plan.tip_m,
+            cost=plan.cost,
+            min_clearance_m=plan.min_clearance_m,
+            min_margin_m=plan.min_margin_m,
+            feasible=plan.feasible,
+            stats=stats,
+            planner=self.name,
+        )
+
+    def _torque_check(self, plan: Plan) -> tuple[bool, float]:
+        if self._dynamics is None:
+            return True, float('nan')
+        tau = self._dynamics.inverse_dynamics(plan.u[:-1], plan.du[:-1], plan.ddu[:-1])
+        peak = float(np.max(np.abs(tau)))
+        return peak <= self._torque_limit_nm, peak

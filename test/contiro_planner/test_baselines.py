@@ -1,0 +1,86 @@
+"""GO-MPC and APF-MPC baselines (CasADi / IPOPT) and the planner factory."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from contiro_model.rig import RigParameters
+from contiro_planner.apf_mpc import ApfMpc, ApfMpcConfig
+from contiro_planner.go_mpc import GoMpc, GoMpcConfig
+from contiro_planner.planner import PLANNER_KINDS, make_planner
+from contiro_planner.problem import ObstaclePrediction, Planner, TabulatedReference
+
+
+@pytest.fixture(scope='module')
+def go(rig: RigParameters) -> GoMpc:
+    return GoMpc(GoMpcConfig(), rig)
+
+
+@pytest.fixture(scope='module')
+def apf(rig: RigParameters) -> ApfMpc:
+    return ApfMpc(ApfMpcConfig(), rig)
+
+
+def _static(point: np.ndarray) -> ObstaclePrediction:
+    return ObstaclePrediction(point, np.zeros(3), 0.025, position_cov_m2=np.eye(3) * 1e-6)
+
+
+@pytest.mark.parametrize('name', ['go', 'apf'])
+def test_baseline_avoids_static_obstacle(
+    sim: Any, rig: RigParameters, o_path: TabulatedReference, name: str, request: Any
+) -> None:
+    planner = request.getfixturevalue(name)
+    planner.reset()
+    obstacle = _static(sim.path_point(o_path, 1.6, rig))
+    log = sim.closed_loop(planner, o_path, lambda t: [obstacle], 3.8, rig)
+    for step in log:
+        assert step.plan.feasible, step.plan.stats
+        theta = np.hypot(step.plan.u[1:, 0], step.plan.u[1:, 1])
+        assert np.all(theta <= rig.max_bending_rad + 1e-6)
+        assert step.true_clearance_m >= 0.01 - 1e-4  # d_safe
+        if name == 'go':
+            assert step.true_slack_m >= -1e-4  # the Gaussian margin is a hard constraint
+            assert step.plan.min_margin_m >= -1e-4
+    assert max(s.tip_error_m for s in log) > 0.03
+    assert log[-1].tip_error_m < 3e-3
+    assert all(s.plan.stats.solve_time_s > 0 for s in log)
+
+
+def test_go_mpc_stops_when_infeasible(
+    sim: Any, rig: RigParameters, o_path: TabulatedReference, go: GoMpc
+) -> None:
+    go.reset()
+    u, du, _ = o_path.sample(np.array(0.0))
+    # obstacle on the tip: the hard constraint cannot hold at any knot
+    plan = go.plan(0.0, u, du, o_path, [_static(sim.path_point(o_path, 0.0, rig))])
+    assert not plan.feasible
+    assert plan.stats.status.startswith('stop')
+    with pytest.raises(ValueError):
+        go.plan(math.nan, u, du, o_path, [])
+
+
+def test_factory_and_protocol(rig: RigParameters) -> None:
+    for kind in PLANNER_KINDS:
+        planner = make_planner(kind, rig, horizon_steps=5)
+        assert isinstance(planner, Planner)
+        assert planner.name == kind
+        assert planner.horizon_steps == 5
+        assert planner.step_s == rig.mpc_step_s
+    with pytest.raises(ValueError, match='unknown planner kind'):
+        make_planner('rrt_star', rig)
+    with pytest.raises(ValueError, match='num_sample'):
+        make_planner('go_mpc', rig, num_samples=10)
+    with pytest.raises(ValueError, match='too many|max_obstacles'):
+        planner = make_planner('go_mpc', rig, max_obstacles=1, horizon_steps=5)
+        obstacles = [_static(np.array([1.0, 1.0, 1.0]))] * 2
+        planner.plan(0.0, [0.0, 0.0], [0.0, 0.0], _Hold(), obstacles)
+
+
+class _Hold:
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        z = np.zeros((*np.shape(t), 2))
+        return z, z.copy(), z.copy()
