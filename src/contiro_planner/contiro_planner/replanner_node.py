@@ -27,8 +27,10 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
+from contiro_model import kinematics
 from contiro_model.references import blend_from
 from contiro_planner.planner import PLANNER_KINDS, ObstaclePrediction, Plan, make_planner
+from contiro_planner.problem import TabulatedReference
 from contiro_planner.tasks import (
     TASK_DEFAULTS,
     ShiftedReference,
@@ -302,9 +304,11 @@ class ReplannerNode(Node):
         start = self._first_state_s + self.p['start_delay_s']
         if now < start:
             return None
-        # Approach the task from wherever the arm is, then follow it.
+        # Approach the task from wherever the arm is, then follow it. Tabulated once: the
+        # references solve IK per sample, too slow to evaluate every cycle.
         blended = blend_from(u, self.task, self.p['blend_s'], self.rig)
-        self._reference = ShiftedReference(blended, now)
+        table = TabulatedReference(blended, 0.0, blended.duration_s, 0.01)
+        self._reference = ShiftedReference(table, now)
         self.diagnostics.set_value('task_start_s', f'{now:.3f}')
         return self._reference
 
@@ -323,7 +327,9 @@ class ReplannerNode(Node):
         if reference is None:
             self.diagnostics.set_status(diag.OK, 'holding until the task starts')
             return
-        task_tip = reference.tip(np.array(now))
+        task_tip = kinematics.tip_position(
+            reference.sample(np.array(now))[0], self.rig.arm_length_m
+        )
         point = PointStamped()
         point.header.stamp = s_to_stamp(now)
         point.header.frame_id = 'world'

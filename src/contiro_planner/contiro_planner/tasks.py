@@ -5,13 +5,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from contiro_model import kinematics
-from contiro_model.references import Reference, TipPathReference, o_trajectory, v_trajectory
+from contiro_model.references import TipPathReference, o_trajectory, v_trajectory
 from contiro_model.rig import RigParameters, default_rig_path, read_ros_params_yaml
 
 FloatArray = NDArray[np.float64]
@@ -62,10 +62,17 @@ def task_reference_from_yaml(
     return task_reference(values, rig)
 
 
+class _Sampled(Protocol):
+    @property
+    def duration_s(self) -> float: ...
+
+    def sample(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]: ...
+
+
 class ShiftedReference:
     """A reference started at ``start_s`` on some clock: ``sample(t) = reference(t - start_s)``."""
 
-    def __init__(self, reference: Reference, start_s: float) -> None:
+    def __init__(self, reference: _Sampled, start_s: float) -> None:
         self.reference = reference
         self.start_s = float(start_s)
 
@@ -75,9 +82,6 @@ class ShiftedReference:
 
     def sample(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         return self.reference.sample(np.asarray(t_s, dtype=np.float64) - self.start_s)
-
-    def tip(self, t_s: ArrayLike) -> FloatArray:
-        return self.reference.tip(np.asarray(t_s, dtype=np.float64) - self.start_s)
 
 
 class TimedPathReference:
