@@ -1,0 +1,119 @@
+"""Full-graph timing on this machine: control-loop period jitter and sensor-to-command latency.
+
+    .venv/bin/python bench/bench_graph.py [--quick] [--seconds 60] [--graph sim]
+
+Runs config/graphs/<graph>.yaml against the mock (private device dir and ROS domain), lets it
+settle, then records for ``--seconds``:
+- period jitter: |t_k - t_(k-1) - T| of the controller's /servo/command header stamps (node clock
+  at publish), T = 1 / rig.control_rate_hz;
+- sensor-to-command latency: for each /servo/command, its stamp minus the stamp of the newest
+  /arm/state received before it. The observer stamps /arm/state with the receipt time of the
+  sensor sample it was computed from (encoder board driver), so this spans driver receipt ->
+  observer -> controller -> command publish.
+Targets (issue): p99 jitter < 2 ms, p99 latency < 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from contiro_bringup.demo import port_overrides
+from contiro_bringup.launcher import GraphRunner, load_graph
+from contiro_model.rig import load_rig
+from contiro_ros_common.conversions import stamp_to_s
+from contiro_ros_common.probe import RosProbe
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true', help='15 s instead of 60 s')
+    parser.add_argument('--seconds', type=float, default=60.0)
+    parser.add_argument('--graph', default='sim')
+    parser.add_argument('--settle', type=float, default=5.0, help='wait after start-up [s]')
+    args = parser.parse_args()
+    seconds = 15.0 if args.quick else args.seconds
+    from sensor_msgs.msg import JointState
+
+    rig = load_rig()
+    period = 1.0 / rig.control_rate_hz
+    graph = load_graph(args.graph)
+    device_dir = Path(tempfile.mkdtemp(prefix='contiro-bench-'))
+    log_dir = Path(tempfile.mkdtemp(prefix='contiro-bench-logs-'))
+    runner = GraphRunner(
+        graph, log_dir, overrides=port_overrides([n.name for n in graph.nodes], device_dir)
+    )
+    lock = threading.Lock()
+    latest_state_stamp = [float('nan')]
+    commands: list[tuple[float, float]] = []  # (command stamp, newest state stamp)
+    recording = threading.Event()
+
+    def on_state(message: JointState) -> None:
+        with lock:
+            latest_state_stamp[0] = stamp_to_s(message.header.stamp)
+
+    def on_command(message: JointState) -> None:
+        if recording.is_set():
+            with lock:
+                commands.append((stamp_to_s(message.header.stamp), latest_state_stamp[0]))
+
+    probe = None
+    try:
+        runner.start()
+        ready_s = runner.wait_ready(90.0)
+        probe = RosProbe('bench_graph_probe')
+        probe.node.create_subscription(JointState, '/arm/state', on_state, 10)
+        probe.node.create_subscription(JointState, '/servo/command', on_command, 10)
+        time.sleep(args.settle)
+        recording.set()
+        started = time.monotonic()
+        while time.monotonic() - started < seconds:
+            runner.check_alive()
+            time.sleep(0.2)
+        recording.clear()
+    finally:
+        if probe is not None:
+            probe.close()
+        codes = runner.stop()
+        shutil.rmtree(device_dir, ignore_errors=True)
+    data = np.array(commands)
+    if len(data) < 10:
+        print(f'too few commands recorded ({len(data)}); exit codes {codes}', file=sys.stderr)
+        return 1
+    stamps = data[:, 0]
+    periods = np.diff(stamps)
+    jitter = np.abs(periods - period)
+    latency = data[:, 0] - data[:, 1]
+    latency = latency[np.isfinite(latency)]
+    print(
+        f'graph {graph.name}: {len(graph.nodes)} nodes, up in {ready_s:.1f} s, '
+        f'{seconds:.0f} s recorded, {len(stamps)} commands ({len(stamps) / seconds:.1f} Hz)'
+    )
+    print(f'{"quantity":38s} {"p50":>9s} {"p99":>9s} {"max":>9s}  target')
+    print(
+        f'{"control period [ms]":38s} {1e3 * np.percentile(periods, 50):9.3f} '
+        f'{1e3 * np.percentile(periods, 99):9.3f} {1e3 * periods.max():9.3f}  '
+        f'T = {1e3 * period:.1f}'
+    )
+    print(
+        f'{"period jitter |dt - T| [ms]":38s} {1e3 * np.percentile(jitter, 50):9.3f} '
+        f'{1e3 * np.percentile(jitter, 99):9.3f} {1e3 * jitter.max():9.3f}  p99 < 2 ms'
+    )
+    print(
+        f'{"sensor-to-command latency [ms]":38s} {1e3 * np.percentile(latency, 50):9.3f} '
+        f'{1e3 * np.percentile(latency, 99):9.3f} {1e3 * latency.max():9.3f}  p99 < 5 ms'
+    )
+    print(f'node exit codes: {codes}')
+    shutil.rmtree(log_dir, ignore_errors=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
