@@ -39,11 +39,17 @@ from contiro_model.rig import RigParameters
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    'ACTUATION_MODES',
     'AllocationResult',
     'TensionAllocator',
     'position_commands',
+    'servo_commands',
     'servo_torques_from_tensions',
 ]
+
+ACTUATION_MODES = ('position', 'torque')
+"""How the four servos are driven: ``position`` (MX-64 position loop, the cable tension is set
+through the stretch, see :func:`servo_commands`) or ``torque`` (current-based goal torque)."""
 
 _PAIR_TOL = 1e-9
 
@@ -207,3 +213,37 @@ def position_commands(
     if not math.isfinite(float(np.max(np.abs(out)))):
         raise ValueError('position commands are not finite')
     return out
+
+
+def servo_commands(
+    actuation: str,
+    u_meas: ArrayLike,
+    tensions_n: ArrayLike,
+    rig: RigParameters,
+    *,
+    installed_tension_n: float = 0.0,
+) -> FloatArray:
+    """The four servo goals (4,) realising the cable tensions ``tensions_n`` (4,) [N].
+
+    ``actuation = 'torque'``: goal torques ``T_i r_p`` [N m] (:func:`servo_torques_from_tensions`).
+    ``actuation = 'position'``: goal angles [rad] from :func:`position_commands` at the
+    *measured* bending ``u_meas`` (clipped to ``rig.max_bending_rad``): with the shafts there,
+    cable ``i`` has exactly the stretch ``T_i / k_cable``, so the tension (hence the generalized
+    force, paper eq. (2)-(3)) equals the controller's at the sampling instant; between samples
+    the cables act as springs of ``k_cable`` about that pose, and the servo's own position loop
+    overcomes its gear friction (which in torque mode is of the order of the pretension torque).
+    ``installed_tension_n`` as for :func:`position_commands`. ValueError for an unknown mode or
+    bad input.
+    """
+    if actuation not in ACTUATION_MODES:
+        raise ValueError(f'actuation must be one of {ACTUATION_MODES}, got {actuation!r}')
+    t = np.asarray(tensions_n, dtype=np.float64)
+    if actuation == 'torque':
+        return servo_torques_from_tensions(t, rig)
+    u = np.asarray(u_meas, dtype=np.float64)
+    if u.shape != (2,) or not np.all(np.isfinite(u)):
+        raise ValueError(f'u_meas must be a finite (2,) vector, got {u_meas!r}')
+    theta = float(np.linalg.norm(u))
+    if theta > rig.max_bending_rad:
+        u = u * (rig.max_bending_rad / theta)
+    return position_commands(u, rig, t, installed_tension_n=installed_tension_n)

@@ -28,9 +28,12 @@ from contiro_model.rig import RigParameters
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    'Biquad',
     'ControlOutput',
     'Controller',
     'Envelope',
+    'SampledReference',
+    'StateFilter',
     'as_vector',
     'check_dt',
     'check_time',
@@ -168,3 +171,258 @@ def finish_output(
         saturated=result.saturated,
         debug=debug,
     )
+
+
+class Biquad:
+    """Second-order IIR filter on vector signals sampled at ``sample_rate_hz``: measurement
+    conditioning before the control law (not in the paper; see docs/control.md Sec. 11).
+
+    Build it with :meth:`lowpass` or :meth:`notch` (bilinear transform with pre-warping, the
+    "RBJ" forms; ``w0 = 2 pi f0 / fs``, ``alpha = sin(w0) / (2 q)``, ``c = cos(w0)``)::
+
+        low-pass:  H(z) = ((1 - c)/2) (1 + 2 z^-1 + z^-2) / D(z)    (q = 1/sqrt(2): Butterworth)
+        notch:     H(z) = (1 - 2 c z^-1 + z^-2) / D(z)
+        D(z) = (1 + alpha) - 2 c z^-1 + (1 - alpha) z^-2
+
+    Both have unit gain at DC. Why: on the mock the arm's high coupled mode (constant-curvature
+    bend against the flexible mode, 25-37 Hz depending on the pose) is visible in the measured
+    bending vector; the control law's derivative action feeds it back, and at 100 Hz with the
+    sampling and servo delays it is sustained (a limit cycle). Channels are independent;
+    ``reset(x)`` starts the filter in steady state at ``x`` (no start transient); the first
+    ``apply`` on an unprimed filter does the same. ValueError for ``f0`` outside (0, fs/2),
+    ``q <= 0`` or non-finite values.
+    """
+
+    def __init__(self, b: tuple[float, float, float], a: tuple[float, float], size: int) -> None:
+        self._b = b
+        self._a = a
+        self._size = int(size)
+        self._z1 = np.zeros(self._size)
+        self._z2 = np.zeros(self._size)
+        self._primed = False
+
+    @staticmethod
+    def _design(centre_hz: float, q: float, sample_rate_hz: float) -> tuple[float, float, float]:
+        f0 = float(centre_hz)
+        fs = float(sample_rate_hz)
+        qq = float(q)
+        if not (math.isfinite(fs) and fs > 0.0):
+            raise ValueError(f'sample_rate_hz must be finite and > 0, got {sample_rate_hz!r}')
+        if not (math.isfinite(f0) and 0.0 < f0 < 0.5 * fs):
+            raise ValueError(f'filter frequency must be in (0, {0.5 * fs}) Hz, got {centre_hz!r}')
+        if not (math.isfinite(qq) and qq > 0.0):
+            raise ValueError(f'filter q must be finite and > 0, got {q!r}')
+        w0 = 2.0 * math.pi * f0 / fs
+        return math.cos(w0), math.sin(w0) / (2.0 * qq), 1.0 + math.sin(w0) / (2.0 * qq)
+
+    @classmethod
+    def lowpass(
+        cls, cutoff_hz: float, sample_rate_hz: float, size: int, q: float = 1.0 / math.sqrt(2.0)
+    ) -> Biquad:
+        """Second-order low-pass (Butterworth for the default ``q``)."""
+        c, alpha, a0 = cls._design(cutoff_hz, q, sample_rate_hz)
+        k = 0.5 * (1.0 - c) / a0
+        return cls((k, 2.0 * k, k), (-2.0 * c / a0, (1.0 - alpha) / a0), size)
+
+    @classmethod
+    def notch(cls, centre_hz: float, sample_rate_hz: float, size: int, q: float = 1.0) -> Biquad:
+        """Second-order notch (zero at ``centre_hz``, -3 dB width ``centre_hz / q``)."""
+        c, alpha, a0 = cls._design(centre_hz, q, sample_rate_hz)
+        return cls((1.0 / a0, -2.0 * c / a0, 1.0 / a0), (-2.0 * c / a0, (1.0 - alpha) / a0), size)
+
+    @property
+    def primed(self) -> bool:
+        """True once the filter has been reset or has seen a sample."""
+        return self._primed
+
+    def gain(self, frequency_hz: float, sample_rate_hz: float) -> complex:
+        """Frequency response ``H(exp(j 2 pi f / fs))``."""
+        w = 2.0 * math.pi * float(frequency_hz) / float(sample_rate_hz)
+        z1 = complex(math.cos(w), -math.sin(w))
+        b0, b1, b2 = self._b
+        a1, a2 = self._a
+        return (b0 + b1 * z1 + b2 * z1 * z1) / (1.0 + a1 * z1 + a2 * z1 * z1)
+
+    def reset(self, x: ArrayLike) -> None:
+        """Steady state at the constant input ``x`` (size,)."""
+        xv = as_vector(x, 'x', self._size)
+        _b0, b1, b2 = self._b
+        a1, a2 = self._a
+        self._z2 = (b2 - a2) * xv
+        self._z1 = (b1 - a1) * xv + self._z2
+        self._primed = True
+
+    def apply(self, x: ArrayLike) -> FloatArray:
+        """Filter one sample (size,) and return the output (direct form II transposed)."""
+        xv = as_vector(x, 'x', self._size)
+        if not self._primed:
+            self.reset(xv)
+        b0, b1, b2 = self._b
+        a1, a2 = self._a
+        y: FloatArray = b0 * xv + self._z1
+        self._z1 = b1 * xv - a1 * y + self._z2
+        self._z2 = b2 * xv - a2 * y
+        return y
+
+
+class SampledReference:
+    """A joint-space reference given as samples (a ``trajectory_msgs/JointTrajectory`` in arrays).
+
+    ``times_s`` (N,) strictly increasing, ``u`` (N, 2) [rad], optional ``du`` (N, 2) [rad/s] and
+    ``ddu`` (N, 2) [rad/s^2] (None: not given). ``sample(t)`` interpolates: with velocities, a
+    cubic Hermite spline in each interval (position and velocity continuous, the velocity is its
+    derivative); without, linear in position (velocity = the interval's slope). The acceleration
+    is interpolated linearly when given, else it is the Hermite's second derivative (0 for the
+    linear case). Before the first sample time the first point is held, after the last the last
+    point (velocity and acceleration 0; at the end times themselves the spline is used).
+    ValueError (naming the problem) for an empty set, NaN/inf, wrong shapes, times that do not
+    strictly increase, or a pose beyond ``max_bending_rad``.
+    """
+
+    def __init__(
+        self,
+        times_s: ArrayLike,
+        u: ArrayLike,
+        du: ArrayLike | None = None,
+        ddu: ArrayLike | None = None,
+        max_bending_rad: float = math.inf,
+    ) -> None:
+        t = np.asarray(times_s, dtype=np.float64)
+        if t.ndim != 1 or t.size == 0:
+            raise ValueError(f'reference needs at least one sample time, got shape {t.shape}')
+        n = t.size
+
+        def table(value: ArrayLike | None, name: str) -> FloatArray | None:
+            if value is None:
+                return None
+            arr = np.asarray(value, dtype=np.float64)
+            if arr.shape != (n, 2):
+                raise ValueError(f'reference {name} must have shape ({n}, 2), got {arr.shape}')
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f'reference {name} contains NaN or inf')
+            return arr
+
+        if not np.all(np.isfinite(t)):
+            raise ValueError('reference times contain NaN or inf')
+        if n > 1 and not np.all(np.diff(t) > 0.0):
+            k = int(np.argmin(np.diff(t)))
+            raise ValueError(
+                f'reference times must strictly increase (sample {k + 1}: {t[k + 1]} s '
+                f'after {t[k]} s)'
+            )
+        pos = table(u, 'positions')
+        assert pos is not None
+        theta = np.linalg.norm(pos, axis=-1)
+        if np.any(theta > max_bending_rad):
+            raise ValueError(
+                f'reference bending {float(np.max(theta)):.4f} rad exceeds {max_bending_rad} rad'
+            )
+        self._t = t
+        self._u = pos
+        self._du = table(du, 'velocities')
+        self._ddu = table(ddu, 'accelerations')
+
+    @property
+    def start_s(self) -> float:
+        return float(self._t[0])
+
+    @property
+    def end_s(self) -> float:
+        return float(self._t[-1])
+
+    def sample(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(u, du, ddu)`` (2,) each at the time ``t_s`` (same clock as ``times_s``)."""
+        t = check_time(t_s)
+        times = self._t
+        if t < times[0] or times.size == 1:
+            return self._u[0].copy(), np.zeros(2), np.zeros(2)
+        if t > times[-1]:
+            return self._u[-1].copy(), np.zeros(2), np.zeros(2)
+        k = min(int(np.searchsorted(times, t, side='right')) - 1, times.size - 2)
+        h = float(times[k + 1] - times[k])
+        x = (t - float(times[k])) / h
+        p0 = self._u[k]
+        p1 = self._u[k + 1]
+        if self._du is None:
+            u = p0 + x * (p1 - p0)
+            du = (p1 - p0) / h
+            dd = np.zeros(2)
+        else:
+            m0 = self._du[k] * h
+            m1 = self._du[k + 1] * h
+            x2 = x * x
+            x3 = x2 * x
+            u = (
+                (2 * x3 - 3 * x2 + 1) * p0
+                + (x3 - 2 * x2 + x) * m0
+                + (-2 * x3 + 3 * x2) * p1
+                + (x3 - x2) * m1
+            )
+            du = (
+                (6 * x2 - 6 * x) * p0
+                + (3 * x2 - 4 * x + 1) * m0
+                + (-6 * x2 + 6 * x) * p1
+                + (3 * x2 - 2 * x) * m1
+            ) / h
+            dd = ((12 * x - 6) * p0 + (6 * x - 4) * m0 + (-12 * x + 6) * p1 + (6 * x - 2) * m1) / (
+                h * h
+            )
+        if self._ddu is not None:
+            dd = self._ddu[k] + x * (self._ddu[k + 1] - self._ddu[k])
+        return (
+            np.asarray(u, dtype=np.float64),
+            np.asarray(du, dtype=np.float64),
+            np.asarray(dd, dtype=np.float64),
+        )
+
+
+class StateFilter:
+    """Measurement conditioning of ``(u, du)`` before the control law (docs/control.md Sec. 11).
+
+    Both are passed through the same :class:`Biquad` (``kind`` ``'lowpass'`` or ``'notch'``,
+    ``frequency_hz``, ``q``, at ``sample_rate_hz``); the filtered bending vector is then advanced
+    by the filter's low-frequency group delay ``tau_g`` with the filtered rate,
+    ``u_c = u_f + tau_g du_f``, which removes the filter's lag on smooth motion (a 15 Hz
+    Butterworth delays by 15 ms: 3 mm of tip at 0.2 m/s) while the 25-37 Hz content stays
+    attenuated (gain 0.3 at 33 Hz instead of 0.09). ``kind = 'none'``: identity.
+    """
+
+    def __init__(
+        self, kind: str, frequency_hz: float, q: float, sample_rate_hz: float, lead: bool = True
+    ) -> None:
+        if kind == 'lowpass':
+            self._biquad: Biquad | None = Biquad.lowpass(frequency_hz, sample_rate_hz, 4, q)
+        elif kind == 'notch':
+            self._biquad = Biquad.notch(frequency_hz, sample_rate_hz, 4, q)
+        elif kind == 'none':
+            self._biquad = None
+        else:
+            raise ValueError(f'filter kind must be lowpass, notch or none, got {kind!r}')
+        self._delay = 0.0
+        if self._biquad is not None and lead:
+            f_probe = 1e-4 * float(sample_rate_hz)
+            phase = math.atan2(
+                self._biquad.gain(f_probe, sample_rate_hz).imag,
+                self._biquad.gain(f_probe, sample_rate_hz).real,
+            )
+            self._delay = -phase / (2.0 * math.pi * f_probe)
+
+    @property
+    def delay_s(self) -> float:
+        """Low-frequency group delay compensated on ``u`` [s] (0 without lead or filter)."""
+        return self._delay
+
+    def reset(self, u: ArrayLike, du: ArrayLike) -> None:
+        """Start in steady state at ``(u, du)``."""
+        if self._biquad is not None:
+            self._biquad.reset(np.concatenate([as_vector(u, 'u'), as_vector(du, 'du')]))
+
+    def apply(self, u: ArrayLike, du: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Conditioned ``(u_c, du_f)`` for one sample."""
+        x = np.concatenate([as_vector(u, 'u'), as_vector(du, 'du')])
+        if self._biquad is None:
+            return x[:2], x[2:]
+        y = self._biquad.apply(x)
+        out_u: FloatArray = y[:2] + self._delay * y[2:]
+        out_du: FloatArray = y[2:]
+        return out_u, out_du

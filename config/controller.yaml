@@ -1,0 +1,46 @@
+# controller_node: ADO-RITSMC (or the FNTSMC baseline) at the rig's 100 Hz control rate.
+# See docs/control.md (Sec. 11: actuation and tuning on the mock). Floats carry a dot.
+controller:
+  ros__parameters:
+    controller: ado_ritsmc         # ado_ritsmc | fntsmc (baseline, same actuation path)
+    actuation: position            # position: MX-64 position loop, tension through cable stretch
+                                   # torque: goal torques T_i * r_p (limit-cycles less robustly)
+    spring_anchor: measured        # measured | reference (cable spring toward u_ref, see docs)
+    rate_hz: 100.0                 # paper: servo commands at 100 Hz
+    stale_timeout_s: 0.2           # /arm/state older than this -> safe hold (20 missed samples)
+    reference_timeout_s: 0.0       # > 0: a /planner/reference older than this -> safe hold
+    imu_timeout_s: 0.05            # older tip IMU samples are not fed to the vibration term
+    use_imu: true
+    latency_compensation: true     # predict /arm/state to now: u + age * du (age from the stamp)
+    blend_s: 0.5                   # bumpless (re)start: reference blended from the measured pose
+    estop_action: zero_effort      # zero_effort | hold (position hold at the latched pose)
+    cables_preloaded: true         # the mock's cables carry the pretension at the contract angle
+    measurement_filter: lowpass    # lowpass | notch | none (on /arm/state before the law)
+    filter_frequency_hz: 15.0      # 2nd-order Butterworth: -8 dB at 25 Hz, -21 dB at 33 Hz
+    filter_q: 0.7071067811865476
+    filter_lead: true              # u_c = u_f + tau_g du_f (tau_g = 15 ms group delay at 15 Hz)
+    gains:
+      ado_ritsmc:                  # = RitsmcGains.conservative() (measured on the mock)
+        c1: 225.0
+        c2: 30.0
+        k1: 11.25
+        k2: 3.75
+        terminal_ratio: 1.6666666666666667
+        reaching_linear_gain: 10.0
+        sliding_gain: -1.0         # < 0: rig.ritsmc_sliding_gain (paper 5.0)
+        observer_gain: -1.0        # < 0: rig.ado_observer_gain (paper 10)
+        adapt_step: 20.0
+        adapt_leakage_per_s: 0.5
+        phi_max: 200.0
+        lambda_a: 1.0
+        reaching_horizon_s: 0.3
+        vibration_damping_n_s_per_m: 0.5
+        vibration_highpass_hz: 1.0
+        vibration_integrator_hz: 1.0
+      fntsmc:
+        k1: 1.0
+        k2: 0.05
+        g1: 2.0
+        g2: 1.6666666666666667
+        eta1: 20.0
+        eta2: 30.0

@@ -1,0 +1,626 @@
+"""controller_node: the joint-space controller at the rig's control rate (paper Sec. 2.3).
+
+Thin ROS wrapper around the ROS-free core (``ritsmc``, ``fntsmc``, ``allocation``,
+``controller``). Every period (node clock, ``rate_hz``, default 100 Hz as on the paper's rig):
+
+1. take the newest /arm/state (``bend_x``, ``bend_y`` position + velocity) and pass it through
+   the measurement low-pass (``measurement_filter``, docs/control.md Sec. 11);
+2. sample /planner/reference (``trajectory_msgs/JointTrajectory``; times = header stamp, or the
+   receive time if the stamp is zero, + ``time_from_start``) at the current time;
+3. run ADO-RITSMC or FNTSMC (``controller``) with the tip IMU's specific force (/tip/imu);
+4. publish /servo/command (``servo_0..3``: ``position`` [rad] with ``actuation = position``,
+   ``effort`` [N m] with ``actuation = torque``) and /controller/debug.
+
+Supervision:
+
+* no /arm/state yet: nothing is commanded (the servos keep what they have);
+* state but no reference yet: the controller holds the pose measured when it started;
+* safe hold (reasons ``stale_state``, ``stale_reference``, ``invalid_reference``): the servos
+  are position-commanded to the pose latched at entry, with the cables wound to the tensions
+  that balance the nominal gravity and backbone elasticity there (no control law, no
+  dependence on the stale input; also in torque actuation). Left only on fresh valid input: a
+  new state sample (``stale_state``) or a new valid reference message (the other two);
+* /estop (``std_msgs/Bool``, transient local): ``true`` latches the emergency stop
+  (``estop_action``: ``zero_effort`` = all servo torques 0, or ``hold`` = the safe-hold
+  command) until ``false`` is received;
+* bumpless (re)start: the controller is reset at the measured state and the reference is
+  blended from the measured pose over ``blend_s`` (min-jerk offset), so the first command equals
+  the hold command up to the dynamic terms; the same blend is used when the first reference
+  arrives while holding.
+
+/controller/debug (``std_msgs/Float64MultiArray``), layout ``DEBUG_FIELDS`` (also in
+``layout.dim[0].label``): time, sliding variable (2), disturbance estimate (2) [N m], phi_hat,
+saturated (0/1), step time [us], mode (0 waiting, 1 active, 2 safe hold, 3 estop), tracking
+error (2) [rad], effective reference (2) [rad], generalized torque (2) [N m], filtered measured
+bending (2) [rad]. NaN where a field has no value (e.g. in safe hold).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory
+
+from contiro_control.allocation import TensionAllocator, position_commands, servo_commands
+from contiro_control.controller import SampledReference, StateFilter
+from contiro_control.fntsmc import FntsmcController, FntsmcGains
+from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
+from contiro_model.dynamics import NominalDynamics
+from contiro_model.references import min_jerk
+from contiro_ros_common import diagnostics as diag
+from contiro_ros_common.conversions import (
+    ARM_JOINTS,
+    SERVO_JOINTS,
+    MessageError,
+    joint_state,
+    read_joint_state,
+    stamp_to_s,
+)
+from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.params import (
+    ParamSpec,
+    add_validation,
+    declare_parameters,
+    declare_rig_parameters,
+)
+from contiro_ros_common.qos import LATCHED_QOS, SENSOR_QOS, qos_for_topic
+
+DEBUG_FIELDS = (
+    't_s',
+    'sliding_x',
+    'sliding_y',
+    'disturbance_x_nm',
+    'disturbance_y_nm',
+    'phi_hat',
+    'saturated',
+    'step_time_us',
+    'mode',
+    'error_x_rad',
+    'error_y_rad',
+    'reference_x_rad',
+    'reference_y_rad',
+    'torque_x_nm',
+    'torque_y_nm',
+    'measured_x_rad',
+    'measured_y_rad',
+)
+MODE_WAITING, MODE_ACTIVE, MODE_HOLD, MODE_ESTOP = 0.0, 1.0, 2.0, 3.0
+
+_RG = RitsmcGains.conservative()
+_FG = FntsmcGains()
+PARAMS = (
+    ParamSpec(
+        'controller', 'ado_ritsmc', 'control law', read_only=True, choices=('ado_ritsmc', 'fntsmc')
+    ),
+    ParamSpec(
+        'actuation',
+        'position',
+        'servo mode: position (MX-64 position loop) or torque',
+        read_only=True,
+        choices=('position', 'torque'),
+    ),
+    ParamSpec(
+        'spring_anchor',
+        'measured',
+        'position actuation: servo angles at the measured pose (tension exact at the sample) or '
+        'at the reference pose (the cables add a passive spring toward the reference)',
+        read_only=True,
+        choices=('measured', 'reference'),
+    ),
+    ParamSpec('rate_hz', 100.0, 'control rate [Hz]', 10.0, 1000.0, read_only=True),
+    ParamSpec('stale_timeout_s', 0.2, '/arm/state older than this -> safe hold [s]', 0.005, 10.0),
+    ParamSpec(
+        'reference_timeout_s',
+        0.0,
+        'last /planner/reference older than this -> safe hold [s] (0 = never stale)',
+        0.0,
+        3600.0,
+    ),
+    ParamSpec('imu_timeout_s', 0.05, 'tip IMU sample older than this is not used [s]', 0.0, 10.0),
+    ParamSpec('use_imu', True, 'feed the tip IMU to the vibration term'),
+    ParamSpec(
+        'latency_compensation',
+        True,
+        'predict /arm/state to now with its velocity (age = now - header stamp, clipped to '
+        '[0, stale_timeout_s])',
+    ),
+    ParamSpec(
+        'blend_s', 0.5, 'bumpless blend of the reference from the measured pose [s]', 0.0, 10.0
+    ),
+    ParamSpec(
+        'estop_action',
+        'zero_effort',
+        'what /estop does',
+        choices=('zero_effort', 'hold'),
+    ),
+    ParamSpec(
+        'cables_preloaded',
+        True,
+        'cables carry rig.cable_pretension_n at the contract servo angle (the mock does)',
+        read_only=True,
+    ),
+    ParamSpec(
+        'measurement_filter',
+        'lowpass',
+        'conditioning of the measured state before the control law',
+        read_only=True,
+        choices=('lowpass', 'notch', 'none'),
+    ),
+    ParamSpec('filter_frequency_hz', 15.0, 'low-pass cutoff / notch centre [Hz]', 0.1, 499.0),
+    ParamSpec('filter_q', 0.7071067811865476, 'filter quality factor', 0.05, 50.0),
+    ParamSpec(
+        'filter_lead',
+        True,
+        'advance the filtered u by the filter group delay with the filtered rate',
+        read_only=True,
+    ),
+    # ADO-RITSMC (defaults: RitsmcGains.conservative(), tuned on the mock, docs/control.md)
+    ParamSpec('gains.ado_ritsmc.c1', _RG.c1, 'surface linear e gain [1/s^2]', 0.0, 1.0e5),
+    ParamSpec('gains.ado_ritsmc.c2', _RG.c2, 'surface linear e_dot gain [1/s]', 0.0, 1.0e4),
+    ParamSpec('gains.ado_ritsmc.k1', _RG.k1, 'surface terminal e gain', 0.0, 1.0e5),
+    ParamSpec('gains.ado_ritsmc.k2', _RG.k2, 'surface terminal e_dot gain', 0.0, 1.0e4),
+    ParamSpec('gains.ado_ritsmc.terminal_ratio', _RG.terminal_ratio, 'p/q', 1.001, 1.999),
+    ParamSpec(
+        'gains.ado_ritsmc.reaching_linear_gain', _RG.reaching_linear_gain, 'K1 [1/s]', 0.0, 1e4
+    ),
+    ParamSpec(
+        'gains.ado_ritsmc.sliding_gain',
+        -1.0,
+        'K2 [rad/s^2] (< 0: rig.ritsmc_sliding_gain)',
+        -1.0,
+        1e4,
+    ),
+    ParamSpec(
+        'gains.ado_ritsmc.observer_gain', -1.0, 'G [1/s] (< 0: rig.ado_observer_gain)', -1.0, 1e4
+    ),
+    ParamSpec('gains.ado_ritsmc.adapt_step', _RG.adapt_step, 'delta [1/s^2]', 0.0, 1e4),
+    ParamSpec('gains.ado_ritsmc.adapt_leakage_per_s', _RG.adapt_leakage_per_s, 'sigma', 0.0, 1e3),
+    ParamSpec('gains.ado_ritsmc.phi_max', _RG.phi_max, 'phi_max [rad/s^2]', 0.0, 1e5),
+    ParamSpec('gains.ado_ritsmc.lambda_a', _RG.lambda_a, 'observer compensation', 0.001, 1.0),
+    ParamSpec(
+        'gains.ado_ritsmc.reaching_horizon_s',
+        float(_RG.reaching_horizon_s or -1.0),
+        'T_r [s] (< 0: two control periods)',
+        -1.0,
+        10.0,
+    ),
+    ParamSpec(
+        'gains.ado_ritsmc.vibration_damping_n_s_per_m',
+        _RG.vibration_damping_n_s_per_m,
+        'c_v [N s/m]',
+        0.0,
+        1e3,
+    ),
+    ParamSpec(
+        'gains.ado_ritsmc.vibration_highpass_hz', _RG.vibration_highpass_hz, '[Hz]', 0.01, 50.0
+    ),
+    ParamSpec(
+        'gains.ado_ritsmc.vibration_integrator_hz', _RG.vibration_integrator_hz, '[Hz]', 0.01, 50.0
+    ),
+    # FNTSMC baseline
+    ParamSpec('gains.fntsmc.k1', _FG.k1, 'surface k1', 0.0, 1e4),
+    ParamSpec('gains.fntsmc.k2', _FG.k2, 'surface k2 (> 0)', 1e-6, 1e4),
+    ParamSpec('gains.fntsmc.g1', _FG.g1, 'exponent g1 (> g2)', 1.0, 10.0),
+    ParamSpec('gains.fntsmc.g2', _FG.g2, 'exponent g2 in (1, 2)', 1.001, 1.999),
+    ParamSpec('gains.fntsmc.eta1', _FG.eta1, 'linear reaching gain', 0.0, 1e4),
+    ParamSpec('gains.fntsmc.eta2', _FG.eta2, 'switching gain [rad/s^2]', 0.0, 1e4),
+)
+
+
+def _ritsmc_gains(p: dict[str, object]) -> RitsmcGains:
+    def g(name: str) -> float:
+        return float(p['gains.ado_ritsmc.' + name])  # type: ignore[arg-type]
+
+    return RitsmcGains(
+        c1=g('c1'),
+        c2=g('c2'),
+        k1=g('k1'),
+        k2=g('k2'),
+        terminal_ratio=g('terminal_ratio'),
+        reaching_linear_gain=g('reaching_linear_gain'),
+        sliding_gain=None if g('sliding_gain') < 0.0 else g('sliding_gain'),
+        observer_gain=None if g('observer_gain') < 0.0 else g('observer_gain'),
+        adapt_step=g('adapt_step'),
+        adapt_leakage_per_s=g('adapt_leakage_per_s'),
+        phi_max=g('phi_max'),
+        lambda_a=g('lambda_a'),
+        reaching_horizon_s=None if g('reaching_horizon_s') <= 0.0 else g('reaching_horizon_s'),
+        vibration_damping_n_s_per_m=g('vibration_damping_n_s_per_m'),
+        vibration_highpass_hz=g('vibration_highpass_hz'),
+        vibration_integrator_hz=g('vibration_integrator_hz'),
+    )
+
+
+def _fntsmc_gains(p: dict[str, object]) -> FntsmcGains:
+    def g(name: str) -> float:
+        return float(p['gains.fntsmc.' + name])  # type: ignore[arg-type]
+
+    return FntsmcGains(
+        k1=g('k1'), k2=g('k2'), g1=g('g1'), g2=g('g2'), eta1=g('eta1'), eta2=g('eta2')
+    )
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__('controller')
+        self.rig = declare_rig_parameters(self)
+        p = declare_parameters(self, PARAMS)
+        add_validation(self, PARAMS)
+        self.params = p
+        rig = self.rig
+        self.dt_s = 1.0 / float(p['rate_hz'])
+        try:
+            if p['controller'] == 'ado_ritsmc':
+                self.law: AdoRitsmcController | FntsmcController = AdoRitsmcController(
+                    rig, _ritsmc_gains(p)
+                )
+            else:
+                self.law = FntsmcController(rig, _fntsmc_gains(p))
+            self.filter = self._make_filter()
+        except ValueError as error:
+            raise StartupError(f'controller parameters: {error}') from None
+        self.actuation = str(p['actuation'])
+        self.installed_n = rig.cable_pretension_n if p['cables_preloaded'] else 0.0
+        self.dynamics = NominalDynamics(rig)
+        self.allocator = TensionAllocator(rig)
+
+        # inputs (latest values)
+        self.state: tuple[np.ndarray, np.ndarray] | None = None
+        self.state_rx_s = -math.inf
+        self.state_stamp_s = -math.inf
+        self.state_seq = 0
+        self.imu: np.ndarray | None = None
+        self.imu_rx_s = -math.inf
+        self.reference: SampledReference | None = None
+        self.reference_rx_s = -math.inf
+        self.reference_seq = 0
+        self.reference_problem = ''
+        self.estop = False
+
+        # supervisor
+        self.mode = MODE_WAITING
+        self.hold_reason = ''
+        self.hold_pose: np.ndarray | None = None
+        self.hold_state_seq = -1
+        self.hold_reference_seq = -1
+        self.hold_command: np.ndarray | None = None
+        self.start_pose: np.ndarray | None = None  # reference when there is none
+        self.blend_offset = np.zeros(2)
+        self.blend_t0 = 0.0
+        self.had_reference = False
+        self.last_ref = np.zeros(2)
+        self.step_times_us: list[float] = []
+
+        self.pub_command = self.create_publisher(
+            JointState, '/servo/command', qos_for_topic('/servo/command')
+        )
+        self.pub_debug = self.create_publisher(
+            Float64MultiArray, '/controller/debug', qos_for_topic('/controller/debug')
+        )
+        self.create_subscription(
+            JointState, '/arm/state', self._on_state, qos_for_topic('/arm/state')
+        )
+        self.create_subscription(Imu, '/tip/imu', self._on_imu, SENSOR_QOS)
+        self.create_subscription(
+            JointTrajectory,
+            '/planner/reference',
+            self._on_reference,
+            qos_for_topic('/planner/reference'),
+        )
+        self.create_subscription(Bool, '/estop', self._on_estop, LATCHED_QOS)
+        self.diagnostics = diag.DiagnosticsReporter(self, hardware_id='controller')
+        self.diagnostics.set_value('controller', p['controller'])
+        self.diagnostics.set_value('actuation', self.actuation)
+        self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
+        self.create_timer(self.dt_s, self._on_timer)
+
+    # ------------------------------------------------------------------ helpers
+    def _make_filter(self) -> StateFilter:
+        return StateFilter(
+            str(self.params['measurement_filter']),
+            float(self.params['filter_frequency_hz']),
+            float(self.params['filter_q']),
+            float(self.params['rate_hz']),
+            lead=bool(self.params['filter_lead']),
+        )
+
+    def _now_s(self) -> float:
+        return float(self.get_clock().now().nanoseconds) * 1e-9
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_state(self, message: JointState) -> None:
+        try:
+            position, velocity, _effort = read_joint_state(message, ARM_JOINTS)
+            if position is None or velocity is None:
+                raise MessageError('position and velocity are required')
+        except MessageError as error:
+            self.diagnostics.count('state_rejected')
+            self.diagnostics.error(f'/arm/state: {error}')
+            return
+        self.state = (position, velocity)
+        self.state_rx_s = self._now_s()
+        stamp = stamp_to_s(message.header.stamp)
+        self.state_stamp_s = stamp if stamp > 0.0 else self.state_rx_s
+        self.state_seq += 1
+        self.diagnostics.tick('state')
+
+    def _on_imu(self, message: Imu) -> None:
+        a = message.linear_acceleration
+        values = np.array([a.x, a.y, a.z], dtype=np.float64)
+        if not np.all(np.isfinite(values)):
+            self.diagnostics.count('imu_rejected')
+            return
+        self.imu = values
+        self.imu_rx_s = self._now_s()
+
+    def _on_reference(self, message: JointTrajectory) -> None:
+        now = self._now_s()
+        try:
+            reference = self._parse_reference(message, now)
+        except (MessageError, ValueError) as error:
+            self.reference = None
+            self.reference_problem = str(error)
+            self.reference_seq += 1
+            self.diagnostics.count('reference_rejected')
+            self.diagnostics.error(f'/planner/reference: {error}')
+            return
+        self.reference = reference
+        self.reference_problem = ''
+        self.reference_rx_s = now
+        self.reference_seq += 1
+        self.diagnostics.tick('reference')
+
+    def _parse_reference(self, message: JointTrajectory, now_s: float) -> SampledReference:
+        names = list(message.joint_names)
+        if sorted(names) != sorted(ARM_JOINTS) or len(names) != 2:
+            raise MessageError(f'joint_names must be {list(ARM_JOINTS)}, got {names}')
+        order = [names.index(n) for n in ARM_JOINTS]
+        if not message.points:
+            raise MessageError('no trajectory points')
+        start = stamp_to_s(message.header.stamp)
+        if start == 0.0:
+            start = now_s
+        times, pos, vel, acc = [], [], [], []
+        for k, point in enumerate(message.points):
+            if len(point.positions) != 2:
+                raise MessageError(f'point {k}: {len(point.positions)} positions for 2 joints')
+            times.append(start + stamp_to_s(point.time_from_start))
+            pos.append([point.positions[i] for i in order])
+            vel.append([point.velocities[i] for i in order] if len(point.velocities) == 2 else None)
+            acc.append(
+                [point.accelerations[i] for i in order] if len(point.accelerations) == 2 else None
+            )
+        du = None if any(v is None for v in vel) else vel
+        ddu = None if any(a is None for a in acc) else acc
+        return SampledReference(times, pos, du, ddu, self.rig.max_bending_rad)
+
+    def _on_estop(self, message: Bool) -> None:
+        if bool(message.data) and not self.estop:
+            self.get_logger().warning('/estop: emergency stop latched')
+            self.diagnostics.count('estops')
+        elif not message.data and self.estop:
+            self.get_logger().info('/estop released')
+        self.estop = bool(message.data)
+
+    # ------------------------------------------------------------------ commands
+    def _publish_command(self, values: np.ndarray, kind: str) -> None:
+        stamp = self.get_clock().now().to_msg()
+        if kind == 'torque':
+            message = joint_state(SERVO_JOINTS, stamp, effort=values)
+        else:
+            message = joint_state(SERVO_JOINTS, stamp, position=values)
+        self.pub_command.publish(message)
+
+    def _hold_command_for(self, u: np.ndarray) -> np.ndarray:
+        """Servo angles that hold ``u`` with the cables balancing the static nominal load."""
+        theta = float(np.linalg.norm(u))
+        if theta > self.rig.max_bending_rad:
+            u = u * (self.rig.max_bending_rad / theta)
+        static = self.dynamics.gravity_vector(u) + self.dynamics.elastic_force(u, np.zeros(2))
+        tensions = self.allocator.allocate(static).tensions_n
+        return position_commands(u, self.rig, tensions, installed_tension_n=self.installed_n)
+
+    def _publish_debug(self, values: dict[str, float]) -> None:
+        message = Float64MultiArray()
+        message.layout.dim = [
+            MultiArrayDimension(label=','.join(DEBUG_FIELDS), size=len(DEBUG_FIELDS), stride=1)
+        ]
+        message.data = [float(values.get(name, math.nan)) for name in DEBUG_FIELDS]
+        self.pub_debug.publish(message)
+
+    def _enter_hold(self, reason: str, now: float) -> None:
+        if self.mode != MODE_HOLD or self.hold_reason != reason:
+            self.get_logger().warning(f'safe hold: {reason}')
+            self.diagnostics.count(f'safe_hold_{reason}')
+        if self.mode != MODE_HOLD:
+            assert self.state is not None
+            pose = self._measured_pose()
+            self.hold_pose = pose
+            self.hold_command = self._hold_command_for(pose)
+        self.mode = MODE_HOLD
+        self.hold_reason = reason
+        self.hold_state_seq = self.state_seq
+        self.hold_reference_seq = self.reference_seq
+        self.diagnostics.set_status(diag.WARN, f'safe hold: {reason}')
+        self.diagnostics.set_value('safe_hold_reason', reason)
+
+    def _measured_pose(self) -> np.ndarray:
+        assert self.state is not None
+        return np.asarray(self.state[0], dtype=np.float64).copy()
+
+    # ------------------------------------------------------------------ the control period
+    def _on_timer(self) -> None:
+        now = self._now_s()
+        self.diagnostics.tick('cycles')
+        if self.estop:
+            self._estop_cycle(now)
+            return
+        if self.state is None:
+            self.mode = MODE_WAITING
+            self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
+            return
+        reason = self._hold_reason(now)
+        if reason:
+            self._enter_hold(reason, now)
+            assert self.hold_command is not None
+            self._publish_command(self.hold_command, 'position')
+            self._publish_debug({'t_s': now, 'mode': MODE_HOLD})
+            return
+        if self.mode != MODE_ACTIVE:
+            self._start(now)
+        self._active_cycle(now)
+
+    def _hold_reason(self, now: float) -> str:
+        """Why the controller must (stay in) safe hold now, '' if it may run."""
+        if self.mode == MODE_HOLD:
+            # resume only on fresh valid input
+            if self.hold_reason == 'stale_state' and self.state_seq == self.hold_state_seq:
+                return 'stale_state'
+            if (
+                self.hold_reason in ('invalid_reference', 'stale_reference')
+                and self.reference_seq == self.hold_reference_seq
+            ):
+                return self.hold_reason
+        if now - self.state_rx_s > float(self.params['stale_timeout_s']):
+            return 'stale_state'
+        if self.reference_problem:
+            return 'invalid_reference'
+        timeout = float(self.params['reference_timeout_s'])
+        if self.reference is not None and timeout > 0.0 and now - self.reference_rx_s > timeout:
+            return 'stale_reference'
+        return ''
+
+    def _estop_cycle(self, now: float) -> None:
+        if self.mode != MODE_ESTOP:
+            pose = self._measured_pose() if self.state is not None else None
+            self.hold_pose = pose
+            self.hold_command = None if pose is None else self._hold_command_for(pose)
+        self.mode = MODE_ESTOP
+        self.diagnostics.set_status(diag.ERROR, 'emergency stop (latched until /estop false)')
+        if self.params['estop_action'] == 'hold' and self.hold_command is not None:
+            self._publish_command(self.hold_command, 'position')
+        else:
+            self._publish_command(np.zeros(4), 'torque')
+        self._publish_debug({'t_s': now, 'mode': MODE_ESTOP})
+
+    def _start(self, now: float) -> None:
+        """Bumpless (re)start at the measured state."""
+        assert self.state is not None
+        u, du = self.state
+        self.filter.reset(u, du)
+        self.law.reset(u, du)
+        self.start_pose = u.copy()
+        self.had_reference = self.reference is not None
+        target = self.start_pose if self.reference is None else self.reference.sample(now)[0]
+        self._begin_blend(u - target, now)
+        self.mode = MODE_ACTIVE
+        self.hold_reason = ''
+        self.diagnostics.set_value('safe_hold_reason', '')
+        self.diagnostics.set_status(diag.OK, 'active')
+        self.get_logger().info(f'control active at u = {np.round(u, 4).tolist()} rad')
+
+    def _begin_blend(self, offset: np.ndarray, now: float) -> None:
+        self.blend_offset = np.asarray(offset, dtype=np.float64).copy()
+        self.blend_t0 = now
+
+    def _reference_at(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.reference is None:
+            assert self.start_pose is not None
+            ur, dur, ddur = self.start_pose.copy(), np.zeros(2), np.zeros(2)
+        else:
+            ur, dur, ddur = self.reference.sample(now)
+            if not self.had_reference:
+                # first reference while holding: blend from the reference held so far
+                self.had_reference = True
+                self._begin_blend(self.last_ref - ur, now)
+        blend = float(self.params['blend_s'])
+        if blend > 0.0 and np.any(self.blend_offset):
+            tau = (now - self.blend_t0) / blend
+            if tau >= 1.0:
+                self.blend_offset = np.zeros(2)
+            else:
+                s, ds, dds = (float(v) for v in min_jerk(tau))
+                ur = ur + (1.0 - s) * self.blend_offset
+                dur = dur - (ds / blend) * self.blend_offset
+                ddur = ddur - (dds / blend**2) * self.blend_offset
+        self.last_ref = ur.copy()
+        return ur, dur, ddur
+
+    def _active_cycle(self, now: float) -> None:
+        assert self.state is not None
+        u, du = self.state
+        started = time.perf_counter()
+        if self.params['latency_compensation']:
+            age = min(max(now - self.state_stamp_s, 0.0), float(self.params['stale_timeout_s']))
+            u = u + age * du
+        uf, duf = self.filter.apply(u, du)
+        ur, dur, ddur = self._reference_at(now)
+        imu = None
+        if (
+            self.params['use_imu']
+            and self.imu is not None
+            and now - self.imu_rx_s <= float(self.params['imu_timeout_s'])
+        ):
+            imu = self.imu
+        try:
+            out = self.law.step(now, uf, duf, ur, dur, ddur, imu, self.dt_s)
+            anchor = ur if self.params['spring_anchor'] == 'reference' else uf
+            command = servo_commands(
+                self.actuation,
+                anchor,
+                out.tensions_n,
+                self.rig,
+                installed_tension_n=self.installed_n,
+            )
+        except ValueError as error:  # cannot happen for validated inputs; never send garbage
+            self.diagnostics.error(f'control step: {error}')
+            self._enter_hold('control_fault', now)
+            assert self.hold_command is not None
+            self._publish_command(self.hold_command, 'position')
+            return
+        elapsed_us = (time.perf_counter() - started) * 1e6
+        self._publish_command(command, self.actuation)
+        self.step_times_us.append(elapsed_us)
+        if len(self.step_times_us) >= 100:
+            times = np.asarray(self.step_times_us)
+            self.diagnostics.set_value('step_time_p50_us', f'{np.percentile(times, 50):.0f}')
+            self.diagnostics.set_value('step_time_max_us', f'{np.max(times):.0f}')
+            self.step_times_us.clear()
+        if out.saturated:
+            self.diagnostics.count('saturated_steps')
+        dbg = out.debug
+        s = np.asarray(dbg['sliding'], dtype=np.float64)
+        d_hat = np.asarray(dbg['disturbance_estimate'], dtype=np.float64)
+        e = uf - ur
+        self._publish_debug(
+            {
+                't_s': now,
+                'sliding_x': s[0],
+                'sliding_y': s[1],
+                'disturbance_x_nm': d_hat[0],
+                'disturbance_y_nm': d_hat[1],
+                'phi_hat': float(dbg['phi_hat']),
+                'saturated': 1.0 if out.saturated else 0.0,
+                'step_time_us': elapsed_us,
+                'mode': MODE_ACTIVE,
+                'error_x_rad': e[0],
+                'error_y_rad': e[1],
+                'reference_x_rad': ur[0],
+                'reference_y_rad': ur[1],
+                'torque_x_nm': out.torque_nm[0],
+                'torque_y_nm': out.torque_nm[1],
+                'measured_x_rad': uf[0],
+                'measured_y_rad': uf[1],
+            }
+        )
+
+    def shutdown(self) -> None:
+        """Nothing to release: the servos keep their last command (the bridge owns torque-off)."""
+
+
+main = main_for(ControllerNode)

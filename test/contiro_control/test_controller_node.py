@@ -1,0 +1,291 @@
+"""controller_node with mock_hardware_node as real processes (topic interface).
+
+The test relays the mock's ground truth /mock/arm_state to /arm/state (standing in for the
+observer), publishes /planner/reference and watches /servo/command, /controller/debug,
+/diagnostics and the truth. Mode codes on /controller/debug: 0 waiting, 1 active, 2 safe hold,
+3 estop.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from contiro_ros_common.process import wait_until
+
+CONFIG = Path(__file__).resolve().parents[2] / 'config'
+MOCK_PARAMS = (CONFIG / 'rig.yaml', CONFIG / 'mock_hardware.yaml')
+CONTROLLER_PARAMS = (CONFIG / 'rig.yaml', CONFIG / 'controller.yaml')
+
+# Debug layout indices (controller_node.DEBUG_FIELDS).
+MODE = 8
+ERR_X, ERR_Y = 9, 10
+MEAS_X = 15
+
+
+# The relay runs as its own process (not in the probe's executor thread, which also records
+# three 100 Hz topics and starved the relay on a loaded machine). /test/relay_enable (latched
+# Bool) switches it, to simulate a dead state source.
+RELAY_CODE = """
+import rclpy
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+from contiro_ros_common.qos import LATCHED_QOS, qos_for_topic
+
+rclpy.init()
+node = Node('arm_state_relay')
+state = {'on': True}
+out = node.create_publisher(JointState, '/arm/state', qos_for_topic('/arm/state'))
+node.create_subscription(
+    JointState, '/mock/arm_state', lambda m: out.publish(m) if state['on'] else None, 10
+)
+node.create_subscription(
+    Bool, '/test/relay_enable', lambda m: state.__setitem__('on', bool(m.data)), LATCHED_QOS
+)
+try:
+    rclpy.spin(node)
+except BaseException:
+    pass
+"""
+
+
+class Relay:
+    """/mock/arm_state -> /arm/state (the observer's topic) in a child process; switchable."""
+
+    def __init__(self, launcher, probe) -> None:  # type: ignore[no-untyped-def]
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool
+
+        from contiro_ros_common.qos import LATCHED_QOS
+
+        launcher.start('relay', '', command=[sys.executable, '-c', RELAY_CODE])
+        self.switch = probe.publisher('/test/relay_enable', Bool, LATCHED_QOS)
+        self.truth = probe.record('/mock/arm_state', JointState)
+        self._bool = Bool
+
+    def enable(self, on: bool) -> None:
+        self.switch.publish(self._bool(data=on))
+
+    def u(self) -> np.ndarray:
+        """The newest true bending vector (waits for the first sample)."""
+        assert wait_until(lambda: self.truth.count() > 0, 10.0), 'no /mock/arm_state'
+        return np.asarray(self.truth.last().position, dtype=np.float64)
+
+
+def start_graph(launcher, tmp_path: Path, **controller_params: object) -> None:  # type: ignore[no-untyped-def]
+    launcher.start(
+        'mock_hardware',
+        'mock_hardware_node',
+        MOCK_PARAMS,
+        {'interface': 'topics', 'device_dir': str(tmp_path / 'dev'), 'camera_rate_hz': 0.0},
+    )
+    launcher.start('controller', 'controller_node', CONTROLLER_PARAMS, controller_params or None)
+
+
+def min_jerk_reference(u0: np.ndarray, u1: np.ndarray, duration_s: float, hold_s: float):  # type: ignore[no-untyped-def]
+    """A min-jerk move u0 -> u1 then a hold, as a JointTrajectory sampled at 20 Hz."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from contiro_model.references import min_jerk
+
+    message = JointTrajectory()
+    message.joint_names = ['bend_x', 'bend_y']
+    for t in np.arange(0.0, duration_s + hold_s + 1e-9, 0.05):
+        s, ds, dds = (float(v) for v in min_jerk(t / duration_s))
+        point = JointTrajectoryPoint()
+        point.positions = [float(v) for v in u0 + s * (u1 - u0)]
+        point.velocities = [float(v) for v in (ds / duration_s) * (u1 - u0)]
+        point.accelerations = [float(v) for v in (dds / duration_s**2) * (u1 - u0)]
+        sec = math.floor(t)
+        point.time_from_start = Duration(sec=sec, nanosec=round((t - sec) * 1e9))
+        message.points.append(point)
+    return message
+
+
+def hold_command(u: np.ndarray) -> np.ndarray:
+    """The controller's hold command for the pose u (static nominal load, mock cables)."""
+    from contiro_control.allocation import TensionAllocator, position_commands
+    from contiro_model.dynamics import NominalDynamics
+    from contiro_model.rig import load_rig
+
+    rig = load_rig()
+    dyn = NominalDynamics(rig)
+    static = dyn.gravity_vector(u) + dyn.elastic_force(u, np.zeros(2))
+    tensions = TensionAllocator(rig).allocate(static).tensions_n
+    return position_commands(u, rig, tensions, installed_tension_n=rig.cable_pretension_n)
+
+
+def check_bumpless(commands: list, debugs: list) -> np.ndarray:  # type: ignore[type-arg]
+    """The first command of an active cycle equals the hold command for the pose it measured."""
+    first_active = next(m for m in debugs if m.data[MODE] == 1.0)
+    measured = np.array([first_active.data[MEAS_X], first_active.data[MEAS_X + 1]])
+    first = np.asarray(next(m for m in commands if len(m.position) == 4).position)
+    jump = float(np.max(np.abs(first - hold_command(measured))))
+    # identical up to Q (ddu_ref - nu) at e = 0, the vibration term and the envelope: < 10 mrad
+    assert jump < 0.01, f'first command {first} is {jump:.4f} rad from the hold command'
+    return first
+
+
+def last_mode(debug) -> float:  # type: ignore[no-untyped-def]
+    message = debug.last()
+    return math.nan if message is None else float(message.data[MODE])
+
+
+def controller_diagnostics(diagnostics) -> dict[str, str]:  # type: ignore[no-untyped-def]
+    for message in reversed(diagnostics.snapshot()[0]):
+        for status in message.status:
+            if status.name == '/controller':
+                return {kv.key: kv.value for kv in status.values}
+    return {}
+
+
+@pytest.mark.ros
+def test_tracks_a_move_estop_and_bumpless_restart(launcher, probe, tmp_path: Path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool, Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    relay = Relay(launcher, probe)
+    commands = probe.record('/servo/command', JointState)
+    debug = probe.record('/controller/debug', Float64MultiArray)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    reference = probe.publisher('/planner/reference', JointTrajectory)
+    estop = probe.publisher('/estop', Bool)
+    start_graph(launcher, tmp_path)
+    assert wait_until(lambda: last_mode(debug) == 1.0 and commands.count() > 50, 40.0)
+
+    # Start without a reference: the controller holds the (straight) pose it found.
+    first = commands.snapshot()[0][0]
+    assert len(first.position) == 4 and len(first.effort) == 0, 'position actuation'
+    assert np.max(np.abs(np.asarray(first.position) - hold_command(relay.u()))) < 0.01
+
+    # Track a 4 s min-jerk move to a bent pose (peak rate 0.16 rad/s), then hold it.
+    target = np.array([0.3, -0.15])
+    assert wait_until(lambda: probe.node.count_subscribers('/planner/reference') > 0, 10.0)
+    reference.publish(min_jerk_reference(relay.u(), target, 4.0, 30.0))
+    t0 = time.monotonic()
+    time.sleep(4.5)
+    messages, times = debug.snapshot()
+    moving = [m for m, t in zip(messages, times, strict=True) if t0 + 0.2 < t < t0 + 4.5]
+    assert len(moving) > 100
+    errors = [math.hypot(m.data[ERR_X], m.data[ERR_Y]) for m in moving if m.data[MODE] == 1.0]
+    rms = math.sqrt(sum(x * x for x in errors) / len(errors))
+    print(f'move: rms {rms:.4f} rad, max {max(errors):.4f} rad over {len(errors)} samples')
+    # Bounds. On the ROS-free mock loop (test_mock_closed_loop) such a move is tracked within a
+    # few mrad. Here two processes exchange state and commands over DDS on a shared 2-core
+    # machine; with other suites running (load 8-10) the loop was measured at 50-100 Hz with
+    # bursts of 20-200 ms (rms 1-36 mrad, peaks 3-125 mrad in ten runs). The bounds separate
+    # that from not tracking: the move is 0.34 rad, an arm left on the hold command would lag
+    # the reference by up to 0.34 rad.
+    assert rms < 0.06, f'tracking rms {rms:.4f} rad during the move'
+    assert max(errors) < 0.2, f'tracking error peaked at {max(errors):.4f} rad during the move'
+    # Truth after the move: the friction / quantisation floor is ~1 mrad; allow 10 mrad.
+    assert wait_until(lambda: np.linalg.norm(relay.u() - target) < 0.01, 6.0), relay.u()
+    diag = controller_diagnostics(diagnostics)
+    assert int(diag.get('cycles', '0')) > 100 and 'cycles_rate_hz' in diag, diag
+    assert 'step_time_p50_us' in diag and 'step_time_max_us' in diag, diag
+
+    # E-stop: zero effort, latched; release -> bumpless restart at the measured pose.
+    estop.publish(Bool(data=True))
+    assert wait_until(lambda: last_mode(debug) == 3.0, 5.0)
+    time.sleep(0.3)
+    last = commands.last()
+    assert list(last.effort) == [0.0, 0.0, 0.0, 0.0] and len(last.position) == 0
+    time.sleep(1.0)
+    assert last_mode(debug) == 3.0, 'estop stays latched'
+    n_before, d_before = commands.count(), debug.count()
+    estop.publish(Bool(data=False))
+    assert wait_until(lambda: last_mode(debug) == 1.0, 5.0)
+    check_bumpless(commands.snapshot()[0][n_before:], debug.snapshot()[0][d_before:])
+    # ... and the blend brings the arm back to the reference target
+    assert wait_until(lambda: np.linalg.norm(relay.u() - target) < 0.01, 10.0)
+
+    # Bumpless restart: a new controller process continues from the measured state. Stop the old
+    # one at rest (a loaded machine can leave it in a transient), the servos keep its command.
+    def settled() -> bool:
+        d = debug.last().data
+        return d[MODE] == 1.0 and math.hypot(d[1], d[2]) < 0.1 and math.hypot(d[9], d[10]) < 5e-3
+
+    assert wait_until(settled, 10.0), list(debug.last().data)
+    launcher.processes[-1].stop()
+    time.sleep(0.3)
+    last_old = np.asarray(commands.last().position)
+    n_before, d_before = commands.count(), debug.count()
+    launcher.start('controller', 'controller_node', CONTROLLER_PARAMS)
+    assert wait_until(lambda: commands.count() > n_before + 5, 30.0)
+    first_new = check_bumpless(commands.snapshot()[0][n_before:], debug.snapshot()[0][d_before:])
+    jump = float(np.max(np.abs(first_new - last_old)))
+    # the old command also carried the ADO estimate of the unmodelled static load (cable
+    # friction, hardening backbone): 0.03 rad of shaft = 0.36 mm of cable = 7 N of tension
+    assert jump < 0.03, (
+        f'restart jumped the servo command by {jump:.4f} rad: {last_old} -> {first_new}'
+    )
+
+
+@pytest.mark.ros
+def test_bad_reference_and_stale_state_hold_then_recover(launcher, probe, tmp_path: Path) -> None:
+    from builtin_interfaces.msg import Duration
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    relay = Relay(launcher, probe)
+    commands = probe.record('/servo/command', JointState)
+    debug = probe.record('/controller/debug', Float64MultiArray)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    reference = probe.publisher('/planner/reference', JointTrajectory)
+    start_graph(launcher, tmp_path)
+    assert wait_until(lambda: last_mode(debug) == 1.0, 40.0)
+    assert wait_until(lambda: probe.node.count_subscribers('/planner/reference') > 0, 10.0)
+    good = min_jerk_reference(relay.u(), np.array([0.2, 0.1]), 1.0, 30.0)
+
+    def bad(kind: str) -> JointTrajectory:
+        message = JointTrajectory()
+        message.joint_names = ['bend_x', 'bend_y']
+        for k, t in enumerate((0.0, 0.5, 0.5 if kind == 'times' else 1.0)):
+            point = JointTrajectoryPoint()
+            point.positions = [math.nan if (kind == 'nan' and k == 1) else 0.1, 0.0]
+            point.time_from_start = Duration(sec=0, nanosec=int(t * 1e9))
+            message.points.append(point)
+        return message
+
+    for kind, reason in (('nan', 'invalid_reference'), ('times', 'invalid_reference')):
+        reference.publish(bad(kind))
+        assert wait_until(lambda: last_mode(debug) == 2.0, 5.0), kind
+        time.sleep(0.3)
+        held = commands.last()
+        assert len(held.position) == 4 and all(math.isfinite(v) for v in held.position)
+        assert last_mode(debug) == 2.0, f'{kind}: stays in safe hold until fresh valid input'
+        assert wait_until(
+            lambda r=reason: int(controller_diagnostics(diagnostics).get(f'safe_hold_{r}', 0)) >= 1,
+            3.0,
+        )
+        reference.publish(good)
+        assert wait_until(lambda: last_mode(debug) == 1.0, 5.0), f'{kind}: recovers'
+
+    # Stale state: the relay stops -> safe hold; it resumes -> active again.
+    assert wait_until(lambda: np.linalg.norm(relay.u() - np.array([0.2, 0.1])) < 0.02, 8.0)
+    relay.enable(False)
+    assert wait_until(lambda: last_mode(debug) == 2.0, 3.0)
+    pose_at_hold = relay.u()
+    time.sleep(1.0)
+    assert last_mode(debug) == 2.0
+    drift = float(np.linalg.norm(relay.u() - pose_at_hold))
+    # the hold winds the cables for the static load at the latched pose: the arm stays put
+    assert drift < 0.02, f'arm drifted {drift:.4f} rad in safe hold'
+    assert wait_until(
+        lambda: int(controller_diagnostics(diagnostics).get('safe_hold_stale_state', 0)) >= 1,
+        3.0,
+    )
+    relay.enable(True)
+    assert wait_until(lambda: last_mode(debug) == 1.0, 3.0)
+    assert wait_until(lambda: np.linalg.norm(relay.u() - np.array([0.2, 0.1])) < 0.01, 5.0)
