@@ -7,6 +7,7 @@ controller:
                                    # torque: goal torques T_i * r_p (limit-cycles less robustly)
     spring_anchor: measured        # measured | reference (cable spring toward u_ref, see docs)
     rate_hz: 100.0                 # paper: servo commands at 100 Hz
+    trigger: state                 # state: run on each fresh /arm/state (least latency); timer
     stale_timeout_s: 0.2           # /arm/state older than this -> safe hold (20 missed samples)
     reference_timeout_s: 0.0       # > 0: a /planner/reference older than this -> safe hold
     imu_timeout_s: 0.05            # older tip IMU samples are not fed to the vibration term

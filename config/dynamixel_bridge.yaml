@@ -6,8 +6,9 @@ dynamixel_bridge:
     port: /dev/ttyUSB0           # U2D2 / USB2Dynamixel; the mock: <device_dir>/dynamixel
     baud: 1000000                # must be a dynamixel_sdk rate and match the servos' Baud Rate
     protocol: 2                  # 2 = MX-64(2.0) firmware (model 311); 1 = Protocol 1.0 (310)
-    mode: torque                 # torque: effort N m -> goal current; position: rad -> goal position
-    cycle_rate_hz: 200.0         # 100..500 Hz; one sync write + one sync/bulk read per cycle
+    mode: position               # must match controller actuation (position: rad -> goal position;
+                                 # torque: effort N m -> goal current)
+    cycle_rate_hz: 100.0         # 100..500 Hz (= control rate); one sync write + one read per cycle
     command_timeout_s: 0.1       # no valid /servo/command for this long -> safe_state
     safe_state: torque_off       # torque_off | hold (hold the present angle); also on shutdown
     bus_error_tolerance_s: 0.2   # failed reads tolerated this long, then close and reconnect

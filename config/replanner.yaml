@@ -17,6 +17,12 @@ replanner:
     confidence: 0.95            # chance-constraint level (paper: 95-99 %)
     safety_distance_m: 0.01
     seed: 0
+    # Dynamics the plans may ask of this arm. The O path needs |du| ~ 0.2 rad/s; the servos could
+    # spin ~3 rad/s in bending-vector terms, far more than the position loop and the flexible
+    # backbone follow without exciting the arm mode (docs/planner.md, docs/control.md).
+    joint_speed_limit_rad_s: 0.8
+    noise_std_rad_s2: 1.0
+    tip_accel_limit_m_s2: 1.0
     task:
       kind: o                   # o: the paper's O-shaped path; v: the V-shaped path
       o_radius_m: 0.2

@@ -31,6 +31,7 @@ RECORDED_TOPICS = [
     '/obstacles/odom',
     '/planner/reference',
     '/planner/stats',
+    '/planner/task_tip',
     '/servo/command',
     '/servo/joint_states',
     '/tip/imu',

@@ -113,6 +113,14 @@ PARAMS = (
         choices=('measured', 'reference'),
     ),
     ParamSpec('rate_hz', 100.0, 'control rate [Hz]', 10.0, 1000.0, read_only=True),
+    ParamSpec(
+        'trigger',
+        'state',
+        'state: compute on each fresh /arm/state (at most rate_hz; least latency), the timer '
+        'only watches for stale input; timer: compute on the rate_hz timer',
+        read_only=True,
+        choices=('state', 'timer'),
+    ),
     ParamSpec('stale_timeout_s', 0.2, '/arm/state older than this -> safe hold [s]', 0.005, 10.0),
     ParamSpec(
         'reference_timeout_s',
@@ -317,6 +325,9 @@ class ControllerNode(Node):
         self.diagnostics.set_value('controller', p['controller'])
         self.diagnostics.set_value('actuation', self.actuation)
         self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
+        self.event_driven = p['trigger'] == 'state'
+        self.last_cycle_s = -1.0e9
+        self.diagnostics.set_value('trigger', p['trigger'])
         self.create_timer(self.dt_s, self._on_timer)
 
     # ------------------------------------------------------------------ helpers
@@ -348,6 +359,8 @@ class ControllerNode(Node):
         self.state_stamp_s = stamp if stamp > 0.0 else self.state_rx_s
         self.state_seq += 1
         self.diagnostics.tick('state')
+        if self.event_driven and self.state_rx_s - self.last_cycle_s >= 0.7 * self.dt_s:
+            self._cycle(self.state_rx_s)
 
     def _on_imu(self, message: Imu) -> None:
         a = message.linear_acceleration
@@ -456,6 +469,14 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ the control period
     def _on_timer(self) -> None:
         now = self._now_s()
+        # Event-driven: the state callback runs the cycles; the timer steps in only when no
+        # cycle ran for 1.5 periods (no fresh state), so stale input still reaches safe hold.
+        if self.event_driven and now - self.last_cycle_s < 1.5 * self.dt_s:
+            return
+        self._cycle(now)
+
+    def _cycle(self, now: float) -> None:
+        self.last_cycle_s = now
         self.diagnostics.tick('cycles')
         if self.estop:
             self._estop_cycle(now)

@@ -127,6 +127,30 @@ PARAMS = (
         read_only=True,
     ),
     ParamSpec('seed', 0, 'sampling seed (same seed, same plans)', 0, 2**31 - 1, read_only=True),
+    ParamSpec(
+        'joint_speed_limit_rad_s',
+        0.0,
+        'bending-rate limit |du| of the plans [rad/s] (0 = from the servo speed)',
+        0.0,
+        20.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        'noise_std_rad_s2',
+        3.0,
+        'STO-MPC: std of the sampled bending accelerations [rad/s^2]',
+        0.01,
+        100.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        'tip_accel_limit_m_s2',
+        2.0,
+        'tip-acceleration limit of the plans (residual vibration) [m/s^2]',
+        0.01,
+        100.0,
+        read_only=True,
+    ),
     *(
         ParamSpec(
             name,
@@ -180,13 +204,18 @@ class ReplannerNode(Node):
         planner_params: dict[str, Any] = {
             'confidence': p['confidence'],
             'safety_distance_m': p['safety_distance_m'],
+            'tip_accel_limit_m_s2': p['tip_accel_limit_m_s2'],
         }
+        if p['joint_speed_limit_rad_s'] > 0.0:
+            planner_params['joint_speed_limit_rad_s'] = p['joint_speed_limit_rad_s']
         if p['horizon_steps'] > 0:
             planner_params['horizon_steps'] = p['horizon_steps']
         if p['step_s'] > 0.0:
             planner_params['step_s'] = p['step_s']
         if p['planner'] == 'sto_mpc':
-            planner_params.update(num_samples=p['samples'], seed=p['seed'])
+            planner_params.update(
+                num_samples=p['samples'], seed=p['seed'], noise_std_rad_s2=p['noise_std_rad_s2']
+            )
         try:
             self.planner = make_planner(p['planner'], self.rig, **planner_params)
         except ValueError as error:
@@ -215,6 +244,8 @@ class ReplannerNode(Node):
         self._last_plan: Plan | None = None
         self._worker: threading.Thread | None = None
         self.overruns = 0
+        self._publish_lock = threading.Lock()
+        self._last_published_s = -math.inf
         self._solve_times: list[float] = []
         self.create_timer(1.0 / p['replan_rate_hz'], self._tick)
         self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
@@ -292,7 +323,7 @@ class ReplannerNode(Node):
             if self._last_plan is not None:
                 shifted = shift_plan(self._last_plan, now)
                 if shifted is not None:
-                    self._publish_reference(now, *shifted)
+                    self._publish_reference(*shifted)
             return
         self._worker = threading.Thread(target=self._solve, args=(now, state), daemon=True)
         self._worker.start()
@@ -347,13 +378,22 @@ class ReplannerNode(Node):
             return
         solve_s = time.perf_counter() - started
         self._last_plan = plan
-        self._publish_reference(now, plan.times_s, plan.u, plan.du, plan.ddu)
+        # Published from the publish time on: the controller then never receives a reference
+        # older than one already sent (an overrun cycle may have sent a shifted plan meanwhile).
+        shifted = shift_plan(plan, max(self._now_s(), self._last_published_s))
+        if shifted is not None:
+            self._publish_reference(*shifted)
         self._publish_extras(now, plan, solve_s)
 
     # ------------------------------------------------------------------ outputs
     def _publish_reference(
-        self, now: float, times: np.ndarray, u: np.ndarray, du: np.ndarray, ddu: np.ndarray
+        self, times: np.ndarray, u: np.ndarray, du: np.ndarray, ddu: np.ndarray
     ) -> None:
+        now = float(times[0])
+        with self._publish_lock:
+            if now < self._last_published_s:
+                return
+            self._last_published_s = now
         message = JointTrajectory()
         message.header.stamp = s_to_stamp(now)
         message.header.frame_id = 'world'
