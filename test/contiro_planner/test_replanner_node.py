@@ -57,23 +57,23 @@ def test_replanner_plans_and_refuses_bad_input(launcher, probe, tmp_path: Path) 
     messages, times = references.snapshot()
     recent = times[-30:]
     assert (len(recent) - 1) / (recent[-1] - recent[0]) >= 10.0, 'replanning below 10 Hz'
-    fresh = 0
+    spans = []
     for message in messages:
         assert message.joint_names == ['bend_x', 'bend_y']
         offsets = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in message.points]
-        assert len(offsets) >= 2
+        assert 2 <= len(offsets) <= 11  # at most N + 1 knots, N = rig.mpc_horizon_steps
         assert offsets[0] == pytest.approx(0.0, abs=1e-6), 'every plan starts now'
         assert all(b > a for a, b in itertools.pairwise(offsets))
+        assert offsets[-1] <= 0.5 + 1e-6  # N dt = 10 x 0.05 s
+        spans.append(offsets[-1])
         for point in message.points:
             values = list(point.positions) + list(point.velocities) + list(point.accelerations)
             assert len(values) == 6 and all(math.isfinite(v) for v in values)
             assert math.hypot(*point.positions) <= math.pi / 2
-        if abs(offsets[-1] - 0.5) < 1e-6:  # a fresh solve: N + 1 knots over N dt = 10 x 0.05 s
-            assert len(offsets) == 11
-            fresh += 1
-        else:  # a reused plan, shifted to start now: shorter than the horizon
-            assert offsets[-1] < 0.5
-    assert fresh >= 10, 'most cycles should be fresh solves, not reused plans'
+    # Plans are published from their publish time on: a fresh solve loses only its solve time.
+    assert sorted(spans)[len(spans) // 2] > 0.35, 'most plans should cover most of the horizon'
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in messages]
+    assert all(b >= a for a, b in itertools.pairwise(stamps)), 'references never go back in time'
     assert stats.last().data[4] == 1.0, 'the plan should be feasible'
 
     # Non-finite state: refused and counted. (The relay pauses: /arm/state is keep-last-1, so a
