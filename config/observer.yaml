@@ -6,7 +6,7 @@
 observer:
   ros__parameters:
     estimator: super_twisting        # super_twisting | kalman | finite_difference
-    publish_rate_hz: 30.0            # /obstacles/odom (one message per obstacle per cycle; >= 20 Hz)
+    publish_rate_hz: 50.0            # /obstacles/odom (one message per obstacle per cycle; >= 20 Hz)
     markers_rate_hz: 10.0
     stale_timeout_s: 0.5             # inputs stamped older than now - this are rejected
     max_future_s: 0.1                # ... and newer than now + this

@@ -152,6 +152,7 @@ def start(launcher: Any, tmp_path: Path, model: int) -> tuple[Any, Any, Path]:
         {
             'port': str(port),
             'protocol': 2 if model == 311 else 1,
+            'mode': 'torque',  # this scenario commands efforts (config default: position)
             'cycle_rate_hz': CYCLE_RATE_HZ,
             # the probe streams at 50 Hz from a loaded test machine: some slack over 0.1 s
             'command_timeout_s': COMMAND_TIMEOUT_S,
@@ -201,6 +202,7 @@ def _scenario(graph: Graph, launcher: Any, tmp_path: Path, model: int) -> None:
     graph.stream(BALANCED)  # valid and balanced: the arm stays straight
     assert wait_until(lambda: graph.value('output') == 'active', 10.0)
     rejected0 = graph.counter('commands_rejected')
+    bend0 = graph.bend()
     invalid = [
         JointState(name=JOINTS, effort=[math.nan, 0.0, 0.0, 0.0]),
         JointState(name=JOINTS, effort=[3.0 * RIG.servo_torque_limit_nm, 0.0, 0.0, 0.0]),
@@ -215,7 +217,10 @@ def _scenario(graph: Graph, launcher: Any, tmp_path: Path, model: int) -> None:
         ), f'not rejected: {bad}'
     assert graph.counter('commands_rejected') >= rejected0 + 12
     time.sleep(0.3)  # (had one got through, the arm would be bending now)
-    assert graph.bend() < 0.02, f'a rejected command reached the bus: bend {graph.bend():.3f}'
+    # A leaked 5 N m or clamped 18 N m command drives the arm to its 90 deg stop; the balanced
+    # stream itself lets it drift a few hundredths of a radian on a loaded machine.
+    change = abs(graph.bend() - bend0)
+    assert change < 0.1, f'a rejected command reached the bus: bend changed {change:.3f} rad'
     assert wait_until(lambda: _close(graph.states.last().effort, BALANCED, 0.02), 5.0), (
         graph.states.last().effort
     )
@@ -382,7 +387,12 @@ def test_hold_safe_state_keeps_the_pose(launcher: Any, probe: Any, tmp_path: Pat
             'dynamixel_bridge',
             'dynamixel_bridge',
             BRIDGE_PARAMS,
-            {'port': str(port), 'safe_state': 'hold', 'command_timeout_s': COMMAND_TIMEOUT_S},
+            {
+                'port': str(port),
+                'mode': 'torque',
+                'safe_state': 'hold',
+                'command_timeout_s': COMMAND_TIMEOUT_S,
+            },
         )
         assert wait_until(lambda: graph.states.count() > 20, 40.0), bridge.output()
         graph.stream(BEND)

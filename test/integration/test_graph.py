@@ -1,0 +1,117 @@
+"""The whole graph against the mock, as real processes: closed loop on the O and V paths with a
+static and a dynamic obstacle; topic rates; bag round trip; clean shutdown.
+
+Bounds, and why:
+- no contact: the mock's clearance of the backbone tube to every obstacle stays > 0;
+- tip RMSE against the planner's reference < 15 mm: the paper reports 2.35 mm on its rig; our
+  mock has an elastic cable + servo actuator the controller does not model and runs beside
+  six other processes on two cores, so we allow several times that, and still catch a
+  controller that does not track (an untracked O path gives ~100 mm);
+- rates: sensors and /arm/state >= 70 % of nominal (best-effort streams on a loaded machine),
+  /planner/reference >= 10 Hz (the slowest replanning rate the paper uses).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from contiro_model.rig import load_rig
+
+RUN_S = 22.0
+
+
+def run_graph_and_record(tmp_path: Path, task_kind: str, graph_name: str = 'sim'):
+    from contiro_bringup.bag import BagRecorder
+    from contiro_bringup.demo import RECORDED_TOPICS, port_overrides
+    from contiro_bringup.launcher import GraphRunner, load_graph
+
+    graph = load_graph(graph_name)
+    device_dir = Path(tempfile.mkdtemp(prefix='contiro-it-'))
+    overrides = port_overrides([n.name for n in graph.nodes], device_dir)
+    overrides.setdefault('replanner', {})['task.kind'] = task_kind
+    runner = GraphRunner(graph, tmp_path / 'logs', overrides=overrides)
+    recorder = None
+    try:
+        runner.start()
+        runner.wait_ready(timeout_s=90.0)
+        recorder = BagRecorder(tmp_path / 'bag', topics=RECORDED_TOPICS)
+        deadline = time.monotonic() + RUN_S
+        while time.monotonic() < deadline:
+            runner.check_alive()
+            time.sleep(0.2)
+    finally:
+        counts = recorder.close() if recorder is not None else {}
+        codes = runner.stop()
+    leftovers = [name for name, p in runner.processes.items() if p.is_running()]
+    return tmp_path / 'bag', counts, codes, leftovers, runner
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('task_kind', ['o', 'v'])
+def test_closed_loop_on_the_mock(tmp_path: Path, task_kind: str) -> None:
+    from contiro_bringup.report import load_series, summarize
+    from contiro_planner.tasks import task_reference
+
+    bag, counts, codes, leftovers, runner = run_graph_and_record(tmp_path, task_kind)
+    logs = {n: p.output()[-2000:] for n, p in runner.processes.items()}
+    assert not leftovers, f'processes left behind: {leftovers}'
+    assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n{logs}'
+    rig = load_rig()
+    series = load_series(bag)
+    summary = summarize(series, rig, task_reference({'task.kind': task_kind}, rig))
+    assert summary['contact_samples'] == 0, summary
+    assert summary['min_clearance_m'] > 0.0, summary
+    assert summary['tracking_rmse_m'] < 0.015, summary
+    for topic, nominal_hz, share in (
+        ('/tip/imu', 100.0, 0.7),
+        ('/servo/joint_states', 100.0, 0.7),
+        ('/arm/state', 100.0, 0.7),
+        ('/servo/command', 100.0, 0.7),
+        ('/planner/reference', 10.0, 1.0),
+        ('/obstacles/odom', 20.0, 1.0),
+    ):
+        rate = counts.get(topic, 0) / RUN_S
+        assert rate >= share * nominal_hz, f'{topic}: {rate:.1f} Hz, counts {counts}'
+    assert series.tip_xyz.size and np.all(np.isfinite(series.tip_xyz))
+    assert math.isfinite(summary['solve_p99_s'])
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_bag_of_a_run_replays(tmp_path: Path, probe) -> None:
+    """Record the topic-mode graph briefly, then play the bag back and receive it."""
+    from geometry_msgs.msg import PoseStamped
+
+    from contiro_bringup.bag import BagPlayer, bag_info, read_messages
+    from contiro_ros_common.process import wait_until
+
+    bag, counts, codes, leftovers, _ = run_graph_and_record(tmp_path, 'o', 'sim_topics')
+    assert all(code == 0 for code in codes.values()), codes
+    assert not leftovers
+    info = bag_info(bag)
+    assert info['topics']['/mock/tip_pose'].count == counts['/mock/tip_pose'] > 100
+    recorded = [m for _, _, m in read_messages(bag, ['/mock/tip_pose'])]
+    replayed = probe.record('/replay/tip_pose', PoseStamped)
+    player = BagPlayer(
+        bag, rate=4.0, topics=['/mock/tip_pose'], remap={'/mock/tip_pose': '/replay/tip_pose'}
+    )
+    try:
+        sent = player.play(wait_for_subscribers_s=10.0)
+    finally:
+        player.close()
+    assert sent == counts['/mock/tip_pose']
+    # Keep-last-10 QoS may drop a few samples on a loaded machine; what arrives is the
+    # recording, in order.
+    wait_until(lambda: replayed.count() >= sent, timeout_s=10.0)
+    got = [m.header.stamp for m in replayed.snapshot()[0]]
+    assert len(got) >= 0.95 * sent, f'{len(got)} of {sent} replayed messages arrived'
+    index = {(m.header.stamp.sec, m.header.stamp.nanosec): i for i, m in enumerate(recorded)}
+    positions = [index[(s.sec, s.nanosec)] for s in got]
+    assert positions == sorted(positions), 'replayed messages out of order'
