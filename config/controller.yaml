@@ -13,6 +13,7 @@ controller:
     imu_timeout_s: 0.05            # older tip IMU samples are not fed to the vibration term
     use_imu: true
     latency_compensation: true     # predict /arm/state to now: u + age * du (age from the stamp)
+    latency_compensation_max_s: 0.03  # at most this age is extrapolated (load spikes: 50-200 ms)
     blend_s: 0.5                   # bumpless (re)start: reference blended from the measured pose
     estop_action: zero_effort      # zero_effort | hold (position hold at the latched pose)
     cables_preloaded: true         # the mock's cables carry the pretension at the contract angle

@@ -11,8 +11,11 @@ replanner:
     obstacles:
       ids: [static_0, slider_0]
       radii_m: [0.025, 0.025]   # 50 mm obstacles (paper)
+      kinds: [cylinder, sphere] # the post is a vertical cylinder (odom gives its axis foot)
+      cylinder_height_m: 0.6
     samples: 1024               # K
-    horizon_steps: 0            # 0 = rig.mpc_horizon_steps (paper N = 10)
+    horizon_steps: 20           # 1 s at dt = 0.05 s: sees the 0.1 m/s slider early enough to
+                                # straighten out of its way (paper: horizon 1-5 s; its N = 10)
     step_s: 0.0                 # 0 = rig.mpc_step_s (paper dt = 0.05 s)
     confidence: 0.95            # chance-constraint level (paper: 95-99 %)
     safety_distance_m: 0.01
@@ -23,6 +26,10 @@ replanner:
     joint_speed_limit_rad_s: 0.8
     noise_std_rad_s2: 1.0
     tip_accel_limit_m_s2: 1.0
+    # Plan from the previous plan while the measured state is within this of it (else from the
+    # measured state): re-anchoring at a 10-150 ms old measurement each cycle delays the reference
+    # itself and hides the tracking error from the controller (docs: replanner_node._plan_start).
+    anchor_tolerance_rad: 0.06
     task:
       kind: o                   # o: the paper's O-shaped path; v: the V-shaped path
       o_radius_m: 0.2

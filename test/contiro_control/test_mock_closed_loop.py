@@ -57,7 +57,9 @@ def test_notch_has_a_zero_at_its_centre_and_filters_start_without_transient() ->
 
 @settings(max_examples=40, deadline=None)
 @given(
-    st.lists(st.floats(0.01, 1.0), min_size=2, max_size=6),
+    # steps <= 0.5 s and |c_k| <= 0.1 keep |u(t)| <= 0.1 (1 + 3 + 9 + 27) = 4 rad on t <= 3 s,
+    # inside the 10 rad bending limit given to the reference below
+    st.lists(st.floats(0.01, 0.5), min_size=2, max_size=6),
     st.lists(st.floats(-0.5, 0.5), min_size=12, max_size=12),
     st.floats(0.0, 1.0),
 )

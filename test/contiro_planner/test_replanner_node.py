@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from contiro_model.rig import load_rig, read_ros_params_yaml
 from contiro_ros_common.process import wait_until
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
@@ -57,21 +58,28 @@ def test_replanner_plans_and_refuses_bad_input(launcher, probe, tmp_path: Path) 
     messages, times = references.snapshot()
     recent = times[-30:]
     assert (len(recent) - 1) / (recent[-1] - recent[0]) >= 10.0, 'replanning below 10 Hz'
+    # N and dt as the node resolves them: its YAML, else the rig's paper values
+    values = read_ros_params_yaml(CONFIG / 'replanner.yaml')
+    rig = load_rig()
+    steps = int(values.get('horizon_steps', 0)) or rig.mpc_horizon_steps
+    horizon_s = steps * (float(values.get('step_s', 0.0)) or rig.mpc_step_s)
     spans = []
     for message in messages:
         assert message.joint_names == ['bend_x', 'bend_y']
         offsets = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in message.points]
-        assert 2 <= len(offsets) <= 11  # at most N + 1 knots, N = rig.mpc_horizon_steps
+        assert 2 <= len(offsets) <= steps + 1  # at most N + 1 knots
         assert offsets[0] == pytest.approx(0.0, abs=1e-6), 'every plan starts now'
         assert all(b > a for a, b in itertools.pairwise(offsets))
-        assert offsets[-1] <= 0.5 + 1e-6  # N dt = 10 x 0.05 s
+        assert offsets[-1] <= horizon_s + 1e-6  # N dt
         spans.append(offsets[-1])
         for point in message.points:
             values = list(point.positions) + list(point.velocities) + list(point.accelerations)
             assert len(values) == 6 and all(math.isfinite(v) for v in values)
             assert math.hypot(*point.positions) <= math.pi / 2
     # Plans are published from their publish time on: a fresh solve loses only its solve time.
-    assert sorted(spans)[len(spans) // 2] > 0.35, 'most plans should cover most of the horizon'
+    assert sorted(spans)[len(spans) // 2] > 0.7 * horizon_s, (
+        'plans should cover most of the horizon'
+    )
     stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in messages]
     assert all(b >= a for a, b in itertools.pairwise(stamps)), 'references never go back in time'
     assert stats.last().data[4] == 1.0, 'the plan should be feasible'

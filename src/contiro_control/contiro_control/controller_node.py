@@ -135,7 +135,16 @@ PARAMS = (
         'latency_compensation',
         True,
         'predict /arm/state to now with its velocity (age = now - header stamp, clipped to '
-        '[0, stale_timeout_s])',
+        '[0, latency_compensation_max_s])',
+    ),
+    ParamSpec(
+        'latency_compensation_max_s',
+        0.03,
+        'largest age extrapolated by the latency compensation [s]: u + age du feeds the '
+        'estimated rate straight into the servo angles, a long (load-spike) age makes it a '
+        'positive rate feedback',
+        0.0,
+        1.0,
     ),
     ParamSpec(
         'blend_s', 0.5, 'bumpless blend of the reference from the measured pose [s]', 0.0, 10.0
@@ -577,7 +586,11 @@ class ControllerNode(Node):
         u, du = self.state
         started = time.perf_counter()
         if self.params['latency_compensation']:
-            age = min(max(now - self.state_stamp_s, 0.0), float(self.params['stale_timeout_s']))
+            age = min(
+                max(now - self.state_stamp_s, 0.0),
+                float(self.params['stale_timeout_s']),
+                float(self.params['latency_compensation_max_s']),
+            )
             u = u + age * du
         uf, duf = self.filter.apply(u, du)
         ur, dur, ddur = self._reference_at(now)

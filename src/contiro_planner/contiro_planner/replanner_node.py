@@ -114,6 +114,16 @@ PARAMS = (
         1.0,
         read_only=True,
     ),
+    ParamSpec(
+        'obstacles.kinds',
+        ['cylinder', 'sphere'],
+        'per known id: cylinder (vertical, from the base plane; /obstacles/odom gives its axis '
+        'foot) or sphere',
+        read_only=True,
+    ),
+    ParamSpec(
+        'obstacles.cylinder_height_m', 0.6, 'height of the vertical cylinders [m]', 0.0, 10.0
+    ),
     ParamSpec('samples', 1024, 'STO-MPC: sampled control sequences K', 8, 65536, read_only=True),
     ParamSpec('horizon_steps', 0, 'horizon N (0 = rig.mpc_horizon_steps)', 0, 500, read_only=True),
     ParamSpec('step_s', 0.0, 'horizon step dt [s] (0 = rig.mpc_step_s)', 0.0, 1.0, read_only=True),
@@ -149,6 +159,15 @@ PARAMS = (
         'tip-acceleration limit of the plans (residual vibration) [m/s^2]',
         0.01,
         100.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        'anchor_tolerance_rad',
+        0.06,
+        'plan from the previous plan at now while the measured state (predicted by its age) is '
+        'within this of it, else from the measured state [rad] (0 = always measured)',
+        0.0,
+        0.5,
         read_only=True,
     ),
     *(
@@ -197,6 +216,16 @@ class ReplannerNode(Node):
         if len(p['obstacles.ids']) != len(p['obstacles.radii_m']):
             raise StartupError('parameter obstacles.radii_m needs one radius per obstacles.ids')
         self.radii = dict(zip(p['obstacles.ids'], p['obstacles.radii_m'], strict=True))
+        if len(p['obstacles.kinds']) != len(p['obstacles.ids']):
+            raise StartupError('parameter obstacles.kinds needs one kind per obstacles.ids')
+        bad = [k for k in p['obstacles.kinds'] if k not in ('cylinder', 'sphere')]
+        if bad:
+            raise StartupError(f'obstacles.kinds must be cylinder or sphere, got {bad}')
+        self.cylinders = {
+            i
+            for i, k in zip(p['obstacles.ids'], p['obstacles.kinds'], strict=True)
+            if k == 'cylinder'
+        }
         try:
             self.task = None if p['path_topic'] else task_reference(p, self.rig)
         except ValueError as error:
@@ -265,6 +294,10 @@ class ReplannerNode(Node):
             self.diagnostics.count('state_rejected')
             return
         now = self._now_s()
+        stamp = stamp_to_s(message.header.stamp)
+        if 0.0 < stamp <= now:
+            # its age (at most 30 ms, as the controller: a long age times a noisy rate is worse)
+            u = u + min(now - stamp, 0.03) * du
         with self._lock:
             self._state = (now, u, du)
             if self._first_state_s is None:
@@ -369,9 +402,11 @@ class ReplannerNode(Node):
             self.pub_task_tip.publish(point)
         except Exception:
             return
+        u0, du0 = self._plan_start(now, _stamp, u, du)
+        obstacles = self._planner_obstacles(list(fresh.values()), u0)
         started = time.perf_counter()
         try:
-            plan = self.planner.plan(now, u, du, reference, list(fresh.values()))
+            plan = self.planner.plan(now, u0, du0, reference, obstacles)
         except ValueError as error:
             self.diagnostics.count('plan_errors')
             self.diagnostics.error(f'plan: {error}')
@@ -384,6 +419,62 @@ class ReplannerNode(Node):
         if shifted is not None:
             self._publish_reference(*shifted)
         self._publish_extras(now, plan, solve_s)
+
+    def _planner_obstacles(
+        self, obstacles: list[ObstaclePrediction], u: np.ndarray
+    ) -> list[ObstaclePrediction]:
+        """The planner's spheres: a vertical cylinder (reported at its axis foot, z ~ 0) becomes
+        spheres on its axis at the heights of the arm's upper end (the tip and 40 mm below, the
+        part of a constant-curvature arm farthest out), radius ``sqrt(r^2 + (20 mm)^2)`` so that
+        they cover the cylinder between them. A sphere at the foot would hide the post from the
+        arm (the tip passes it ~0.55 m higher)."""
+        out: list[ObstaclePrediction] = []
+        tip_z = float(kinematics.tip_position(u, self.rig.arm_length_m)[2])
+        top = float(self.p['obstacles.cylinder_height_m'])
+        for o in obstacles:
+            if o.obstacle_id not in self.cylinders:
+                out.append(o)
+                continue
+            radius = math.hypot(o.radius_m, 0.02)
+            base = float(o.position_m[2])
+            for k, dz in enumerate((0.0, 0.04)):
+                z = min(max(tip_z - dz, base), base + top)
+                position = np.array([o.position_m[0], o.position_m[1], z])
+                velocity = np.array([o.velocity_m_s[0], o.velocity_m_s[1], 0.0])
+                out.append(
+                    ObstaclePrediction(
+                        position_m=position,
+                        velocity_m_s=velocity,
+                        radius_m=radius,
+                        stamp_s=o.stamp_s,
+                        position_cov_m2=o.position_cov_m2,
+                        velocity_cov_m2_s2=o.velocity_cov_m2_s2,
+                        obstacle_id=f'{o.obstacle_id}#{k}',
+                    )
+                )
+        return out
+
+    def _plan_start(
+        self, now: float, state_s: float, u: np.ndarray, du: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The state a plan starts from: the previous plan at ``now`` while the measured state is
+        within ``anchor_tolerance_rad`` of it, else the measured state (brought to ``now``).
+
+        Re-anchoring every plan at the measured state closes a second loop around the controller
+        through the planner: the measurement's age (10-130 ms on a loaded machine) then delays
+        the reference itself, and each plan starts at zero tracking error, so the controller's
+        integral and disturbance terms never see the error. Planning from the nominal keeps the
+        reference continuous and leaves the tracking error to the controller.
+        """
+        u_now = u + (now - state_s) * du
+        tolerance = float(self.p['anchor_tolerance_rad'])
+        if tolerance > 0.0 and self._last_plan is not None:
+            shifted = shift_plan(self._last_plan, now)
+            if shifted is not None and float(np.linalg.norm(shifted[1][0] - u_now)) <= tolerance:
+                self.diagnostics.count('anchored_plans')
+                return shifted[1][0], shifted[2][0]
+        self.diagnostics.count('measured_plans')
+        return u_now, du
 
     # ------------------------------------------------------------------ outputs
     def _publish_reference(
