@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -36,7 +35,7 @@ def run_graph_and_record(tmp_path: Path, task_kind: str, graph_name: str = 'sim'
     from contiro_bringup.launcher import GraphRunner, load_graph
 
     graph = load_graph(graph_name)
-    device_dir = Path(tempfile.mkdtemp(prefix='contiro-it-'))
+    device_dir = tmp_path / 'dev'
     overrides = port_overrides([n.name for n in graph.nodes], device_dir)
     overrides.setdefault('replanner', {})['task.kind'] = task_kind
     runner = GraphRunner(graph, tmp_path / 'logs', overrides=overrides)
