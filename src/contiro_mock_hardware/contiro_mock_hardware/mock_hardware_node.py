@@ -190,6 +190,7 @@ class MockHardwareNode(Node):
     # ------------------------------------------------------------------ physics thread
     def _run_physics(self) -> None:
         """Keep the plant at wall time x real-time factor; emulators are served on the way."""
+        last_clock_s = -1.0
         while not self._stop.is_set():
             target = (time.monotonic() - self._wall_start) * self._rtf
             try:
@@ -198,9 +199,11 @@ class MockHardwareNode(Node):
                 self.diagnostics.error(f'physics: {error}')
                 self.diagnostics.set_status(diag.ERROR, f'physics error: {error}')
                 time.sleep(0.01)
-            if self.pub_clock is not None:
+            # /clock at the plant's step (1 kHz), not on every pass of this loop
+            if self.pub_clock is not None and self.mock.plant.time_s >= last_clock_s + 1e-3:
+                last_clock_s = self.mock.plant.time_s
                 clock = Clock()
-                clock.clock = s_to_stamp(self.mock.plant.time_s)
+                clock.clock = s_to_stamp(last_clock_s)
                 try:
                     self.pub_clock.publish(clock)
                 except Exception:
