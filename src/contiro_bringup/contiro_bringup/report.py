@@ -103,24 +103,17 @@ def load_series(bag: str | Path) -> RunSeries:
                     np.array([v.x, v.y, v.z]),
                 )
             )
-    if tips:
-        series.tip_t = np.array([t for t, _ in tips])
-        series.tip_xyz = np.array([x for _, x in tips])
-    if refs:
-        series.ref_t = np.array([t for t, _ in refs])
-        series.ref_u = np.array([u for _, u in refs])
-    if tasks:
-        series.task_t = np.array([t for t, _ in tasks])
-        series.task_xyz = np.array([x for _, x in tasks])
-    if clear:
-        series.clearance_t = np.array([t for t, _ in clear])
-        series.clearance_m = np.array([c for _, c in clear])
-    if solves:
-        series.solve_t = np.array([t for t, _ in solves])
-        series.solve_s = np.array([s for _, s in solves])
-    if accels:
-        series.accel_t = np.array([t for t, _ in accels])
-        series.accel_lateral = np.array([a for _, a in accels])
+    for samples, times_field, values_field in (
+        (tips, 'tip_t', 'tip_xyz'),
+        (refs, 'ref_t', 'ref_u'),
+        (tasks, 'task_t', 'task_xyz'),
+        (clear, 'clearance_t', 'clearance_m'),
+        (solves, 'solve_t', 'solve_s'),
+        (accels, 'accel_t', 'accel_lateral'),
+    ):
+        if samples:  # otherwise the empty defaults stay
+            setattr(series, times_field, np.array([s[0] for s in samples]))
+            setattr(series, values_field, np.array([s[1] for s in samples]))
     series.obstacle_truth = dict(truth)
     series.obstacle_estimate = dict(estimate)
     series.topic_counts = dict(counts)
