@@ -7,7 +7,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.contiro-installed
 PACKAGES := $(sort $(wildcard src/contiro_*))
-# DDS stays on this machine; every run gets a domain of its own (tests pick theirs per session).
+# DDS stays on this machine; every run gets a domain of its own (tests reserve theirs per
+# session, `contiro` per command).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export PYTHONUNBUFFERED := 1
 
@@ -25,8 +26,9 @@ $(STAMP): requirements.txt $(wildcard src/*/setup.py) $(wildcard src/*/package.x
 	for exe in $(VENV)/lib/contiro_*/*; do ln -sf "$$PWD/$$exe" $(VENV)/bin/; done
 	touch $(STAMP)
 
+# `contiro` reserves a free ROS_DOMAIN_ID of its own unless the caller exported one.
 demo: $(STAMP)
-	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} $(VENV)/bin/contiro demo
+	$(VENV)/bin/contiro demo
 
 test: $(STAMP)
 	bash scripts/run_tests.sh
