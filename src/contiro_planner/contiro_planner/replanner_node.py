@@ -31,6 +31,7 @@ from contiro_model import kinematics
 from contiro_model.references import blend_from
 from contiro_planner.planner import PLANNER_KINDS, ObstaclePrediction, Plan, make_planner
 from contiro_planner.problem import TabulatedReference
+from contiro_planner.receding import cylinder_as_spheres, plan_start, shift_plan
 from contiro_planner.tasks import (
     TASK_DEFAULTS,
     ShiftedReference,
@@ -186,24 +187,6 @@ PARAMS = (
 def _duration(seconds: float) -> DurationMsg:
     whole = math.floor(seconds)
     return DurationMsg(sec=int(whole), nanosec=round((seconds - whole) * 1e9) % 1_000_000_000)
-
-
-def shift_plan(plan: Plan, now_s: float) -> tuple[np.ndarray, ...] | None:
-    """``plan`` from ``now_s`` on, starting with its state at ``now_s`` (constant acceleration
-    between knots, as planned): (times, u, du, ddu), or None when less than one step is left."""
-    times = plan.times_s
-    k = int(np.searchsorted(times, now_s, side='right')) - 1
-    if k < 0 or k >= len(times) - 1:
-        return None
-    tau = now_s - times[k]
-    u_now = plan.u[k] + plan.du[k] * tau + 0.5 * plan.ddu[k] * tau * tau
-    du_now = plan.du[k] + plan.ddu[k] * tau
-    return (
-        np.concatenate([[now_s], times[k + 1 :]]),
-        np.vstack([u_now, plan.u[k + 1 :]]),
-        np.vstack([du_now, plan.du[k + 1 :]]),
-        np.vstack([plan.ddu[k], plan.ddu[k + 1 :]]),
-    )
 
 
 class ReplannerNode(Node):
@@ -423,58 +406,30 @@ class ReplannerNode(Node):
     def _planner_obstacles(
         self, obstacles: list[ObstaclePrediction], u: np.ndarray
     ) -> list[ObstaclePrediction]:
-        """The planner's spheres: a vertical cylinder (reported at its axis foot, z ~ 0) becomes
-        spheres on its axis at the heights of the arm's upper end (the tip and 40 mm below, the
-        part of a constant-curvature arm farthest out), radius ``sqrt(r^2 + (20 mm)^2)`` so that
-        they cover the cylinder between them. A sphere at the foot would hide the post from the
-        arm (the tip passes it ~0.55 m higher)."""
-        out: list[ObstaclePrediction] = []
+        """The obstacles as the planner's spheres (vertical posts covered by two spheres)."""
         tip_z = float(kinematics.tip_position(u, self.rig.arm_length_m)[2])
-        top = float(self.p['obstacles.cylinder_height_m'])
+        height = float(self.p['obstacles.cylinder_height_m'])
+        out: list[ObstaclePrediction] = []
         for o in obstacles:
-            if o.obstacle_id not in self.cylinders:
+            if o.obstacle_id in self.cylinders:
+                out.extend(cylinder_as_spheres(o, tip_z, height))
+            else:
                 out.append(o)
-                continue
-            radius = math.hypot(o.radius_m, 0.02)
-            base = float(o.position_m[2])
-            for k, dz in enumerate((0.0, 0.04)):
-                z = min(max(tip_z - dz, base), base + top)
-                position = np.array([o.position_m[0], o.position_m[1], z])
-                velocity = np.array([o.velocity_m_s[0], o.velocity_m_s[1], 0.0])
-                out.append(
-                    ObstaclePrediction(
-                        position_m=position,
-                        velocity_m_s=velocity,
-                        radius_m=radius,
-                        stamp_s=o.stamp_s,
-                        position_cov_m2=o.position_cov_m2,
-                        velocity_cov_m2_s2=o.velocity_cov_m2_s2,
-                        obstacle_id=f'{o.obstacle_id}#{k}',
-                    )
-                )
         return out
 
     def _plan_start(
         self, now: float, state_s: float, u: np.ndarray, du: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The state a plan starts from: the previous plan at ``now`` while the measured state is
-        within ``anchor_tolerance_rad`` of it, else the measured state (brought to ``now``).
-
-        Re-anchoring every plan at the measured state closes a second loop around the controller
-        through the planner: the measurement's age (10-130 ms on a loaded machine) then delays
-        the reference itself, and each plan starts at zero tracking error, so the controller's
-        integral and disturbance terms never see the error. Planning from the nominal keeps the
-        reference continuous and leaves the tracking error to the controller.
-        """
-        u_now = u + (now - state_s) * du
-        tolerance = float(self.p['anchor_tolerance_rad'])
-        if tolerance > 0.0 and self._last_plan is not None:
-            shifted = shift_plan(self._last_plan, now)
-            if shifted is not None and float(np.linalg.norm(shifted[1][0] - u_now)) <= tolerance:
-                self.diagnostics.count('anchored_plans')
-                return shifted[1][0], shifted[2][0]
-        self.diagnostics.count('measured_plans')
-        return u_now, du
+        """The state this cycle's plan starts from (see receding.plan_start)."""
+        u0, du0, anchored = plan_start(
+            self._last_plan,
+            now,
+            u + (now - state_s) * du,
+            du,
+            float(self.p['anchor_tolerance_rad']),
+        )
+        self.diagnostics.count('anchored_plans' if anchored else 'measured_plans')
+        return u0, du0
 
     # ------------------------------------------------------------------ outputs
     def _publish_reference(
