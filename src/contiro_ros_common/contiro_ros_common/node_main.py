@@ -8,19 +8,72 @@ A node that cannot start (bad parameter, missing device) exits with code 2 and o
 
 from __future__ import annotations
 
+import contextlib
+import cProfile
+import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Protocol
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (
+    Executor,
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
+from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.node import Node
 
 EXIT_STARTUP_FAILURE = 2
 
+#: Environment variable choosing the executor of a single-threaded node: ``events`` (default,
+#: rclpy's C++ EventsExecutor) or ``classic`` (rclpy's Python SingleThreadedExecutor).
+EXECUTOR_ENV = 'CONTIRO_EXECUTOR'
+EXECUTOR_KINDS = ('events', 'classic')
+#: Environment variable naming a directory: when set, each node writes a cProfile there on exit.
+PROFILE_ENV = 'CONTIRO_PROFILE_DIR'
+
 
 class StartupError(RuntimeError):
     """A node refuses to start: the message names the parameter or device at fault."""
+
+
+def make_executor(kind: str | None = None) -> Executor:
+    """The executor a contiro node spins on.
+
+    The EventsExecutor dispatches from C++ and does not rebuild a wait set on every wake-up:
+    on a 2-core machine running the whole graph it roughly halves the CPU a 100 Hz node spends
+    in rclpy and cuts its message latency (docs/status.md, bench/bench_executor.py).
+    """
+    chosen = kind if kind is not None else os.environ.get(EXECUTOR_ENV, 'events')
+    if chosen == 'events':
+        return EventsExecutor()
+    if chosen == 'classic':
+        return SingleThreadedExecutor()
+    raise StartupError(f'{EXECUTOR_ENV}={chosen!r}: expected one of {", ".join(EXECUTOR_KINDS)}')
+
+
+@contextlib.contextmanager
+def _profiled(node_name: str) -> Iterator[None]:
+    """Profile the spinning thread into ``$CONTIRO_PROFILE_DIR/<node>.prof`` when that is set.
+
+    A diagnostic for finding where a node spends its CPU (read with ``python -m pstats``);
+    only the executor thread is profiled, not device reader threads.
+    """
+    directory = os.environ.get(PROFILE_ENV)
+    if not directory:
+        yield
+        return
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        yield
+    finally:
+        profiler.disable()
+        Path(directory).mkdir(parents=True, exist_ok=True)
+        profiler.dump_stats(str(Path(directory) / f'{node_name}.prof'))
 
 
 class _Stoppable(Protocol):
@@ -40,6 +93,9 @@ def run_node(
     node: Node | None = None
     try:
         try:
+            executor = (
+                MultiThreadedExecutor(num_threads=threads) if threads > 1 else make_executor()
+            )
             node = factory()
         except (StartupError, ValueError) as error:
             print(f'[contiro] start-up refused: {error}', file=sys.stderr, flush=True)
@@ -48,12 +104,12 @@ def run_node(
             print(f'[contiro] invalid parameter: {error}', file=sys.stderr, flush=True)
             return EXIT_STARTUP_FAILURE
         try:
-            if threads > 1:
-                executor = MultiThreadedExecutor(num_threads=threads)
-                executor.add_node(node)
-                executor.spin()
-            else:
-                rclpy.spin(node)
+            executor.add_node(node)
+            # EventsExecutor.spin() in rclpy 7.1 blocks without running timers or signal
+            # handlers; bounded spin_once calls keep both working.
+            with _profiled(node.get_name()):
+                while rclpy.ok():
+                    executor.spin_once(timeout_sec=0.25)
         except Exception:
             # A callback that was running when SIGINT/SIGTERM shut the context down fails to
             # publish: that is the shutdown, not an error. Anything else is re-raised.

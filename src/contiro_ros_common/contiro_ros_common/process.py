@@ -73,6 +73,21 @@ def ros_environment(domain_id: int, extra: Mapping[str, str] | None = None) -> d
     return env
 
 
+def process_cpu_time_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` [s], from ``/proc/<pid>/stat``.
+
+    Returns NaN when the process is gone. Fields 14 and 15 (utime, stime) are in clock ticks;
+    the command name (field 2) may hold spaces, so the line is split after its closing ')'.
+    """
+    try:
+        text = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return float('nan')
+    fields = text.rsplit(')', 1)[1].split()
+    ticks = int(fields[11]) + int(fields[12])
+    return ticks / os.sysconf('SC_CLK_TCK')
+
+
 class NodeProcess:
     """One node executable as a child process with its output kept in a log file."""
 
@@ -108,6 +123,10 @@ class NodeProcess:
 
     def is_running(self) -> bool:
         return self._process.poll() is None
+
+    def cpu_time_s(self) -> float:
+        """User + system CPU time the node process has used so far [s] (Linux /proc)."""
+        return process_cpu_time_s(self._process.pid)
 
     def output(self) -> str:
         if not self._log.closed:

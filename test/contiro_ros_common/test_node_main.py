@@ -1,0 +1,67 @@
+"""run_node: the executor choice, the start-up refusal, clean SIGINT with either executor, and
+the opt-in profile dump."""
+
+from __future__ import annotations
+
+import pstats
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from contiro_ros_common.node_main import EXECUTOR_ENV, PROFILE_ENV, StartupError, make_executor
+from contiro_ros_common.process import NodeProcess, process_cpu_time_s, wait_until
+
+SMOKE = Path(__file__).resolve().parents[1] / 'support' / 'smoke_nodes.py'
+
+
+def test_an_unknown_executor_is_refused_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(EXECUTOR_ENV, 'turbo')
+    with pytest.raises(StartupError, match="CONTIRO_EXECUTOR='turbo'"):
+        make_executor()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('kind', ['events', 'classic'])
+def test_talker_serves_and_stops_on_sigint(launcher, probe, tmp_path: Path, kind: str) -> None:
+    from std_msgs.msg import String
+
+    recording = probe.record('/smoke/chatter', String)
+    env = dict(launcher.env, **{EXECUTOR_ENV: kind, PROFILE_ENV: str(tmp_path / 'prof')})
+    talker = NodeProcess('talker', [sys.executable, str(SMOKE), 'talker'], env, tmp_path)
+    launcher.processes.append(talker)
+    # the 20 Hz timer runs and its messages arrive: the executor dispatches timers
+    assert wait_until(lambda: recording.count() >= 5, timeout_s=20.0), talker.output()
+    assert talker.stop() == 0, talker.output()
+    # the profile of the spinning thread was written on the way out and names the callback
+    stats = pstats.Stats(str(tmp_path / 'prof' / 'smoke_talker.prof'))
+    assert any(name == '_tick' for (_file, _line, name) in stats.stats)  # type: ignore[attr-defined]
+
+
+@pytest.mark.ros
+def test_a_bad_executor_setting_exits_2_with_the_reason(launcher, tmp_path: Path) -> None:
+    env = dict(launcher.env, **{EXECUTOR_ENV: 'turbo'})
+    talker = NodeProcess('talker', [sys.executable, str(SMOKE), 'talker'], env, tmp_path)
+    launcher.processes.append(talker)
+    deadline = time.monotonic() + 30.0
+    while talker.is_running() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert talker.returncode == 2
+    assert "CONTIRO_EXECUTOR='turbo'" in talker.output()
+
+
+def test_cpu_time_of_this_process_grows_with_work() -> None:
+    import os
+
+    before = process_cpu_time_s(os.getpid())
+    started = time.process_time()
+    while time.process_time() - started < 0.1:
+        pass
+    assert process_cpu_time_s(os.getpid()) - before >= 0.05
+
+
+def test_cpu_time_of_a_missing_process_is_nan() -> None:
+    import math
+
+    assert math.isnan(process_cpu_time_s(2**22 + 12345))
