@@ -17,6 +17,7 @@ nodes:
     package: contiro_planner
     executable: replanner_node
     params: [rig.yaml, replanner.yaml]
+    nice: 10  # off the 100 Hz path: the controller follows the last plan while this one waits
     ready: [/planner/reference]
   - name: controller
     package: contiro_control

@@ -4,6 +4,7 @@ node is named, the stop is clean; graph.launch.py builds the same nodes for ros2
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 import types
 from pathlib import Path
@@ -49,6 +50,9 @@ def test_shipped_graphs_load(name: str) -> None:
         ({'name': 'x', 'package': 'p'}, '"executable" is required'),
         ({'name': 'x', 'package': 'p', 'executable': 'e', 'params': ['nope.yaml']}, 'nope.yaml'),
         ({'name': 'x', 'package': 'p', 'executable': 'e', 'colour': 'red'}, 'unknown key'),
+        ({'name': 'x', 'package': 'p', 'executable': 'e', 'nice': -5}, '"nice"'),
+        ({'name': 'x', 'package': 'p', 'executable': 'e', 'nice': 20}, '"nice"'),
+        ({'name': 'x', 'package': 'p', 'executable': 'e', 'nice': 'low'}, '"nice"'),
     ],
 )
 def test_bad_graphs_are_refused_with_the_reason(tmp_path: Path, node: dict, words: str) -> None:
@@ -56,14 +60,32 @@ def test_bad_graphs_are_refused_with_the_reason(tmp_path: Path, node: dict, word
         load_graph(write_graph(tmp_path, [node]))
 
 
+def test_a_niced_node_runs_under_nice_in_both_launchers(tmp_path: Path) -> None:
+    graph = load_graph(write_graph(tmp_path, [dict(MOCK, nice=7), dict(MOCK, name='other')]))
+    niced, plain = graph.nodes
+    assert niced.prefixed(['exe', '--ros-args']) == ['nice', '-n', '7', 'exe', '--ros-args']
+    assert plain.prefixed(['exe']) == ['exe']
+    assert launch_arguments(niced, REPO / 'config')['prefix'] == 'nice -n 7'
+    assert 'prefix' not in launch_arguments(plain, REPO / 'config')
+
+
+def test_the_replanner_is_the_niced_node_of_the_shipped_graphs() -> None:
+    for name in ('sim', 'sim_topics', 'real_rig'):
+        graph = load_graph(name)
+        assert {s.name: s.nice for s in graph.nodes if s.nice} == {'replanner': 10}, name
+
+
 @pytest.mark.ros
 def test_runner_starts_waits_and_stops_cleanly(tmp_path: Path) -> None:
-    graph = load_graph(write_graph(tmp_path, [MOCK]))
+    graph = load_graph(write_graph(tmp_path, [dict(MOCK, nice=3)]))
     runner = GraphRunner(graph, tmp_path / 'logs')
     try:
         runner.start()
         assert runner.wait_ready(timeout_s=60.0) < 60.0
         runner.check_alive()
+        # nice execs the node: same pid, and the node runs at the graph's niceness
+        pid = runner.processes['mock_hardware'].pid
+        assert os.getpriority(os.PRIO_PROCESS, pid) - os.getpriority(os.PRIO_PROCESS, 0) == 3
     finally:
         codes = runner.stop()
     assert codes == {'mock_hardware': 0}, runner.processes['mock_hardware'].output()

@@ -11,6 +11,7 @@ A graph file (config/graphs/*.yaml) lists nodes in start order::
         parameters: {interface: serial}          # -p overrides
         ready: [/mock/tip_pose]                  # topics whose publishers mean "up"
         safe_stop: false                         # stopped first on shutdown (the bridge)
+        nice: 0                                  # 0..19: raise for nodes off the control path
 
 ``ros2 launch contiro_bringup graph.launch.py graph:=sim`` reads the same file, so the two
 ways of starting the graph cannot drift apart.
@@ -48,6 +49,14 @@ class NodeSpec:
     parameters: Mapping[str, Any] = field(default_factory=dict)
     ready: tuple[str, ...] = ()
     safe_stop: bool = False
+    #: Scheduling niceness (0..19, as ``nice -n``). Nodes off the 100 Hz control path (the
+    #: replanner, recorders) get a higher value so that, on a busy machine, the kernel runs the
+    #: sensor -> observer -> controller -> bridge chain first. Raising niceness needs no root.
+    nice: int = 0
+
+    def prefixed(self, command: Sequence[str]) -> list[str]:
+        """``command`` run under ``nice -n`` when this node's niceness is above 0."""
+        return ['nice', '-n', str(self.nice), *command] if self.nice else list(command)
 
 
 @dataclass(frozen=True)
@@ -97,12 +106,16 @@ def load_graph(name_or_path: str | Path) -> Graph:
             'parameters',
             'ready',
             'safe_stop',
+            'nice',
         }
         if unknown:
             raise ValueError(f'{where}: unknown key(s) {sorted(unknown)}')
         if entry['name'] in seen:
             raise ValueError(f'{where}: duplicate node name {entry["name"]!r}')
         seen.add(entry['name'])
+        nice = entry.get('nice', 0)
+        if not isinstance(nice, int) or isinstance(nice, bool) or not 0 <= nice <= 19:
+            raise ValueError(f'{where}: "nice" must be an integer in 0..19, got {nice!r}')
         for params_file in entry.get('params', []):
             if not (config_dir() / params_file).is_file():
                 raise ValueError(f'{where}: params file {params_file!r} not in {config_dir()}')
@@ -115,6 +128,7 @@ def load_graph(name_or_path: str | Path) -> Graph:
                 parameters=dict(entry.get('parameters', {}) or {}),
                 ready=tuple(entry.get('ready', [])),
                 safe_stop=bool(entry.get('safe_stop', False)),
+                nice=nice,
             )
         )
     return Graph(
@@ -170,11 +184,13 @@ class GraphRunner:
         for spec in self.graph.nodes:
             parameters = dict(spec.parameters)
             parameters.update(self._overrides.get(spec.name, {}))
-            command = node_command(
-                spec.executable,
-                params_files=[config / p for p in spec.params],
-                parameters=parameters,
-                node_name=spec.name,
+            command = spec.prefixed(
+                node_command(
+                    spec.executable,
+                    params_files=[config / p for p in spec.params],
+                    parameters=parameters,
+                    node_name=spec.name,
+                )
             )
             process = NodeProcess(spec.name, command, self.env, self.log_dir)
             self.processes[spec.name] = process
@@ -301,13 +317,16 @@ def launch_arguments(spec: NodeSpec, config: Path) -> dict[str, Any]:
     parameters: list[Any] = [str(config / p) for p in spec.params]
     if spec.parameters:
         parameters.append(dict(spec.parameters))
-    return {
+    arguments: dict[str, Any] = {
         'package': spec.package,
         'executable': spec.executable,
         'name': spec.name,
         'parameters': parameters,
         'output': 'screen',
     }
+    if spec.nice:
+        arguments['prefix'] = f'nice -n {spec.nice}'
+    return arguments
 
 
 def describe(graph: Graph) -> Sequence[str]:
