@@ -170,7 +170,12 @@ def latency_timer_info(port_path: str, sysfs_root: str | Path = '/sys') -> Laten
 
 class TimedPortHandler(sdk.PortHandler):  # type: ignore[misc]
     """``PortHandler`` whose packet timeout uses the real latency timer instead of the SDK's
-    hard-coded 16 ms: ``tx_time * n + 2 * latency + 2`` ms (same formula as the SDK)."""
+    hard-coded 16 ms: ``tx_time * n + 2 * latency + 2`` ms (same formula as the SDK), and whose
+    reads block briefly instead of spinning."""
+
+    #: Longest a single read waits for the bytes it asked for [s]; below the smallest packet
+    #: timeout (2 ms + 2 x latency timer), so a lost reply still times out on the SDK's clock.
+    READ_BLOCK_S = 0.001
 
     def __init__(self, port_name: str, latency_timer_ms: float = _SDK_LATENCY_TIMER_MS) -> None:
         super().__init__(port_name)
@@ -181,6 +186,16 @@ class TimedPortHandler(sdk.PortHandler):  # type: ignore[misc]
         self.packet_timeout = (
             self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
         )
+
+    def setupPort(self, cflag_baud: int) -> bool:
+        # The SDK opens the port non-blocking (timeout=0) and its rxPacket calls readPort in a
+        # tight loop until the status packet is complete: a core spins while the servos answer
+        # (on the 2-core rig PC, against the process that has to answer in the mock). A short
+        # blocking read returns as soon as the requested bytes are there, or after
+        # READ_BLOCK_S with what arrived, so the SDK's own packet timeout still decides.
+        opened = bool(super().setupPort(cflag_baud))
+        self.ser.timeout = self.READ_BLOCK_S
+        return opened
 
 
 # --------------------------------------------------------------------------- results
