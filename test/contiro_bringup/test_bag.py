@@ -57,3 +57,15 @@ def test_record_info_play_round_trip(launcher, probe, tmp_path: Path) -> None:
     assert got == recorded
     span_s = summary['duration_s']
     assert time.monotonic() - started >= span_s / 4.0  # paced at rate 4, not dumped at once
+
+
+@pytest.mark.parametrize('topic', ['/servo/command', '/tip/imu', '/obstacles/odom', '/estop'])
+def test_the_recorder_matches_each_topic_but_keeps_a_deep_history(topic: str) -> None:
+    from contiro_bringup.bag import RECORDING_DEPTH, recording_qos
+    from contiro_ros_common.qos import qos_for_topic
+
+    offered = qos_for_topic(topic)
+    recorded = recording_qos(offered)
+    assert recorded.reliability == offered.reliability
+    assert recorded.durability == offered.durability
+    assert recorded.depth == max(offered.depth, RECORDING_DEPTH) >= 500

@@ -147,7 +147,7 @@ class BagRecorder:
             message_class(type_name),
             topic,
             lambda data, t=topic: self._write(t, data),
-            profile,
+            recording_qos(profile),
             raw=True,
         )
 
@@ -179,6 +179,22 @@ class BagTopic:
     type_name: str
     count: int
     qos: list[Qos]
+
+
+#: History the recorder keeps per topic: at 100 Hz, 5 s of samples wait in the middleware while
+#: a busy machine keeps the recorder's thread off the CPU, instead of being overwritten.
+RECORDING_DEPTH = 500
+
+
+def recording_qos(profile: QoSProfile) -> QoSProfile:
+    """The topic's own reliability and durability (so the recorder matches every publisher the
+    nodes match) with a deep keep-last history: a depth-1 command topic is not thinned."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(profile.depth, RECORDING_DEPTH),
+        reliability=profile.reliability,
+        durability=profile.durability,
+    )
 
 
 def bag_info(path: str | Path) -> dict[str, Any]:
