@@ -55,9 +55,18 @@ def main() -> int:
     commands: list[tuple[float, float]] = []  # (command stamp, newest state stamp)
     recording = threading.Event()
 
+    received = {'/encoders/joint_states': 0, '/arm/state': 0}
+
     def on_state(message: JointState) -> None:
         with lock:
             latest_state_stamp[0] = stamp_to_s(message.header.stamp)
+            if recording.is_set():
+                received['/arm/state'] += 1
+
+    def on_encoders(_message: JointState) -> None:
+        if recording.is_set():
+            with lock:
+                received['/encoders/joint_states'] += 1
 
     def on_command(message: JointState) -> None:
         if recording.is_set():
@@ -65,19 +74,27 @@ def main() -> int:
                 commands.append((stamp_to_s(message.header.stamp), latest_state_stamp[0]))
 
     probe = None
+    cpu_percent: dict[str, float] = {}
     try:
         runner.start()
         ready_s = runner.wait_ready(90.0)
         probe = RosProbe('bench_graph_probe')
         probe.node.create_subscription(JointState, '/arm/state', on_state, 10)
         probe.node.create_subscription(JointState, '/servo/command', on_command, 10)
+        probe.node.create_subscription(JointState, '/encoders/joint_states', on_encoders, 10)
         time.sleep(args.settle)
+        cpu_before = {name: p.cpu_time_s() for name, p in runner.processes.items()}
         recording.set()
         started = time.monotonic()
         while time.monotonic() - started < seconds:
             runner.check_alive()
             time.sleep(0.2)
         recording.clear()
+        wall_s = time.monotonic() - started
+        cpu_percent = {
+            name: 100.0 * (p.cpu_time_s() - cpu_before[name]) / wall_s
+            for name, p in runner.processes.items()
+        }
     finally:
         if probe is not None:
             probe.close()
@@ -96,6 +113,8 @@ def main() -> int:
         f'graph {graph.name}: {len(graph.nodes)} nodes, up in {ready_s:.1f} s, '
         f'{seconds:.0f} s recorded, {len(stamps)} commands ({len(stamps) / seconds:.1f} Hz)'
     )
+    rates = ', '.join(f'{topic} {count / seconds:.1f} Hz' for topic, count in received.items())
+    print(f'received upstream: {rates}')
     print(f'{"quantity":38s} {"p50":>9s} {"p99":>9s} {"max":>9s}  target')
     print(
         f'{"control period [ms]":38s} {1e3 * np.percentile(periods, 50):9.3f} '
@@ -110,6 +129,8 @@ def main() -> int:
         f'{"sensor-to-command latency [ms]":38s} {1e3 * np.percentile(latency, 50):9.3f} '
         f'{1e3 * np.percentile(latency, 99):9.3f} {1e3 * latency.max():9.3f}  p99 < 5 ms'
     )
+    shares = ', '.join(f'{name} {share:.0f}' for name, share in cpu_percent.items())
+    print(f'CPU [% of one core] while recording: {shares}; total {sum(cpu_percent.values()):.0f}')
     print(f'node exit codes: {codes}')
     shutil.rmtree(log_dir, ignore_errors=True)
     return 0

@@ -9,7 +9,7 @@ mock_hardware:
     publish_clock: false
     flex_mode: true              # first flexible bending mode on
     seed: 0
-    truth_rate_hz: 100.0
+    truth_rate_hz: 50.0          # /mock/* ground truth; 100 Hz costs ~6 % of a core more (bench_graph)
     sensor_rate_hz: 100.0        # topic interface only
     camera_rate_hz: 30.0         # noisy obstacle positions on /camera/obstacles
     camera_noise_m: 0.002

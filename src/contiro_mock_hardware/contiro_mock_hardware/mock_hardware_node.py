@@ -72,7 +72,7 @@ PARAMS = (
     ParamSpec('publish_clock', False, 'publish /clock (run the graph on sim time)', read_only=True),
     ParamSpec('flex_mode', True, 'simulate the first flexible bending mode', read_only=True),
     ParamSpec('seed', 0, 'random seed of noise and disturbances', 0, 2**31 - 1, read_only=True),
-    ParamSpec('truth_rate_hz', 100.0, 'rate of /mock/* ground truth [Hz]', 1.0, 500.0),
+    ParamSpec('truth_rate_hz', 50.0, 'rate of /mock/* ground truth [Hz]', 1.0, 500.0),
     ParamSpec(
         'sensor_rate_hz',
         100.0,
