@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (
     Qos,
@@ -31,6 +30,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 
+from contiro_ros_common.node_main import make_executor, spin_until_shutdown
 from contiro_ros_common.qos import qos_for_topic
 
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -107,7 +107,7 @@ class BagRecorder:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(node_name, context=self.context)
-        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor = make_executor(context=self.context)
         self._executor.add_node(self.node)
         self._discover()
         self.node.create_timer(0.2, self._discover)
@@ -116,7 +116,7 @@ class BagRecorder:
 
     def _spin(self) -> None:
         try:
-            self._executor.spin()
+            spin_until_shutdown(self._executor, self.context)
         except Exception:  # context shut down while closing
             pass
 
@@ -166,10 +166,11 @@ class BagRecorder:
                 return dict(self.counts)
             self._closed = True
             self._writer.close()
-        self._executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
+        # The context first: that ends the spin loop; then the executor and the node.
         rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=2.0)
+        self._executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
         return dict(self.counts)
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Protocol
 
 import rclpy
+from rclpy.context import Context
 from rclpy.executors import (
     Executor,
     ExternalShutdownException,
@@ -40,7 +41,7 @@ class StartupError(RuntimeError):
     """A node refuses to start: the message names the parameter or device at fault."""
 
 
-def make_executor(kind: str | None = None) -> Executor:
+def make_executor(kind: str | None = None, context: Context | None = None) -> Executor:
     """The executor a contiro node spins on.
 
     The EventsExecutor dispatches from C++ and does not rebuild a wait set on every wake-up:
@@ -49,9 +50,9 @@ def make_executor(kind: str | None = None) -> Executor:
     """
     chosen = kind if kind is not None else os.environ.get(EXECUTOR_ENV, 'events')
     if chosen == 'events':
-        return EventsExecutor()
+        return EventsExecutor(context=context)
     if chosen == 'classic':
-        return SingleThreadedExecutor()
+        return SingleThreadedExecutor(context=context)
     raise StartupError(f'{EXECUTOR_ENV}={chosen!r}: expected one of {", ".join(EXECUTOR_KINDS)}')
 
 
@@ -74,6 +75,19 @@ def _profiled(node_name: str) -> Iterator[None]:
         profiler.disable()
         Path(directory).mkdir(parents=True, exist_ok=True)
         profiler.dump_stats(str(Path(directory) / f'{node_name}.prof'))
+
+
+def spin_until_shutdown(
+    executor: Executor, context: Context | None = None, wake_s: float = 0.25
+) -> None:
+    """Spin ``executor`` until ``context`` (default: the global one) is shut down.
+
+    EventsExecutor.spin() in rclpy 7.1 blocks without running timers or signal handlers;
+    bounded spin_once calls keep both working, with either executor.
+    """
+    ok = context.ok if context is not None else rclpy.ok
+    while ok():
+        executor.spin_once(timeout_sec=wake_s)
 
 
 class _Stoppable(Protocol):
@@ -105,11 +119,8 @@ def run_node(
             return EXIT_STARTUP_FAILURE
         try:
             executor.add_node(node)
-            # EventsExecutor.spin() in rclpy 7.1 blocks without running timers or signal
-            # handlers; bounded spin_once calls keep both working.
             with _profiled(node.get_name()):
-                while rclpy.ok():
-                    executor.spin_once(timeout_sec=0.25)
+                spin_until_shutdown(executor)
         except Exception:
             # A callback that was running when SIGINT/SIGTERM shut the context down fails to
             # publish: that is the shutdown, not an error. Anything else is re-raised.

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile
 
+from contiro_ros_common.node_main import make_executor, spin_until_shutdown
 from contiro_ros_common.qos import qos_for_topic
 
 
@@ -53,14 +53,14 @@ class RosProbe:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(name, context=self.context)
-        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor = make_executor(context=self.context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
         try:
-            self._executor.spin()
+            spin_until_shutdown(self._executor, self.context)
         except Exception:  # the context was shut down under us: the probe is closing
             pass
 
@@ -87,10 +87,11 @@ class RosProbe:
         )
 
     def close(self) -> None:
-        self._executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
+        # The context first: that ends the spin loop; then the executor and the node.
         rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=2.0)
+        self._executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
 
 
 def wait_for_condition(missing: Callable[[], list[str]], timeout_s: float) -> list[str]:
