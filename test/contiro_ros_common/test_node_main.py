@@ -65,3 +65,19 @@ def test_cpu_time_of_a_missing_process_is_nan() -> None:
     import math
 
     assert math.isnan(process_cpu_time_s(2**22 + 12345))
+
+
+def test_without_a_stderr_descriptor_the_classic_executor_is_used(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        executor = make_executor('events', context=context)
+        assert isinstance(executor, SingleThreadedExecutor)
+        executor.shutdown()
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import cProfile
+import io
 import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -50,7 +51,12 @@ def make_executor(kind: str | None = None, context: Context | None = None) -> Ex
     """
     chosen = kind if kind is not None else os.environ.get(EXECUTOR_ENV, 'events')
     if chosen == 'events':
-        return EventsExecutor(context=context)
+        try:
+            return EventsExecutor(context=context)
+        except io.UnsupportedOperation:
+            # It enables faulthandler on sys.stderr, which needs a file descriptor; a captured
+            # stderr (pytest's capsys) has none. The classic executor works there.
+            return SingleThreadedExecutor(context=context)
     if chosen == 'classic':
         return SingleThreadedExecutor(context=context)
     raise StartupError(f'{EXECUTOR_ENV}={chosen!r}: expected one of {", ".join(EXECUTOR_KINDS)}')
