@@ -6,6 +6,7 @@ nodes:
     package: contiro_drivers
     executable: dynamixel_bridge
     params: [rig.yaml, dynamixel_bridge.yaml]
+    rt_priority: 27
     parameters: {port: /dev/ttyUSB0}
     ready: [/servo/joint_states]
     safe_stop: true
@@ -25,12 +26,14 @@ nodes:
     package: contiro_drivers
     executable: encoder_node
     params: [rig.yaml, encoder.yaml]
+    rt_priority: 28
     parameters: {port: /dev/ttyACM1}
     ready: [/encoders/joint_states]
   - name: observer
     package: contiro_perception
     executable: observer_node
     params: [rig.yaml, observer.yaml]
+    rt_priority: 29
     ready: [/arm/state, /obstacles/odom]
   - name: replanner
     package: contiro_planner
@@ -42,4 +45,5 @@ nodes:
     package: contiro_control
     executable: controller_node
     params: [rig.yaml, controller.yaml]
+    rt_priority: 30  # SCHED_FIFO where permitted (docs/architecture.md)
     ready: [/servo/command]

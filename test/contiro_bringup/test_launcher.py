@@ -7,6 +7,7 @@ import importlib.util
 import os
 import sys
 import types
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -53,6 +54,8 @@ def test_shipped_graphs_load(name: str) -> None:
         ({'name': 'x', 'package': 'p', 'executable': 'e', 'nice': -5}, '"nice"'),
         ({'name': 'x', 'package': 'p', 'executable': 'e', 'nice': 20}, '"nice"'),
         ({'name': 'x', 'package': 'p', 'executable': 'e', 'nice': 'low'}, '"nice"'),
+        ({'name': 'x', 'package': 'p', 'executable': 'e', 'rt_priority': 100}, '"rt_priority"'),
+        ({'name': 'x', 'package': 'p', 'executable': 'e', 'rt_priority': 5, 'nice': 5}, 'not both'),
     ],
 )
 def test_bad_graphs_are_refused_with_the_reason(tmp_path: Path, node: dict, words: str) -> None:
@@ -69,8 +72,36 @@ def test_a_niced_node_runs_under_nice_in_both_launchers(tmp_path: Path) -> None:
     assert 'prefix' not in launch_arguments(plain, REPO / 'config')
 
 
+def test_a_realtime_node_runs_under_chrt_only_where_permitted(tmp_path: Path) -> None:
+    (spec,) = load_graph(write_graph(tmp_path, [dict(MOCK, rt_priority=30)])).nodes
+    assert spec.prefixed(['exe'], realtime_allowed=True) == ['chrt', '-f', '30', 'exe']
+    assert spec.prefixed(['exe'], realtime_allowed=False) == ['exe']
+    assert launch_arguments(spec, REPO / 'config', realtime_allowed=True)['prefix'] == 'chrt -f 30'
+    assert 'prefix' not in launch_arguments(spec, REPO / 'config', realtime_allowed=False)
+
+
+def test_sim_rt_is_sim_with_priorities() -> None:
+    """The real-time variant cannot drift from the sim graph: only priorities and the encoder
+    polling rate differ."""
+    sim, sim_rt = load_graph('sim'), load_graph('sim_rt')
+    assert [s.name for s in sim.nodes] == [s.name for s in sim_rt.nodes]
+    for plain, realtime in zip(sim.nodes, sim_rt.nodes, strict=True):
+        parameters = dict(realtime.parameters)
+        if realtime.name == 'encoder':
+            assert parameters.pop('read_rate_hz') == 1000.0
+        assert replace(realtime, rt_priority=0, parameters=parameters) == plain
+    ranks = {s.name: s.rt_priority for s in sim_rt.nodes if s.rt_priority}
+    assert sorted(ranks, key=ranks.__getitem__, reverse=True) == [
+        'mock_hardware',
+        'controller',
+        'observer',
+        'encoder',
+        'dynamixel_bridge',
+    ]
+
+
 def test_the_replanner_is_the_niced_node_of_the_shipped_graphs() -> None:
-    for name in ('sim', 'sim_topics', 'real_rig'):
+    for name in ('sim', 'sim_rt', 'sim_topics', 'real_rig'):
         graph = load_graph(name)
         assert {s.name: s.nice for s in graph.nodes if s.nice} == {'replanner': 10}, name
 
@@ -90,6 +121,28 @@ def test_runner_starts_waits_and_stops_cleanly(tmp_path: Path) -> None:
         codes = runner.stop()
     assert codes == {'mock_hardware': 0}, runner.processes['mock_hardware'].output()
     assert not runner.processes['mock_hardware'].is_running()
+
+
+@pytest.mark.ros
+def test_a_realtime_node_gets_sched_fifo_or_a_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from contiro_bringup.launcher import realtime_scheduling_allowed
+
+    graph = load_graph(write_graph(tmp_path, [dict(MOCK, rt_priority=5)]))
+    runner = GraphRunner(graph, tmp_path / 'logs')
+    try:
+        runner.start()
+        runner.wait_ready(timeout_s=60.0)
+        policy = os.sched_getscheduler(runner.processes['mock_hardware'].pid)
+    finally:
+        codes = runner.stop()
+    assert codes == {'mock_hardware': 0}
+    if realtime_scheduling_allowed():
+        assert policy == os.SCHED_FIFO
+    else:
+        assert policy == os.SCHED_OTHER
+        assert 'rt_priority ignored' in capsys.readouterr().err
 
 
 @pytest.mark.ros

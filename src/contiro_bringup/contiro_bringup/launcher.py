@@ -12,6 +12,7 @@ A graph file (config/graphs/*.yaml) lists nodes in start order::
         ready: [/mock/tip_pose]                  # topics whose publishers mean "up"
         safe_stop: false                         # stopped first on shutdown (the bridge)
         nice: 0                                  # 0..19: raise for nodes off the control path
+        rt_priority: 0                           # 1..99: SCHED_FIFO when permitted (see below)
 
 ``ros2 launch contiro_bringup graph.launch.py graph:=sim`` reads the same file, so the two
 ways of starting the graph cannot drift apart.
@@ -19,6 +20,7 @@ ways of starting the graph cannot drift apart.
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import sys
@@ -53,10 +55,28 @@ class NodeSpec:
     #: replanner, recorders) get a higher value so that, on a busy machine, the kernel runs the
     #: sensor -> observer -> controller -> bridge chain first. Raising niceness needs no root.
     nice: int = 0
+    #: SCHED_FIFO priority (1..99, as ``chrt -f``; 0 = the normal scheduler). Needs
+    #: CAP_SYS_NICE or an rtprio limit (``/etc/security/limits.conf``); where the kernel refuses
+    #: it the node runs on the normal scheduler and the launcher says so once.
+    rt_priority: int = 0
 
-    def prefixed(self, command: Sequence[str]) -> list[str]:
-        """``command`` run under ``nice -n`` when this node's niceness is above 0."""
+    def prefixed(self, command: Sequence[str], realtime_allowed: bool = True) -> list[str]:
+        """``command`` under ``chrt -f`` (real-time priority) or ``nice -n`` as configured."""
+        if self.rt_priority and realtime_allowed:
+            return ['chrt', '-f', str(self.rt_priority), *command]
         return ['nice', '-n', str(self.nice), *command] if self.nice else list(command)
+
+
+@functools.cache
+def realtime_scheduling_allowed() -> bool:
+    """Whether this process may start children under SCHED_FIFO (tried with ``chrt -f 1 true``)."""
+    import shutil
+    import subprocess
+
+    if shutil.which('chrt') is None:
+        return False
+    probe = subprocess.run(['chrt', '-f', '1', 'true'], capture_output=True, check=False)
+    return probe.returncode == 0
 
 
 @dataclass(frozen=True)
@@ -107,6 +127,7 @@ def load_graph(name_or_path: str | Path) -> Graph:
             'ready',
             'safe_stop',
             'nice',
+            'rt_priority',
         }
         if unknown:
             raise ValueError(f'{where}: unknown key(s) {sorted(unknown)}')
@@ -116,6 +137,17 @@ def load_graph(name_or_path: str | Path) -> Graph:
         nice = entry.get('nice', 0)
         if not isinstance(nice, int) or isinstance(nice, bool) or not 0 <= nice <= 19:
             raise ValueError(f'{where}: "nice" must be an integer in 0..19, got {nice!r}')
+        rt_priority = entry.get('rt_priority', 0)
+        if (
+            not isinstance(rt_priority, int)
+            or isinstance(rt_priority, bool)
+            or not 0 <= rt_priority <= 99
+        ):
+            raise ValueError(
+                f'{where}: "rt_priority" must be an integer in 0..99, got {rt_priority!r}'
+            )
+        if rt_priority and nice:
+            raise ValueError(f'{where}: give either "nice" or "rt_priority", not both')
         for params_file in entry.get('params', []):
             if not (config_dir() / params_file).is_file():
                 raise ValueError(f'{where}: params file {params_file!r} not in {config_dir()}')
@@ -129,6 +161,7 @@ def load_graph(name_or_path: str | Path) -> Graph:
                 ready=tuple(entry.get('ready', [])),
                 safe_stop=bool(entry.get('safe_stop', False)),
                 nice=nice,
+                rt_priority=rt_priority,
             )
         )
     return Graph(
@@ -181,6 +214,14 @@ class GraphRunner:
 
     def start(self) -> None:
         config = config_dir()
+        realtime = any(s.rt_priority for s in self.graph.nodes) and realtime_scheduling_allowed()
+        if any(s.rt_priority for s in self.graph.nodes) and not realtime:
+            print(
+                '[contiro] rt_priority ignored: this user may not use SCHED_FIFO '
+                '(needs CAP_SYS_NICE or an rtprio limit); all nodes run on the normal scheduler',
+                file=sys.stderr,
+                flush=True,
+            )
         for spec in self.graph.nodes:
             parameters = dict(spec.parameters)
             parameters.update(self._overrides.get(spec.name, {}))
@@ -190,7 +231,8 @@ class GraphRunner:
                     params_files=[config / p for p in spec.params],
                     parameters=parameters,
                     node_name=spec.name,
-                )
+                ),
+                realtime_allowed=realtime,
             )
             process = NodeProcess(spec.name, command, self.env, self.log_dir)
             self.processes[spec.name] = process
@@ -312,8 +354,15 @@ def run_graph(
     return code
 
 
-def launch_arguments(spec: NodeSpec, config: Path) -> dict[str, Any]:
-    """What a launch_ros Node action needs for ``spec`` (used by graph.launch.py)."""
+def launch_arguments(
+    spec: NodeSpec, config: Path, realtime_allowed: bool | None = None
+) -> dict[str, Any]:
+    """What a launch_ros Node action needs for ``spec`` (used by graph.launch.py).
+
+    ``realtime_allowed`` None: ask the kernel (as ``contiro up`` does).
+    """
+    if realtime_allowed is None:
+        realtime_allowed = realtime_scheduling_allowed()
     parameters: list[Any] = [str(config / p) for p in spec.params]
     if spec.parameters:
         parameters.append(dict(spec.parameters))
@@ -324,8 +373,9 @@ def launch_arguments(spec: NodeSpec, config: Path) -> dict[str, Any]:
         'parameters': parameters,
         'output': 'screen',
     }
-    if spec.nice:
-        arguments['prefix'] = f'nice -n {spec.nice}'
+    prefix = spec.prefixed([], realtime_allowed)
+    if prefix:
+        arguments['prefix'] = ' '.join(prefix)
     return arguments
 
 
