@@ -336,6 +336,7 @@ class ControllerNode(Node):
         self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
         self.event_driven = p['trigger'] == 'state'
         self.last_cycle_s = -1.0e9
+        self.cycle_state_stamp_s = -1.0e9  # stamp of the /arm/state the last event cycle used
         self.diagnostics.set_value('trigger', p['trigger'])
         self.create_timer(self.dt_s, self._on_timer)
 
@@ -368,7 +369,13 @@ class ControllerNode(Node):
         self.state_stamp_s = stamp if stamp > 0.0 else self.state_rx_s
         self.state_seq += 1
         self.diagnostics.tick('state')
-        if self.event_driven and self.state_rx_s - self.last_cycle_s >= 0.7 * self.dt_s:
+        # One cycle per sensor period, judged by the samples' stamps: judged by arrival time, a
+        # sample that arrives a little early after a late one was skipped and the command
+        # period doubled. Samples closer than half a period (a faster source) are dropped; a
+        # stamp that jumps back (a replayed bag looping) counts as new.
+        gap_s = abs(self.state_stamp_s - self.cycle_state_stamp_s)
+        if self.event_driven and gap_s >= 0.5 * self.dt_s:
+            self.cycle_state_stamp_s = self.state_stamp_s
             self._cycle(self.state_rx_s)
 
     def _on_imu(self, message: Imu) -> None:
