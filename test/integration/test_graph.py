@@ -1,23 +1,25 @@
 """The whole graph against the mock, as real processes: closed loop on the O and V paths with a
-static and a dynamic obstacle; topic rates; bag round trip; clean shutdown.
+static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutdown.
 
-Two levels:
-- ``test_graph_runs_against_the_mock`` (always): the eight processes come up, run the task,
-  publish every topic at a sane rate, never command the arm into its 90 deg stop, publish only
-  finite values and all exit 0 on SIGINT, leaving no process behind. Rates are checked at >= 40 %
-  of nominal: the graph alone uses about two cores here, and best-effort streams lose samples
-  when it is starved;
-- ``test_closed_loop_quality`` (opt-in, CONTIRO_CLOSED_LOOP_IT=1): the acceptance bounds of the
-  open issue 8, no contact and tip RMSE against the plan < 15 mm (the paper reports 2.35 mm on
-  its rig; we allow for an actuator and flexible mode the controller does not model). On this
-  2-core machine they are not met yet: CPU starvation of the graph leaves contacts at the slider
-  crossings (docs/status.md has the measured figures). It runs by default once they are.
+``test_closed_loop_against_the_mock`` runs the eight processes of config/graphs/sim.yaml for
+22 s per path and checks, from the recorded bag:
+- they come up, publish every topic at a sane rate, publish only finite values, never command
+  the arm into its 90 deg stop, all exit 0 on SIGINT and leave no process behind. Rates are
+  checked at >= 40 % of nominal: the graph alone uses about 1.5 cores of this 2-core machine,
+  and best-effort streams lose samples when it is starved;
+- the acceptance bounds of issue 8: no contact with either obstacle and a tip RMSE against the
+  plan below 15 mm. The paper reports 2.35 mm on its rig; the bound allows for what the paper's
+  controller does not model and the mock does (the MX-64 position loop, cable stretch, the first
+  flexible mode) and for 20-50 ms state delays when the machine is loaded (docs/status.md has
+  the spread over repeated runs);
+- the sensor-to-command latency (command stamp minus the stamp of the newest /arm/state the
+  recorder had when the command arrived) is measured and printed; its targets live in
+  bench/bench_graph.py, not here.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
 from pathlib import Path
 
@@ -67,10 +69,26 @@ def _run_and_summarize(tmp_path: Path, task_kind: str):
     return bag, counts, codes, leftovers, logs, series, summary
 
 
+def command_latencies_s(bag: Path) -> np.ndarray:
+    """Per /servo/command: its stamp minus the stamp of the newest /arm/state received before it."""
+    from contiro_bringup.bag import read_messages
+    from contiro_ros_common.conversions import stamp_to_s
+
+    latest_state_stamp = math.nan
+    latencies = []
+    for topic, _received_ns, message in read_messages(bag, ['/arm/state', '/servo/command']):
+        stamp = stamp_to_s(message.header.stamp)
+        if topic == '/arm/state':
+            latest_state_stamp = stamp
+        elif math.isfinite(latest_state_stamp):
+            latencies.append(stamp - latest_state_stamp)
+    return np.array(latencies)
+
+
 @pytest.mark.ros
 @pytest.mark.slow
 @pytest.mark.parametrize('task_kind', ['o', 'v'])
-def test_graph_runs_against_the_mock(tmp_path: Path, task_kind: str) -> None:
+def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str) -> None:
     from contiro_bringup.bag import read_messages
 
     bag, counts, codes, leftovers, logs, series, summary = _run_and_summarize(tmp_path, task_kind)
@@ -100,23 +118,15 @@ def test_graph_runs_against_the_mock(tmp_path: Path, task_kind: str) -> None:
             )
             assert all(math.isfinite(v) for v in values), f'non-finite value on {topic}'
     assert math.isfinite(summary['solve_p99_s'])
+    latency = command_latencies_s(bag)
+    assert latency.size > 0.4 * 100.0 * RUN_S and np.all(np.isfinite(latency))
     print(
         f'\n[{task_kind}] tip vs plan RMSE {1e3 * summary["tracking_rmse_m"]:.1f} mm, '
         f'vs task {1e3 * summary["task_rmse_m"]:.1f} mm, min clearance '
-        f'{1e3 * summary["min_clearance_m"]:.1f} mm, contacts {summary["contact_samples"]}'
+        f'{1e3 * summary["min_clearance_m"]:.1f} mm, contacts {summary["contact_samples"]}, '
+        f'state-to-command latency p50 {1e3 * np.percentile(latency, 50):.1f} / '
+        f'p99 {1e3 * np.percentile(latency, 99):.1f} ms'
     )
-
-
-@pytest.mark.ros
-@pytest.mark.slow
-@pytest.mark.skipif(
-    os.environ.get('CONTIRO_CLOSED_LOOP_IT') != '1',
-    reason='issue 8 acceptance bounds, not met yet on a 2-core machine (CONTIRO_CLOSED_LOOP_IT=1)',
-)
-@pytest.mark.parametrize('task_kind', ['o', 'v'])
-def test_closed_loop_quality(tmp_path: Path, task_kind: str) -> None:
-    _, _, codes, _, logs, _, summary = _run_and_summarize(tmp_path, task_kind)
-    assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n{logs}'
     assert summary['contact_samples'] == 0, summary
     assert summary['min_clearance_m'] > 0.0, summary
     assert summary['tracking_rmse_m'] < 0.015, summary
