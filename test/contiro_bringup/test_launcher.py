@@ -138,7 +138,7 @@ def test_a_realtime_node_gets_sched_fifo_or_a_warning(
     finally:
         codes = runner.stop()
     assert codes == {'mock_hardware': 0}
-    if realtime_scheduling_allowed():
+    if realtime_scheduling_allowed(5):
         assert policy == os.SCHED_FIFO
     else:
         assert policy == os.SCHED_OTHER

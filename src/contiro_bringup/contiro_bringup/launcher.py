@@ -68,14 +68,15 @@ class NodeSpec:
 
 
 @functools.cache
-def realtime_scheduling_allowed() -> bool:
-    """Whether this process may start children under SCHED_FIFO (tried with ``chrt -f 1 true``)."""
+def realtime_scheduling_allowed(priority: int = 1) -> bool:
+    """Whether this process may start children at SCHED_FIFO ``priority`` (tried with
+    ``chrt -f PRIORITY true``: an rtprio limit below it refuses)."""
     import shutil
     import subprocess
 
     if shutil.which('chrt') is None:
         return False
-    probe = subprocess.run(['chrt', '-f', '1', 'true'], capture_output=True, check=False)
+    probe = subprocess.run(['chrt', '-f', str(priority), 'true'], capture_output=True, check=False)
     return probe.returncode == 0
 
 
@@ -214,10 +215,11 @@ class GraphRunner:
 
     def start(self) -> None:
         config = config_dir()
-        realtime = any(s.rt_priority for s in self.graph.nodes) and realtime_scheduling_allowed()
-        if any(s.rt_priority for s in self.graph.nodes) and not realtime:
+        highest = max(s.rt_priority for s in self.graph.nodes)
+        realtime = highest > 0 and realtime_scheduling_allowed(highest)
+        if highest > 0 and not realtime:
             print(
-                '[contiro] rt_priority ignored: this user may not use SCHED_FIFO '
+                f'[contiro] rt_priority ignored: this user may not use SCHED_FIFO {highest} '
                 '(needs CAP_SYS_NICE or an rtprio limit); all nodes run on the normal scheduler',
                 file=sys.stderr,
                 flush=True,
@@ -362,7 +364,7 @@ def launch_arguments(
     ``realtime_allowed`` None: ask the kernel (as ``contiro up`` does).
     """
     if realtime_allowed is None:
-        realtime_allowed = realtime_scheduling_allowed()
+        realtime_allowed = spec.rt_priority == 0 or realtime_scheduling_allowed(spec.rt_priority)
     parameters: list[Any] = [str(config / p) for p in spec.params]
     if spec.parameters:
         parameters.append(dict(spec.parameters))
