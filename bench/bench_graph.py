@@ -30,6 +30,7 @@ from contiro_bringup.launcher import GraphRunner, load_graph
 from contiro_model.rig import load_rig
 from contiro_ros_common.conversions import stamp_to_s
 from contiro_ros_common.probe import RosProbe
+from contiro_ros_common.qos import qos_for_topic
 
 
 def main() -> int:
@@ -81,7 +82,8 @@ def main() -> int:
         probe = RosProbe('bench_graph_probe')
         probe.node.create_subscription(JointState, '/arm/state', on_state, 10)
         probe.node.create_subscription(JointState, '/servo/command', on_command, 10)
-        probe.node.create_subscription(JointState, '/encoders/joint_states', on_encoders, 10)
+        encoders = '/encoders/joint_states'
+        probe.node.create_subscription(JointState, encoders, on_encoders, qos_for_topic(encoders))
         time.sleep(args.settle)
         cpu_before = {name: p.cpu_time_s() for name, p in runner.processes.items()}
         recording.set()
