@@ -39,6 +39,11 @@ def main() -> int:
     parser.add_argument('--seconds', type=float, default=60.0)
     parser.add_argument('--graph', default='sim')
     parser.add_argument('--settle', type=float, default=5.0, help='wait after start-up [s]')
+    parser.add_argument(
+        '--record',
+        action='store_true',
+        help='also record the demo topics to a bag in this process (as make demo does)',
+    )
     args = parser.parse_args()
     seconds = 15.0 if args.quick else args.seconds
     from sensor_msgs.msg import JointState
@@ -75,6 +80,8 @@ def main() -> int:
                 commands.append((stamp_to_s(message.header.stamp), latest_state_stamp[0]))
 
     probe = None
+    recorder = None
+    recorded = 0
     cpu_percent: dict[str, float] = {}
     try:
         runner.start()
@@ -85,7 +92,14 @@ def main() -> int:
         encoders = '/encoders/joint_states'
         probe.node.create_subscription(JointState, encoders, on_encoders, qos_for_topic(encoders))
         time.sleep(args.settle)
+        if args.record:
+            from contiro_bringup.bag import BagRecorder
+            from contiro_bringup.demo import RECORDED_TOPICS
+
+            recorder = BagRecorder(log_dir / 'bag', topics=RECORDED_TOPICS)
+            time.sleep(1.0)
         cpu_before = {name: p.cpu_time_s() for name, p in runner.processes.items()}
+        bench_cpu_before = time.process_time()
         recording.set()
         started = time.monotonic()
         while time.monotonic() - started < seconds:
@@ -93,11 +107,16 @@ def main() -> int:
             time.sleep(0.2)
         recording.clear()
         wall_s = time.monotonic() - started
-        cpu_percent = {
-            name: 100.0 * (p.cpu_time_s() - cpu_before[name]) / wall_s
-            for name, p in runner.processes.items()
-        }
+        cpu_percent['bench process'] = 100.0 * (time.process_time() - bench_cpu_before) / wall_s
+        cpu_percent.update(
+            {
+                name: 100.0 * (p.cpu_time_s() - cpu_before[name]) / wall_s
+                for name, p in runner.processes.items()
+            }
+        )
     finally:
+        if recorder is not None:
+            recorded = sum(recorder.close().values())
         if probe is not None:
             probe.close()
         codes = runner.stop()
@@ -131,6 +150,8 @@ def main() -> int:
         f'{"sensor-to-command latency [ms]":38s} {1e3 * np.percentile(latency, 50):9.3f} '
         f'{1e3 * np.percentile(latency, 99):9.3f} {1e3 * latency.max():9.3f}  p99 < 5 ms'
     )
+    if args.record:
+        print(f'recorded {recorded} messages in this process')
     shares = ', '.join(f'{name} {share:.0f}' for name, share in cpu_percent.items())
     print(f'CPU [% of one core] while recording: {shares}; total {sum(cpu_percent.values()):.0f}')
     print(f'node exit codes: {codes}')
