@@ -446,7 +446,10 @@ def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
         cam.publish(point('slider_0', tuple(a + b for a, b in zip(slider, jitter, strict=True)), t))
         cam.publish(point('static_0', tuple(a + b for a, b in zip(static, jitter, strict=True)), t))
         if k % 3 == 0:
-            rng_pub.publish(sonar(0.275 + 0.001 * float(noise.normal()), t))
+            # A device of its own, sampled 1 ms after the camera: the estimators take strictly
+            # newer samples only, so a sonar sample stamped like the camera's is dropped as out
+            # of order whenever the camera's is handled first (the EventsExecutor's order).
+            rng_pub.publish(sonar(0.275 + 0.001 * float(noise.normal()), t + 0.001))
         if k % 10 == 5:  # one of each kind of bad input, isolated between good ones
             j = (k // 10) % 8
             if j == 0:
