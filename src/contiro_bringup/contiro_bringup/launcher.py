@@ -135,18 +135,8 @@ def load_graph(name_or_path: str | Path) -> Graph:
         if entry['name'] in seen:
             raise ValueError(f'{where}: duplicate node name {entry["name"]!r}')
         seen.add(entry['name'])
-        nice = entry.get('nice', 0)
-        if not isinstance(nice, int) or isinstance(nice, bool) or not 0 <= nice <= 19:
-            raise ValueError(f'{where}: "nice" must be an integer in 0..19, got {nice!r}')
-        rt_priority = entry.get('rt_priority', 0)
-        if (
-            not isinstance(rt_priority, int)
-            or isinstance(rt_priority, bool)
-            or not 0 <= rt_priority <= 99
-        ):
-            raise ValueError(
-                f'{where}: "rt_priority" must be an integer in 0..99, got {rt_priority!r}'
-            )
+        nice = _int_in_range(entry, 'nice', 0, 19, where)
+        rt_priority = _int_in_range(entry, 'rt_priority', 0, 99, where)
         if rt_priority and nice:
             raise ValueError(f'{where}: give either "nice" or "rt_priority", not both')
         for params_file in entry.get('params', []):
@@ -170,6 +160,13 @@ def load_graph(name_or_path: str | Path) -> Graph:
         nodes=tuple(nodes),
         description=str(document.get('description', '')),
     )
+
+
+def _int_in_range(entry: Mapping[str, Any], key: str, low: int, high: int, where: str) -> int:
+    value = entry.get(key, 0)
+    if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+        raise ValueError(f'{where}: "{key}" must be an integer in {low}..{high}, got {value!r}')
+    return value
 
 
 class NodeDied(RuntimeError):
@@ -215,7 +212,7 @@ class GraphRunner:
 
     def start(self) -> None:
         config = config_dir()
-        highest = max(s.rt_priority for s in self.graph.nodes)
+        highest = max((s.rt_priority for s in self.graph.nodes), default=0)
         realtime = highest > 0 and realtime_scheduling_allowed(highest)
         if highest > 0 and not realtime:
             print(

@@ -45,9 +45,10 @@ class StartupError(RuntimeError):
 def make_executor(kind: str | None = None, context: Context | None = None) -> Executor:
     """The executor a contiro node spins on.
 
-    The EventsExecutor dispatches from C++ and does not rebuild a wait set on every wake-up:
-    on a 2-core machine running the whole graph it roughly halves the CPU a 100 Hz node spends
-    in rclpy and cuts its message latency (docs/status.md, bench/bench_executor.py).
+    The EventsExecutor dispatches from C++ and does not rebuild a wait set on every wake-up. In
+    the full graph on 2 cores it took the sensor-to-command latency p99 from 59 to 15 ms and the
+    recorder from 47 to 19 % of a core (docs/status.md; ``bench/bench_graph.py --record`` with
+    and without ``CONTIRO_EXECUTOR=classic``).
     """
     chosen = kind if kind is not None else os.environ.get(EXECUTOR_ENV, 'events')
     if chosen == 'events':
