@@ -276,3 +276,22 @@ def test_torque_raw_round_trip_within_half_a_unit(protocol: int, torque: list[fl
     assert all(
         np.sign(b) == np.sign(t) or abs(t) <= half for b, t in zip(back, torque, strict=True)
     )
+
+
+def test_port_reads_block_briefly_instead_of_spinning(client: DynamixelBusClient) -> None:
+    """The SDK polls readPort in a loop; with the port's short read timeout each empty poll
+    sleeps in the kernel for about READ_BLOCK_S instead of returning at once."""
+    import time
+
+    from contiro_drivers.dynamixel_bus_client import TimedPortHandler
+
+    port = client.port
+    assert port.ser.timeout == TimedPortHandler.READ_BLOCK_S
+    started_cpu, started = time.process_time(), time.monotonic()
+    polls = 0
+    while time.monotonic() - started < 0.05:
+        assert port.readPort(4) == b''  # no request sent: nothing to read
+        polls += 1
+    # 50 ms of polling: about 50 blocking reads, not hundreds of thousands of empty ones
+    assert polls < 200
+    assert time.process_time() - started_cpu < 0.04
