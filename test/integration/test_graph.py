@@ -5,8 +5,8 @@ static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutd
 22 s per path and checks, from the recorded bag:
 - they come up, publish every topic at a sane rate, publish only finite values, never command
   the arm into its 90 deg stop, all exit 0 on SIGINT and leave no process behind. Rates are
-  checked at >= 40 % of nominal: the graph alone uses about 1.5 cores of this 2-core machine,
-  and best-effort streams lose samples when it is starved;
+  checked at >= 60 % of nominal (runs here see 95-99 %): the graph alone uses about 1.5 cores
+  of this 2-core machine, and best-effort streams lose samples when it is starved;
 - the acceptance bounds of issue 8: no contact with either obstacle and a tip RMSE against the
   plan below 15 mm. The paper reports 2.35 mm on its rig; the bound allows for what the paper's
   controller does not model and the mock does (the MX-64 position loop, cable stretch, the first
@@ -105,7 +105,7 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str) -> None:
         ('/tip/range', 1 / 0.06),
     ):
         rate = counts.get(topic, 0) / RUN_S
-        assert rate >= 0.4 * nominal_hz, f'{topic}: {rate:.1f} Hz, counts {counts}'
+        assert rate >= 0.6 * nominal_hz, f'{topic}: {rate:.1f} Hz, counts {counts}'
     assert series.tip_xyz.size and np.all(np.isfinite(series.tip_xyz))
     arm = np.array([m.position for _, _, m in read_messages(bag, ['/mock/arm_state'])])
     assert np.max(np.hypot(arm[:, 0], arm[:, 1])) < load_rig().max_bending_rad + 0.02
@@ -119,7 +119,7 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str) -> None:
             assert all(math.isfinite(v) for v in values), f'non-finite value on {topic}'
     assert math.isfinite(summary['solve_p99_s'])
     latency = command_latencies_s(bag)
-    assert latency.size > 0.4 * 100.0 * RUN_S and np.all(np.isfinite(latency))
+    assert latency.size > 0.6 * 100.0 * RUN_S and np.all(np.isfinite(latency))
     print(
         f'\n[{task_kind}] tip vs plan RMSE {1e3 * summary["tracking_rmse_m"]:.1f} mm, '
         f'vs task {1e3 * summary["task_rmse_m"]:.1f} mm, min clearance '
