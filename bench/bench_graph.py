@@ -47,6 +47,12 @@ def main() -> int:
     args = parser.parse_args()
     seconds = 15.0 if args.quick else args.seconds
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from contiro_control.controller_node import DEBUG_FIELDS, MODE_ACTIVE
+
+    STEP_FIELD = DEBUG_FIELDS.index('step_time_us')
+    MODE_FIELD = DEBUG_FIELDS.index('mode')
 
     rig = load_rig()
     period = 1.0 / rig.control_rate_hz
@@ -69,6 +75,14 @@ def main() -> int:
             if recording.is_set():
                 received['/arm/state'] += 1
 
+    cycles: list[tuple[float, float]] = []  # (cycle start [s], control step [us]), active only
+
+    def on_debug(message: Float64MultiArray) -> None:
+        values = message.data
+        if recording.is_set() and len(values) > STEP_FIELD and values[MODE_FIELD] == MODE_ACTIVE:
+            with lock:
+                cycles.append((values[0], values[STEP_FIELD]))
+
     def on_encoders(_message: JointState) -> None:
         if recording.is_set():
             with lock:
@@ -89,6 +103,7 @@ def main() -> int:
         probe = RosProbe('bench_graph_probe')
         probe.node.create_subscription(JointState, '/arm/state', on_state, 10)
         probe.node.create_subscription(JointState, '/servo/command', on_command, 10)
+        probe.node.create_subscription(Float64MultiArray, '/controller/debug', on_debug, 100)
         encoders = '/encoders/joint_states'
         probe.node.create_subscription(JointState, encoders, on_encoders, qos_for_topic(encoders))
         time.sleep(args.settle)
@@ -150,6 +165,18 @@ def main() -> int:
         f'{"sensor-to-command latency [ms]":38s} {1e3 * np.percentile(latency, 50):9.3f} '
         f'{1e3 * np.percentile(latency, 99):9.3f} {1e3 * latency.max():9.3f}  p99 < 5 ms'
     )
+    if len(cycles) > 10:
+        cycle = np.array(cycles)
+        start_jitter = np.abs(np.diff(cycle[:, 0]) - period)
+        print(
+            f'{"cycle-start jitter (debug t_s) [ms]":38s} '
+            f'{1e3 * np.percentile(start_jitter, 50):9.3f} '
+            f'{1e3 * np.percentile(start_jitter, 99):9.3f} {1e3 * start_jitter.max():9.3f}'
+        )
+        print(
+            f'{"control step [ms]":38s} {1e-3 * np.percentile(cycle[:, 1], 50):9.3f} '
+            f'{1e-3 * np.percentile(cycle[:, 1], 99):9.3f} {1e-3 * cycle[:, 1].max():9.3f}'
+        )
     if args.record:
         print(f'recorded {recorded} messages in this process')
     shares = ', '.join(f'{name} {share:.0f}' for name, share in cpu_percent.items())
