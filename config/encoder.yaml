@@ -9,6 +9,7 @@ encoder:
     offset_counts: [0, 0, 0, 0]       # raw count meaning 0 rad, enc_0..enc_3 (0..4095)
     directions: [1, 1, 1, 1]          # +1 or -1 per channel
     read_rate_hz: 250.0
+    read_on_data: true            # also read the moment bytes arrive (watcher thread)
     reconnect_min_backoff_s: 0.05
     reconnect_max_backoff_s: 0.5
     stale_timeout_s: 0.2

@@ -19,6 +19,7 @@ gy95t:
     quaternion_tolerance: 0.05        # accept | |q| - 1 | up to this
     frame_id: tip_imu
     read_rate_hz: 250.0
+    read_on_data: true            # also read the moment bytes arrive (watcher thread)
     reconnect_min_backoff_s: 0.05
     reconnect_max_backoff_s: 0.5
     stale_timeout_s: 0.2

@@ -244,3 +244,39 @@ def test_link_health_levels(device: PtyDevice) -> None:
     level, message, changed = health.evaluate(0.7)
     assert (level, changed) == ('ERROR', True) and link.stats.last_error in message
     link.close()
+
+
+def test_port_watcher_reads_when_bytes_arrive_and_idles_without_a_port() -> None:
+    """The watcher calls read_now soon after bytes arrive (not on a poll period), and waits
+    quietly while there is no descriptor."""
+    import os
+    import threading
+    import time
+
+    from contiro_drivers.serial_link import PortWatcher
+
+    read_fd, write_fd = os.pipe()
+    arrived: list[float] = []
+    got = threading.Event()
+    descriptor: list[int | None] = [None]
+
+    def read_now() -> None:
+        os.read(read_fd, 64)
+        arrived.append(time.monotonic())
+        got.set()
+
+    watcher = PortWatcher(lambda: descriptor[0], read_now, idle_s=0.02).start()
+    try:
+        time.sleep(0.1)
+        assert watcher.wakeups == 0  # no descriptor: nothing to watch, no busy loop
+        descriptor[0] = read_fd
+        time.sleep(0.05)
+        sent = time.monotonic()
+        os.write(write_fd, b'frame')
+        assert got.wait(2.0)
+        assert arrived[0] - sent < 0.5
+        assert watcher.wakeups == 1  # read once: the descriptor is not readable any more
+    finally:
+        watcher.stop()
+        os.close(read_fd)
+        os.close(write_fd)

@@ -24,6 +24,7 @@ the port, so ``on_connected`` may run inside it). At run time the base calls the
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -31,7 +32,7 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
 
-from contiro_drivers.serial_link import LinkHealth, SerialLink, receipt_stamps_ns
+from contiro_drivers.serial_link import LinkHealth, PortWatcher, SerialLink, receipt_stamps_ns
 from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from contiro_ros_common.node_main import StartupError
 from contiro_ros_common.params import (
@@ -58,6 +59,12 @@ def link_parameter_specs(stale_timeout_s: float) -> tuple[ParamSpec, ...]:
     """Polling, reconnect backoff, staleness and /diagnostics period, the last parameters."""
     return (
         ParamSpec('read_rate_hz', 250.0, 'port polling rate [Hz]', 20.0, 2000.0, True),
+        ParamSpec(
+            'read_on_data',
+            True,
+            'also read as soon as bytes arrive (a thread waits on the port), not only on the timer',
+            read_only=True,
+        ),
         ParamSpec('reconnect_min_backoff_s', 0.05, 'first reconnect delay [s]', 0.001, 10.0, True),
         ParamSpec('reconnect_max_backoff_s', 0.5, 'reconnect delay cap [s]', 0.001, 60.0, True),
         ParamSpec(
@@ -106,10 +113,13 @@ class SerialDriverNode(Node):
         back-dated by, ``values`` are constant diagnostics values (besides ``port``).
         """
         self._frame_period_ns = frame_period_ns
+        # Reads run on the executor (timer) and on the port watcher's thread: one lock.
+        self._read_lock = threading.RLock()
         self._diag = DiagnosticsReporter(
             self,
             hardware_id=f'{hardware} at {p["port"]}',
             period_s=float(p['diagnostics_period_s']),
+            lock=self._read_lock,
         )
         self._diag.set_value('port', p['port'])
         for key, value in values.items():
@@ -129,6 +139,13 @@ class SerialDriverNode(Node):
             )
         self._update_status()
         self.create_timer(1.0 / float(p['read_rate_hz']), self._on_read_timer)
+        # Data-driven reads: the timer alone quantises receipt times (and so the stamps and the
+        # control loop's period) to its period. A thread waits for the port to become readable
+        # and reads at once (rclpy's EventsExecutor has no guard conditions to hand over with);
+        # the timer keeps polling for reconnects and staleness.
+        self._watcher: PortWatcher | None = None
+        if p['read_on_data']:
+            self._watcher = PortWatcher(self._link.fileno, self._on_read_timer).start()
 
     # ------------------------------------------------------------------ hooks
     def on_bytes(self, data: bytes, now_s: float) -> None:
@@ -164,13 +181,14 @@ class SerialDriverNode(Node):
 
     # ------------------------------------------------------------------ reading
     def _on_read_timer(self) -> None:
-        data = self._link.poll()
-        now_s = time.monotonic()
-        if data:
-            self.on_bytes(data, now_s)
-            self._sync_counters()
-        self.on_poll(now_s)
-        self._update_status()
+        with self._read_lock:
+            data = self._link.poll()
+            now_s = time.monotonic()
+            if data:
+                self.on_bytes(data, now_s)
+                self._sync_counters()
+            self.on_poll(now_s)
+            self._update_status()
 
     def receipt_stamps(self, count: int) -> list[Time]:
         """Receipt stamps on the node clock now; frames that queued up are back-dated."""
@@ -210,4 +228,6 @@ class SerialDriverNode(Node):
                 self._diag.last_error = self._link.stats.last_error
 
     def shutdown(self) -> None:
+        if self._watcher is not None:
+            self._watcher.stop()
         self._link.close()

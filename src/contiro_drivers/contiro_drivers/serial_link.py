@@ -27,6 +27,7 @@ OK / WARN / ERROR level the drivers report on /diagnostics.
 from __future__ import annotations
 
 import os
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -252,6 +253,16 @@ class SerialLink:
         return self._port is not None  # the callback may have hit an error already
 
     # ------------------------------------------------------------------ I/O
+    def fileno(self) -> int | None:
+        """The open port's file descriptor (for select), None while disconnected or closed."""
+        with self._lock:
+            if self._port is None:
+                return None
+            try:
+                return int(self._port.fileno())
+            except (AttributeError, OSError, ValueError):
+                return None
+
     def poll(self) -> bytes:
         """Read what is available now; reconnect when due. Never blocks, never raises for I/O.
 
@@ -430,3 +441,56 @@ def receipt_stamps_ns(
     if span >= count:
         return [previous_ns + (k + 1) * span // count for k in range(count)]
     return [previous_ns + k + 1 for k in range(count)]  # less than 1 ns each: 1 ns steps
+
+
+class PortWatcher:
+    """Waits in a thread for a file descriptor to become readable and calls ``read_now``.
+
+    ``read_now`` runs on the watcher's thread and must read what is there before returning
+    (else the next wait ends at once); after it the watcher pauses ``pause_s``, which bounds its
+    wake-ups should a descriptor stay readable. ``fileno`` returns the descriptor to watch, or
+    None while there is none (disconnected): then the watcher looks again after ``idle_s``.
+    """
+
+    def __init__(
+        self,
+        fileno: Callable[[], int | None],
+        read_now: Callable[[], object],
+        idle_s: float = 0.05,
+        pause_s: float = 0.0002,
+    ) -> None:
+        self._fileno = fileno
+        self._read_now = read_now
+        self._idle_s = idle_s
+        self._pause_s = pause_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='port-watcher', daemon=True)
+        self.wakeups = 0
+        self.errors = 0
+
+    def start(self) -> PortWatcher:
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 1.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout=timeout_s)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            fd = self._fileno()
+            if fd is None:
+                self._stop.wait(self._idle_s)
+                continue
+            try:
+                readable, _, _ = select.select([fd], [], [], self._idle_s)
+            except (OSError, ValueError):  # closed under us by a reconnect: look again
+                self._stop.wait(0.001)
+                continue
+            if readable and not self._stop.is_set():
+                self.wakeups += 1
+                try:
+                    self._read_now()
+                except Exception:  # the node is shutting down; the timer path reports errors
+                    self.errors += 1
+                time.sleep(self._pause_s)

@@ -7,6 +7,8 @@ rejected inputs, overruns), measures rates, keeps the last error, and publishes 
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
 from collections import Counter, deque
 
@@ -48,9 +50,17 @@ class DiagnosticsReporter:
     """Counters, values and a status level, published on /diagnostics every ``period_s``."""
 
     def __init__(
-        self, node: Node, name: str | None = None, hardware_id: str = '', period_s: float = 1.0
+        self,
+        node: Node,
+        name: str | None = None,
+        hardware_id: str = '',
+        period_s: float = 1.0,
+        lock: threading.RLock | None = None,
     ) -> None:
+        """``lock``: held while a report is built, for nodes that also count from a thread of
+        their own under that lock (the serial drivers' data-driven reads)."""
         self._node = node
+        self._lock = lock
         self.name = name or node.get_fully_qualified_name()
         self.hardware_id = hardware_id
         self.counters: Counter[str] = Counter()
@@ -101,7 +111,8 @@ class DiagnosticsReporter:
     def publish(self) -> None:
         array = DiagnosticArray()
         array.header.stamp = self._node.get_clock().now().to_msg()
-        array.status = [self.status()]
+        with self._lock if self._lock is not None else contextlib.nullcontext():
+            array.status = [self.status()]
         try:
             self._publisher.publish(array)
         except Exception:  # context already shut down: nothing left to report to
