@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import cProfile
+import gc
 import io
 import os
 import sys
@@ -124,6 +125,11 @@ def run_node(
         except rclpy.exceptions.ParameterException as error:
             print(f'[contiro] invalid parameter: {error}', file=sys.stderr, flush=True)
             return EXIT_STARTUP_FAILURE
+        # What start-up allocated (modules, parameters, tables) lives as long as the node: move
+        # it out of the collector's reach, so the full collections a long run triggers only
+        # walk the objects made since, not the whole heap, in the middle of a control cycle.
+        gc.collect()
+        gc.freeze()
         try:
             executor.add_node(node)
             with _profiled(node.get_name()):
