@@ -37,7 +37,7 @@ nodes:
     executable: encoder_node
     params: [rig.yaml, encoder.yaml]
     rt_priority: 28
-    parameters: {port: /tmp/contiro/encoders, read_rate_hz: 1000.0}  # frames wait <= 1 ms
+    parameters: {port: /tmp/contiro/encoders}
     ready: [/encoders/joint_states]
   - name: observer
     package: contiro_perception

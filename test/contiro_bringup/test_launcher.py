@@ -81,15 +81,11 @@ def test_a_realtime_node_runs_under_chrt_only_where_permitted(tmp_path: Path) ->
 
 
 def test_sim_rt_is_sim_with_priorities() -> None:
-    """The real-time variant cannot drift from the sim graph: only priorities and the encoder
-    polling rate differ."""
+    """The real-time variant cannot drift from the sim graph: only the priorities differ."""
     sim, sim_rt = load_graph('sim'), load_graph('sim_rt')
     assert [s.name for s in sim.nodes] == [s.name for s in sim_rt.nodes]
     for plain, realtime in zip(sim.nodes, sim_rt.nodes, strict=True):
-        parameters = dict(realtime.parameters)
-        if realtime.name == 'encoder':
-            assert parameters.pop('read_rate_hz') == 1000.0
-        assert replace(realtime, rt_priority=0, parameters=parameters) == plain
+        assert replace(realtime, rt_priority=0) == plain
     ranks = {s.name: s.rt_priority for s in sim_rt.nodes if s.rt_priority}
     assert sorted(ranks, key=ranks.__getitem__, reverse=True) == [
         'mock_hardware',
