@@ -68,12 +68,14 @@ def main() -> int:
     recording = threading.Event()
 
     received = {'/encoders/joint_states': 0, '/arm/state': 0}
+    state_stamps: list[float] = []  # /arm/state stamps = encoder-driver receipt of the sample
 
     def on_state(message: JointState) -> None:
         with lock:
             latest_state_stamp[0] = stamp_to_s(message.header.stamp)
             if recording.is_set():
                 received['/arm/state'] += 1
+                state_stamps.append(latest_state_stamp[0])
 
     cycles: list[tuple[float, float]] = []  # (cycle start [s], control step [us]), active only
 
@@ -165,6 +167,13 @@ def main() -> int:
         f'{"sensor-to-command latency [ms]":38s} {1e3 * np.percentile(latency, 50):9.3f} '
         f'{1e3 * np.percentile(latency, 99):9.3f} {1e3 * latency.max():9.3f}  p99 < 5 ms'
     )
+    if len(state_stamps) > 10:
+        sample_jitter = np.abs(np.diff(np.sort(state_stamps)) - period)
+        print(
+            f'{"/arm/state stamp jitter [ms]":38s} '
+            f'{1e3 * np.percentile(sample_jitter, 50):9.3f} '
+            f'{1e3 * np.percentile(sample_jitter, 99):9.3f} {1e3 * sample_jitter.max():9.3f}'
+        )
     if len(cycles) > 10:
         cycle = np.array(cycles)
         start_jitter = np.abs(np.diff(cycle[:, 0]) - period)
