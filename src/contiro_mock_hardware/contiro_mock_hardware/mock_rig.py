@@ -187,7 +187,7 @@ class MockRig:
                     self._next_servo_sync_s += self.servo_sync_period_s
                 self.plant.step()
             if self.emulators is not None:
-                self._serve_sensors()
+                self._serve_sensors(max(self.plant.time_s, t_s))
 
     def _sync_servos(self) -> None:
         assert self.emulators is not None
@@ -224,13 +224,17 @@ class MockRig:
                 temperature_c=servo_state.temperature_degc[index],
             )
 
-    def _serve_sensors(self) -> None:
+    def _serve_sensors(self, now: float) -> None:
         """Give each emulator the physical state when its next frame is due (computing the
         IMU and sonar state costs more than the plant step, so it is done only then); the
-        emulator's own schedule then decides the frame."""
+        emulator's own schedule then decides the frame.
+
+        ``now`` is the time asked for, not the plant's: the plant moves in whole 1 ms steps, and
+        judging due frames by its clock put up to a step of jitter on frames a real board's
+        clock sends evenly; the state is the newest step's (at most half a step old).
+        """
         emulators = self.emulators
         assert emulators is not None
-        now = self.plant.time_s
         due = self._next_due_s
         if now >= due['gy95t']:
             specific, rate = self.plant.imu_reading()
