@@ -258,3 +258,22 @@ def test_bad_input_raises() -> None:
         MODEL.mass_matrix([0.0, math.nan])
     with pytest.raises(ValueError, match='single samples'):
         MODEL.reference_terms(np.zeros((2, 2)), np.zeros((2, 2)))
+
+
+def test_the_single_pose_cache_returns_what_the_batched_path_computes() -> None:
+    """Q(u) and E(u) at one pose come from a one-entry cache; results equal the batched
+    (uncached) computation for a run of poses with repeats, and a caller that writes into a
+    returned array does not change the next answer."""
+    from contiro_model.dynamics import NominalDynamics
+    from contiro_model.rig import load_rig
+
+    dynamics = NominalDynamics(load_rig())
+    poses = np.array([[0.1, -0.2], [0.1, -0.2], [0.0, 0.0], [0.3, 0.05], [0.3, 0.05], [0.1, -0.2]])
+    batched_q = dynamics.mass_matrix(poses)
+    batched_e = dynamics.gravity_vector(poses)
+    for k, u in enumerate(poses):
+        gravity = dynamics.gravity_vector(u)
+        np.testing.assert_allclose(gravity, batched_e[k], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(dynamics.mass_matrix(u), batched_q[k], rtol=1e-12, atol=1e-15)
+        gravity += 1.0e3  # must not leak into the cache
+        np.testing.assert_allclose(dynamics.gravity_vector(u), batched_e[k], rtol=1e-12)

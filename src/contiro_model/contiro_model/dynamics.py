@@ -84,6 +84,9 @@ class NominalDynamics:
         self._length = rig.arm_length_m
         self._stiffness = rig.bending_stiffness_nm_per_rad
         self._damping = rig.bending_damping_nms_per_rad
+        # One-entry cache of the static terms at the last single pose: a control cycle asks
+        # for Q(u) and E(u) at the same u several times (law and disturbance observer).
+        self._static_cache: tuple[tuple[float, float], tuple[FloatArray, FloatArray]] | None = None
         self._fractions.setflags(write=False)
         self._masses.setflags(write=False)
         self._gravity.setflags(write=False)
@@ -170,10 +173,24 @@ class NominalDynamics:
         return a, b, f_du, e, psi_f
 
     # ------------------------------------------------------------------ eq. (4) terms
+    def _static_terms(self, u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(a, b, E)`` of :meth:`_terms` at ``du = 0``; single poses are cached (last one)."""
+        if u.shape != (2,):
+            a, b, _, e, _ = self._terms(u, np.zeros_like(u))
+            return a, b, e
+        key = (float(u[0]), float(u[1]))
+        cached = self._static_cache  # one read: another thread may replace it meanwhile
+        if cached is None or cached[0] != key:
+            a, b, _, e, _ = self._terms(u, np.zeros_like(u))
+            cached = (key, (np.stack([a, b]), e))
+            self._static_cache = cached
+        (ab, e) = cached[1]
+        return ab[0], ab[1], e.copy()
+
     def mass_matrix(self, u: ArrayLike) -> FloatArray:
         """Mass matrix ``Q(u)`` (..., 2, 2) [kg m^2], paper eq. (4): ``sum m_k J_k^T J_k``."""
         arr = _as_vector2(u, 'u')
-        a, b, _, _, _ = self._terms(arr, np.zeros_like(arr))
+        a, b, _ = self._static_terms(arr)
         return _scaled_identity_plus_outer(a, b, arr)
 
     def coriolis_matrix(self, u: ArrayLike, du: ArrayLike) -> FloatArray:
@@ -191,7 +208,7 @@ class NominalDynamics:
     def gravity_vector(self, u: ArrayLike) -> FloatArray:
         """Gravity term ``E(u) = dV/du = -sum m_k J_k^T g`` (..., 2) [N m], paper eq. (4)."""
         arr = _as_vector2(u, 'u')
-        return self._terms(arr, np.zeros_like(arr))[3]
+        return self._static_terms(arr)[2]
 
     def elastic_force(self, u: ArrayLike, du: ArrayLike) -> FloatArray:
         """Elastic/dissipative force ``psi_f = K u + D du`` (..., 2) [N m], paper eq. (4)."""
