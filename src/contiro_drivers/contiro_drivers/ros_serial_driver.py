@@ -145,7 +145,7 @@ class SerialDriverNode(Node):
         # the timer keeps polling for reconnects and staleness.
         self._watcher: PortWatcher | None = None
         if p['read_on_data']:
-            self._watcher = PortWatcher(self._link.fileno, self._on_read_timer).start()
+            self._watcher = PortWatcher(self._link.fileno, self._read_on_data).start()
 
     # ------------------------------------------------------------------ hooks
     def on_bytes(self, data: bytes, now_s: float) -> None:
@@ -189,6 +189,18 @@ class SerialDriverNode(Node):
                 self._sync_counters()
             self.on_poll(now_s)
             self._update_status()
+
+    def _read_on_data(self) -> None:
+        """The watcher thread's read: a failure is logged and counted (the executor would
+        have stopped the node; a thread would swallow it), except during shutdown."""
+        try:
+            self._on_read_timer()
+        except Exception as error:
+            if not self.context.ok():
+                return
+            self.get_logger().error(f'reading {self._link.path}: {error!r}')
+            with self._read_lock:
+                self._diag.error(f'read on data: {error!r}')
 
     def receipt_stamps(self, count: int) -> list[Time]:
         """Receipt stamps on the node clock now; frames that queued up are back-dated."""
