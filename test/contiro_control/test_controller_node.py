@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contiro_ros_common.conversions import stamp_to_s
 from contiro_ros_common.process import wait_until
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
@@ -83,7 +84,14 @@ def start_graph(launcher, tmp_path: Path, **controller_params: object) -> None: 
         'mock_hardware',
         'mock_hardware_node',
         MOCK_PARAMS,
-        {'interface': 'topics', 'device_dir': str(tmp_path / 'dev'), 'camera_rate_hz': 0.0},
+        # truth at 100 Hz: the relay turns /mock/arm_state into the controller's /arm/state,
+        # which the observer publishes at the encoder board's 100 Hz
+        {
+            'interface': 'topics',
+            'device_dir': str(tmp_path / 'dev'),
+            'camera_rate_hz': 0.0,
+            'truth_rate_hz': 100.0,
+        },
     )
     launcher.start('controller', 'controller_node', CONTROLLER_PARAMS, controller_params or None)
 
@@ -219,9 +227,16 @@ def test_tracks_a_move_estop_and_bumpless_restart(launcher, probe, tmp_path: Pat
     time.sleep(0.3)
     last_old = np.asarray(commands.last().position)
     n_before, d_before = commands.count(), debug.count()
+    restart_s = probe.node.get_clock().now().nanoseconds * 1e-9
     launcher.start('controller', 'controller_node', CONTROLLER_PARAMS)
     assert wait_until(lambda: commands.count() > n_before + 5, 30.0)
-    first_new = check_bumpless(commands.snapshot()[0][n_before:], debug.snapshot()[0][d_before:])
+    # Only what the new process sent: on a loaded machine a last sample of the old one can
+    # still be on its way when the count is taken.
+    new_commands = [
+        m for m in commands.snapshot()[0][n_before:] if stamp_to_s(m.header.stamp) >= restart_s
+    ]
+    new_debug = [m for m in debug.snapshot()[0][d_before:] if m.data[0] >= restart_s]
+    first_new = check_bumpless(new_commands, new_debug)
     jump = float(np.max(np.abs(first_new - last_old)))
     # the old command also carried the ADO estimate of the unmodelled static load (cable
     # friction, hardening backbone): 0.03 rad of shaft = 0.36 mm of cable = 7 N of tension
