@@ -33,6 +33,13 @@ from contiro_ros_common.probe import RosProbe
 from contiro_ros_common.qos import qos_for_topic
 
 
+def print_row(name: str, values: np.ndarray, target: str = '') -> None:
+    """One table row: p50, p99 and max of ``values`` (already in the row's unit)."""
+    p50, p99 = np.percentile(values, [50, 99])
+    line = f'{name:38s} {p50:9.3f} {p99:9.3f} {values.max():9.3f}'
+    print(f'{line}  {target}' if target else line)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--quick', action='store_true', help='15 s instead of 60 s')
@@ -154,38 +161,17 @@ def main() -> int:
     rates = ', '.join(f'{topic} {count / seconds:.1f} Hz' for topic, count in received.items())
     print(f'received upstream: {rates}')
     print(f'{"quantity":38s} {"p50":>9s} {"p99":>9s} {"max":>9s}  target')
-    print(
-        f'{"control period [ms]":38s} {1e3 * np.percentile(periods, 50):9.3f} '
-        f'{1e3 * np.percentile(periods, 99):9.3f} {1e3 * periods.max():9.3f}  '
-        f'T = {1e3 * period:.1f}'
-    )
-    print(
-        f'{"period jitter |dt - T| [ms]":38s} {1e3 * np.percentile(jitter, 50):9.3f} '
-        f'{1e3 * np.percentile(jitter, 99):9.3f} {1e3 * jitter.max():9.3f}  p99 < 2 ms'
-    )
-    print(
-        f'{"sensor-to-command latency [ms]":38s} {1e3 * np.percentile(latency, 50):9.3f} '
-        f'{1e3 * np.percentile(latency, 99):9.3f} {1e3 * latency.max():9.3f}  p99 < 5 ms'
-    )
+    print_row('control period [ms]', 1e3 * periods, f'T = {1e3 * period:.1f}')
+    print_row('period jitter |dt - T| [ms]', 1e3 * jitter, 'p99 < 2 ms')
+    print_row('sensor-to-command latency [ms]', 1e3 * latency, 'p99 < 5 ms')
     if len(state_stamps) > 10:
         sample_jitter = np.abs(np.diff(np.sort(state_stamps)) - period)
-        print(
-            f'{"/arm/state stamp jitter [ms]":38s} '
-            f'{1e3 * np.percentile(sample_jitter, 50):9.3f} '
-            f'{1e3 * np.percentile(sample_jitter, 99):9.3f} {1e3 * sample_jitter.max():9.3f}'
-        )
+        print_row('/arm/state stamp jitter [ms]', 1e3 * sample_jitter)
     if len(cycles) > 10:
         cycle = np.array(cycles)
         start_jitter = np.abs(np.diff(cycle[:, 0]) - period)
-        print(
-            f'{"cycle-start jitter (debug t_s) [ms]":38s} '
-            f'{1e3 * np.percentile(start_jitter, 50):9.3f} '
-            f'{1e3 * np.percentile(start_jitter, 99):9.3f} {1e3 * start_jitter.max():9.3f}'
-        )
-        print(
-            f'{"control step [ms]":38s} {1e-3 * np.percentile(cycle[:, 1], 50):9.3f} '
-            f'{1e-3 * np.percentile(cycle[:, 1], 99):9.3f} {1e-3 * cycle[:, 1].max():9.3f}'
-        )
+        print_row('cycle-start jitter (debug t_s) [ms]', 1e3 * start_jitter)
+        print_row('control step [ms]', 1e-3 * cycle[:, 1])
     if args.record:
         print(f'recorded {recorded} messages in this process')
     shares = ', '.join(f'{name} {share:.0f}' for name, share in cpu_percent.items())
