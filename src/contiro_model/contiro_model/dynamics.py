@@ -112,6 +112,16 @@ class NominalDynamics:
         """Total moving mass [kg] (disks, backbone, payload)."""
         return float(np.sum(self._masses))
 
+    def kernel_model(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(fractions, masses_kg, params)`` for the compiled kernels of ``kernels``.
+
+        ``params = [L_m, K_nm_per_rad, D_nms_per_rad, g_x, g_y, g_z]``; fresh contiguous copies.
+        """
+        params = np.array(
+            [self._length, self._stiffness, self._damping, *self._gravity], dtype=np.float64
+        )
+        return self._fractions.copy(), self._masses.copy(), params
+
     def with_payload(self, payload_kg: float) -> NominalDynamics:
         """The same model with another tip payload [kg] (``ValueError`` outside the rig range)."""
         return NominalDynamics(dataclasses.replace(self._rig, payload_kg=float(payload_kg)))
