@@ -1,6 +1,6 @@
 """Full-graph timing on this machine: control-loop period jitter and sensor-to-command latency.
 
-    .venv/bin/python bench/bench_graph.py [--quick] [--seconds 60] [--graph sim]
+    .venv/bin/python bench/bench_graph.py [--quick] [--seconds 60] [--graph sim] [--json PATH]
 
 Runs config/graphs/<graph>.yaml against the mock (private device dir and ROS domain), lets it
 settle, then records for ``--seconds``:
@@ -10,12 +10,16 @@ settle, then records for ``--seconds``:
   /arm/state received before it. The observer stamps /arm/state with the receipt time of the
   sensor sample it was computed from (encoder board driver), so this spans driver receipt ->
   observer -> controller -> command publish.
-Targets (issue): p99 jitter < 2 ms, p99 latency < 5 ms.
+Targets (issue 12): p99 jitter < 2 ms, p99 latency < 5 ms, the graph's nodes below 50 % of one
+core in all and below 1 GB resident memory in all. ``--json PATH`` writes the headline figures
+(``node_cpu_percent``, ``rss_mb``, ``jitter_p99_ms``, ``latency_p99_ms`` and more) as one JSON
+object, to compare commits.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 import tempfile
@@ -32,6 +36,22 @@ from contiro_ros_common.conversions import stamp_to_s
 from contiro_ros_common.probe import RosProbe
 from contiro_ros_common.qos import qos_for_topic
 
+CPU_TARGET_PERCENT = 50.0
+RSS_TARGET_MB = 1000.0
+JITTER_TARGET_MS = 2.0
+LATENCY_TARGET_MS = 5.0
+
+
+def resident_mb(pid: int) -> float:
+    """Resident set size of process ``pid`` [MB] from /proc (NaN when it is gone)."""
+    try:
+        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float('nan')
+
 
 def print_row(name: str, values: np.ndarray, target: str = '') -> None:
     """One table row: p50, p99 and max of ``values`` (already in the row's unit)."""
@@ -45,6 +65,7 @@ def main() -> int:
     parser.add_argument('--quick', action='store_true', help='15 s instead of 60 s')
     parser.add_argument('--seconds', type=float, default=60.0)
     parser.add_argument('--graph', default='sim')
+    parser.add_argument('--json', type=Path, default=None, help='write the figures as JSON here')
     parser.add_argument('--settle', type=float, default=5.0, help='wait after start-up [s]')
     parser.add_argument(
         '--record',
@@ -106,6 +127,7 @@ def main() -> int:
     recorder = None
     recorded = 0
     cpu_percent: dict[str, float] = {}
+    rss: dict[str, float] = {}
     try:
         runner.start()
         ready_s = runner.wait_ready(90.0)
@@ -130,6 +152,7 @@ def main() -> int:
             runner.check_alive()
             time.sleep(0.2)
         recording.clear()
+        rss = {name: resident_mb(p.pid) for name, p in runner.processes.items()}
         wall_s = time.monotonic() - started
         cpu_percent['bench process'] = 100.0 * (time.process_time() - bench_cpu_before) / wall_s
         cpu_percent.update(
@@ -175,8 +198,45 @@ def main() -> int:
     if args.record:
         print(f'recorded {recorded} messages in this process')
     shares = ', '.join(f'{name} {share:.0f}' for name, share in cpu_percent.items())
+    node_cpu = sum(v for k, v in cpu_percent.items() if k != 'bench process')
     print(f'CPU [% of one core] while recording: {shares}; total {sum(cpu_percent.values()):.0f}')
+    print(
+        f'graph nodes: CPU {node_cpu:.0f} % of one core (target < {CPU_TARGET_PERCENT:.0f}), '
+        f'resident {sum(rss.values()):.0f} MB (target <= {RSS_TARGET_MB:.0f}): '
+        + ', '.join(f'{name} {mb:.0f}' for name, mb in rss.items())
+    )
     print(f'node exit codes: {codes}')
+    if args.json is not None:
+        jitter_p99 = float(np.percentile(1e3 * jitter, 99))
+        latency_p99 = float(np.percentile(1e3 * latency, 99)) if latency.size else float('nan')
+        figures = {
+            'graph': graph.name,
+            'seconds': seconds,
+            'command_rate_hz': len(stamps) / seconds,
+            'node_cpu_percent': node_cpu,
+            'node_cpu_percent_by_node': {k: v for k, v in cpu_percent.items()},
+            'rss_mb': sum(rss.values()),
+            'rss_mb_by_node': rss,
+            'jitter_p50_ms': float(np.percentile(1e3 * jitter, 50)),
+            'jitter_p99_ms': jitter_p99,
+            'latency_p50_ms': float(np.percentile(1e3 * latency, 50)) if latency.size else None,
+            'latency_p99_ms': latency_p99,
+            'targets': {
+                'node_cpu_percent': CPU_TARGET_PERCENT,
+                'rss_mb': RSS_TARGET_MB,
+                'jitter_p99_ms': JITTER_TARGET_MS,
+                'latency_p99_ms': LATENCY_TARGET_MS,
+            },
+            'met': {
+                'node_cpu_percent': node_cpu < CPU_TARGET_PERCENT,
+                'rss_mb': sum(rss.values()) <= RSS_TARGET_MB,
+                'jitter_p99_ms': jitter_p99 < JITTER_TARGET_MS,
+                'latency_p99_ms': latency_p99 < LATENCY_TARGET_MS,
+            },
+            'upstream_rates_hz': {t: c / seconds for t, c in received.items()},
+            'exit_codes': codes,
+        }
+        args.json.write_text(json.dumps(figures, indent=2))
     shutil.rmtree(log_dir, ignore_errors=True)
     return 0
 
