@@ -7,13 +7,11 @@ static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutd
   the arm into its 90 deg stop, all exit 0 on SIGINT and leave no process behind. Rates are
   checked at >= 60 % of nominal (runs here see 95-99 %): the graph alone uses about 1.5 cores
   of this 2-core machine, and best-effort streams lose samples when it is starved;
-- the acceptance bounds of issue 8: no contact with either obstacle and a tip RMSE against the
-  plan below 25 mm. The paper reports 2.35 mm on its rig; runs here give 5-8 mm (the mock has
-  what the paper's controller does not model: the MX-64 position loop, cable stretch, the
-  first flexible mode). About one run in twenty-five is hit by a 60-80 ms stall of this VM at
-  a slider crossing; the stale state then excites the flexible mode for about a second and the
-  run reaches 18 mm (docs/status.md). The graph before the fixes of issue 8, starved of CPU,
-  gave 31-50 mm, mostly with contacts;
+- the acceptance bounds of issue 12, with the whole graph and the recorder pinned to ONE core
+  (a 2x margin for a slower 2-core computer), once more with two busy-loop processes beside
+  it: no contact with either obstacle, tip RMSE against the plan <= 10 mm and peak lateral
+  vibration <= 2 g. The paper reports 2.35 mm on its rig (the mock has what the paper's
+  controller does not model: the MX-64 position loop, cable stretch, the first flexible mode);
 - the sensor-to-command latency (command stamp minus the stamp of the newest /arm/state the
   recorder had when the command arrived) is measured and printed; its targets live in
   bench/bench_graph.py, not here.
@@ -22,6 +20,7 @@ static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutd
 from __future__ import annotations
 
 import math
+import os
 import time
 from pathlib import Path
 
@@ -31,12 +30,25 @@ import pytest
 from contiro_model.rig import load_rig
 
 RUN_S = 22.0
+# The closed-loop runs use one core of the machine (the lowest this process may use), so a green
+# run here leaves at least a 2x margin for a slower 2-core computer.
+PINNED_CPUS = {min(os.sched_getaffinity(0))}
+# Acceptance bounds of issue 12 for the pinned runs.
+MAX_TRACKING_RMSE_M = 0.010
+MAX_PEAK_VIBRATION_G = 2.0
 
 
-def run_graph_and_record(tmp_path: Path, task_kind: str, graph_name: str = 'sim'):
+def run_graph_and_record(
+    tmp_path: Path,
+    task_kind: str,
+    graph_name: str = 'sim',
+    cpus: set[int] | None = None,
+    busy_loops: int = 0,
+):
     from contiro_bringup.bag import BagRecorder
     from contiro_bringup.demo import RECORDED_TOPICS, port_overrides
     from contiro_bringup.launcher import GraphRunner, load_graph
+    from contiro_bringup.starve import starved
 
     graph = load_graph(graph_name)
     device_dir = tmp_path / 'dev'
@@ -44,26 +56,31 @@ def run_graph_and_record(tmp_path: Path, task_kind: str, graph_name: str = 'sim'
     overrides.setdefault('replanner', {})['task.kind'] = task_kind
     runner = GraphRunner(graph, tmp_path / 'logs', overrides=overrides)
     recorder = None
-    try:
-        runner.start()
-        runner.wait_ready(timeout_s=90.0)
-        recorder = BagRecorder(tmp_path / 'bag', topics=RECORDED_TOPICS)
-        deadline = time.monotonic() + RUN_S
-        while time.monotonic() < deadline:
-            runner.check_alive()
-            time.sleep(0.2)
-    finally:
-        counts = recorder.close() if recorder is not None else {}
-        codes = runner.stop()
+    # The recorder runs in this process, so it is pinned with the graph (as under
+    # `taskset -c 0 contiro demo`).
+    with starved(cpus, busy_loops):
+        try:
+            runner.start()
+            runner.wait_ready(timeout_s=90.0)
+            recorder = BagRecorder(tmp_path / 'bag', topics=RECORDED_TOPICS)
+            deadline = time.monotonic() + RUN_S
+            while time.monotonic() < deadline:
+                runner.check_alive()
+                time.sleep(0.2)
+        finally:
+            counts = recorder.close() if recorder is not None else {}
+            codes = runner.stop()
     leftovers = [name for name, p in runner.processes.items() if p.is_running()]
     return tmp_path / 'bag', counts, codes, leftovers, runner
 
 
-def _run_and_summarize(tmp_path: Path, task_kind: str):
+def _run_and_summarize(tmp_path: Path, task_kind: str, cpus: set[int] | None, busy_loops: int):
     from contiro_bringup.report import load_series, summarize
     from contiro_planner.tasks import task_reference
 
-    bag, counts, codes, leftovers, runner = run_graph_and_record(tmp_path, task_kind)
+    bag, counts, codes, leftovers, runner = run_graph_and_record(
+        tmp_path, task_kind, cpus=cpus, busy_loops=busy_loops
+    )
     logs = {n: p.output()[-2000:] for n, p in runner.processes.items()}
     rig = load_rig()
     series = load_series(bag)
@@ -89,11 +106,15 @@ def command_latencies_s(bag: Path) -> np.ndarray:
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.parametrize('task_kind', ['o', 'v'])
-def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str) -> None:
+@pytest.mark.parametrize(
+    ('task_kind', 'busy_loops'), [('o', 0), ('v', 0), ('o', 2)], ids=['o', 'v', 'o-busy']
+)
+def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops: int) -> None:
     from contiro_bringup.bag import read_messages
 
-    bag, counts, codes, leftovers, logs, series, summary = _run_and_summarize(tmp_path, task_kind)
+    bag, counts, codes, leftovers, logs, series, summary = _run_and_summarize(
+        tmp_path, task_kind, PINNED_CPUS, busy_loops
+    )
     assert not leftovers, f'processes left behind: {leftovers}'
     assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n{logs}'
     for topic, nominal_hz in (
@@ -127,11 +148,13 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str) -> None:
         f'vs task {1e3 * summary["task_rmse_m"]:.1f} mm, min clearance '
         f'{1e3 * summary["min_clearance_m"]:.1f} mm, contacts {summary["contact_samples"]}, '
         f'state-to-command latency p50 {1e3 * np.percentile(latency, 50):.1f} / '
-        f'p99 {1e3 * np.percentile(latency, 99):.1f} ms'
+        f'p99 {1e3 * np.percentile(latency, 99):.1f} ms, peak vibration '
+        f'{summary.get("peak_vibration_g", math.nan):.2f} g'
     )
     assert summary['contact_samples'] == 0, summary
     assert summary['min_clearance_m'] > 0.0, summary
-    assert summary['tracking_rmse_m'] < 0.025, summary
+    assert summary['tracking_rmse_m'] <= MAX_TRACKING_RMSE_M, summary
+    assert summary['peak_vibration_g'] <= MAX_PEAK_VIBRATION_G, summary
 
 
 @pytest.mark.ros
