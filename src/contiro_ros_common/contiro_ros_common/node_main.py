@@ -1,9 +1,24 @@
 """The Jazzy ``main()`` idiom shared by every contiro node.
 
-rclpy installs SIGINT/SIGTERM handlers that shut the context down; after that no message can be
-published, so a node's safe-stop work (servo torque off, closing a bag) happens in its
-``shutdown()`` method, called from ``finally`` through the hardware library directly.
-A node that cannot start (bad parameter, missing device) exits with code 2 and one clear line.
+Shutdown order. rclpy's own SIGINT/SIGTERM handlers (installed by a plain ``rclpy.init()``)
+trigger the executors' guard conditions and shut every context down from a thread of their own,
+and Python's default SIGINT handler raises KeyboardInterrupt in whatever the main thread runs.
+Either way a callback that is dispatched at that moment (a timer publishing, a log line going
+to /rosout) fails with "publisher's context is invalid" or KeyboardInterrupt, and the
+EventsExecutor logs it as ``[FATAL] Exception in 'timers' callback``. :func:`run_node` therefore
+starts rclpy without its signal handlers and installs :class:`StopRequest`, which only sets a
+flag; then, in this order:
+
+1. the spin loop sees the flag and returns (within one ``wake_s``): no callback runs any more;
+2. the executor is shut down (it waits for callbacks still running on its worker threads);
+3. the node's ``shutdown()`` does its safe-stop work (servo torque off, device threads joined)
+   while the context is still valid, so a device thread that publishes meanwhile does not fail;
+4. the node is destroyed, and only then the context is shut down.
+
+A signal during start-up raises KeyboardInterrupt (start-up may take seconds: numba, IPOPT);
+one during steps 2-4 is ignored, so a second Ctrl-C cannot cut the safe stop short (SIGKILL
+still can). A node that cannot start (bad parameter, missing device) exits with code 2 and one
+clear line.
 """
 
 from __future__ import annotations
@@ -13,9 +28,12 @@ import cProfile
 import gc
 import io
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from types import FrameType
 from typing import Protocol
 
 import rclpy
@@ -28,6 +46,7 @@ from rclpy.executors import (
 )
 from rclpy.experimental.events_executor import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 EXIT_STARTUP_FAILURE = 2
 
@@ -86,16 +105,50 @@ def _profiled(node_name: str) -> Iterator[None]:
 
 
 def spin_until_shutdown(
-    executor: Executor, context: Context | None = None, wake_s: float = 0.25
+    executor: Executor,
+    context: Context | None = None,
+    wake_s: float = 0.25,
+    stop: threading.Event | None = None,
 ) -> None:
-    """Spin ``executor`` until ``context`` (default: the global one) is shut down.
+    """Spin ``executor`` until ``context`` (default: the global one) is shut down or ``stop``
+    is set.
 
     EventsExecutor.spin() in rclpy 7.1 blocks without running timers or signal handlers;
-    bounded spin_once calls keep both working, with either executor.
+    bounded spin_once calls keep both working, with either executor, and bound the time from a
+    stop request to the return to ``wake_s``.
     """
     ok = context.ok if context is not None else rclpy.ok
-    while ok():
+    stopped = stop.is_set if stop is not None else (lambda: False)
+    while ok() and not stopped():
         executor.spin_once(timeout_sec=wake_s)
+
+
+class StopRequest:
+    """SIGINT/SIGTERM handler of a node process (see the module docstring for the order).
+
+    ``phase`` is ``'starting'`` (a signal raises KeyboardInterrupt), ``'spinning'`` (a signal
+    sets :attr:`event`; a second one while the loop has not yet returned raises
+    KeyboardInterrupt, for a callback that hangs) or ``'stopping'`` (signals are ignored).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.phase = 'starting'
+        self.signals_received = 0
+
+    def install(self) -> None:
+        for signum in self.SIGNALS:
+            signal.signal(signum, self)
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        self.signals_received += 1
+        if self.phase == 'stopping':
+            return
+        if self.phase == 'starting' or self.event.is_set():
+            raise KeyboardInterrupt
+        self.event.set()
 
 
 class _Stoppable(Protocol):
@@ -111,8 +164,14 @@ def run_node(
 
     Returns the process exit code (0 clean, 2 start-up failure).
     """
-    rclpy.init(args=list(args) if args is not None else None)
+    stop = StopRequest()
+    rclpy.init(
+        args=list(args) if args is not None else None,
+        signal_handler_options=SignalHandlerOptions.NO,
+    )
+    stop.install()
     node: Node | None = None
+    executor: Executor | None = None
     try:
         try:
             executor = (
@@ -130,25 +189,30 @@ def run_node(
         # walk the objects made since, not the whole heap, in the middle of a control cycle.
         gc.collect()
         gc.freeze()
-        try:
-            executor.add_node(node)
-            with _profiled(node.get_name()):
-                spin_until_shutdown(executor)
-        except Exception:
-            # A callback that was running when SIGINT/SIGTERM shut the context down fails to
-            # publish: that is the shutdown, not an error. Anything else is re-raised.
-            if rclpy.ok():
-                raise
+        executor.add_node(node)
+        stop.phase = 'spinning'
+        with _profiled(node.get_name()):
+            spin_until_shutdown(executor, stop=stop.event)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        stop.phase = 'stopping'
+        _stop_node(node, executor)
+    return 0
+
+
+def _stop_node(node: Node | None, executor: Executor | None) -> None:
+    """Steps 2-4 of the module docstring: executor, the node's safe stop, destroy, context."""
+    try:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if node is not None:
             stop = getattr(node, 'shutdown', None)
             if callable(stop):
                 stop()
             node.destroy_node()
+    finally:
         rclpy.try_shutdown()
-    return 0
 
 
 def main_for(factory: Callable[[], Node]) -> Callable[[Sequence[str] | None], None]:
