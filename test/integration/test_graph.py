@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from pathlib import Path
 
 import numpy as np
@@ -45,63 +44,19 @@ def run_graph_and_record(
     cpus: set[int] | None = None,
     busy_loops: int = 0,
 ):
-    from contiro_bringup.bag import BagRecorder
-    from contiro_bringup.demo import RECORDED_TOPICS, port_overrides
-    from contiro_bringup.launcher import GraphRunner, load_graph
-    from contiro_bringup.starve import starved
+    from contiro_bringup.closed_loop import record_run
 
-    graph = load_graph(graph_name)
-    device_dir = tmp_path / 'dev'
-    overrides = port_overrides([n.name for n in graph.nodes], device_dir)
-    overrides.setdefault('replanner', {})['task.kind'] = task_kind
-    runner = GraphRunner(graph, tmp_path / 'logs', overrides=overrides)
-    recorder = None
-    # The recorder runs in this process, so it is pinned with the graph (as under
-    # `taskset -c 0 contiro demo`).
-    with starved(cpus, busy_loops):
-        try:
-            runner.start()
-            runner.wait_ready(timeout_s=90.0)
-            recorder = BagRecorder(tmp_path / 'bag', topics=RECORDED_TOPICS)
-            deadline = time.monotonic() + RUN_S
-            while time.monotonic() < deadline:
-                runner.check_alive()
-                time.sleep(0.2)
-        finally:
-            counts = recorder.close() if recorder is not None else {}
-            codes = runner.stop()
-    leftovers = [name for name, p in runner.processes.items() if p.is_running()]
-    return tmp_path / 'bag', counts, codes, leftovers, runner
+    run = record_run(tmp_path, task_kind, RUN_S, graph_name, cpus, busy_loops)
+    return run.bag, run.counts, run.codes, run.leftovers, run.runner
 
 
 def _run_and_summarize(tmp_path: Path, task_kind: str, cpus: set[int] | None, busy_loops: int):
-    from contiro_bringup.report import load_series, summarize
-    from contiro_planner.tasks import task_reference
+    from contiro_bringup.closed_loop import record_run, summarize_run
 
-    bag, counts, codes, leftovers, runner = run_graph_and_record(
-        tmp_path, task_kind, cpus=cpus, busy_loops=busy_loops
-    )
-    logs = {n: p.output()[-2000:] for n, p in runner.processes.items()}
-    rig = load_rig()
-    series = load_series(bag)
-    summary = summarize(series, rig, task_reference({'task.kind': task_kind}, rig))
-    return bag, counts, codes, leftovers, logs, series, summary
-
-
-def command_latencies_s(bag: Path) -> np.ndarray:
-    """Per /servo/command: its stamp minus the stamp of the newest /arm/state received before it."""
-    from contiro_bringup.bag import read_messages
-    from contiro_ros_common.conversions import stamp_to_s
-
-    latest_state_stamp = math.nan
-    latencies = []
-    for topic, _received_ns, message in read_messages(bag, ['/arm/state', '/servo/command']):
-        stamp = stamp_to_s(message.header.stamp)
-        if topic == '/arm/state':
-            latest_state_stamp = stamp
-        elif math.isfinite(latest_state_stamp):
-            latencies.append(stamp - latest_state_stamp)
-    return np.array(latencies)
+    run = record_run(tmp_path, task_kind, RUN_S, cpus=cpus, busy_loops=busy_loops)
+    logs = {n: p.output()[-2000:] for n, p in run.runner.processes.items()}
+    series, summary = summarize_run(run, task_kind)
+    return run.bag, run.counts, run.codes, run.leftovers, logs, series, summary
 
 
 @pytest.mark.ros
@@ -141,6 +96,8 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops
             )
             assert all(math.isfinite(v) for v in values), f'non-finite value on {topic}'
     assert math.isfinite(summary['solve_p99_s'])
+    from contiro_bringup.closed_loop import command_latencies_s
+
     latency = command_latencies_s(bag)
     assert latency.size > 0.6 * 100.0 * RUN_S and np.all(np.isfinite(latency))
     print(

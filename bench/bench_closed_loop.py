@@ -1,0 +1,111 @@
+"""Closed loop on a starved machine, repeated: the figures of issue 12's part 5.
+
+    .venv/bin/python bench/bench_closed_loop.py [--runs 10] [--cpus 0] [--busy-loops 2]
+        [--task o] [--seconds 20] [--json PATH]
+
+Each run starts the `sim` graph (the demo's graph) with it and this process's recorder pinned
+to ``--cpus``, with ``--busy-loops`` spinning processes on the whole machine beside it, records
+``--seconds`` after start-up and summarises the bag like ``contiro demo``'s report. Printed per
+run and over all runs: tip vs plan RMSE (target <= 10 mm), contact samples (target 0), minimum
+clearance, peak lateral vibration (target <= 2 g), planner solve p99, command rate and
+state-to-command latency p50 / p99.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from contiro_bringup.closed_loop import command_latencies_s, record_run, summarize_run
+from contiro_bringup.starve import parse_cpus
+
+RMSE_TARGET_M = 0.010
+VIBRATION_TARGET_G = 2.0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--runs', type=int, default=10)
+    parser.add_argument('--cpus', default='0', help="CPU list for the graph, e.g. '0' or 'all'")
+    parser.add_argument('--busy-loops', type=int, default=0)
+    parser.add_argument('--task', default='o', choices=['o', 'v'])
+    parser.add_argument('--seconds', type=float, default=20.0)
+    parser.add_argument('--json', type=Path, default=None)
+    args = parser.parse_args()
+    cpus = None if args.cpus == 'all' else parse_cpus(args.cpus)
+    rows = []
+    print(
+        f'closed loop, task {args.task}, graph pinned to CPUs {args.cpus}, '
+        f'{args.busy_loops} busy loops, {args.seconds:.0f} s per run'
+    )
+    header = 'run  rmse_mm  contacts  clear_mm  vib_g  solve_p99_ms  cmd_hz  lat_p50  lat_p99  ok'
+    print(header)
+    for k in range(args.runs):
+        work = Path(tempfile.mkdtemp(prefix='contiro-closed-loop-'))
+        try:
+            run = record_run(work, args.task, args.seconds, cpus=cpus, busy_loops=args.busy_loops)
+            _, summary = summarize_run(run, args.task)
+            latency = command_latencies_s(run.bag)
+            commands = run.counts.get('/servo/command', 0)
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        row = {
+            'tracking_rmse_mm': 1e3 * summary['tracking_rmse_m'],
+            'contact_samples': int(summary['contact_samples']),
+            'min_clearance_mm': 1e3 * summary['min_clearance_m'],
+            'peak_vibration_g': float(summary.get('peak_vibration_g', math.nan)),
+            'solve_p99_ms': 1e3 * float(summary.get('solve_p99_s', math.nan)),
+            'command_rate_hz': commands / args.seconds,
+            'latency_p50_ms': float(1e3 * np.percentile(latency, 50)) if latency.size else None,
+            'latency_p99_ms': float(1e3 * np.percentile(latency, 99)) if latency.size else None,
+            'exit_codes': run.codes,
+        }
+        row['met'] = bool(
+            row['tracking_rmse_mm'] <= 1e3 * RMSE_TARGET_M
+            and row['contact_samples'] == 0
+            and row['peak_vibration_g'] <= VIBRATION_TARGET_G
+        )
+        rows.append(row)
+        print(
+            f'{k:3d}  {row["tracking_rmse_mm"]:7.2f}  {row["contact_samples"]:8d}  '
+            f'{row["min_clearance_mm"]:8.1f}  {row["peak_vibration_g"]:5.2f}  '
+            f'{row["solve_p99_ms"]:12.1f}  {row["command_rate_hz"]:6.1f}  '
+            f'{row["latency_p50_ms"] or math.nan:7.1f}  {row["latency_p99_ms"] or math.nan:7.1f}  '
+            f'{"yes" if row["met"] else "NO"}',
+            flush=True,
+        )
+    rmse = np.array([r['tracking_rmse_mm'] for r in rows])
+    vib = np.array([r['peak_vibration_g'] for r in rows])
+    met = sum(r['met'] for r in rows)
+    print(
+        f'over {len(rows)} runs: tip vs plan RMSE {rmse.min():.2f}-{rmse.max():.2f} mm '
+        f'(median {np.median(rmse):.2f}; target <= {1e3 * RMSE_TARGET_M:.0f}), peak vibration '
+        f'{vib.min():.2f}-{vib.max():.2f} g (target <= {VIBRATION_TARGET_G:.0f}), runs with '
+        f'contact {sum(r["contact_samples"] > 0 for r in rows)}; all targets met in {met}'
+    )
+    if args.json is not None:
+        args.json.write_text(
+            json.dumps(
+                {
+                    'task': args.task,
+                    'cpus': args.cpus,
+                    'busy_loops': args.busy_loops,
+                    'seconds': args.seconds,
+                    'runs': rows,
+                    'runs_meeting_all_targets': met,
+                },
+                indent=2,
+            )
+        )
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""One closed-loop run of a graph against the mock: start, record, stop, summarise.
+
+Shared by the integration test (test/integration/test_graph.py) and the repeated-run bench
+(bench/bench_closed_loop.py), so both judge the same thing the same way. The recorder runs in
+the calling process; under :func:`contiro_bringup.starve.starved` it is pinned with the graph,
+as it is under ``taskset -c 0 contiro demo``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from contiro_bringup.launcher import GraphRunner
+from contiro_bringup.starve import starved
+
+__all__ = ['RecordedRun', 'command_latencies_s', 'record_run', 'summarize_run']
+
+
+@dataclass
+class RecordedRun:
+    bag: Path
+    counts: dict[str, int]
+    codes: dict[str, int]
+    leftovers: list[str]
+    runner: GraphRunner
+
+
+def record_run(
+    work_dir: Path,
+    task_kind: str,
+    duration_s: float,
+    graph_name: str = 'sim',
+    cpus: set[int] | None = None,
+    busy_loops: int = 0,
+) -> RecordedRun:
+    """Run ``graph_name`` on task ``task_kind`` for ``duration_s`` [s] after it is up, recorded
+    to ``work_dir/bag``; the graph (and this process) pinned to ``cpus`` with ``busy_loops``
+    spinning processes beside it."""
+    from contiro_bringup.bag import BagRecorder
+    from contiro_bringup.demo import RECORDED_TOPICS, port_overrides
+    from contiro_bringup.launcher import load_graph
+
+    graph = load_graph(graph_name)
+    device_dir = work_dir / 'dev'
+    overrides = port_overrides([n.name for n in graph.nodes], device_dir)
+    overrides.setdefault('replanner', {})['task.kind'] = task_kind
+    runner = GraphRunner(graph, work_dir / 'logs', overrides=overrides)
+    recorder = None
+    with starved(cpus, busy_loops):
+        try:
+            runner.start()
+            runner.wait_ready(timeout_s=90.0)
+            recorder = BagRecorder(work_dir / 'bag', topics=RECORDED_TOPICS)
+            deadline = time.monotonic() + duration_s
+            while time.monotonic() < deadline:
+                runner.check_alive()
+                time.sleep(0.2)
+        finally:
+            counts = recorder.close() if recorder is not None else {}
+            codes = runner.stop()
+    leftovers = [name for name, p in runner.processes.items() if p.is_running()]
+    return RecordedRun(work_dir / 'bag', counts, codes, leftovers, runner)
+
+
+def summarize_run(run: RecordedRun, task_kind: str) -> tuple[Any, dict[str, Any]]:
+    """``(series, summary)`` of a recorded run (``contiro_bringup.report`` figures)."""
+    from contiro_bringup.report import load_series, summarize
+    from contiro_model.rig import load_rig
+    from contiro_planner.tasks import task_reference
+
+    rig = load_rig()
+    series = load_series(run.bag)
+    return series, summarize(series, rig, task_reference({'task.kind': task_kind}, rig))
+
+
+def command_latencies_s(bag: Path) -> np.ndarray:
+    """Per /servo/command: its stamp minus the stamp of the newest /arm/state received before it."""
+    from contiro_bringup.bag import read_messages
+    from contiro_ros_common.conversions import stamp_to_s
+
+    latest_state_stamp = math.nan
+    latencies = []
+    for topic, _received_ns, message in read_messages(bag, ['/arm/state', '/servo/command']):
+        stamp = stamp_to_s(message.header.stamp)
+        if topic == '/arm/state':
+            latest_state_stamp = stamp
+        elif math.isfinite(latest_state_stamp):
+            latencies.append(stamp - latest_state_stamp)
+    return np.array(latencies)
