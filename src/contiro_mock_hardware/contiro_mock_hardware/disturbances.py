@@ -144,9 +144,12 @@ class DisturbanceSchedule:
     sinusoids: list[SinusoidalForce] = field(default_factory=list)
     windows: list[ForceWindow] = field(default_factory=list)
     one_shots: list[OneShot] = field(default_factory=list)
+    # bumped by add/clear, so the compiled plant rebuilds its force arrays only on a change
+    revision: int = field(default=0, compare=False)
 
     def add(self, event: ImpulseEvent | SinusoidalForce | ForceWindow | OneShot) -> None:
         """Add one event of any kind."""
+        self.revision += 1
         if isinstance(event, ImpulseEvent):
             self.impulses.append(event)
         elif isinstance(event, SinusoidalForce):
@@ -159,6 +162,7 @@ class DisturbanceSchedule:
 
     def clear(self) -> None:
         """Remove every event."""
+        self.revision += 1
         self.impulses.clear()
         self.sinusoids.clear()
         self.windows.clear()

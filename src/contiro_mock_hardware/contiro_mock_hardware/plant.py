@@ -56,10 +56,12 @@ import enum
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from contiro_mock_hardware import kernels
 from contiro_mock_hardware.disturbances import (
     DisturbanceSchedule,
     ForceWindow,
@@ -480,6 +482,74 @@ class _Servo:
     error: int = 0
 
 
+_MODE_CODE = {
+    ServoMode.OFF: kernels.MODE_OFF,
+    ServoMode.TORQUE: kernels.MODE_TORQUE,
+    ServoMode.POSITION: kernels.MODE_POSITION,
+}
+_CODE_MODE = {code: mode for mode, code in _MODE_CODE.items()}
+
+
+class _ServoLike(Protocol):
+    """What the plant reads and writes of a servo (``_Servo`` or ``_ServoView``)."""
+
+    mode: ServoMode
+    goal: float
+    q: float
+    v: float
+    torque: float
+    integral: float
+    temperature: float
+    overload_timer: float
+    error: int
+
+
+def _row_field(index: int) -> Any:
+    """A float property stored at ``index`` of a ``_ServoView``'s row."""
+
+    def fget(self: _ServoView) -> float:
+        return float(self._row[index])
+
+    def fset(self: _ServoView, value: float) -> None:
+        self._row[index] = value
+
+    return property(fget, fset)
+
+
+class _ServoView:
+    """A servo of the compiled plant: the ``_Servo`` fields read from and written to one row of
+    the kernel's servo array (so the kernel needs no packing of Python objects per call)."""
+
+    __slots__ = ('_row',)
+
+    def __init__(self, row: FloatArray) -> None:
+        self._row = row
+
+    @property
+    def mode(self) -> ServoMode:
+        return _CODE_MODE[float(self._row[kernels.S_MODE])]
+
+    @mode.setter
+    def mode(self, value: ServoMode) -> None:
+        self._row[kernels.S_MODE] = _MODE_CODE[value]
+
+    @property
+    def error(self) -> int:
+        return int(self._row[kernels.S_ERROR])
+
+    @error.setter
+    def error(self, value: int) -> None:
+        self._row[kernels.S_ERROR] = float(value)
+
+    goal = _row_field(kernels.S_GOAL)
+    q = _row_field(kernels.S_Q)
+    v = _row_field(kernels.S_V)
+    torque = _row_field(kernels.S_TORQUE)
+    integral = _row_field(kernels.S_INTEGRAL)
+    temperature = _row_field(kernels.S_TEMP)
+    overload_timer = _row_field(kernels.S_OVERLOAD)
+
+
 @dataclass
 class _Params:
     """Current (possibly perturbed) physical parameters."""
@@ -496,9 +566,9 @@ class _Last:
     """Quantities of the last step (for the IMU and the cable outputs)."""
 
     ddq: FloatArray = field(default_factory=lambda: np.zeros(4))
-    tension: list[float] = field(default_factory=lambda: [0.0] * 4)
-    tension_servo: list[float] = field(default_factory=lambda: [0.0] * 4)
-    tension_tip: list[float] = field(default_factory=lambda: [0.0] * 4)
+    tension: list[float] | FloatArray = field(default_factory=lambda: [0.0] * 4)
+    tension_servo: list[float] | FloatArray = field(default_factory=lambda: [0.0] * 4)
+    tension_tip: list[float] | FloatArray = field(default_factory=lambda: [0.0] * 4)
     tip_force: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
@@ -507,10 +577,14 @@ class Plant:
 
     ``Plant(config, seed)``; drive it with ``set_servo_command`` and ``step`` / ``advance``;
     read ``state`` (full snapshot, ~0.5 ms), ``servo_state`` (cheap) or ``sonar_range_m()``.
+
+    ``compiled=True`` (default) integrates with the numba kernel ``kernels.advance`` (several
+    steps per call); ``compiled=False`` runs the readable numpy step below, the kernel's oracle.
     """
 
-    def __init__(self, config: PlantConfig, seed: int = 0) -> None:
+    def __init__(self, config: PlantConfig, seed: int = 0, *, compiled: bool = True) -> None:
         self._config = config
+        self._compiled = bool(compiled)
         rig = config.rig
         self._rig = rig
         self._seed = int(seed)
@@ -536,7 +610,66 @@ class Plant:
         self._disturbances = DisturbanceSchedule()
         self._held = False
         self._state_cache: PlantState | None = None
+        if self._compiled:
+            self._init_kernel()
         self.reset()
+
+    def _init_kernel(self) -> None:
+        """The compiled path's constant arrays and preallocated state/scratch buffers."""
+        cfg = self._config
+        rig = self._rig
+        k = kernels
+        consts = np.zeros(k.CONST_SIZE)
+        consts[k.C_RP] = rig.pulley_radius_m
+        consts[k.C_KC] = rig.cable_stiffness_n_per_m
+        consts[k.C_CC] = cfg.cable_damping_ns_per_m
+        consts[k.C_E0] = cfg.zero_stretch_m
+        consts[k.C_MU] = rig.cable_friction_coefficient
+        consts[k.C_WRAP0] = cfg.cable_base_wrap_rad
+        consts[k.C_VS] = cfg.cable_friction_smoothing_m_s
+        consts[k.C_RES] = rig.servo_resolution_rad
+        consts[k.C_TAU_LIM] = rig.servo_torque_limit_nm
+        consts[k.C_V_NL] = rig.servo_max_speed_rad_s
+        consts[k.C_INERTIA] = cfg.servo_shaft_inertia_kg_m2
+        consts[k.C_B_VISC] = cfg.servo_viscous_friction_nms_per_rad
+        consts[k.C_T_COUL] = cfg.servo_coulomb_friction_nm
+        consts[k.C_V_F] = cfg.servo_friction_smoothing_rad_s
+        consts[k.C_TORQUE_TC] = cfg.torque_time_constant_s
+        consts[k.C_KP], consts[k.C_KI], consts[k.C_KD] = self._kp, self._ki, self._kd
+        consts[k.C_KT] = cfg.servo_torque_constant_nm_per_a
+        consts[k.C_R_W] = cfg.servo_winding_resistance_ohm
+        consts[k.C_C_TH] = cfg.servo_thermal_capacity_j_per_k
+        consts[k.C_R_TH] = cfg.servo_thermal_resistance_k_per_w
+        consts[k.C_AMB] = cfg.ambient_temperature_degc
+        consts[k.C_T_LIM] = cfg.servo_temperature_limit_degc
+        consts[k.C_SAT_FRAC] = cfg.servo_overload_fraction
+        consts[k.C_T_OVER] = cfg.servo_overload_time_s
+        consts[k.C_N_SUB] = cfg.servo_substeps
+        consts[k.C_DISK_MASS] = self._disk_mass
+        consts[k.C_GX : k.C_GZ + 1] = self._gravity
+        consts[k.C_K_B] = rig.bending_stiffness_nm_per_rad
+        consts[k.C_C3] = cfg.bending_stiffness_cubic_per_rad2
+        consts[k.C_D_B] = rig.bending_damping_nms_per_rad
+        consts[k.C_K_W0] = self._k_w0
+        consts[k.C_C_W0] = self._c_w0
+        consts[k.C_MAX_BEND] = rig.max_bending_rad
+        consts[k.C_STOP_K] = cfg.bending_stop_stiffness_nm_per_rad
+        consts[k.C_STOP_D] = cfg.bending_stop_damping_nms_per_rad
+        consts[k.C_DIST_STD] = cfg.disturbance_torque_std_nm
+        consts[k.C_DIST_BW] = cfg.disturbance_torque_bandwidth_hz
+        consts[k.C_TABLE_STEP] = self._table.step
+        consts[k.C_TABLE_N] = self._table.n
+        self._k_consts = consts
+        self._k_cable_a = np.ascontiguousarray(self._cable_a, dtype=np.float64)
+        self._k_servos = np.zeros((4, k.SERVO_FIELDS))
+        self._k_params = np.zeros(k.PARAM_SIZE)
+        self._k_out = np.zeros(k.OUT_SIZE)
+        self._k_work = np.zeros(k.WORK_SIZE)
+        self._k_no_noise = np.zeros((0, 2))
+        self._k_no_rows5 = np.zeros((0, 5))
+        self._k_no_rows7 = np.zeros((0, 7))
+        self._k_forces = (self._k_no_rows5, self._k_no_rows5, self._k_no_rows7)
+        self._k_forces_revision = -1
 
     # ------------------------------------------------------------------ setup
     @property
@@ -585,16 +718,51 @@ class Plant:
         self._v = np.concatenate([vectors[1], vectors[3]])
         self._t = float(time_s)
         amb = self._config.ambient_temperature_degc
-        self._servos = [
-            _Servo(q=float(q0[i]), goal=float(q0[i]), temperature=amb) for i in range(4)
-        ]
+        self._servos: list[_ServoLike]
+        if self._compiled:
+            sv = self._k_servos
+            sv[:] = 0.0
+            sv[:, kernels.S_MODE] = kernels.MODE_OFF
+            sv[:, kernels.S_Q] = q0
+            sv[:, kernels.S_GOAL] = q0
+            sv[:, kernels.S_TEMP] = amb
+            self._servos = [_ServoView(sv[i]) for i in range(4)]
+        else:
+            self._servos = [
+                _Servo(q=float(q0[i]), goal=float(q0[i]), temperature=amb) for i in range(4)
+            ]
         self._params = _Params(payload_kg=self._config.initial_payload_kg)
         self._random_torque = np.zeros(2)
         self._rng = np.random.default_rng(self._seed)
         self._last = _Last()
+        if self._compiled:
+            out = self._k_out
+            out[:] = 0.0
+            k = kernels
+            self._last.ddq = out[k.O_DDQ : k.O_DDQ + 4]
+            self._last.tension = out[k.O_TENSION : k.O_TENSION + 4]
+            self._last.tension_servo = out[k.O_TENSION_SERVO : k.O_TENSION_SERVO + 4]
+            self._last.tension_tip = out[k.O_TENSION_TIP : k.O_TENSION_TIP + 4]
+            self._last.tip_force = out[k.O_TIP_FORCE : k.O_TIP_FORCE + 3]
+            self._sync_params()
         self._state_cache = None
         self._arm_substeps = self._required_substeps()
+        self._block_bounds = self._free_bounds()
         self._update_cable_outputs()
+
+    def _sync_params(self) -> None:
+        """Copy the current parameters into the kernel's array."""
+        p = self._params
+        kp = self._k_params
+        kp[kernels.P_PAYLOAD] = p.payload_kg
+        kp[kernels.P_STIFFNESS] = p.stiffness_scale
+        kp[kernels.P_DAMPING] = p.damping_scale
+        kp[kernels.P_MASS] = p.mass_scale
+        kp[kernels.P_FRICTION] = p.friction_scale
+
+    def _free_bounds(self) -> tuple[int, int]:
+        block = self._free_block
+        return (0, 4) if block is None else (block.start, block.stop)
 
     def hold_bending(self, held: bool) -> None:
         """Clamp (``True``) or release the CC coordinates u (test fixture: the mode alone)."""
@@ -602,6 +770,7 @@ class Plant:
         if self._held:
             self._v[:2] = 0.0
         self._arm_substeps = self._required_substeps()
+        self._block_bounds = self._free_bounds()
 
     @property
     def _free_block(self) -> slice | None:
@@ -742,14 +911,13 @@ class Plant:
         """Advance by ``dt_s`` (default ``config.dt_s``) in equal steps of at most ``dt_s``."""
         base = self._config.dt_s
         if dt_s is None:
-            self._step(base)
+            self._run(1, base)
             return
         dt = float(dt_s)
         if not math.isfinite(dt) or dt <= 0.0:
             raise ValueError(f'dt_s must be finite and > 0, got {dt_s!r}')
         count = max(1, math.ceil(dt / base - 1e-9))
-        for _ in range(count):
-            self._step(dt / count)
+        self._run(count, dt / count)
 
     def advance(self, t_end_s: float) -> int:
         """Step with ``config.dt_s`` until ``t_end_s`` (rounded to whole steps); returns steps."""
@@ -757,9 +925,85 @@ class Plant:
         if not math.isfinite(t_end) or t_end < self._t - 1e-12:
             raise ValueError(f't_end_s = {t_end_s!r} is before the plant time {self._t}')
         count = round((t_end - self._t) / self._config.dt_s)
-        for _ in range(count):
-            self._step(self._config.dt_s)
+        self._run(count, self._config.dt_s)
         return count
+
+    def _run(self, count: int, dt: float) -> None:
+        """``count`` steps of ``dt``: the numpy step one by one, or kernel calls that each run
+        up to the next scripted one-shot event (applied, as in ``_step``, at the first step
+        whose midpoint reaches it)."""
+        if not self._compiled:
+            for _ in range(count):
+                self._step(dt)
+            return
+        while count > 0:
+            one_shots = self._disturbances.one_shots
+            if one_shots:
+                # steps certainly before the event (one step of margin for rounding of t)
+                free = math.floor((one_shots[0].t_s - self._t) / dt - 0.5) - 1
+                if free < 1:
+                    self._apply_events(self._t + 0.5 * dt)
+                    free = 1
+                n = min(count, free)
+            else:
+                n = count
+            self._kernel_steps(n, dt)
+            count -= n
+
+    def _kernel_steps(self, n: int, dt: float) -> None:
+        """``n`` steps of ``dt`` in one call of the compiled kernel."""
+        self._state_cache = None
+        substeps = self._arm_substeps
+        if self._config.disturbance_torque_std_nm > 0.0:
+            noise = self._rng.standard_normal((n * substeps, 2))
+        else:
+            noise = self._k_no_noise
+        sched = self._disturbances
+        if sched.revision != self._k_forces_revision:
+            self._k_forces = self._force_arrays()
+            self._k_forces_revision = sched.revision
+        impulses, windows, sinusoids = self._k_forces
+        lo, hi = self._block_bounds
+        self._t = kernels.advance(
+            n,
+            dt,
+            substeps,
+            self._t,
+            self._q,
+            self._v,
+            self._k_servos,
+            self._k_consts,
+            self._k_params,
+            self._k_cable_a,
+            self._table.data,
+            self._random_torque,
+            noise,
+            impulses,
+            windows,
+            sinusoids,
+            lo,
+            hi,
+            self._k_out,
+            self._k_work,
+        )
+
+    def _force_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The scripted tip forces as the kernel's rows (see ``kernels._tip_force``)."""
+        sched = self._disturbances
+        impulses = np.array(
+            [(e.t_s, e.duration_s, *e.impulse_n_s) for e in sched.impulses], dtype=np.float64
+        ).reshape(-1, 5)
+        windows = np.array(
+            [(e.t_start_s, e.t_end_s, *e.force_n) for e in sched.windows], dtype=np.float64
+        ).reshape(-1, 5)
+        sinusoids = np.array(
+            [
+                (e.t_start_s, e.t_end_s, *e.amplitude_n, e.frequency_hz, e.phase_rad)
+                for e in sched.sinusoids
+            ],
+            dtype=np.float64,
+        ).reshape(-1, 7)
+        return impulses, windows, sinusoids
 
     def _lookup(self, u0: float, u1: float) -> FloatArray:
         table = self._table
@@ -785,6 +1029,8 @@ class Plant:
                 self._params.mass_scale = event.mass_scale
                 self._params.friction_scale = event.friction_scale
             self._arm_substeps = self._required_substeps()
+            if self._compiled:
+                self._sync_params()
 
     def highest_frequency_hz(self) -> float:
         """Highest linearised natural frequency at u = 0 with all cables taut [Hz].
@@ -1024,7 +1270,7 @@ class Plant:
         return mean_tip
 
     @staticmethod
-    def _shutdown(servo: _Servo, bit: int) -> None:
+    def _shutdown(servo: _ServoLike, bit: int) -> None:
         servo.error |= bit
         servo.mode = ServoMode.OFF
         servo.torque = 0.0
@@ -1039,6 +1285,11 @@ class Plant:
             ai0, ai1 = self._a[i]
             stretch = rig.pulley_radius_m * servo.q + ai0 * self._q[0] + ai1 * self._q[1] + e0
             out.append(max(0.0, rig.cable_stiffness_n_per_m * float(stretch)))
+        if self._compiled:  # the kernel's output buffer (the _Last fields are views of it)
+            k = kernels
+            for start in (k.O_TENSION, k.O_TENSION_SERVO, k.O_TENSION_TIP):
+                self._k_out[start : start + 4] = out
+            return
         self._last.tension = list(out)
         self._last.tension_servo = list(out)
         self._last.tension_tip = list(out)
@@ -1184,7 +1435,7 @@ class Plant:
         sonar = self._obstacles.cone_range(
             tip, rot[:, 2], rig.sonar_field_of_view_rad, self._t, rig.sonar_max_range_m
         )
-        tension = np.asarray(self._last.tension)
+        tension = np.array(self._last.tension, dtype=np.float64)  # a copy: buffers are reused
         return PlantState(
             time_s=self._t,
             u=u,
@@ -1201,8 +1452,8 @@ class Plant:
             imu_angular_rate_rad_s=rate,
             servos=self.servo_state,
             cable_tension_n=tension,
-            cable_tension_servo_n=np.asarray(self._last.tension_servo),
-            cable_tension_tip_n=np.asarray(self._last.tension_tip),
+            cable_tension_servo_n=np.array(self._last.tension_servo, dtype=np.float64),
+            cable_tension_tip_n=np.array(self._last.tension_tip, dtype=np.float64),
             cable_slack=tuple(bool(x <= 0.0) for x in tension),
             tip_force_n=self._last.tip_force.copy(),
             disturbance_torque_nm=self._random_torque.copy(),
