@@ -22,6 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from contiro_control import kernels as k
 from contiro_control.allocation import TensionAllocator, servo_torques_from_tensions
 from contiro_model.rig import RigParameters
 
@@ -33,12 +34,17 @@ __all__ = [
     'Controller',
     'Envelope',
     'SampledReference',
+    'StateAgePolicy',
     'StateFilter',
+    'allocation_array',
     'as_vector',
     'check_dt',
     'check_time',
     'clip_norm',
     'finish_output',
+    'kernel_vector',
+    'output_from_arrays',
+    'raise_input_error',
     'sig',
 ]
 
@@ -173,6 +179,126 @@ def finish_output(
     )
 
 
+_INPUT_NAMES = ('t_s', 'dt_s', 'u', 'du', 'u_ref', 'du_ref', 'ddu_ref', 'tip_accel')
+
+
+def kernel_vector(value: ArrayLike, name: str, size: int = 2) -> FloatArray:
+    """``value`` as a contiguous, writeable float64 (size,) array for a kernel (ValueError for
+    another shape). Finiteness is checked in the kernel (one pass, no temporaries); an array that
+    already fits is passed through without a copy."""
+    if (
+        type(value) is np.ndarray
+        and value.dtype == np.float64
+        and value.shape == (size,)
+        and value.flags.c_contiguous
+        and value.flags.writeable
+    ):
+        return value
+    arr = np.array(value, dtype=np.float64)
+    if arr.shape != (size,):
+        raise ValueError(f'{name} must have shape ({size},), got {arr.shape}')
+    return arr
+
+
+def raise_input_error(code: int, t_s: float, dt_s: float) -> None:
+    """The ValueError of the numpy path for a step kernel's input code ``1 + k``."""
+    name = _INPUT_NAMES[code - 1]
+    if name == 't_s':
+        raise ValueError(f't_s must be finite, got {t_s!r}')
+    if name == 'dt_s':
+        raise ValueError(f'dt_s must be finite and > 0, got {dt_s!r}')
+    raise ValueError(f'{name} contains NaN or inf')
+
+
+def allocation_array(rig: RigParameters) -> FloatArray:
+    """The ``alloc`` array of ``kernels`` (radii, tension range, cable directions)."""
+    TensionAllocator(rig)  # validates the pairs and the tension range
+    beta = np.asarray(rig.cable_angles_rad, dtype=np.float64)
+    basis = np.stack([np.cos(beta), np.sin(beta)], axis=-1)
+    head = [
+        rig.cable_hole_radius_m,
+        rig.cable_pretension_n,
+        rig.cable_max_tension_n,
+        rig.pulley_radius_m,
+    ]
+    return np.ascontiguousarray(np.concatenate([np.asarray(head), basis.ravel()]))
+
+
+def output_from_arrays(out: FloatArray, debug: dict[str, Any]) -> ControlOutput:
+    """A :class:`ControlOutput` (fresh arrays) from a kernel's ``out`` array and a debug dict."""
+    saturated = bool(out[k.OUT_SATURATED] != 0.0)
+    debug['saturated'] = saturated
+    debug['fault'] = bool(out[k.OUT_FAULT] != 0.0)
+    return ControlOutput(
+        torque_nm=out[k.OUT_TORQUE : k.OUT_TORQUE + 2].copy(),
+        tensions_n=out[k.OUT_TENSIONS : k.OUT_TENSIONS + 4].copy(),
+        servo_torques_nm=out[k.OUT_SERVO : k.OUT_SERVO + 4].copy(),
+        saturated=saturated,
+        debug=debug,
+    )
+
+
+@dataclass(frozen=True)
+class StateAgePolicy:
+    """Graceful degradation on the age of the measured state (docs/control.md, state age).
+
+    ``age = now - sample stamp`` [s] of the state the controller acts on. Below
+    ``soft_age_s`` the command is the control law's (weight 1); between ``soft_age_s`` and
+    ``hard_age_s`` it is blended towards holding the last safe command,
+    ``cmd = w cmd_law + (1 - w) cmd_hold`` with ``w`` falling linearly from 1 to 0; at or above
+    ``hard_age_s`` (and for a non-finite age) ``w = 0``: the state is not acted on, the hold
+    command is sent. A negative age (clock skew between the stamping host and this one) counts as
+    fresh. ValueError unless ``0 <= soft_age_s < hard_age_s``, both finite.
+    """
+
+    soft_age_s: float
+    hard_age_s: float
+
+    def __post_init__(self) -> None:
+        soft = float(self.soft_age_s)
+        hard = float(self.hard_age_s)
+        if not (math.isfinite(soft) and math.isfinite(hard) and 0.0 <= soft < hard):
+            raise ValueError(
+                'state age bounds must be finite with 0 <= soft < hard, got '
+                f'soft {self.soft_age_s!r} s, hard {self.hard_age_s!r} s'
+            )
+
+    @classmethod
+    def for_period(
+        cls, control_period_s: float, hard_age_s: float = 0.05, soft_periods: float = 2.0
+    ) -> StateAgePolicy:
+        """Soft bound ``soft_periods`` control periods, hard bound ``hard_age_s``."""
+        return cls(float(soft_periods) * float(control_period_s), float(hard_age_s))
+
+    def weight(self, age_s: float) -> float:
+        """Blend weight of the control law's command for a state of age ``age_s`` [s]."""
+        age = float(age_s)
+        if not age < self.hard_age_s:  # also NaN
+            return 0.0
+        if age <= self.soft_age_s:
+            return 1.0
+        return (self.hard_age_s - age) / (self.hard_age_s - self.soft_age_s)
+
+    def assess(self, now_s: float, stamp_s: float) -> tuple[float, float]:
+        """``(age_s, weight)`` at the time ``now_s`` of a sample stamped ``stamp_s`` (same clock;
+        the caller's clock is the injected one)."""
+        age = float(now_s) - float(stamp_s)
+        return age, self.weight(age)
+
+    @staticmethod
+    def blend_into(out: FloatArray, active: FloatArray, hold: FloatArray, weight: float) -> None:
+        """``out = weight * active + (1 - weight) * hold`` in place (exactly ``hold`` at 0,
+        exactly ``active`` at 1)."""
+        if weight >= 1.0:
+            out[:] = active
+        elif weight <= 0.0:
+            out[:] = hold
+        else:
+            np.subtract(active, hold, out=out)
+            out *= weight
+            out += hold
+
+
 class Biquad:
     """Second-order IIR filter on vector signals sampled at ``sample_rate_hz``: measurement
     conditioning before the control law (not in the paper; see docs/control.md Sec. 11).
@@ -200,6 +326,7 @@ class Biquad:
         self._z1 = np.zeros(self._size)
         self._z2 = np.zeros(self._size)
         self._primed = False
+        self._coeffs = np.array([b[0], b[1], b[2], a[0], a[1]], dtype=np.float64)
 
     @staticmethod
     def _design(centre_hz: float, q: float, sample_rate_hz: float) -> tuple[float, float, float]:
@@ -263,6 +390,14 @@ class Biquad:
         self._z1 = b1 * xv - a1 * y + self._z2
         self._z2 = b2 * xv - a2 * y
         return y
+
+    def apply_into(self, x: FloatArray, y: FloatArray) -> None:
+        """:meth:`apply` compiled (``kernels.biquad_into``): filter ``x`` (size,) into ``y``
+        (size,) without temporaries. ValueError for a non-finite ``x`` (state unchanged)."""
+        xv = kernel_vector(x, 'x', self._size)
+        if k.biquad_into(xv, self._coeffs, self._z1, self._z2, self._primed, y):
+            raise ValueError(f'x contains NaN or inf: {xv}')
+        self._primed = True
 
 
 class SampledReference:
@@ -399,6 +534,8 @@ class StateFilter:
         else:
             raise ValueError(f'filter kind must be lowpass, notch or none, got {kind!r}')
         self._delay = 0.0
+        self._x = np.zeros(4)
+        self._y = np.zeros(4)
         if self._biquad is not None and lead:
             f_probe = 1e-4 * float(sample_rate_hz)
             phase = math.atan2(
@@ -426,3 +563,34 @@ class StateFilter:
         out_u: FloatArray = y[:2] + self._delay * y[2:]
         out_du: FloatArray = y[2:]
         return out_u, out_du
+
+    def apply_into(
+        self, u: FloatArray, du: FloatArray, out_u: FloatArray, out_du: FloatArray
+    ) -> None:
+        """:meth:`apply` compiled, writing into the preallocated (2,) ``out_u, out_du``.
+
+        ValueError (naming ``u`` or ``du``) for NaN or inf, as :meth:`apply`.
+        """
+        x = self._x
+        x[0] = u[0]
+        x[1] = u[1]
+        x[2] = du[0]
+        x[3] = du[1]
+        if self._biquad is None:
+            if not np.isfinite(x).all():
+                raise ValueError(
+                    f'{"u" if not np.isfinite(x[:2]).all() else "du"} contains NaN or inf'
+                )
+            out_u[:] = x[:2]
+            out_du[:] = x[2:]
+            return
+        y = self._y
+        try:
+            self._biquad.apply_into(x, y)
+        except ValueError:
+            name = 'u' if not np.isfinite(x[:2]).all() else 'du'
+            raise ValueError(f'{name} contains NaN or inf: {x}') from None
+        out_u[0] = y[0] + self._delay * y[2]
+        out_u[1] = y[1] + self._delay * y[3]
+        out_du[0] = y[2]
+        out_du[1] = y[3]

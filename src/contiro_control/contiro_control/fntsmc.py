@@ -30,14 +30,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from contiro_control import kernels as k
 from contiro_control.allocation import TensionAllocator
 from contiro_control.controller import (
     ControlOutput,
     Envelope,
+    allocation_array,
     as_vector,
     check_dt,
     check_time,
     finish_output,
+    kernel_vector,
+    output_from_arrays,
+    raise_input_error,
     sig,
 )
 from contiro_model.dynamics import NominalDynamics
@@ -75,7 +80,12 @@ class FntsmcGains:
 
 
 class FntsmcController:
-    """FNTSMC baseline (module docstring); implements ``Controller``."""
+    """FNTSMC baseline (module docstring); implements ``Controller``.
+
+    ``compiled`` (default True): :meth:`step` runs ``kernels.fntsmc_step``; False: the numpy
+    reference :meth:`step_numpy`. :meth:`step_into` is the lean compiled path (``kernels.OUT_*``
+    into a given array, debug values into :attr:`debug_array`, ``kernels.DBG_*`` offsets).
+    """
 
     def __init__(
         self,
@@ -83,12 +93,27 @@ class FntsmcController:
         gains: FntsmcGains | None = None,
         dynamics: NominalDynamics | None = None,
         envelope: Envelope | None = None,
+        compiled: bool = True,
     ) -> None:
         self._rig = rig
         self.gains = FntsmcGains() if gains is None else gains
         self._dyn = NominalDynamics(rig) if dynamics is None else dynamics
         self._env = Envelope(rig.max_bending_rad) if envelope is None else envelope
         self._alloc = TensionAllocator(rig)
+        self.compiled = bool(compiled)
+        self._model = self._dyn.kernel_model()
+        self._alloc_k = allocation_array(rig)
+        g = self.gains
+        gk = np.zeros(k.FG_SIZE)
+        gk[k.FG_K1], gk[k.FG_K2], gk[k.FG_G1], gk[k.FG_G2] = g.k1, g.k2, g.g1, g.g2
+        gk[k.FG_ETA1], gk[k.FG_ETA2] = g.eta1, g.eta2
+        gk[k.FG_MAX_BEND] = self._env.max_bending_rad
+        gk[k.FG_MAX_RATE] = self._env.max_rate_rad_s
+        gk[k.FG_MAX_ACCEL] = self._env.max_accel_rad_s2
+        self._gains_k = gk
+        self._out_k = np.zeros(k.OUT_SIZE)
+        self.debug_array = np.zeros(k.DBG_SIZE)  # observer and adaptive entries stay 0
+        self._no_imu = np.zeros(3)
 
     @property
     def rig(self) -> RigParameters:
@@ -115,7 +140,77 @@ class FntsmcController:
         tip_accel_m_s2: ArrayLike | None,
         dt_s: float,
     ) -> ControlOutput:
-        """One control period; ``tip_accel_m_s2`` is validated but unused (no vibration term)."""
+        """One control period, compiled or numpy (class docstring)."""
+        if not self.compiled:
+            return self.step_numpy(t_s, u, du, u_ref, du_ref, ddu_ref, tip_accel_m_s2, dt_s)
+        out = self._out_k
+        self.step_into(out, t_s, u, du, u_ref, du_ref, ddu_ref, tip_accel_m_s2, dt_s)
+        d = self.debug_array
+        debug: dict[str, Any] = {
+            'sliding': d[k.DBG_SLIDING : k.DBG_SLIDING + 2].copy(),
+            'sliding_norm': float(d[k.DBG_SLIDING_NORM]),
+            'disturbance_estimate': np.zeros(2),
+            'phi_hat': 0.0,
+            'tracking_error': d[k.DBG_ERROR : k.DBG_ERROR + 2].copy(),
+            'torque_requested_nm': d[k.DBG_TAU_REQ : k.DBG_TAU_REQ + 2].copy(),
+        }
+        return output_from_arrays(out, debug)
+
+    def step_into(
+        self,
+        out: FloatArray,
+        t_s: float,
+        u: ArrayLike,
+        du: ArrayLike,
+        u_ref: ArrayLike,
+        du_ref: ArrayLike,
+        ddu_ref: ArrayLike,
+        tip_accel_m_s2: ArrayLike | None,
+        dt_s: float,
+    ) -> None:
+        """The compiled step into ``out`` (``kernels.OUT_SIZE``,); input policy of ``step``."""
+        imu = (
+            self._no_imu
+            if tip_accel_m_s2 is None
+            else kernel_vector(tip_accel_m_s2, 'tip_accel', 3)
+        )
+        fr, ms, par = self._model
+        t = float(t_s)
+        dt = float(dt_s)
+        code = k.fntsmc_step(
+            t,
+            dt,
+            kernel_vector(u, 'u'),
+            kernel_vector(du, 'du'),
+            kernel_vector(u_ref, 'u_ref'),
+            kernel_vector(du_ref, 'du_ref'),
+            kernel_vector(ddu_ref, 'ddu_ref'),
+            imu,
+            tip_accel_m_s2 is not None,
+            self._gains_k,
+            fr,
+            ms,
+            par,
+            self._alloc_k,
+            out,
+            self.debug_array,
+        )
+        if code:
+            raise_input_error(code, t, dt)
+
+    def step_numpy(
+        self,
+        t_s: float,
+        u: ArrayLike,
+        du: ArrayLike,
+        u_ref: ArrayLike,
+        du_ref: ArrayLike,
+        ddu_ref: ArrayLike,
+        tip_accel_m_s2: ArrayLike | None,
+        dt_s: float,
+    ) -> ControlOutput:
+        """One control period in numpy (the reference); ``tip_accel_m_s2`` is validated but
+        unused (no vibration term)."""
         check_time(t_s)
         check_dt(dt_s)
         env = self._env

@@ -62,16 +62,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from contiro_control import kernels as k
 from contiro_control.ado import AdaptiveSwitchingGain, MomentumDisturbanceObserver
 from contiro_control.allocation import TensionAllocator
 from contiro_control.controller import (
     ControlOutput,
     Envelope,
+    allocation_array,
     as_vector,
     check_dt,
     check_time,
     clip_norm,
     finish_output,
+    kernel_vector,
+    output_from_arrays,
+    raise_input_error,
     sig,
 )
 from contiro_model.dynamics import NominalDynamics
@@ -282,7 +287,12 @@ class AdoRitsmcController:
     """ADO-RITSMC joint-space controller (paper Sec. 2.3), implements ``Controller``.
 
     ``dynamics`` is the nominal model used for the equivalent control and the observer
-    (default ``NominalDynamics(rig)``).
+    (default ``NominalDynamics(rig)``). ``compiled`` (default True): :meth:`step` runs the numba
+    kernel ``kernels.ritsmc_step``; False: the readable numpy code :meth:`step_numpy` (the
+    reference the kernel is tested against). The two keep separate states: use one or the
+    other on an instance. :meth:`step_into` is the lean compiled path (no dict, no new arrays):
+    it writes the ``kernels.OUT_*`` layout into a given array and the debug values into
+    :attr:`debug_array` (``kernels.DBG_*`` layout).
     """
 
     def __init__(
@@ -291,6 +301,7 @@ class AdoRitsmcController:
         gains: RitsmcGains | None = None,
         dynamics: NominalDynamics | None = None,
         envelope: Envelope | None = None,
+        compiled: bool = True,
     ) -> None:
         self._rig = rig
         self.gains = RitsmcGains() if gains is None else gains
@@ -307,6 +318,38 @@ class AdoRitsmcController:
         self._tau_applied = np.zeros(2)
         self._t_prev: float | None = None
         self._dt_prev = rig.control_period_s
+        # compiled path: model, gains, state and outputs as flat arrays (kernels.RG_*, RS_*)
+        self.compiled = bool(compiled)
+        self._model = self._dyn.kernel_model()
+        self._alloc_k = allocation_array(rig)
+        a1, a2 = terminal_exponents(g.terminal_ratio)
+        gk = np.zeros(k.RG_SIZE)
+        gk[k.RG_C1], gk[k.RG_C2], gk[k.RG_K1], gk[k.RG_K2] = g.c1, g.c2, g.k1, g.k2
+        gk[k.RG_A1], gk[k.RG_A2] = a1, a2
+        gk[k.RG_REACH_K1] = g.reaching_linear_gain
+        gk[k.RG_SLIDING] = self._k2
+        gk[k.RG_OBSERVER] = self.observer.gain_per_s
+        gk[k.RG_DELTA] = self.adaptive.step_delta
+        gk[k.RG_SIGMA] = self.adaptive.leakage_per_s
+        gk[k.RG_PHI_MAX] = self.adaptive.phi_max
+        gk[k.RG_LAMBDA] = g.lambda_a
+        gk[k.RG_HORIZON] = -1.0 if g.reaching_horizon_s is None else g.reaching_horizon_s
+        gk[k.RG_CV] = g.vibration_damping_n_s_per_m
+        gk[k.RG_WH] = 2.0 * math.pi * float(g.vibration_highpass_hz)
+        gk[k.RG_WL] = 2.0 * math.pi * float(g.vibration_integrator_hz)
+        gk[k.RG_INTEGRAL_LIMIT] = g.integral_limit_rad_s
+        gk[k.RG_MAX_BEND] = self._env.max_bending_rad
+        gk[k.RG_MAX_RATE] = self._env.max_rate_rad_s
+        gk[k.RG_MAX_ACCEL] = self._env.max_accel_rad_s2
+        gk[k.RG_PHI0] = self.adaptive.value
+        self._gains_k = gk
+        self._state_k = np.zeros(k.RS_SIZE)
+        self._state_k[k.RS_PHI] = self.adaptive.value
+        self._state_k[k.RS_SURFACE_RESET] = 1.0
+        self._state_k[k.RS_DT_PREV] = rig.control_period_s
+        self._out_k = np.zeros(k.OUT_SIZE)
+        self.debug_array = np.zeros(k.DBG_SIZE)
+        self._no_imu = np.zeros(3)
 
     @property
     def rig(self) -> RigParameters:
@@ -326,6 +369,11 @@ class AdoRitsmcController:
         self._need_surface_reset = True
         self._tau_applied = np.zeros(2)
         self._t_prev = None
+        fr, ms, par = self._model
+        k.ritsmc_reset(
+            float(uu[0]), float(uu[1]), float(vv[0]), float(vv[1]),
+            self._gains_k, self._state_k, fr, ms, par,
+        )  # fmt: skip
 
     def step(
         self,
@@ -338,7 +386,90 @@ class AdoRitsmcController:
         tip_accel_m_s2: ArrayLike | None,
         dt_s: float,
     ) -> ControlOutput:
-        """One control period (eq. (R-2)); see the module docstring."""
+        """One control period (eq. (R-2)); compiled or numpy (see the class docstring)."""
+        if not self.compiled:
+            return self.step_numpy(t_s, u, du, u_ref, du_ref, ddu_ref, tip_accel_m_s2, dt_s)
+        out = self._out_k
+        self.step_into(out, t_s, u, du, u_ref, du_ref, ddu_ref, tip_accel_m_s2, dt_s)
+        return output_from_arrays(out, self.debug_dict())
+
+    def step_into(
+        self,
+        out: FloatArray,
+        t_s: float,
+        u: ArrayLike,
+        du: ArrayLike,
+        u_ref: ArrayLike,
+        du_ref: ArrayLike,
+        ddu_ref: ArrayLike,
+        tip_accel_m_s2: ArrayLike | None,
+        dt_s: float,
+    ) -> None:
+        """The compiled step: ``out`` (``kernels.OUT_SIZE``,) gets torque, tensions, servo
+        torques, saturated and fault flags; :attr:`debug_array` the debug values. Same input
+        policy as :meth:`step_numpy` (ValueError for NaN/inf, finite values enveloped)."""
+        imu = (
+            self._no_imu
+            if tip_accel_m_s2 is None
+            else kernel_vector(tip_accel_m_s2, 'tip_accel', 3)
+        )
+        fr, ms, par = self._model
+        t = float(t_s)
+        dt = float(dt_s)
+        code = k.ritsmc_step(
+            t,
+            dt,
+            kernel_vector(u, 'u'),
+            kernel_vector(du, 'du'),
+            kernel_vector(u_ref, 'u_ref'),
+            kernel_vector(du_ref, 'du_ref'),
+            kernel_vector(ddu_ref, 'ddu_ref'),
+            imu,
+            tip_accel_m_s2 is not None,
+            self._gains_k,
+            self._state_k,
+            fr,
+            ms,
+            par,
+            self._alloc_k,
+            out,
+            self.debug_array,
+        )
+        if code:
+            raise_input_error(code, t, dt)
+
+    def debug_dict(self) -> dict[str, Any]:
+        """The numpy path's debug dict from :attr:`debug_array` (built on request only)."""
+        d = self.debug_array
+        s_norm = float(d[k.DBG_SLIDING_NORM])
+        boundary = float(d[k.DBG_BOUNDARY])
+        return {
+            'sliding': d[k.DBG_SLIDING : k.DBG_SLIDING + 2].copy(),
+            'sliding_norm': s_norm,
+            'boundary_layer': boundary,
+            'outside_boundary_layer': s_norm > boundary,
+            'disturbance_estimate': d[k.DBG_D_HAT : k.DBG_D_HAT + 2].copy(),
+            'phi_hat': float(d[k.DBG_PHI_HAT]),
+            'kappa': float(d[k.DBG_KAPPA]),
+            'tracking_error': d[k.DBG_ERROR : k.DBG_ERROR + 2].copy(),
+            'vibration_velocity_m_s': d[k.DBG_VIB_VEL : k.DBG_VIB_VEL + 2].copy(),
+            'vibration_accel_rad_s2': d[k.DBG_VIB_ACC : k.DBG_VIB_ACC + 2].copy(),
+            'reaching_accel_rad_s2': d[k.DBG_REACH : k.DBG_REACH + 2].copy(),
+            'torque_requested_nm': d[k.DBG_TAU_REQ : k.DBG_TAU_REQ + 2].copy(),
+        }
+
+    def step_numpy(
+        self,
+        t_s: float,
+        u: ArrayLike,
+        du: ArrayLike,
+        u_ref: ArrayLike,
+        du_ref: ArrayLike,
+        ddu_ref: ArrayLike,
+        tip_accel_m_s2: ArrayLike | None,
+        dt_s: float,
+    ) -> ControlOutput:
+        """One control period (eq. (R-2)) in readable numpy: the reference implementation."""
         t = check_time(t_s)
         dt = check_dt(dt_s)
         env = self._env
