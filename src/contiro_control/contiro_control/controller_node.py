@@ -20,6 +20,12 @@ Supervision:
   that balance the nominal gravity and backbone elasticity there (no control law, no
   dependence on the stale input; also in torque actuation). Left only on fresh valid input: a
   new state sample (``stale_state``) or a new valid reference message (the other two);
+* state age (``now - /arm/state`` sample stamp, ``controller.StateAgePolicy``): up to
+  ``state_age_soft_periods`` control periods the law's command goes out as computed; from there
+  to ``state_age_hard_s`` (default 50 ms) it is blended linearly towards the hold command of the
+  last pose controlled at full weight (servo angles, or servo torques in torque actuation); at
+  or above it the state is not acted on: safe hold (reason ``state_age``) on that command, left
+  on the next sample younger than the hard bound, the law continuing without a restart;
 * /estop (``std_msgs/Bool``, transient local): ``true`` latches the emergency stop
   (``estop_action``: ``zero_effort`` = all servo torques 0, or ``hold`` = the safe-hold
   command) until ``false`` is received;
@@ -32,11 +38,14 @@ Supervision:
 ``layout.dim[0].label``): time, sliding variable (2), disturbance estimate (2) [N m], phi_hat,
 saturated (0/1), step time [us], mode (0 waiting, 1 active, 2 safe hold, 3 estop), tracking
 error (2) [rad], effective reference (2) [rad], generalized torque (2) [N m], filtered measured
-bending (2) [rad]. NaN where a field has no value (e.g. in safe hold).
+bending (2) [rad], state age [s], state weight (1 normal, 0 hold). NaN where a field has no
+value (e.g. in safe hold). The 100 Hz path reuses preallocated messages and arrays, and the
+control step, filter and servo angles run as compiled kernels (``kernels``).
 """
 
 from __future__ import annotations
 
+import array
 import math
 import time
 
@@ -46,8 +55,14 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from contiro_control.allocation import TensionAllocator, position_commands, servo_commands
-from contiro_control.controller import SampledReference, StateFilter
+from contiro_control import kernels
+from contiro_control.allocation import TensionAllocator, position_commands
+from contiro_control.controller import (
+    SampledReference,
+    StateAgePolicy,
+    StateFilter,
+    allocation_array,
+)
 from contiro_control.fntsmc import FntsmcController, FntsmcGains
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
 from contiro_model.dynamics import NominalDynamics
@@ -57,7 +72,6 @@ from contiro_ros_common.conversions import (
     ARM_JOINTS,
     SERVO_JOINTS,
     MessageError,
-    joint_state,
     read_joint_state,
     stamp_to_s,
 )
@@ -88,8 +102,11 @@ DEBUG_FIELDS = (
     'torque_y_nm',
     'measured_x_rad',
     'measured_y_rad',
+    'state_age_s',
+    'state_weight',
 )
 MODE_WAITING, MODE_ACTIVE, MODE_HOLD, MODE_ESTOP = 0.0, 1.0, 2.0, 3.0
+_D = {name: i for i, name in enumerate(DEBUG_FIELDS)}
 
 _RG = RitsmcGains.conservative()
 _FG = FntsmcGains()
@@ -128,6 +145,23 @@ PARAMS = (
         'last /planner/reference older than this -> safe hold [s] (0 = never stale)',
         0.0,
         3600.0,
+    ),
+    ParamSpec(
+        'state_age_soft_periods',
+        2.0,
+        'state age (now - /arm/state stamp) up to this many control periods: normal control',
+        0.0,
+        100.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        'state_age_hard_s',
+        0.05,
+        'state age at or above this: hold the last safe command; between the soft bound and '
+        'this the command is blended linearly towards it [s]',
+        0.001,
+        10.0,
+        read_only=True,
     ),
     ParamSpec('imu_timeout_s', 0.05, 'tip IMU sample older than this is not used [s]', 0.0, 10.0),
     ParamSpec('use_imu', True, 'feed the tip IMU to the vibration term'),
@@ -279,6 +313,9 @@ class ControllerNode(Node):
             else:
                 self.law = FntsmcController(rig, _fntsmc_gains(p))
             self.filter = self._make_filter()
+            self.age_policy = StateAgePolicy.for_period(
+                self.dt_s, float(p['state_age_hard_s']), float(p['state_age_soft_periods'])
+            )
         except ValueError as error:
             raise StartupError(f'controller parameters: {error}') from None
         self.actuation = str(p['actuation'])
@@ -311,7 +348,38 @@ class ControllerNode(Node):
         self.blend_t0 = 0.0
         self.had_reference = False
         self.last_ref = np.zeros(2)
-        self.step_times_us: list[float] = []
+        self.step_times_us = np.zeros(100)
+        self.step_count = 0
+        self.state_age_max_s = 0.0
+        self.state_weight_min = 1.0
+        # state-age degradation: the last pose acted on at full weight and its hold command
+        self.safe_pose: np.ndarray | None = None
+        self.safe_command: tuple[np.ndarray, np.ndarray] | None = None
+        self.resume_without_reset = False
+
+        # preallocated per-cycle buffers (the 100 Hz path allocates nothing of its own)
+        self.alloc_k = allocation_array(rig)
+        self.law_out = np.zeros(kernels.OUT_SIZE)
+        self.u_pred = np.zeros(2)
+        self.u_filt = np.zeros(2)
+        self.du_filt = np.zeros(2)
+        self.law_tensions = self.law_out[kernels.OUT_TENSIONS : kernels.OUT_TENSIONS + 4]
+        self.law_servo = self.law_out[kernels.OUT_SERVO : kernels.OUT_SERVO + 4]
+        self.msg_position = JointState()
+        self.msg_position.name = list(SERVO_JOINTS)
+        self.msg_position.position = array.array('d', bytes(8 * 4))
+        self.msg_effort = JointState()
+        self.msg_effort.name = list(SERVO_JOINTS)
+        self.msg_effort.effort = array.array('d', bytes(8 * 4))
+        self.msg_debug = Float64MultiArray()
+        self.msg_debug.layout.dim = [
+            MultiArrayDimension(label=','.join(DEBUG_FIELDS), size=len(DEBUG_FIELDS), stride=1)
+        ]
+        self.msg_debug.data = array.array('d', [math.nan] * len(DEBUG_FIELDS))
+        # numpy views on the messages' buffers: kernels write the values in place
+        self.debug_values = np.frombuffer(self.msg_debug.data, dtype=np.float64)
+        self.command_position = np.frombuffer(self.msg_position.position, dtype=np.float64)
+        self.command_effort = np.frombuffer(self.msg_effort.effort, dtype=np.float64)
 
         self.pub_command = self.create_publisher(
             JointState, '/servo/command', qos_for_topic('/servo/command')
@@ -376,7 +444,7 @@ class ControllerNode(Node):
         gap_s = abs(self.state_stamp_s - self.cycle_state_stamp_s)
         if self.event_driven and gap_s >= 0.5 * self.dt_s:
             self.cycle_state_stamp_s = self.state_stamp_s
-            self._cycle(self.state_rx_s)
+            self._guarded_cycle(self.state_rx_s)
 
     def _on_imu(self, message: Imu) -> None:
         a = message.linear_acceleration
@@ -438,39 +506,73 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ commands
     def _publish_command(self, values: np.ndarray, kind: str) -> None:
-        stamp = self.get_clock().now().to_msg()
+        """/servo/command from the preallocated message of ``kind`` (values copied in)."""
         if kind == 'torque':
-            message = joint_state(SERVO_JOINTS, stamp, effort=values)
+            message, view = self.msg_effort, self.command_effort
         else:
-            message = joint_state(SERVO_JOINTS, stamp, position=values)
+            message, view = self.msg_position, self.command_position
+        if values is not view:
+            view[:] = values
+        ns = self.get_clock().now().nanoseconds
+        message.header.stamp.sec = ns // 1_000_000_000
+        message.header.stamp.nanosec = ns % 1_000_000_000
         self.pub_command.publish(message)
 
     def _hold_command_for(self, u: np.ndarray) -> np.ndarray:
         """Servo angles that hold ``u`` with the cables balancing the static nominal load."""
+        return self._hold_for(u)[0]
+
+    def _hold_for(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(servo angles [rad], servo torques [N m])`` holding ``u`` against the static load."""
         theta = float(np.linalg.norm(u))
         if theta > self.rig.max_bending_rad:
             u = u * (self.rig.max_bending_rad / theta)
         static = self.dynamics.gravity_vector(u) + self.dynamics.elastic_force(u, np.zeros(2))
         tensions = self.allocator.allocate(static).tensions_n
-        return position_commands(u, self.rig, tensions, installed_tension_n=self.installed_n)
+        angles = position_commands(u, self.rig, tensions, installed_tension_n=self.installed_n)
+        return angles, tensions * self.rig.pulley_radius_m
 
-    def _publish_debug(self, values: dict[str, float]) -> None:
-        message = Float64MultiArray()
-        message.layout.dim = [
-            MultiArrayDimension(label=','.join(DEBUG_FIELDS), size=len(DEBUG_FIELDS), stride=1)
-        ]
-        message.data = [float(values.get(name, math.nan)) for name in DEBUG_FIELDS]
-        self.pub_debug.publish(message)
+    def _safe_hold(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hold command of the last pose controlled at full weight (computed once per pose,
+        only when the state ages: normal cycles only copy the pose)."""
+        if self.safe_command is None:
+            pose = self.safe_pose if self.safe_pose is not None else self._measured_pose()
+            self.safe_command = self._hold_for(pose)
+        return self.safe_command
+
+    def _publish_debug_mode(self, now: float, mode: float) -> None:
+        """/controller/debug of a cycle without control law: time, mode, state age/weight."""
+        values = self.debug_values
+        values.fill(math.nan)
+        values[_D['t_s']] = now
+        values[_D['mode']] = mode
+        if self.state is not None:
+            age = now - self.state_stamp_s
+            values[_D['state_age_s']] = age
+            values[_D['state_weight']] = self.age_policy.weight(age)
+        self.pub_debug.publish(self.msg_debug)
 
     def _enter_hold(self, reason: str, now: float) -> None:
         if self.mode != MODE_HOLD or self.hold_reason != reason:
-            self.get_logger().warning(f'safe hold: {reason}')
+            if reason == 'state_age':  # can recur under load: one line a second at most
+                self.get_logger().warning(f'safe hold: {reason}', throttle_duration_sec=1.0)
+            else:
+                self.get_logger().warning(f'safe hold: {reason}')
             self.diagnostics.count(f'safe_hold_{reason}')
         if self.mode != MODE_HOLD:
             assert self.state is not None
-            pose = self._measured_pose()
-            self.hold_pose = pose
-            self.hold_command = self._hold_command_for(pose)
+            # a state-age hold from active control continues the law (no restart) on fresh state
+            self.resume_without_reset = reason == 'state_age' and self.mode == MODE_ACTIVE
+            if reason == 'state_age' and self.safe_pose is not None:
+                # the command the blend was fading towards: the last safe one
+                self.hold_pose = self.safe_pose.copy()
+                self.hold_command = self._safe_hold()[0].copy()
+            else:
+                pose = self._measured_pose()
+                self.hold_pose = pose
+                self.hold_command = self._hold_command_for(pose)
+        elif reason != 'state_age':
+            self.resume_without_reset = False
         self.mode = MODE_HOLD
         self.hold_reason = reason
         self.hold_state_seq = self.state_seq
@@ -489,7 +591,23 @@ class ControllerNode(Node):
         # cycle ran for 1.5 periods (no fresh state), so stale input still reaches safe hold.
         if self.event_driven and now - self.last_cycle_s < 1.5 * self.dt_s:
             return
-        self._cycle(now)
+        self._guarded_cycle(now)
+
+    def _guarded_cycle(self, now: float) -> None:
+        """:meth:`_cycle`, quiet when SIGINT/SIGTERM shuts the context down meanwhile.
+
+        rclpy's signal handler shuts the context down between two callbacks or during one; a
+        publish then fails with "publisher's context is invalid". That is the shutdown, not a
+        fault (the servos keep their last command): return instead of letting the executor log
+        a FATAL exception. Any other failure, or one while the context is fine, propagates.
+        """
+        if not self.context.ok():
+            return
+        try:
+            self._cycle(now)
+        except Exception:
+            if self.context.ok():
+                raise
 
     def _cycle(self, now: float) -> None:
         self.last_cycle_s = now
@@ -506,8 +624,14 @@ class ControllerNode(Node):
             self._enter_hold(reason, now)
             assert self.hold_command is not None
             self._publish_command(self.hold_command, 'position')
-            self._publish_debug({'t_s': now, 'mode': MODE_HOLD})
+            self._publish_debug_mode(now, MODE_HOLD)
             return
+        if self.mode == MODE_HOLD and self.hold_reason == 'state_age' and self.resume_without_reset:
+            # fresh state after a state-age hold: the law continues where it was
+            self.mode = MODE_ACTIVE
+            self.hold_reason = ''
+            self.diagnostics.set_value('safe_hold_reason', '')
+            self.diagnostics.set_status(diag.OK, 'active')
         if self.mode != MODE_ACTIVE:
             self._start(now)
         self._active_cycle(now)
@@ -525,6 +649,8 @@ class ControllerNode(Node):
                 return self.hold_reason
         if now - self.state_rx_s > float(self.params['stale_timeout_s']):
             return 'stale_state'
+        if self.age_policy.weight(now - self.state_stamp_s) == 0.0:
+            return 'state_age'  # never act on a state this old (StateAgePolicy)
         if self.reference_problem:
             return 'invalid_reference'
         timeout = float(self.params['reference_timeout_s'])
@@ -543,7 +669,7 @@ class ControllerNode(Node):
             self._publish_command(self.hold_command, 'position')
         else:
             self._publish_command(np.zeros(4), 'torque')
-        self._publish_debug({'t_s': now, 'mode': MODE_ESTOP})
+        self._publish_debug_mode(now, MODE_ESTOP)
 
     def _start(self, now: float) -> None:
         """Bumpless (re)start at the measured state."""
@@ -592,14 +718,20 @@ class ControllerNode(Node):
         assert self.state is not None
         u, du = self.state
         started = time.perf_counter()
+        age_s = now - self.state_stamp_s
+        weight = self.age_policy.weight(age_s)
+        up = self.u_pred
         if self.params['latency_compensation']:
             age = min(
-                max(now - self.state_stamp_s, 0.0),
+                max(age_s, 0.0),
                 float(self.params['stale_timeout_s']),
                 float(self.params['latency_compensation_max_s']),
             )
-            u = u + age * du
-        uf, duf = self.filter.apply(u, du)
+            up[0] = u[0] + age * du[0]
+            up[1] = u[1] + age * du[1]
+        else:
+            up[:] = u
+        uf, duf = self.u_filt, self.du_filt
         ur, dur, ddur = self._reference_at(now)
         imu = None
         if (
@@ -608,57 +740,90 @@ class ControllerNode(Node):
             and now - self.imu_rx_s <= float(self.params['imu_timeout_s'])
         ):
             imu = self.imu
+        out = self.law_out
+        torque_mode = self.actuation == 'torque'
+        command = self.command_effort if torque_mode else self.command_position
         try:
-            out = self.law.step(now, uf, duf, ur, dur, ddur, imu, self.dt_s)
-            anchor = ur if self.params['spring_anchor'] == 'reference' else uf
-            command = servo_commands(
-                self.actuation,
-                anchor,
-                out.tensions_n,
-                self.rig,
-                installed_tension_n=self.installed_n,
-            )
+            self.filter.apply_into(up, du, uf, duf)
+            self.law.step_into(out, now, uf, duf, ur, dur, ddur, imu, self.dt_s)
+            if torque_mode:
+                command[:] = self.law_servo
+            else:
+                anchor = ur if self.params['spring_anchor'] == 'reference' else uf
+                kernels.servo_positions_into(
+                    float(anchor[0]),
+                    float(anchor[1]),
+                    self.law_tensions,
+                    self.alloc_k,
+                    self.rig.max_bending_rad,
+                    self.rig.cable_stiffness_n_per_m,
+                    self.installed_n,
+                    command,
+                )
+                if not np.isfinite(command).all():
+                    raise ValueError('position commands are not finite')
         except ValueError as error:  # cannot happen for validated inputs; never send garbage
             self.diagnostics.error(f'control step: {error}')
             self._enter_hold('control_fault', now)
             assert self.hold_command is not None
             self._publish_command(self.hold_command, 'position')
             return
+        if weight < 1.0:
+            # aging state: fade towards the last safe command (weight 0 at the hard bound)
+            hold_angles, hold_efforts = self._safe_hold()
+            self.age_policy.blend_into(
+                command, command, hold_efforts if torque_mode else hold_angles, weight
+            )
+            self.diagnostics.count('state_age_blend_cycles')
+        else:
+            if self.safe_pose is None:
+                self.safe_pose = np.zeros(2)
+            self.safe_pose[:] = u
+            self.safe_command = None
         elapsed_us = (time.perf_counter() - started) * 1e6
         self._publish_command(command, self.actuation)
-        self.step_times_us.append(elapsed_us)
-        if len(self.step_times_us) >= 100:
-            times = np.asarray(self.step_times_us)
-            self.diagnostics.set_value('step_time_p50_us', f'{np.percentile(times, 50):.0f}')
-            self.diagnostics.set_value('step_time_max_us', f'{np.max(times):.0f}')
-            self.step_times_us.clear()
-        if out.saturated:
+        self._account(elapsed_us, age_s, weight)
+        if out[kernels.OUT_SATURATED] != 0.0:
             self.diagnostics.count('saturated_steps')
-        dbg = out.debug
-        s = np.asarray(dbg['sliding'], dtype=np.float64)
-        d_hat = np.asarray(dbg['disturbance_estimate'], dtype=np.float64)
-        e = uf - ur
-        self._publish_debug(
-            {
-                't_s': now,
-                'sliding_x': s[0],
-                'sliding_y': s[1],
-                'disturbance_x_nm': d_hat[0],
-                'disturbance_y_nm': d_hat[1],
-                'phi_hat': float(dbg['phi_hat']),
-                'saturated': 1.0 if out.saturated else 0.0,
-                'step_time_us': elapsed_us,
-                'mode': MODE_ACTIVE,
-                'error_x_rad': e[0],
-                'error_y_rad': e[1],
-                'reference_x_rad': ur[0],
-                'reference_y_rad': ur[1],
-                'torque_x_nm': out.torque_nm[0],
-                'torque_y_nm': out.torque_nm[1],
-                'measured_x_rad': uf[0],
-                'measured_y_rad': uf[1],
-            }
-        )
+        dbg = self.law.debug_array
+        v = self.debug_values
+        v[_D['t_s']] = now
+        v[_D['sliding_x']] = dbg[kernels.DBG_SLIDING]
+        v[_D['sliding_y']] = dbg[kernels.DBG_SLIDING + 1]
+        v[_D['disturbance_x_nm']] = dbg[kernels.DBG_D_HAT]
+        v[_D['disturbance_y_nm']] = dbg[kernels.DBG_D_HAT + 1]
+        v[_D['phi_hat']] = dbg[kernels.DBG_PHI_HAT]
+        v[_D['saturated']] = out[kernels.OUT_SATURATED]
+        v[_D['step_time_us']] = elapsed_us
+        v[_D['mode']] = MODE_ACTIVE
+        v[_D['error_x_rad']] = uf[0] - ur[0]
+        v[_D['error_y_rad']] = uf[1] - ur[1]
+        v[_D['reference_x_rad']] = ur[0]
+        v[_D['reference_y_rad']] = ur[1]
+        v[_D['torque_x_nm']] = out[kernels.OUT_TORQUE]
+        v[_D['torque_y_nm']] = out[kernels.OUT_TORQUE + 1]
+        v[_D['measured_x_rad']] = uf[0]
+        v[_D['measured_y_rad']] = uf[1]
+        v[_D['state_age_s']] = age_s
+        v[_D['state_weight']] = weight
+        self.pub_debug.publish(self.msg_debug)
+
+    def _account(self, elapsed_us: float, age_s: float, weight: float) -> None:
+        """Step time and state age into /diagnostics, once every 100 cycles."""
+        self.step_times_us[self.step_count] = elapsed_us
+        self.step_count += 1
+        self.state_age_max_s = max(self.state_age_max_s, age_s)
+        self.state_weight_min = min(self.state_weight_min, weight)
+        if self.step_count < self.step_times_us.size:
+            return
+        times = self.step_times_us
+        self.diagnostics.set_value('step_time_p50_us', f'{np.percentile(times, 50):.0f}')
+        self.diagnostics.set_value('step_time_max_us', f'{np.max(times):.0f}')
+        self.diagnostics.set_value('state_age_max_ms', f'{1e3 * self.state_age_max_s:.1f}')
+        self.diagnostics.set_value('state_weight_min', f'{self.state_weight_min:.2f}')
+        self.step_count = 0
+        self.state_age_max_s = 0.0
+        self.state_weight_min = 1.0
 
     def shutdown(self) -> None:
         """Nothing to release: the servos keep their last command (the bridge owns torque-off)."""
