@@ -25,6 +25,12 @@ Every update returns ``True`` if used; non-finite or stale input returns ``False
 interleave) is not fed to the observer (``False``) but still kept for the blend of the next
 sample. ``accepted`` counts cable samples fed to the observer (IMU samples only correct them).
 Before the first sample the state is ``u = du = 0``; outputs are always finite.
+
+Compiled step. With ``compiled=True`` (the default) the cable map (step 1, with the
+pseudo-inverse computed once) and the blend plus STO step (steps 2-3) run as numba kernels
+(:func:`~contiro_perception.kernels.cable_bending_vector`,
+:func:`~contiro_perception.kernels.arm_step`) on preallocated arrays; ``compiled=False`` runs the
+numpy code, the oracle of ``test/contiro_perception/test_kernels.py``.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from contiro_model import cables
 from contiro_model.rig import RigParameters
+from contiro_perception import kernels
 from contiro_perception.super_twisting import SuperTwistingDifferentiator
 
 FloatArray = NDArray[np.float64]
@@ -101,6 +108,7 @@ class ArmStateEstimator:
         tip_from_imu: ArrayLike | None = None,
         max_source_age_s: float = 0.05,
         max_coast_s: float = 1.0,
+        compiled: bool = True,
     ) -> None:
         for name, value, lo, hi in (
             ('imu_weight', imu_weight, 0.0, 1.0),
@@ -140,6 +148,17 @@ class ArmStateEstimator:
         self._imu: tuple[float, FloatArray] | None = None
         self.accepted = 0
         self.rejected = 0
+        # Compiled path: A^+ once (2, 4) and the latest cable samples in place (NaN: none yet).
+        self.compiled = bool(compiled)
+        self._cable_pinv = np.ascontiguousarray(
+            cables.bending_vector_from_cable_changes(np.eye(4), rig).T
+        )
+        self._no_offsets = np.zeros(4)
+        self._u_servo = np.zeros(2)
+        self._u_encoder = np.zeros(2)
+        self._t_servo_s = math.nan
+        self._t_encoder_s = math.nan
+        self._no_imu = np.zeros(2)
 
     # ------------------------------------------------------------------ inputs
     def update_servo_angles(self, t_s: float, servo_angles_rad: ArrayLike) -> bool:
@@ -148,7 +167,21 @@ class ArmStateEstimator:
         if q is None or not math.isfinite(float(t_s)):
             self.rejected += 1
             return False
-        u = cables.bending_vector_from_servo_angles(q, self.rig)
+        if self.compiled:
+            kernels.cable_bending_vector(
+                q, self._no_offsets, 1.0, self._cable_pinv, self.rig.pulley_radius_m, self._u_servo
+            )
+            if not kernels.all_finite(self._u_servo):
+                self._t_servo_s = math.nan
+                self.rejected += 1
+                return False
+            self._t_servo_s = float(t_s)
+            return self._feed_compiled(float(t_s))
+        u = self._cable_sample(q)
+        if u is None:
+            self._servo = None
+            self.rejected += 1
+            return False
         self._servo = (float(t_s), u)
         return self._feed(float(t_s))
 
@@ -158,8 +191,28 @@ class ArmStateEstimator:
         if a is None or not math.isfinite(float(t_s)):
             self.rejected += 1
             return False
-        q = (a - self.encoder_offsets_rad) * self.encoder_scale
-        u = cables.bending_vector_from_servo_angles(q, self.rig)
+        if self.compiled:
+            kernels.cable_bending_vector(
+                a,
+                self.encoder_offsets_rad,
+                self.encoder_scale,
+                self._cable_pinv,
+                self.rig.pulley_radius_m,
+                self._u_encoder,
+            )
+            if not kernels.all_finite(self._u_encoder):
+                self._t_encoder_s = math.nan
+                self.rejected += 1
+                return False
+            self._t_encoder_s = float(t_s)
+            return self._feed_compiled(float(t_s))
+        with np.errstate(over='ignore', invalid='ignore'):  # huge angles: rejected below
+            q = (a - self.encoder_offsets_rad) * self.encoder_scale
+        u = self._cable_sample(q)
+        if u is None:
+            self._encoder = None
+            self.rejected += 1
+            return False
         self._encoder = (float(t_s), u)
         return self._feed(float(t_s))
 
@@ -218,7 +271,52 @@ class ArmStateEstimator:
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != (4,):
             raise ValueError(f'{name} must have shape (4,), got {arr.shape}')
+        if self.compiled:
+            return arr if kernels.all_finite(arr) else None
         return arr if np.all(np.isfinite(arr)) else None
+
+    def _cable_sample(self, q: FloatArray) -> FloatArray | None:
+        """Bending vector of equivalent servo angles ``q`` (eq. (3)); ``None`` if not finite
+        (angles so large that the map overflows; such a sample is dropped, not kept)."""
+        if not np.all(np.isfinite(q)):
+            return None
+        with np.errstate(over='ignore', invalid='ignore'):
+            u = cables.bending_vector_from_servo_angles(q, self.rig)
+        return u if np.all(np.isfinite(u)) else None
+
+    def _feed_compiled(self, t: float) -> bool:
+        """``_feed`` by :func:`kernels.arm_step` (same freshness rules, state in place)."""
+        if self._started and t <= self._t_s:
+            self.rejected += 1
+            return False
+        age = self.max_source_age_s
+        imu_weight = 0.0
+        u_imu = self._no_imu
+        if self.imu_weight > 0.0 and self._imu is not None and abs(t - self._imu[0]) <= age:
+            imu_weight, u_imu = self.imu_weight, self._imu[1]
+        code = kernels.arm_step(
+            self._u_servo,
+            abs(t - self._t_servo_s) <= age,
+            self._u_encoder,
+            abs(t - self._t_encoder_s) <= age,
+            self.encoder_weight,
+            u_imu,
+            imu_weight,
+            self._started,
+            t - self._t_s if self._started else 1.0,
+            self._diff.lambda1,
+            self._diff.lambda2,
+            self._diff.z0,
+            self._diff.z1,
+        )
+        if code != kernels.ARM_FED:
+            self.rejected += 1
+            return False
+        self._started = True
+        self._t_s = t
+        self._t_query_s = max(self._t_query_s, t)
+        self.accepted += 1
+        return True
 
     def _fresh(self, sample: tuple[float, FloatArray] | None, t: float) -> FloatArray | None:
         if sample is None or abs(t - sample[0]) > self.max_source_age_s:

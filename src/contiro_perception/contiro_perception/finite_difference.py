@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from contiro_perception import kernels
 from contiro_perception.obstacle_estimator import (
     BaseObstacleEstimator,
     FloatArray,
@@ -64,6 +65,7 @@ class FiniteDifferenceObstacleEstimator(BaseObstacleEstimator):
             initial_velocity_std_m_s=self.initial_velocity_std_m_s,
             velocity_std_floor_m_s=velocity_std_floor_m_s,
         )
+        self._res_new = np.zeros((4, 3))
 
     def _initialise(
         self, t_s: float, position_m: FloatArray, velocity_m_s: FloatArray, variance_m2: FloatArray
@@ -88,6 +90,30 @@ class FiniteDifferenceObstacleEstimator(BaseObstacleEstimator):
         self._residuals.update(dt_s, position_m - x_prior[0:3], v, variance_m2)
         self._x = np.concatenate([position_m, v])
         self._cov = self._residuals.covariance()
+
+    def _update_compiled(
+        self, dt_s: float, dt_prior_s: float, position_m: FloatArray, variance_m2: FloatArray
+    ) -> int:
+        res = self._residuals
+        code, _d2 = kernels.fd_obstacle_update(
+            self._x,
+            self._cov,
+            position_m,
+            variance_m2,
+            dt_s,
+            dt_prior_s,
+            self.accel_psd_m2_s3,
+            self.gate_chi2,
+            self.cutoff_hz,
+            res.packed,
+            res.tau_s,
+            res.velocity_std_floor_m_s,
+            self._scratch_x,
+            self._scratch_cov,
+            self._work,
+            self._res_new,
+        )
+        return int(code)
 
     def _save_extra(self) -> Any:
         return self._residuals.copy_state()

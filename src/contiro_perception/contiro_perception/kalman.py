@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from contiro_perception import kernels
 from contiro_perception.obstacle_estimator import BaseObstacleEstimator, FloatArray
 
 __all__ = ['KalmanObstacleEstimator']
@@ -74,3 +75,21 @@ class KalmanObstacleEstimator(BaseObstacleEstimator):
         a = np.eye(6) - k @ h
         p = a @ cov_prior @ a.T + k @ r @ k.T
         self._cov = 0.5 * (p + p.T)
+
+    def _update_compiled(
+        self, dt_s: float, dt_prior_s: float, position_m: FloatArray, variance_m2: FloatArray
+    ) -> int:
+        del dt_s
+        code, _d2 = kernels.kalman_update(
+            self._x,
+            self._cov,
+            position_m,
+            variance_m2,
+            dt_prior_s,
+            self.accel_psd_m2_s3,
+            self.gate_chi2,
+            self._scratch_x,
+            self._scratch_cov,
+            self._work,
+        )
+        return int(code)

@@ -31,6 +31,11 @@ would lock the estimator out forever) on the least-squares line through the reje
 position at the newest one, velocity = the line's slope. The measurement that triggers this is
 counted in ``rejected_gate`` and ``reinitialised`` and ``update`` returns ``True``. Wrong
 *shapes* are programming errors and raise ``ValueError``.
+
+Compiled steps. With ``compiled=True`` (the default) the prior, the gate, the correction and the
+extrapolation of ``state`` run as numba kernels (:mod:`contiro_perception.kernels`) on
+preallocated arrays; ``compiled=False`` runs the readable numpy code below, which is the
+oracle the kernels are tested against (``test/contiro_perception/test_kernels.py``).
 """
 
 from __future__ import annotations
@@ -42,6 +47,8 @@ from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from contiro_perception import kernels
 
 FloatArray = NDArray[np.float64]
 
@@ -202,6 +209,7 @@ class BaseObstacleEstimator(ABC):
     * ``max_coast_s`` -- extrapolation (state and covariance growth) stops after this long
       without a measurement, so the output stays finite for any clock value; a planner should
       drop the obstacle long before (see ``time_since_update_s``).
+    * ``compiled`` -- run the numba kernels (default) instead of the numpy oracle.
 
     Before the first measurement ``state`` is zero with unit covariance (check ``initialised``).
     """
@@ -216,7 +224,9 @@ class BaseObstacleEstimator(ABC):
         gate_chi2: float = CHI2_3DOF_99_99,
         max_consecutive_rejections: int = 8,
         max_coast_s: float = 3600.0,
+        compiled: bool = True,
     ) -> None:
+        self.compiled = bool(compiled)
         self.max_coast_s = _positive(max_coast_s, 'max_coast_s')
         self.accel_psd_m2_s3 = _non_negative(accel_psd_m2_s3, 'accel_psd_m2_s3')
         self.default_variance_m2 = _positive(default_variance_m2, 'default_variance_m2')
@@ -241,6 +251,11 @@ class BaseObstacleEstimator(ABC):
         self._cov = np.eye(6)
         self._consecutive_rejections = 0
         self._rejected_run: list[tuple[float, FloatArray]] = []
+        # Scratch of the compiled steps (prior and new state, the 3x3 solve), reused each call.
+        self._scratch_x = np.zeros((2, 6))
+        self._scratch_cov = np.zeros((2, 6, 6))
+        self._work = np.zeros((3, 10))
+        self._default_variance = np.full(3, self.default_variance_m2)
 
     # ------------------------------------------------------------------ public API
     @property
@@ -317,6 +332,14 @@ class BaseObstacleEstimator(ABC):
             self.stats.rejected_stale += 1
             return False
         dt = t - self._t_anchor_s
+        if self.compiled:
+            code = self._update_compiled(dt, min(dt, self.max_coast_s), p, r)
+            if code == kernels.REJECTED_GATE:
+                return self._gate_rejected(t, p, r)
+            if code == kernels.REJECTED_NONFINITE:
+                self.stats.rejected_nonfinite += 1
+                return False
+            return self._accepted(t)
         x_prior, cov_prior = self._prior(dt)
         innovation = p - x_prior[0:3]
         s = cov_prior[0:3, 0:3] + np.diag(r)
@@ -325,24 +348,7 @@ class BaseObstacleEstimator(ABC):
         except np.linalg.LinAlgError:
             d2 = math.inf
         if not math.isfinite(d2) or d2 > self.gate_chi2:
-            self.stats.rejected_gate += 1
-            self._consecutive_rejections += 1
-            self._rejected_run.append((t, p.copy()))
-            if self._consecutive_rejections >= self.max_consecutive_rejections:
-                # Track lost (manoeuvre or a new object): restart on the run of rejected
-                # measurements, which agree with each other: least-squares line through them.
-                ts = np.array([tk for tk, _ in self._rejected_run])
-                zs = np.stack([zk for _, zk in self._rejected_run])
-                tc = ts - ts[-1]
-                a = np.stack([np.ones_like(tc), tc], axis=1)
-                coef, *_ = np.linalg.lstsq(a, zs, rcond=None)
-                pos, vel = coef[0], coef[1]
-                if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
-                    pos, vel = p, self.initial_velocity_m_s.copy()
-                self.reset(t, pos, vel, r)
-                self.stats.reinitialised += 1
-                return True
-            return False
+            return self._gate_rejected(t, p, r)
         saved = (self._x.copy(), self._cov.copy(), self._save_extra())
         with np.errstate(over='ignore', invalid='ignore'):  # overflow -> caught just below
             self._correct(dt, p, r, x_prior, cov_prior)
@@ -351,12 +357,36 @@ class BaseObstacleEstimator(ABC):
             self._restore_extra(saved[2])
             self.stats.rejected_nonfinite += 1
             return False
+        return self._accepted(t)
+
+    def _accepted(self, t: float) -> bool:
         self._t_anchor_s = t
         self._t_query_s = max(self._t_query_s, t)
         self._consecutive_rejections = 0
-        self._rejected_run = []
+        if self._rejected_run:
+            self._rejected_run = []
         self.stats.accepted += 1
         return True
+
+    def _gate_rejected(self, t: float, p: FloatArray, r: FloatArray) -> bool:
+        self.stats.rejected_gate += 1
+        self._consecutive_rejections += 1
+        self._rejected_run.append((t, p.copy()))
+        if self._consecutive_rejections >= self.max_consecutive_rejections:
+            # Track lost (manoeuvre or a new object): restart on the run of rejected
+            # measurements, which agree with each other: least-squares line through them.
+            ts = np.array([tk for tk, _ in self._rejected_run])
+            zs = np.stack([zk for _, zk in self._rejected_run])
+            tc = ts - ts[-1]
+            a = np.stack([np.ones_like(tc), tc], axis=1)
+            coef, *_ = np.linalg.lstsq(a, zs, rcond=None)
+            pos, vel = coef[0], coef[1]
+            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+                pos, vel = p, self.initial_velocity_m_s.copy()
+            self.reset(t, pos, vel, r)
+            self.stats.reinitialised += 1
+            return True
+        return False
 
     def predict(self, t_s: float) -> None:
         """Coast: move the query time to ``t_s`` [s] (no measurement).
@@ -425,7 +455,7 @@ class BaseObstacleEstimator(ABC):
     def _variance(self, variance_m2: ArrayLike | None) -> FloatArray | None:
         """Per-axis variance (3,), or ``None`` when it is non-finite or not positive."""
         if variance_m2 is None:
-            return np.full(3, self.default_variance_m2)
+            return self._default_variance
         r = np.asarray(variance_m2, dtype=np.float64)
         if r.shape == ():
             r = np.full(3, float(r))
@@ -440,6 +470,10 @@ class BaseObstacleEstimator(ABC):
         dt = min(max(0.0, dt_s), self.max_coast_s)
         if dt == 0.0 or not self._initialised:
             return self._x.copy(), self._cov.copy()
+        if self.compiled:
+            x_out, cov_out = np.empty(6), np.empty((6, 6))
+            kernels.cv_extrapolate(self._x, self._cov, dt, self.accel_psd_m2_s3, x_out, cov_out)
+            return x_out, cov_out
         x = constant_velocity_transition(dt) @ self._x
         return x, constant_velocity_covariance(self._cov, dt, self.accel_psd_m2_s3)
 
@@ -450,6 +484,14 @@ class BaseObstacleEstimator(ABC):
     def _save_extra(self) -> Any:
         """Subclass state to restore when a correction produced non-finite numbers."""
         return None
+
+    def _update_compiled(
+        self, dt_s: float, dt_prior_s: float, position_m: FloatArray, variance_m2: FloatArray
+    ) -> int:
+        """Prior, gate and correction by a kernel, in place on ``_x``, ``_cov`` (and subclass
+        state) when accepted; returns a ``kernels`` code (``ACCEPTED``, ``REJECTED_GATE``,
+        ``REJECTED_NONFINITE``). ``dt_prior_s`` is ``dt_s`` capped at ``max_coast_s``."""
+        raise NotImplementedError
 
     def _restore_extra(self, saved: Any) -> None:
         del saved
@@ -503,10 +545,48 @@ class ResidualCovariance:
             initial_velocity_std_m_s, 'initial_velocity_std_m_s'
         )
         self.velocity_std_floor_m_s = _positive(velocity_std_floor_m_s, 'velocity_std_floor_m_s')
-        self.nu2 = np.zeros(3)
-        self.v_mean = np.zeros(3)
-        self.v_var = np.zeros(3)
-        self.r = np.zeros(3)
+        # Rows nu2, v_mean, v_var, r in one array: the compiled steps update it in place.
+        self.packed = np.zeros((4, 3))
+
+    @property
+    def nu2(self) -> FloatArray:
+        """Forgetting mean of the squared prior residual (3,) [m^2]."""
+        row: FloatArray = self.packed[0]
+        return row
+
+    @nu2.setter
+    def nu2(self, value: FloatArray) -> None:
+        self.packed[0] = value
+
+    @property
+    def v_mean(self) -> FloatArray:
+        """Slow mean of the velocity estimate (3,) [m/s]."""
+        row: FloatArray = self.packed[1]
+        return row
+
+    @v_mean.setter
+    def v_mean(self, value: FloatArray) -> None:
+        self.packed[1] = value
+
+    @property
+    def v_var(self) -> FloatArray:
+        """Spread of the velocity estimate around ``v_mean`` (3,) [m^2/s^2]."""
+        row: FloatArray = self.packed[2]
+        return row
+
+    @v_var.setter
+    def v_var(self, value: FloatArray) -> None:
+        self.packed[2] = value
+
+    @property
+    def r(self) -> FloatArray:
+        """Latest measurement variance (3,) [m^2]."""
+        row: FloatArray = self.packed[3]
+        return row
+
+    @r.setter
+    def r(self, value: FloatArray) -> None:
+        self.packed[3] = value
 
     def reset(self, velocity_m_s: FloatArray, variance_m2: FloatArray) -> None:
         self.r = variance_m2.copy()
@@ -524,7 +604,7 @@ class ResidualCovariance:
         w = 1.0 - math.exp(-dt_s / self.tau_s)
         self.r = variance_m2.copy()
         self.nu2 = (1.0 - w) * self.nu2 + w * innovation_m**2
-        dv = velocity_m_s - self.v_mean
+        dv = velocity_m_s - self.v_mean  # a new array: v_mean's row is overwritten next
         self.v_mean = self.v_mean + w * dv
         self.v_var = (1.0 - w) * (self.v_var + w * dv**2)
 

@@ -57,6 +57,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from contiro_perception import kernels
 from contiro_perception.obstacle_estimator import (
     BaseObstacleEstimator,
     FloatArray,
@@ -244,6 +245,9 @@ class SuperTwistingObstacleEstimator(BaseObstacleEstimator):
             initial_velocity_std_m_s=self.initial_velocity_std_m_s,
             velocity_std_floor_m_s=velocity_std_floor_m_s,
         )
+        self._res_new = np.zeros((4, 3))
+        if discretisation != 'implicit':
+            self.compiled = False  # only the implicit step has a kernel
 
     @property
     def differentiator(self) -> SuperTwistingDifferentiator:
@@ -274,6 +278,33 @@ class SuperTwistingObstacleEstimator(BaseObstacleEstimator):
         self._residuals.update(dt_s, position_m - x_prior[0:3], z1, variance_m2)
         self._x = np.concatenate([z0, z1])
         self._cov = self._residuals.covariance()
+
+    def _update_compiled(
+        self, dt_s: float, dt_prior_s: float, position_m: FloatArray, variance_m2: FloatArray
+    ) -> int:
+        if self._diff.discretisation != 'implicit':
+            raise NotImplementedError('only the implicit step is compiled; use compiled=False')
+        res = self._residuals
+        code, _d2 = kernels.sto_obstacle_update(
+            self._x,
+            self._cov,
+            position_m,
+            variance_m2,
+            dt_s,
+            dt_prior_s,
+            self.accel_psd_m2_s3,
+            self.gate_chi2,
+            self._diff.lambda1,
+            self._diff.lambda2,
+            res.packed,
+            res.tau_s,
+            res.velocity_std_floor_m_s,
+            self._scratch_x,
+            self._scratch_cov,
+            self._work,
+            self._res_new,
+        )
+        return int(code)
 
     def _save_extra(self) -> Any:
         return self._residuals.copy_state()
