@@ -238,6 +238,11 @@ class EmulatedServo:
         self._t0 = clock()
         self._lock = lock if lock is not None else threading.RLock()
         self._mem = bytearray(firmware.table_size)
+        # bumped on every register change: command() is rebuilt only after one (the mock reads
+        # it every 2 ms; decoding it costs ~15 us)
+        self._revision = 0
+        self._command_key: tuple[int, int, int] | None = None
+        self._command_cache: ServoCommand | None = None
         # measured state (SI)
         self._position_rad = 0.0
         self._velocity_rad_s = 0.0
@@ -297,6 +302,7 @@ class EmulatedServo:
         else:
             v = to_unsigned(v, item.size)
         st.pack_into(self._mem if mem is None else mem, address, v)
+        self._revision += 1
 
     def _put_clamped(self, name: str, value: int) -> None:
         lo, hi = self._bounds[name]
@@ -314,6 +320,7 @@ class EmulatedServo:
         """RAM area to its power-on values (EEPROM kept); clears alarms and registrations."""
         eeprom_end = self.firmware.eeprom_end
         self._mem[eeprom_end:] = bytes(len(self._mem) - eeprom_end)
+        self._revision += 1
         for it in self.firmware.items:
             if it.address >= eeprom_end and it.default is not None:
                 self._put(it.name, it.default)
@@ -435,7 +442,11 @@ class EmulatedServo:
     def command(self) -> ServoCommand:
         """The current command (see :class:`ServoCommand`)."""
         with self._lock:
-            return self._command_p2() if self.is_p2 else self._command_p1()
+            key = (self._revision, self.zero_position_raw, self._turn_offset_raw)
+            if key != self._command_key or self._command_cache is None:
+                self._command_cache = self._command_p2() if self.is_p2 else self._command_p1()
+                self._command_key = key
+            return self._command_cache
 
     def inject_hardware_error(self, kind: str) -> None:
         """Trip a hardware alarm: 'overload', 'overheating', 'input_voltage' (both firmwares),
@@ -590,6 +601,7 @@ class EmulatedServo:
             return result
         old_mode = self._get('operating_mode') if self.is_p2 else None
         self._mem[:] = new
+        self._revision += 1
         if self.is_p2:
             if old_mode is not None and self._get('operating_mode') != old_mode:
                 # changing the mode resets Goal PWM/Current (facts §1.3)

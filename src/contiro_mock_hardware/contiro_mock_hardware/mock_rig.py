@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from contiro_mock_hardware.dynamixel_bus import DynamixelBus, DynamixelBusEmulator
+from contiro_mock_hardware.dynamixel_bus import DynamixelBus, DynamixelBusEmulator, ServoCommand
 from contiro_mock_hardware.dynamixel_tables import OperatingMode
 from contiro_mock_hardware.gy95t_emulator import Gy95tEmulator, ImuPhysicalState
 from contiro_mock_hardware.obstacles import SliderMotion
@@ -121,6 +121,9 @@ class MockRig:
         self.servo_sync_period_s = 2.0 * physics_step_s
         self._next_servo_sync_s = 0.0
         self._next_due_s = {'gy95t': 0.0, 'sonar': 0.0, 'encoders': 0.0, 'poll': 0.0}
+        # frames handed to each emulator when due (its own schedule then sends them)
+        self.frames_served = {'gy95t': 0, 'sonar': 0, 'encoders': 0}
+        self._last_command: list[object] = [None] * 4  # the bus command last applied per servo
         self._last_imu = ImuPhysicalState()
         self._last_sonar = SonarPhysicalState()
         self._last_encoders = EncoderPhysicalState()
@@ -178,22 +181,36 @@ class MockRig:
     # ------------------------------------------------------------------ stepping
     def advance_to(self, t_s: float) -> None:
         """Step the plant up to ``t_s``; the bus registers follow every ``servo_sync_period_s``,
-        and each sensor emulator is served when its next frame is due."""
+        and each sensor emulator is served when its next frame is due.
+
+        The plant runs in one compiled call from one device I/O point (a servo sync, a sensor
+        frame or a host poll falling due) to the next, and frames that fall due inside a long
+        advance are served at their sim time, each one (so a late pass slows the sensor streams
+        with the sim clock instead of losing their frames)."""
         with self.lock:
-            dt = self.plant.config.dt_s
-            while self.plant.time_s + 0.5 * dt <= t_s:
-                if self.emulators is not None and self.plant.time_s >= self._next_servo_sync_s:
+            plant = self.plant
+            dt = plant.config.dt_s
+            emulators = self.emulators
+            if emulators is None:
+                plant.steps(max(0, math.floor((t_s - plant.time_s) / dt + 0.5)))
+                return
+            due = self._next_due_s
+            while plant.time_s + 0.5 * dt <= t_s:
+                if plant.time_s >= self._next_servo_sync_s - 0.5 * dt:
                     self._sync_servos()
                     self._next_servo_sync_s += self.servo_sync_period_s
-                self.plant.step()
-            if self.emulators is not None:
-                self._serve_sensors(max(self.plant.time_s, t_s))
+                horizon = min(t_s, self._next_servo_sync_s, *due.values())
+                plant.steps(max(1, math.floor((horizon - plant.time_s) / dt + 0.5)))
+                if plant.time_s < t_s and min(due.values()) <= plant.time_s:
+                    self._serve_sensors(plant.time_s)
+            self._serve_sensors(max(plant.time_s, t_s))
 
     def _sync_servos(self) -> None:
         assert self.emulators is not None
-        servo_state = self.plant.servo_state
+        plant = self.plant
+        measured = plant.servo_measurements()
         for index, servo in enumerate(self.emulators.bus.servos):
-            plant_error = servo_state.error_flags[index]
+            angle, velocity, current, temperature, plant_error = measured[index]
             servo_alarm = servo.hardware_error_status or servo.p1_alarm_bits
             if plant_error and not self._alarm_forwarded[index]:
                 for bit, kind in _ALARM_KINDS.items():
@@ -201,28 +218,35 @@ class MockRig:
                         servo.inject_hardware_error(kind)
                 self._alarm_forwarded[index] = True
             elif self._alarm_forwarded[index] and not servo_alarm:
-                self.plant.reboot_servo(index)  # the emulated servo was rebooted (or reset)
+                plant.reboot_servo(index)  # the emulated servo was rebooted (or reset)
                 self._alarm_forwarded[index] = False
+                self._last_command[index] = None
             command = servo.command()
-            if not command.torque_enabled:
-                self.plant.set_servo_command(index, ServoMode.OFF)
-            elif command.operating_mode == OperatingMode.CURRENT:
-                torque = command.goal_current_a * self._torque_constant
-                self.plant.set_servo_command(index, ServoMode.TORQUE, torque)
-            elif command.operating_mode in (
-                OperatingMode.POSITION,
-                OperatingMode.EXTENDED_POSITION,
-                OperatingMode.CURRENT_BASED_POSITION,
-            ):
-                self.plant.set_servo_command(index, ServoMode.POSITION, command.goal_position_rad)
-            else:
-                self.plant.set_servo_command(index, ServoMode.OFF)
+            if command is not self._last_command[index]:  # the bus caches it until a write
+                self._apply_command(index, command)
+                self._last_command[index] = command
             servo.set_measured(
-                position_rad=servo_state.angle_rad[index],
-                velocity_rad_s=servo_state.velocity_rad_s[index],
-                current_a=servo_state.current_a[index],
-                temperature_c=servo_state.temperature_degc[index],
+                position_rad=angle,
+                velocity_rad_s=velocity,
+                current_a=current,
+                temperature_c=temperature,
             )
+
+    def _apply_command(self, index: int, command: ServoCommand) -> None:
+        plant = self.plant
+        if not command.torque_enabled:
+            plant.set_servo_command(index, ServoMode.OFF)
+        elif command.operating_mode == OperatingMode.CURRENT:
+            torque = command.goal_current_a * self._torque_constant
+            plant.set_servo_command(index, ServoMode.TORQUE, torque)
+        elif command.operating_mode in (
+            OperatingMode.POSITION,
+            OperatingMode.EXTENDED_POSITION,
+            OperatingMode.CURRENT_BASED_POSITION,
+        ):
+            plant.set_servo_command(index, ServoMode.POSITION, command.goal_position_rad)
+        else:
+            plant.set_servo_command(index, ServoMode.OFF)
 
     def _serve_sensors(self, now: float) -> None:
         """Give each emulator the physical state when its next frame is due (computing the
@@ -236,15 +260,16 @@ class MockRig:
         emulators = self.emulators
         assert emulators is not None
         due = self._next_due_s
+        served = self.frames_served
         if now >= due['gy95t']:
-            specific, rate = self.plant.imu_reading()
-            _position, rotation = self.plant.tip_pose()
+            specific, rate, rotation = self.plant.imu_frame()
             self._last_imu = ImuPhysicalState(
                 specific_force_m_s2=tuple(specific),
                 angular_rate_rad_s=tuple(rate),
                 orientation_wxyz=tuple(rotation_to_wxyz(rotation)),
             )
             emulators.imu.step(now, self._last_imu)
+            served['gy95t'] += 1
             due['gy95t'] = _next(due['gy95t'], now, 1.0 / emulators.imu_emulator.rate_hz)
         if now >= due['sonar']:
             distance = self.plant.sonar_range_m()
@@ -252,10 +277,12 @@ class MockRig:
                 distance_m=math.inf if distance is None else distance
             )
             emulators.sonar.step(now, self._last_sonar)
+            served['sonar'] += 1
             due['sonar'] = _next(due['sonar'], now, emulators.sonar_emulator.period_s)
         if now >= due['encoders']:
             self._last_encoders = EncoderPhysicalState(angles_rad=tuple(self.encoder_angles_rad()))
             emulators.encoders.step(now, self._last_encoders)
+            served['encoders'] += 1
             due['encoders'] = _next(due['encoders'], now, emulators.encoder_emulator.period_s)
         # Host commands (rate changes, SET_PERIOD, IMU queries) are answered between frames
         # too, with the last physical state (at most one poll period old).

@@ -928,6 +928,12 @@ class Plant:
         self._run(count, self._config.dt_s)
         return count
 
+    def steps(self, count: int) -> None:
+        """Exactly ``count`` steps of ``config.dt_s`` (the compiled plant: one kernel call)."""
+        if count < 0:
+            raise ValueError(f'count must be >= 0, got {count}')
+        self._run(int(count), self._config.dt_s)
+
     def _run(self, count: int, dt: float) -> None:
         """``count`` steps of ``dt``: the numpy step one by one, or kernel calls that each run
         up to the next scripted one-shot event (applied, as in ``_step``, at the first step
@@ -1333,6 +1339,19 @@ class Plant:
             error_flags=tuple(x.error for x in s),
         )
 
+    def servo_measurements(self) -> list[tuple[float, float, float, float, int]]:
+        """Per servo ``(angle [rad], velocity [rad/s], current [A], temperature [degC], error
+        bits)``: what the bus emulator's present-value registers need, without building a
+        ``ServoState`` (the mock reads it every 2 ms)."""
+        kt = self._config.servo_torque_constant_nm_per_a
+        if self._compiled:
+            k = kernels
+            return [
+                (r[k.S_Q], r[k.S_V], r[k.S_TORQUE] / kt, r[k.S_TEMP], int(r[k.S_ERROR]))
+                for r in self._k_servos.tolist()
+            ]
+        return [(x.q, x.v, x.torque / kt, x.temperature, x.error) for x in self._servos]
+
     def set_servo_temperature(self, index: int, temperature_degc: float) -> None:
         """Set a servo's winding temperature [degC] (fault-injection / test hook)."""
         if not isinstance(index, int) or not 0 <= index < 4:
@@ -1379,6 +1398,11 @@ class Plant:
         """
         specific, rate, _, _ = self._imu()
         return specific, rate
+
+    def imu_frame(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``imu_reading()`` and the tip rotation (3, 3) in one pass (the GY-95T's frame)."""
+        specific, rate, _, rot = self._imu()
+        return specific, rate, rot
 
     def _imu(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Specific force, angular rate, tip Jacobian (3, 2) and tip rotation (3, 3)."""

@@ -1,0 +1,128 @@
+"""Pacing of the mock's simulated clock against the wall clock, ROS-free.
+
+The mock's sim clock advances with the physics actually done. Each pass of the physics loop
+asks :meth:`SimPacer.target` for the sim time to advance to: the previous target plus the wall
+time since the previous pass times the configured real-time factor, but never more than
+``max_step_s`` of sim time in one pass. On a machine that keeps up (passes every ~1 ms) the sim
+clock follows the wall clock exactly; when a pass comes late (the machine is busy, the process
+was descheduled, the physics took longer than real time) the sim clock moves at most
+``max_step_s`` and the rest of the wall time is dropped: the simulation slows down instead of
+bursting to catch up, and every device frame stays due on the sim clock, so the sensor
+streams slow down together with the servo bus instead of starving.
+
+The measured real-time factor (sim seconds per wall second over the last ``window_s`` of wall
+time) and the total dropped time are reported; :attr:`SimPacer.slow` turns on when the
+measured factor falls below ``slow_below`` x the configured one and off again above
+``recover_above`` x (hysteresis), and :meth:`SimPacer.take_transition` hands each change out
+once so the caller can log it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+__all__ = ['SimPacer']
+
+
+class SimPacer:
+    """Sim clock that follows ``clock`` (wall seconds) x ``real_time_factor``, at most
+    ``max_step_s`` of sim time per :meth:`target` call."""
+
+    def __init__(
+        self,
+        clock: Callable[[], float],
+        *,
+        real_time_factor: float = 1.0,
+        max_step_s: float = 0.01,
+        window_s: float = 1.0,
+        slow_below: float = 0.9,
+        recover_above: float = 0.95,
+        sim_start_s: float = 0.0,
+    ) -> None:
+        for name, value in (
+            ('real_time_factor', real_time_factor),
+            ('max_step_s', max_step_s),
+            ('window_s', window_s),
+        ):
+            if not math.isfinite(value) or value <= 0.0:
+                raise ValueError(f'{name} must be finite and > 0, got {value!r}')
+        if not 0.0 < slow_below <= recover_above <= 1.0:
+            raise ValueError('need 0 < slow_below <= recover_above <= 1')
+        self._clock = clock
+        self.real_time_factor = float(real_time_factor)
+        self.max_step_s = float(max_step_s)
+        self.window_s = float(window_s)
+        self.slow_below = float(slow_below)
+        self.recover_above = float(recover_above)
+        self._sim_s = float(sim_start_s)
+        self._wall_s = clock()
+        self._window_wall_s = self._wall_s
+        self._window_sim_s = self._sim_s
+        self._measured = self.real_time_factor
+        self._dropped_s = 0.0
+        self._slow = False
+        self._transition = False
+        self._capped_passes = 0
+
+    @property
+    def sim_time_s(self) -> float:
+        """The sim time of the last target [s]."""
+        return self._sim_s
+
+    @property
+    def measured_real_time_factor(self) -> float:
+        """Sim seconds per wall second over the last complete window."""
+        return self._measured
+
+    @property
+    def dropped_s(self) -> float:
+        """Wall time not simulated so far, in sim seconds (the sim clock's total slip)."""
+        return self._dropped_s
+
+    @property
+    def capped_passes(self) -> int:
+        """Passes whose sim advance was limited to ``max_step_s``."""
+        return self._capped_passes
+
+    @property
+    def slow(self) -> bool:
+        """Whether the measured factor is below ``slow_below`` x the configured one."""
+        return self._slow
+
+    def target(self) -> float:
+        """The sim time [s] to advance to now (call once per pass of the physics loop)."""
+        wall = self._clock()
+        wanted = (wall - self._wall_s) * self.real_time_factor
+        self._wall_s = wall
+        step = wanted
+        if step > self.max_step_s:
+            self._dropped_s += step - self.max_step_s
+            self._capped_passes += 1
+            step = self.max_step_s
+        elif step < 0.0:
+            step = 0.0
+        self._sim_s += step
+        elapsed = wall - self._window_wall_s
+        if elapsed >= self.window_s:
+            self._measured = (self._sim_s - self._window_sim_s) / elapsed
+            self._window_wall_s = wall
+            self._window_sim_s = self._sim_s
+            ratio = self._measured / self.real_time_factor
+            if not self._slow and ratio < self.slow_below:
+                self._slow = True
+                self._transition = True
+            elif self._slow and ratio >= self.recover_above:
+                self._slow = False
+                self._transition = True
+        return self._sim_s
+
+    def take_transition(self) -> bool:
+        """True once after each change of :attr:`slow` (for a log line)."""
+        changed = self._transition
+        self._transition = False
+        return changed
+
+    def wall_until(self, sim_time_s: float) -> float:
+        """Wall seconds from the last pass until the sim clock would reach ``sim_time_s``."""
+        return max(0.0, (sim_time_s - self._sim_s) / self.real_time_factor)
