@@ -304,3 +304,43 @@ def test_bad_reference_and_stale_state_hold_then_recover(launcher, probe, tmp_pa
     relay.enable(True)
     assert wait_until(lambda: last_mode(debug) == 1.0, 3.0)
     assert wait_until(lambda: np.linalg.norm(relay.u() - np.array([0.2, 0.1])) < 0.01, 5.0)
+
+
+@pytest.mark.ros
+def test_sigint_while_commanding_logs_no_exception(launcher, probe, tmp_path: Path) -> None:
+    """Ctrl-C while the control cycles publish: a clean exit, no exception or traceback logged
+    (a cycle that runs as the context shuts down must not log a FATAL publish error)."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from contiro_control.controller_node import DEBUG_FIELDS
+
+    Relay(launcher, probe)
+    commands = probe.record('/servo/command', JointState)
+    debug = probe.record('/controller/debug', Float64MultiArray)
+    start_graph(launcher, tmp_path)
+    assert wait_until(lambda: last_mode(debug) == 1.0 and commands.count() > 100, 40.0)
+    # the debug message carries the state age and the blend weight
+    last = debug.last().data
+    age = last[DEBUG_FIELDS.index('state_age_s')]
+    weight = last[DEBUG_FIELDS.index('state_weight')]
+    assert math.isfinite(age) and 0.0 <= weight <= 1.0, (age, weight)
+    controller = launcher.processes[-1]
+    code = controller.stop()
+    output = controller.output()
+    assert code == 0, output
+    for word in ('Exception', 'Traceback', 'FATAL'):
+        assert word not in output, output
+
+
+@pytest.mark.ros
+def test_invalid_state_age_bounds_refuse_to_start(launcher) -> None:  # type: ignore[no-untyped-def]
+    process = launcher.start(
+        'controller',
+        'controller_node',
+        CONTROLLER_PARAMS,
+        {'state_age_soft_periods': 10.0, 'state_age_hard_s': 0.05},
+    )
+    assert wait_until(lambda: not process.is_running(), 30.0)
+    assert process.returncode == 2
+    assert 'state age' in process.output()
