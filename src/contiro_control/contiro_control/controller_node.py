@@ -363,6 +363,10 @@ class ControllerNode(Node):
         self.u_pred = np.zeros(2)
         self.u_filt = np.zeros(2)
         self.du_filt = np.zeros(2)
+        self.state_u = np.zeros(2)
+        self.state_du = np.zeros(2)
+        self.state_pair = (self.state_u, self.state_du)
+        self.imu_buffer = np.zeros(3)
         self.law_tensions = self.law_out[kernels.OUT_TENSIONS : kernels.OUT_TENSIONS + 4]
         self.law_servo = self.law_out[kernels.OUT_SERVO : kernels.OUT_SERVO + 4]
         self.msg_position = JointState()
@@ -422,16 +426,50 @@ class ControllerNode(Node):
         return float(self.get_clock().now().nanoseconds) * 1e-9
 
     # ------------------------------------------------------------------ callbacks
+    def _read_state(self, message: JointState) -> None:
+        """Copy ``(u, du)`` into the preallocated state arrays; MessageError if unusable.
+
+        The observer's layout (``bend_x, bend_y`` in order) is read field by field without new
+        arrays; any other layout goes through ``read_joint_state`` (same checks, same errors).
+        """
+        names = message.name
+        position = message.position
+        velocity = message.velocity
+        if (
+            len(names) == 2
+            and names[0] == ARM_JOINTS[0]
+            and names[1] == ARM_JOINTS[1]
+            and len(position) == 2
+            and len(velocity) == 2
+            and len(message.effort) in (0, 2)
+        ):
+            p0, p1, v0, v1 = position[0], position[1], velocity[0], velocity[1]
+            if not (math.isfinite(p0) and math.isfinite(p1)):
+                raise MessageError(f'non-finite position: {[p0, p1]}')
+            if not (math.isfinite(v0) and math.isfinite(v1)):
+                raise MessageError(f'non-finite velocity: {[v0, v1]}')
+            if len(message.effort) and not all(math.isfinite(x) for x in message.effort):
+                raise MessageError(f'non-finite effort: {list(message.effort)}')
+            u, du = self.state_u, self.state_du
+            u[0] = p0
+            u[1] = p1
+            du[0] = v0
+            du[1] = v1
+            return
+        pos, vel, _effort = read_joint_state(message, ARM_JOINTS)
+        if pos is None or vel is None:
+            raise MessageError('position and velocity are required')
+        self.state_u[:] = pos
+        self.state_du[:] = vel
+
     def _on_state(self, message: JointState) -> None:
         try:
-            position, velocity, _effort = read_joint_state(message, ARM_JOINTS)
-            if position is None or velocity is None:
-                raise MessageError('position and velocity are required')
+            self._read_state(message)
         except MessageError as error:
             self.diagnostics.count('state_rejected')
             self.diagnostics.error(f'/arm/state: {error}')
             return
-        self.state = (position, velocity)
+        self.state = self.state_pair
         self.state_rx_s = self._now_s()
         stamp = stamp_to_s(message.header.stamp)
         self.state_stamp_s = stamp if stamp > 0.0 else self.state_rx_s
@@ -448,10 +486,14 @@ class ControllerNode(Node):
 
     def _on_imu(self, message: Imu) -> None:
         a = message.linear_acceleration
-        values = np.array([a.x, a.y, a.z], dtype=np.float64)
-        if not np.all(np.isfinite(values)):
+        x, y, z = a.x, a.y, a.z
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             self.diagnostics.count('imu_rejected')
             return
+        values = self.imu_buffer
+        values[0] = x
+        values[1] = y
+        values[2] = z
         self.imu = values
         self.imu_rx_s = self._now_s()
 
