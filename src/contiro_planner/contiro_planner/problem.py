@@ -51,6 +51,7 @@ from scipy.special import ndtri
 
 from contiro_model import kinematics
 from contiro_model.rig import RigParameters
+from contiro_planner import kernels as kn
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -541,6 +542,7 @@ class ProblemContext:
     obstacle_bz32: NDArray[np.float32]  # (N, J) -2 o_z
     obstacle_norm2: FloatArray  # (N, J) |o|^2
     start_slack_m: float  # clearance minus required margin at knot 0 (inf without obstacles)
+    kernel_refs: FloatArray  # (N, 7) u_ref, du_ref, tip_ref at knots 1..N (compiled path)
 
     @property
     def num_obstacles(self) -> int:
@@ -697,7 +699,38 @@ class TrajectoryEvaluator:
             obstacle_bz32=(-2.0 * centres[..., 2]).astype(np.float32),
             obstacle_norm2=np.einsum('nji,nji->nj', centres, centres),
             start_slack_m=start_slack,
+            kernel_refs=np.ascontiguousarray(np.hstack([u_ref[1:], du_ref[1:], tip_ref[1:]])),
         )
+
+    def kernel_params(self, continuous_eq11: bool = False) -> FloatArray:
+        """The scalar parameters of :mod:`contiro_planner.kernels` (indices ``P_*`` there)."""
+        cfg = self.config
+        out = np.zeros(kn.NUM_PARAMS)
+        out[kn.P_LENGTH] = self.length_m
+        out[kn.P_DT] = self.step_s
+        out[kn.P_SPEED_LIMIT] = self.speed_limit_rad_s
+        out[kn.P_MAX_BEND] = self.max_bending_rad
+        out[kn.P_SPHERE_RADIUS] = self.sphere_radius_m
+        out[kn.P_SAFETY] = cfg.safety_distance_m
+        out[kn.P_INFLUENCE] = cfg.influence_distance_m
+        out[kn.P_Z] = self.z_quantile
+        out[kn.P_W_JOINT] = cfg.joint_weight_per_rad2
+        out[kn.P_W_RATE] = cfg.joint_rate_weight_s2_per_rad2
+        out[kn.P_W_TIP] = cfg.tip_weight_per_m2
+        out[kn.P_TERMINAL] = cfg.terminal_factor
+        out[kn.P_W_EFFORT] = cfg.effort_weight_s4_per_rad2
+        out[kn.P_W_SMOOTH] = cfg.smoothness_weight_s4_per_rad2
+        out[kn.P_W_SPEED] = cfg.speed_weight_s2_per_rad2
+        out[kn.P_W_CURV] = cfg.curvature_weight_per_rad2
+        out[kn.P_W_ACC] = cfg.tip_accel_weight_s4_per_m2
+        out[kn.P_ACC_LIMIT] = cfg.tip_accel_limit_m_s2
+        out[kn.P_A_O] = cfg.obstacle_weight
+        out[kn.P_W_CHANCE] = cfg.chance_weight_per_m2
+        out[kn.P_VIOLATION] = cfg.violation_cost
+        out[kn.P_SIGMA_EQ11] = SIGMA_EQ11_M2
+        out[kn.P_POINTS] = cfg.collision_points
+        out[kn.P_CONTINUOUS] = 1.0 if continuous_eq11 else 0.0
+        return out
 
     # ---------------------------------------------------------------- kinematics
     def coefficients(self, u: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -767,6 +800,16 @@ class TrajectoryEvaluator:
         sh *= t32
         return sh, ch
 
+    def coefficients_cm(self, u: FloatArray, ws: Workspace) -> tuple[FloatArray, FloatArray]:
+        """Float64 ``c_xy``, ``c_z`` (P, N, K) for ``u`` (2, N, K) (:meth:`coefficients`)."""
+        c_xy, c_z = self.coefficients(np.moveaxis(u, 0, -1))  # (N, K, P)
+        pkn = (c_xy.shape[-1], *c_xy.shape[:-1])
+        out_xy = ws.buf('c_xy64', pkn)
+        out_z = ws.buf('c_z64', pkn)
+        out_xy[...] = np.moveaxis(c_xy, -1, 0)
+        out_z[...] = np.moveaxis(c_z, -1, 0)
+        return out_xy, out_z
+
     def tip(self, u: FloatArray) -> FloatArray:
         """Tip positions (..., 3) via :func:`contiro_model.kinematics.tip_position`."""
         return kinematics.tip_position(u, self.length_m)
@@ -802,8 +845,10 @@ class TrajectoryEvaluator:
         err[0] += err[1]
         err[0] *= cfg.joint_rate_weight_s2_per_rad2
         step += err[0]
-        # --- geometry (float32 hot path), tip = last collision point
-        c_xy, c_z = self.coefficients32(u, ws)
+        # --- geometry (float32 hot path; float64 batches in float64), tip = last collision point
+        c_xy, c_z = (
+            self.coefficients32(u, ws) if ws.dtype is np.float32 else self.coefficients_cm(u, ws)
+        )
         tip = ws.buf('e_tip', (3, n, k_samples))
         np.multiply(u, c_xy[-1], out=tip[:2])
         tip[2] = c_z[-1]
@@ -855,8 +900,8 @@ class TrajectoryEvaluator:
         self,
         ctx: ProblemContext,
         u: FloatArray,
-        c_xy: NDArray[np.float32],
-        c_z: NDArray[np.float32],
+        c_xy: NDArray[Any],
+        c_z: NDArray[Any],
         cost: FloatArray,
         violations: NDArray[np.int64],
         min_clear: FloatArray,
@@ -867,13 +912,14 @@ class TrajectoryEvaluator:
         n, k = u.shape[1:]
         plane = (n, k)
         pkn = c_xy.shape
+        gdt = c_xy.dtype.type  # geometry dtype: float32 on the hot path, else float64
         bufs = {
-            'd2': ws.buf('o_d2', pkn, np.float32),
-            'tmp': ws.buf('o_tmp', pkn, np.float32),
+            'd2': ws.buf('o_d2', pkn, gdt),
+            'tmp': ws.buf('o_tmp', pkn, gdt),
             'a': ws.buf('o_a', plane),
-            'a32': ws.buf('o_a32', plane, np.float32),
+            'a32': ws.buf('o_a32', plane, gdt),
             'b': ws.buf('o_b', plane),
-            'd2_min32': ws.buf('o_d2min32', plane, np.float32),
+            'd2_min32': ws.buf('o_d2min32', plane, gdt),
             'clearance': ws.buf('o_clear', plane),
             'slack': ws.buf('o_slack', plane),
             'viol': ws.buf('o_viol', plane),
@@ -918,8 +964,8 @@ class TrajectoryEvaluator:
         self,
         ctx: ProblemContext,
         u: FloatArray,
-        c_xy: NDArray[np.float32],
-        c_z: NDArray[np.float32],
+        c_xy: NDArray[Any],
+        c_z: NDArray[Any],
     ) -> BoolArray:
         """(P, N, J) mask: collision sphere p of some sample may reach obstacle j at step n.
 
@@ -951,8 +997,8 @@ class TrajectoryEvaluator:
         j: int,
         steps: slice,
         u: FloatArray,
-        c_xy: NDArray[np.float32],
-        c_z: NDArray[np.float32],
+        c_xy: NDArray[Any],
+        c_z: NDArray[Any],
         bufs: dict[str, NDArray[Any]],
         cost: FloatArray,
         violations: NDArray[np.int64],
@@ -977,7 +1023,12 @@ class TrajectoryEvaluator:
         a += 2.0 * self.length_m
         a32[...] = a
         np.multiply(c_xy, a32, out=d2)
-        np.multiply(c_z, ctx.obstacle_bz32[steps, j : j + 1], out=tmp)
+        bz = (
+            ctx.obstacle_bz32[steps, j : j + 1]
+            if tmp.dtype == np.float32
+            else -2.0 * ctx.obstacle_centres[steps, j, 2:3]
+        )
+        np.multiply(c_z, bz, out=tmp)
         d2 += tmp
         np.min(d2, axis=0, out=d2_min32)  # closest covering sphere (n, K)
         if d2_min is not d2_min32:
@@ -1024,10 +1075,10 @@ class TrajectoryEvaluator:
         j: int,
         steps: slice,
         u: FloatArray,
-        c_xy: NDArray[np.float32],
-        c_z: NDArray[np.float32],
-        d2: NDArray[np.float32],
-        d2_min32: NDArray[np.float32],
+        c_xy: NDArray[Any],
+        c_z: NDArray[Any],
+        d2: NDArray[Any],
+        d2_min32: NDArray[Any],
         d2_min: FloatArray,
         ws: Workspace,
     ) -> FloatArray:
@@ -1062,8 +1113,10 @@ def build_plan(
     evaluation: Evaluation,
     feasible: bool,
     status: str,
+    tip_m: FloatArray | None = None,
 ) -> Plan:
-    """Assemble a :class:`Plan` (N+1 knots) from knots 1..N of a single rollout."""
+    """Assemble a :class:`Plan` (N+1 knots) from knots 1..N of a single rollout (``tip_m``
+    (N+1, 3): the tips when the caller has them, else from ``ev.tip``)."""
     u_full = np.vstack([ctx.u0, u_traj])
     du_full = np.vstack([ctx.du0, du_traj])
     ddu_full = np.vstack([ddu_traj, ddu_traj[-1:]])
@@ -1072,7 +1125,7 @@ def build_plan(
         u=u_full,
         du=du_full,
         ddu=ddu_full,
-        tip_m=ev.tip(u_full),
+        tip_m=ev.tip(u_full) if tip_m is None else tip_m,
         cost=float(evaluation.cost[0]),
         min_clearance_m=float(evaluation.min_clearance_m[0]),
         min_margin_m=float(evaluation.min_margin_m[0]),

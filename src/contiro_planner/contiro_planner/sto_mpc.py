@@ -27,6 +27,12 @@ Formulation (details in docs/planner.md and :mod:`contiro_planner.problem`):
   (:mod:`contiro_planner.rrt`) seeds a new round of sampling; if that fails too, the plan
   brakes the arm to rest (``feasible=False``).
 * warm start: the nominal is shifted by the number of steps elapsed since the last call.
+* compiled path (``compiled=True``, the default): sampling after the normal draw, rollouts,
+  every cost term and the MPPI update run in the numba kernels of
+  :mod:`contiro_planner.kernels` (float64); ``compiled=False`` runs the readable numpy code,
+  which the tests use as the oracle. Both draw the same noise from the seeded generator.
+* anytime budget: :meth:`StoMpc.set_budget` lowers the sample count / iterations of the next
+  solves (see :class:`contiro_planner.anytime.AnytimeBudget`); ``PlanStats`` reports those used.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from scipy.signal import savgol_filter
 
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.rig import RigParameters, load_rig
+from contiro_planner import kernels as kn
 from contiro_planner.problem import (
     BoolArray,
     Evaluation,
@@ -92,7 +99,8 @@ class StoMpcConfig(PlannerConfig):
     rrt_lookahead_s: float = 2.0  # how far along the reference a free goal is searched
     rrt_speed_rad_s: float = 0.8  # speed along the RRT path of the seed trajectory
     rrt_max_iterations: int = 1500
-    batch_float32: bool = True  # sample rollouts in float32 (the plan itself is float64)
+    batch_float32: bool = True  # numpy path: sample rollouts in float32 (plan in float64)
+    compiled: bool = True  # numba kernels (float64); False: the numpy implementation (oracle)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -166,18 +174,58 @@ class StoMpc:
             cfg.noise_smoothing, n, cfg.lowpass_correlation, cfg.savgol_window, cfg.savgol_order
         )
         self._clip = chance_quantile(0.5 + 0.5 * cfg.noise_clip_confidence) * cfg.noise_std_rad_s2
-        # component-major buffers (axis, step, sample): the filter is one GEMM per axis
-        self._xi = np.empty((2, n, k), dtype=np.float32)
+        # Component-major buffers (axis, step, sample), flat so that a smaller sample budget
+        # K' <= K is a contiguous (2, N, K') view of the same memory (no allocation per call).
+        self._xi_flat = np.empty(2 * n * k, dtype=np.float32)
         self._u1 = np.empty(n * k, dtype=np.float32)  # Box-Muller uniforms (2 n k / 2 each)
         self._u2 = np.empty(n * k, dtype=np.float32)
-        self._eps = np.empty((2, n, k), dtype=np.float32)
+        self._eps_flat = np.empty(2 * n * k, dtype=np.float32)
         # sigma folded into the filter: eps = (sigma F) xi, then clipped at +-z_c sigma
         self._filter32 = (cfg.noise_std_rad_s2 * self._filter).astype(np.float32)
+        self._filter64 = cfg.noise_std_rad_s2 * self._filter
         self._dtype: type = np.float32 if cfg.batch_float32 else np.float64
-        self._v: NDArray[Any] = np.empty((2, n, k), dtype=self._dtype)
+        self._v_flat: NDArray[Any] = np.empty(2 * n * k, dtype=self._dtype)
+        # compiled path: float64 candidates and results, one set of flat buffers
+        self._kparams = ev.kernel_params()
+        self._kflat = {name: np.empty(2 * n * k) for name in ('v', 'u', 'du', 'eff')}
+        self._kflat['tip'] = np.empty(3 * n * k)
+        self._k1 = {name: np.empty((2, n, 1)) for name in ('v', 'u', 'du', 'eff')}
+        self._k1['tip'] = np.empty((3, n, 1))
+        self._kvec = {name: np.empty(k) for name in ('speed', 'bend', 'cost', 'clear', 'margin')}
+        self._kvec1 = {name: np.empty(1) for name in ('speed', 'bend', 'cost', 'clear', 'margin')}
+        self._kviol = np.empty(k, dtype=np.int64)
+        self._kviol1 = np.empty(1, dtype=np.int64)
+        self._kspan: dict[int, NDArray[np.int64]] = {}
+        self._control_gain = cfg.control_cost_gamma / cfg.noise_std_rad_s2**2
+        self._samples = k
+        self._iterations = cfg.iterations
         self._dynamics = NominalDynamics(self.rig) if cfg.check_torque else None
+        self._kmodel = (
+            self._dynamics.kernel_model() if self._dynamics is not None else (ev.fractions,) * 3
+        )
         self._torque_limit_nm = self.rig.cable_hole_radius_m * self.rig.cable_max_tension_n
         self.reset()
+
+    # ---------------------------------------------------------------- budget
+    @property
+    def budget(self) -> tuple[int, int]:
+        """``(samples, iterations)`` the next ``plan`` calls use."""
+        return self._samples, self._iterations
+
+    def set_budget(self, samples: int, iterations: int) -> None:
+        """Use ``samples`` (8 <= K' <= num_samples) and ``iterations`` (1 <= I' <= iterations)
+        in the next solves (the anytime budget); ``ValueError`` outside those bounds."""
+        cfg = self.config
+        if not isinstance(samples, int) or not 8 <= samples <= cfg.num_samples:
+            raise ValueError(
+                f'samples must be an integer in [8, {cfg.num_samples}], got {samples!r}'
+            )
+        if not isinstance(iterations, int) or not 1 <= iterations <= cfg.iterations:
+            raise ValueError(
+                f'iterations must be an integer in [1, {cfg.iterations}], got {iterations!r}'
+            )
+        self._samples = samples
+        self._iterations = iterations
 
     # ---------------------------------------------------------------- protocol
     @property
@@ -245,30 +293,145 @@ class StoMpc:
         np.sin(angle, out=flat[half:])
         flat[half:] *= radius
 
-    def _sample(self, nominal: FloatArray, specials: Sequence[FloatArray]) -> NDArray[Any]:
-        """Fill and return the candidate controls (2, N, K), component-major."""
+    def _view(self, flat: NDArray[Any], samples: int) -> NDArray[Any]:
+        """The contiguous (2, N, K') view of a flat buffer."""
+        n = self.horizon_steps
+        return flat[: 2 * n * samples].reshape(2, n, samples)
+
+    def _noise(self, samples: int) -> NDArray[np.float32]:
+        """Standard-normal draws xi (2, N, K') from the seeded generator (both paths)."""
+        xi = self._view(self._xi_flat, samples)
+        self._standard_normal(xi)
+        return xi
+
+    def _sample(
+        self, nominal: FloatArray, specials: Sequence[FloatArray], samples: int
+    ) -> NDArray[Any]:
+        """Fill and return the candidate controls (2, N, K'), component-major."""
         cfg = self.config
-        self._standard_normal(self._xi)
-        np.matmul(self._filter32, self._xi, out=self._eps)
-        np.clip(self._eps, -self._clip, self._clip, out=self._eps)
-        np.add(self._eps, nominal.T.astype(self._dtype)[:, :, None], out=self._v)
+        xi = self._noise(samples)
+        eps = self._view(self._eps_flat, samples)
+        v = self._view(self._v_flat, samples)
+        np.matmul(self._filter32, xi, out=eps)
+        np.clip(eps, -self._clip, self._clip, out=eps)
+        np.add(eps, nominal.T.astype(self._dtype)[:, :, None], out=v)
         limit = cfg.joint_accel_limit_rad_s2
-        np.clip(self._v, -limit, limit, out=self._v)
-        self._v[:, :, 0] = nominal.T
+        np.clip(v, -limit, limit, out=v)
+        self._set_specials(v, nominal, specials)
+        return v
+
+    @staticmethod
+    def _set_specials(v: NDArray[Any], nominal: FloatArray, specials: Sequence[FloatArray]) -> None:
+        v[:, :, 0] = nominal.T
         for index, special in enumerate(specials, start=1):
-            self._v[:, :, index] = special.T
-        return self._v
+            v[:, :, index] = special.T
+
+    def _span(self, ctx: ProblemContext) -> NDArray[np.int64]:
+        """The broad phase's (N, J, 2) scratch for this number of obstacles (kept per J)."""
+        j = ctx.num_obstacles
+        span = self._kspan.get(j)
+        if span is None:
+            span = np.empty((self.horizon_steps, j, 2), dtype=np.int64)
+            self._kspan[j] = span
+        return span
+
+    def _kernel_evaluate(
+        self, ctx: ProblemContext, v: FloatArray, bufs: dict[str, FloatArray], single: bool
+    ) -> tuple[FloatArray, FloatArray, FloatArray, Evaluation]:
+        """Compiled rollout + evaluation of candidates ``v`` (2, N, K'): (u, du, eff, eval)."""
+        samples = v.shape[2]
+        vec = self._kvec1 if single else self._kvec
+        viol = self._kviol1 if single else self._kviol
+        if single:
+            u, du, eff, tip = bufs['u'], bufs['du'], bufs['eff'], bufs['tip']
+        else:
+            u, du, eff = (self._view(bufs[name], samples) for name in ('u', 'du', 'eff'))
+            tip = bufs['tip'][: 3 * self.horizon_steps * samples].reshape(3, -1, samples)
+        cost = vec['cost'][:samples]
+        violations = viol[:samples]
+        clear = vec['clear'][:samples]
+        margin = vec['margin'][:samples]
+        kn.rollout_evaluate(
+            ctx.u0,
+            ctx.du0,
+            v,
+            self._kparams,
+            ctx.kernel_refs,
+            ctx.prev_ddu,
+            ctx.tip0,
+            ctx.obstacle_centres,
+            ctx.obstacle_norm2,
+            ctx.obstacle_radii,
+            ctx.sigma_max,
+            ctx.isotropic,
+            ctx.obstacle_cov,
+            self._span(ctx),
+            u,
+            du,
+            eff,
+            vec['speed'][:samples],
+            vec['bend'][:samples],
+            tip,
+            cost,
+            violations,
+            clear,
+            margin,
+        )
+        return u, du, eff, Evaluation(cost, violations, clear, margin, tip)
+
+    def _evaluate_single(
+        self, ctx: ProblemContext, controls: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, Evaluation]:
+        """One control sequence (N, 2) rolled out and evaluated in float64 (as
+        ``evaluate_controls``): (u, du, ddu_eff) (N, 2) each and its evaluation."""
+        if not self.config.compiled:
+            return evaluate_controls(self.evaluator, ctx, controls)
+        v = self._k1['v']
+        v[:, :, 0] = controls.T
+        u, du, eff, result = self._kernel_evaluate(ctx, v, self._k1, single=True)
+        evaluation = Evaluation(
+            result.cost.copy(),
+            result.violations.copy(),
+            result.min_clearance_m.copy(),
+            result.min_margin_m.copy(),
+            result.tip.copy(),
+        )
+        return u[:, :, 0].T.copy(), du[:, :, 0].T.copy(), eff[:, :, 0].T.copy(), evaluation
+
+    def _iterate_compiled(
+        self, ctx: ProblemContext, nominal: FloatArray, specials: Sequence[FloatArray]
+    ) -> tuple[FloatArray, FloatArray, Evaluation, float]:
+        """One sampling round in the compiled kernels (same contract as ``_iterate``)."""
+        cfg = self.config
+        samples = self._samples
+        nominal = np.ascontiguousarray(nominal, dtype=np.float64)
+        xi = self._noise(samples)
+        v = self._view(self._kflat['v'], samples)
+        kn.sample_candidates(
+            xi, self._filter64, self._clip, nominal, cfg.joint_accel_limit_rad_s2, v
+        )
+        self._set_specials(v, nominal, specials)
+        _, _, eff, result = self._kernel_evaluate(ctx, v, self._kflat, single=False)
+        updated = np.empty_like(nominal)
+        ess = kn.mppi_update(
+            result.cost, eff, nominal, self._control_gain, cfg.temperature, updated
+        )
+        if cfg.smooth_update:
+            updated = self._smooth(updated)
+        return updated, eff, result, ess
 
     def _iterate(
         self, ctx: ProblemContext, nominal: FloatArray, specials: Sequence[FloatArray]
     ) -> tuple[FloatArray, FloatArray, Evaluation, float]:
         """One sampling round: returns (updated nominal, effective samples, evaluation, ESS)."""
         cfg = self.config
+        if cfg.compiled:
+            return self._iterate_compiled(ctx, nominal, specials)
         ev = self.evaluator
-        v = self._sample(nominal, specials)
+        v = self._sample(nominal, specials, self._samples)
         # the batch runs in float32 (halves the memory traffic); the plan is re-evaluated in
         # float64 by evaluate_controls
-        ws = ev.workspace(ev.horizon_steps, cfg.num_samples, self._dtype)
+        ws = ev.workspace(ev.horizon_steps, self._samples, self._dtype)
         u, du, eff, speed_ex, bend_ex = rollout(
             ctx.u0, ctx.du0, v, ev.step_s, ev.speed_limit_rad_s, ev.max_bending_rad, ws
         )
@@ -424,19 +587,19 @@ class StoMpc:
         result: Evaluation | None = None
         ess = 0.0
         for attempt in range(2):
-            for _ in range(cfg.iterations):
+            for _ in range(self._iterations):
                 nominal, eff, result, ess = self._iterate(ctx, nominal, specials)
                 iterations += 1
             assert result is not None
             feasible_mask = result.violations == 0
             feasible_mask[_BRAKE_INDEX] = False  # stopping is the last resort, not a plan
             if np.any(feasible_mask):
-                single = evaluate_controls(ev, ctx, nominal)
+                single = self._evaluate_single(ctx, nominal)
                 if single[3].violations[0] == 0:
                     chosen = single
                 else:
                     best = int(np.argmin(np.where(feasible_mask, result.cost, np.inf)))
-                    chosen = evaluate_controls(ev, ctx, eff[:, :, best].T.copy())
+                    chosen = self._evaluate_single(ctx, eff[:, :, best].T.copy())
                     status = 'best_sample'
                 break
             # blocked: every sample except braking breaks a chance constraint
@@ -458,7 +621,7 @@ class StoMpc:
         if chosen is None and result is not None and escape:
             # every plan violates already at the start: take the least-penalty sample
             best = int(np.argmin(result.cost))
-            chosen = evaluate_controls(ev, ctx, eff[:, :, best].T.copy())
+            chosen = self._evaluate_single(ctx, eff[:, :, best].T.copy())
             status = 'escape_start_violates'
             feasible = False
         if chosen is None:
@@ -468,17 +631,20 @@ class StoMpc:
         else:
             u_traj, du_traj, ddu_traj, evaluation = chosen
             self._nominal = ddu_traj.copy()
+            tips = None
+            if cfg.compiled:  # the kernel's tips of knots 1..N (paper eq. (1))
+                tips = np.vstack([ctx.tip0, evaluation.tip[:, :, 0].T])
             plan = build_plan(
-                ev, self.name, ctx, u_traj, du_traj, ddu_traj, evaluation, feasible, status
+                ev, self.name, ctx, u_traj, du_traj, ddu_traj, evaluation, feasible, status, tips
             )
         self._last_t = t
         self._prev_ddu = plan.ddu[0].copy()
         torque_ok, max_torque = self._torque_check(plan)
         solve_time_s = time.perf_counter() - start
-        sample_steps = cfg.num_samples * n * max(iterations, 1)
+        sample_steps = self._samples * n * max(iterations, 1)
         stats = PlanStats(
             solve_time_s=solve_time_s,
-            num_samples=cfg.num_samples,
+            num_samples=self._samples,
             num_violating_samples=num_violating,
             iterations=iterations,
             effective_sample_size=ess,
@@ -505,6 +671,9 @@ class StoMpc:
     def _torque_check(self, plan: Plan) -> tuple[bool, float]:
         if self._dynamics is None:
             return True, float('nan')
-        tau = self._dynamics.inverse_dynamics(plan.u[:-1], plan.du[:-1], plan.ddu[:-1])
-        peak = float(np.max(np.abs(tau)))
+        if self.config.compiled:
+            peak = kn.peak_torque(plan.u[:-1], plan.du[:-1], plan.ddu[:-1], *self._kmodel)
+        else:
+            tau = self._dynamics.inverse_dynamics(plan.u[:-1], plan.du[:-1], plan.ddu[:-1])
+            peak = float(np.max(np.abs(tau)))
         return peak <= self._torque_limit_nm, peak

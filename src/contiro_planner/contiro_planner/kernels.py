@@ -1,0 +1,688 @@
+"""Compiled (numba) STO-MPC hot loop: sampling, batched rollout, every cost term, MPPI update.
+
+The same formulas as the readable numpy code in :mod:`contiro_planner.problem` (``rollout``,
+``TrajectoryEvaluator.evaluate``) and :mod:`contiro_planner.sto_mpc` (``StoMpc._sample``,
+``StoMpc._iterate``), written one sample at a time on plain float64 scalars so that numba
+compiles them to loops without temporaries. The numpy code stays the oracle:
+``test/contiro_planner/test_kernels.py`` checks these against it.
+
+Layout: component-major ``(axis, step, sample)`` arrays ``(2, N, K)`` as in the numpy path.
+Every kernel is ``@kernel`` (nopython, cached, ``nogil``: the replanner solves on a worker
+thread beside its ROS executor); none is parallel (the machine's two cores are shared).
+
+Random numbers are not drawn here: the caller fills the standard-normal buffer ``xi`` from its
+seeded ``numpy.random.Generator`` (float32 Box-Muller, as the numpy path), so both paths see
+the same noise and the plans stay deterministic per seed.
+
+Geometry: the covering spheres sit at the arc fractions ``(2i + 1) / (2M)`` plus the tip
+(``problem.collision_fractions``), so their half-angles ``f theta / 2`` are the odd multiples
+``(2i + 1) phi`` of ``phi = theta / (4M)`` and the tip is ``2M phi``: one ``sin`` / ``cos``
+per sample-step, the others by the angle-addition recurrence (error ~1e-15 over 9 spheres).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from contiro_model import kernels as model_kernels
+from contiro_model.jit import kernel
+
+FloatArray = NDArray[np.float64]
+Float32Array = NDArray[np.float32]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+__all__ = [
+    'NUM_PARAMS',
+    'P_LENGTH',
+    'evaluate_batch',
+    'mppi_update',
+    'peak_torque',
+    'rollout_batch',
+    'rollout_evaluate',
+    'sample_candidates',
+    'tip_positions',
+]
+
+# Indices of the scalar parameter vector (see TrajectoryEvaluator.kernel_params).
+P_LENGTH = 0  # L [m]
+P_DT = 1  # dt [s]
+P_SPEED_LIMIT = 2  # |du_i| limit [rad/s]
+P_MAX_BEND = 3  # theta_max [rad]
+P_SPHERE_RADIUS = 4  # covering-sphere radius [m]
+P_SAFETY = 5  # d_safe [m]
+P_INFLUENCE = 6  # d_min of eq. (11) [m]
+P_Z = 7  # z = Phi^-1(confidence)
+P_W_JOINT = 8  # [1/rad^2]
+P_W_RATE = 9  # [s^2/rad^2]
+P_W_TIP = 10  # [1/m^2]
+P_TERMINAL = 11  # terminal factor
+P_W_EFFORT = 12  # [s^4/rad^2]
+P_W_SMOOTH = 13  # [s^4/rad^2]
+P_W_SPEED = 14  # [s^2/rad^2]
+P_W_CURV = 15  # [1/rad^2]
+P_W_ACC = 16  # [s^4/m^2]
+P_ACC_LIMIT = 17  # tip acceleration limit [m/s^2]
+P_A_O = 18  # A_o of eq. (10)-(11)
+P_W_CHANCE = 19  # [1/m^2]
+P_VIOLATION = 20  # cost per violating (step, obstacle)
+P_SIGMA_EQ11 = 21  # sigma of eq. (10)-(11) [m^2]
+P_POINTS = 22  # M covering spheres before the tip
+P_CONTINUOUS = 23  # 1.0: continuous eq. (11) (subtract its value at d_min)
+NUM_PARAMS = 24
+
+_THETA_GUARD_RAD = 1e-9
+
+
+@kernel
+def sample_candidates(
+    xi: Float32Array,
+    filt: FloatArray,
+    clip: float,
+    nominal: FloatArray,
+    limit: float,
+    out: FloatArray,
+) -> None:
+    """Candidates ``v = clip(U + clip(F xi, +-z_c sigma), +-a_max)`` (2, N, K) into ``out``.
+
+    Paper Sec. 2.2 (1), Gaussian sampling around the nominal ``U`` (N, 2): ``filt`` (N, N) is
+    ``sigma F`` (the unit-variance low-pass across the horizon, sigma folded in), ``xi``
+    (2, N, K) standard normal, ``clip`` = z_c sigma, ``limit`` = a_max [rad/s^2].
+    """
+    steps = filt.shape[0]
+    samples = xi.shape[2]
+    for a in range(2):
+        for n in range(steps):
+            row = out[a, n]
+            for k in range(samples):
+                row[k] = 0.0
+            for i in range(steps):
+                f = filt[n, i]
+                if f == 0.0:
+                    continue  # the AR(1) low-pass is lower triangular
+                src = xi[a, i]
+                for k in range(samples):
+                    row[k] += f * src[k]
+            base = nominal[n, a]
+            for k in range(samples):
+                e = min(max(row[k], -clip), clip)
+                row[k] = min(max(base + e, -limit), limit)
+
+
+@kernel
+def rollout_batch(
+    u0: FloatArray,
+    du0: FloatArray,
+    ddu: FloatArray,
+    params: FloatArray,
+    u: FloatArray,
+    du: FloatArray,
+    eff: FloatArray,
+    speed_excess: FloatArray,
+    bend_excess: FloatArray,
+) -> None:
+    """``problem.rollout`` of the K samples of ``ddu`` (2, N, K) into the output arrays.
+
+    ``du_raw = du0 + dt sum ddu`` clipped per component at the speed limit, the effective
+    acceleration from the clipped speeds, the trapezoid rule for ``u`` (exact for
+    piecewise-constant acceleration), then the bending limit ``|u| <= theta_max`` by radial
+    projection with the outward speed removed (per knot). Steps outside, samples inside: every
+    access is contiguous (a per-sample loop strides N K-wide rows, which thrashes L1).
+    """
+    dt = params[P_DT]
+    vmax = params[P_SPEED_LIMIT]
+    bend = params[P_MAX_BEND]
+    limit2 = bend * bend
+    inv_dt = 1.0 / dt
+    half_dt = 0.5 * dt
+    samples = ddu.shape[2]
+    # per sample: raw speed (2), clipped speed of the previous knot (2), unprojected u (2)
+    state = np.empty((6, samples))
+    for k in range(samples):
+        state[0, k] = du0[0]
+        state[1, k] = du0[1]
+        state[2, k] = du0[0]
+        state[3, k] = du0[1]
+        state[4, k] = u0[0]
+        state[5, k] = u0[1]
+        speed_excess[k] = 0.0
+        bend_excess[k] = 0.0
+    for n in range(ddu.shape[1]):
+        for k in range(samples):
+            raw0 = state[0, k] + ddu[0, n, k] * dt
+            raw1 = state[1, k] + ddu[1, n, k] * dt
+            v0 = min(max(raw0, -vmax), vmax)
+            v1 = min(max(raw1, -vmax), vmax)
+            speed_excess[k] += (raw0 - v0) ** 2 + (raw1 - v1) ** 2
+            prev0 = state[2, k]
+            prev1 = state[3, k]
+            eff[0, n, k] = (v0 - prev0) * inv_dt
+            eff[1, n, k] = (v1 - prev1) * inv_dt
+            x0 = state[4, k] + half_dt * (prev0 + v0)
+            x1 = state[5, k] + half_dt * (prev1 + v1)
+            state[0, k] = raw0
+            state[1, k] = raw1
+            state[2, k] = v0
+            state[3, k] = v1
+            state[4, k] = x0
+            state[5, k] = x1
+            q = x0 * x0 + x1 * x1
+            if q > limit2:  # rare: project onto |u| = theta_max, drop the outward speed
+                theta = math.sqrt(q)
+                bend_excess[k] += (theta - bend) ** 2
+                scale = bend / max(theta, _THETA_GUARD_RAD)
+                x0 *= scale
+                x1 *= scale
+                radial = (v0 * x0 + v1 * x1) / max(q * scale * scale, 1e-30)
+                if radial > 0.0:
+                    v0 -= radial * x0
+                    v1 -= radial * x1
+            u[0, n, k] = x0
+            u[1, n, k] = x1
+            du[0, n, k] = v0
+            du[1, n, k] = v1
+
+
+_SERIES_MAX_PHI = 0.4  # |phi| up to which the series below is exact to < 1e-17
+
+
+@kernel
+def _sin_cos_series(phi: float) -> tuple[float, float]:
+    """``(sin phi, cos phi)`` by Taylor series (terms to phi^13 / phi^14), exact to < 1e-17
+    for ``|phi| <= 0.4``; branch- and call-free so that loops over samples vectorise."""
+    p2 = phi * phi
+    s = phi * (
+        1.0
+        + p2
+        * (
+            -1.0 / 6.0
+            + p2
+            * (
+                1.0 / 120.0
+                + p2
+                * (
+                    -1.0 / 5040.0
+                    + p2 * (1.0 / 362880.0 + p2 * (-1.0 / 39916800.0 + p2 / 6227020800.0))
+                )
+            )
+        )
+    )
+    c = 1.0 + p2 * (
+        -0.5
+        + p2
+        * (
+            1.0 / 24.0
+            + p2
+            * (
+                -1.0 / 720.0
+                + p2
+                * (
+                    1.0 / 40320.0
+                    + p2 * (-1.0 / 3628800.0 + p2 * (1.0 / 479001600.0 - p2 / 87178291200.0))
+                )
+            )
+        )
+    )
+    return s, c
+
+
+@kernel
+def evaluate_batch(
+    u: FloatArray,
+    du: FloatArray,
+    eff: FloatArray,
+    speed_excess: FloatArray,
+    bend_excess: FloatArray,
+    params: FloatArray,
+    refs: FloatArray,
+    prev_ddu: FloatArray,
+    tip0: FloatArray,
+    centres: FloatArray,
+    norm2: FloatArray,
+    radii: FloatArray,
+    sigma_max: FloatArray,
+    isotropic: BoolArray,
+    cov: FloatArray,
+    span: IntArray,
+    tip: FloatArray,
+    cost: FloatArray,
+    violations: IntArray,
+    min_clear: FloatArray,
+    min_margin: FloatArray,
+) -> None:
+    """``TrajectoryEvaluator.evaluate`` of rolled-out trajectories (2, N, K) into (K,) outputs.
+
+    Per knot n = 1..N (the last weighted ``terminal_factor`` for tracking): tracking
+    ``w_u |u - u_ref|^2 + w_du |du - du_ref|^2 + w_tip |p_tip - p_tip,ref|^2``; effort
+    ``w_a |ddu|^2`` and smoothness ``w_s |ddu_k - ddu_{k-1}|^2`` (``ddu_{-1}`` = ``prev_ddu``);
+    speed / bending excess; tip acceleration ``|p_{k+1} - 2 p_k + p_{k-1}| / dt^2 > a_max``
+    on knots 1..N-1; per obstacle the chance constraint ``d >= d_safe + z sigma_n``
+    (violation ``v``: ``w_cc v^2 + C``) and paper eq. (10)-(11) ``A_o / (d^2 + 0.06)`` for
+    ``d <= d_min``, ``d`` the surface clearance of the closest covering sphere to the obstacle
+    predicted by eq. (9), ``sigma_n = sqrt(n^T Sigma n)`` along the line of sight.
+
+    ``refs`` (N, 7): ``u_ref`` (2), ``du_ref`` (2), ``tip_ref`` (3) at knots 1..N; obstacles
+    at knots 1..N: ``centres`` (N, J, 3), ``norm2`` (N, J) ``|o|^2``, ``radii`` (J,),
+    ``sigma_max`` (N, J), ``isotropic`` (J,), ``cov`` (N, J, 3, 3); ``span`` (N, J, 2) the
+    first and last sphere the broad phase found able to reach obstacle j at knot n (none:
+    first > last). ``tip`` (3, N, K) receives the tips.
+    Knots outside; every innermost loop runs over the K samples, call- and (mostly)
+    branch-free, so that LLVM vectorises it.
+    """
+    length = params[P_LENGTH]
+    dt = params[P_DT]
+    bend_points = int(params[P_POINTS])
+    points = bend_points + 1
+    sphere = params[P_SPHERE_RADIUS]
+    safety = params[P_SAFETY]
+    d_min = params[P_INFLUENCE]
+    z = params[P_Z]
+    w_u = params[P_W_JOINT]
+    w_du = params[P_W_RATE]
+    w_tip = params[P_W_TIP]
+    w_effort = params[P_W_EFFORT]
+    w_smooth = params[P_W_SMOOTH]
+    w_acc = params[P_W_ACC]
+    acc_limit = params[P_ACC_LIMIT]
+    a_o = params[P_A_O]
+    w_cc = params[P_W_CHANCE]
+    violation_cost = params[P_VIOLATION]
+    sigma11 = params[P_SIGMA_EQ11]
+    eq11_offset = 0.0
+    if params[P_CONTINUOUS] > 0.5:
+        eq11_offset = a_o / (d_min * d_min + sigma11)
+    inv_dt2 = 1.0 / (dt * dt)
+    two_l = 2.0 * length
+    quarter = 1.0 / (4.0 * bend_points)
+    steps = u.shape[1]
+    samples = u.shape[2]
+    num_obstacles = radii.shape[0]
+    cxy = np.empty((points, samples))
+    cz = np.empty((points, samples))
+    # per sample: sin/cos of phi and 2 phi, 2L/theta, 2L/theta^2, the running sin/cos
+    trig = np.empty((8, samples))
+    lin = np.empty(samples)
+    best = np.empty(samples)
+    for k in range(samples):
+        cost[k] = speed_excess[k] * params[P_W_SPEED] + bend_excess[k] * params[P_W_CURV]
+        violations[k] = 0
+        min_clear[k] = math.inf
+        min_margin[k] = math.inf
+    for n in range(steps):
+        weight = params[P_TERMINAL] if n == steps - 1 else 1.0
+        # geometry of paper eq. (1): c_xy = 2L sin^2(h)/theta^2, c_z = 2L sin h cos h/theta,
+        # h = f theta / 2 = (2i + 1) phi for the spheres, 2M phi for the tip
+        largest = 0.0
+        for k in range(samples):
+            x0 = u[0, n, k]
+            x1 = u[1, n, k]
+            theta = max(math.sqrt(x0 * x0 + x1 * x1), _THETA_GUARD_RAD)
+            phi = theta * quarter
+            largest = max(largest, phi)
+            s1, c1 = _sin_cos_series(phi)
+            trig[0, k] = s1
+            trig[1, k] = c1
+            trig[2, k] = 2.0 * s1 * c1
+            trig[3, k] = c1 * c1 - s1 * s1
+            inv = two_l / theta
+            trig[4, k] = inv
+            trig[5, k] = inv / theta
+        if largest > _SERIES_MAX_PHI:  # rare (few spheres, large bending): exact libm values
+            for k in range(samples):
+                x0 = u[0, n, k]
+                x1 = u[1, n, k]
+                phi = max(math.sqrt(x0 * x0 + x1 * x1), _THETA_GUARD_RAD) * quarter
+                if phi > _SERIES_MAX_PHI:
+                    s1 = math.sin(phi)
+                    c1 = math.cos(phi)
+                    trig[0, k] = s1
+                    trig[1, k] = c1
+                    trig[2, k] = 2.0 * s1 * c1
+                    trig[3, k] = c1 * c1 - s1 * s1
+        for k in range(samples):
+            trig[6, k] = trig[0, k]
+            trig[7, k] = trig[1, k]
+        for p in range(bend_points):
+            for k in range(samples):
+                sh = trig[6, k]
+                ch = trig[7, k]
+                cxy[p, k] = trig[5, k] * sh * sh
+                cz[p, k] = trig[4, k] * sh * ch
+                # angle addition: (2i + 3) phi = (2i + 1) phi + 2 phi
+                trig[6, k] = sh * trig[3, k] + ch * trig[2, k]
+                trig[7, k] = ch * trig[3, k] - sh * trig[2, k]
+        ref_u0 = refs[n, 0]
+        ref_u1 = refs[n, 1]
+        ref_du0 = refs[n, 2]
+        ref_du1 = refs[n, 3]
+        ref_t0 = refs[n, 4]
+        ref_t1 = refs[n, 5]
+        ref_t2 = refs[n, 6]
+        jerk_ref = eff[:, max(n - 1, 0)]  # knot 0 uses prev_ddu instead
+        first = n == 0
+        for k in range(samples):
+            x0 = u[0, n, k]
+            x1 = u[1, n, k]
+            # tip: 2M phi = (2M + 1) phi - phi
+            sh = trig[6, k] * trig[1, k] - trig[7, k] * trig[0, k]
+            ch = trig[7, k] * trig[1, k] + trig[6, k] * trig[0, k]
+            cxy_tip = trig[5, k] * sh * sh
+            cz_tip = trig[4, k] * sh * ch
+            cxy[bend_points, k] = cxy_tip
+            cz[bend_points, k] = cz_tip
+            t0 = cxy_tip * x0
+            t1 = cxy_tip * x1
+            tip[0, n, k] = t0
+            tip[1, n, k] = t1
+            tip[2, n, k] = cz_tip
+            e0 = x0 - ref_u0
+            e1 = x1 - ref_u1
+            r0 = du[0, n, k] - ref_du0
+            r1 = du[1, n, k] - ref_du1
+            g0 = t0 - ref_t0
+            g1 = t1 - ref_t1
+            g2 = cz_tip - ref_t2
+            total = weight * (
+                w_u * (e0 * e0 + e1 * e1)
+                + w_du * (r0 * r0 + r1 * r1)
+                + w_tip * (g0 * g0 + g1 * g1 + g2 * g2)
+            )
+            a0 = eff[0, n, k]
+            a1 = eff[1, n, k]
+            j0 = a0 - (prev_ddu[0] if first else jerk_ref[0, k])
+            j1 = a1 - (prev_ddu[1] if first else jerk_ref[1, k])
+            total += w_effort * (a0 * a0 + a1 * a1) + w_smooth * (j0 * j0 + j1 * j1)
+            cost[k] += total
+        # tip acceleration centred on knot n - 1 (knots 1..N-1; knot 0 is tip0)
+        if n >= 1:
+            for k in range(samples):
+                if n >= 2:
+                    b0 = tip[0, n - 2, k]
+                    b1 = tip[1, n - 2, k]
+                    b2 = tip[2, n - 2, k]
+                else:
+                    b0 = tip0[0]
+                    b1 = tip0[1]
+                    b2 = tip0[2]
+                q0 = tip[0, n, k] - 2.0 * tip[0, n - 1, k] + b0
+                q1 = tip[1, n, k] - 2.0 * tip[1, n - 1, k] + b1
+                q2 = tip[2, n, k] - 2.0 * tip[2, n - 1, k] + b2
+                excess = max(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2) * inv_dt2 - acc_limit, 0.0)
+                cost[k] += w_acc * excess * excess
+        # obstacles: chance constraint and paper eq. (10)-(11)
+        for j in range(num_obstacles):
+            lo = span[n, j, 0]
+            hi = span[n, j, 1]
+            if lo > hi:
+                continue  # no sample can come near this obstacle at this knot
+            ox = centres[n, j, 0]
+            oy = centres[n, j, 1]
+            oz = centres[n, j, 2]
+            bz = -2.0 * oz
+            # d^2 = c_xy (2L - 2 u.o_xy) - 2 o_z c_z + |o|^2, closest sphere first
+            for k in range(samples):
+                a = two_l - 2.0 * (u[0, n, k] * ox + u[1, n, k] * oy)
+                lin[k] = a
+                best[k] = cxy[lo, k] * a + cz[lo, k] * bz
+            for p in range(lo + 1, hi + 1):
+                for k in range(samples):
+                    best[k] = min(best[k], cxy[p, k] * lin[k] + cz[p, k] * bz)
+            o2 = norm2[n, j]
+            margin = radii[j] + sphere
+            if isotropic[j]:
+                need = safety + z * sigma_max[n, j]
+                for k in range(samples):
+                    clearance = math.sqrt(max(best[k] + o2, 1e-12)) - margin
+                    slack = clearance - need
+                    min_clear[k] = min(min_clear[k], clearance)
+                    min_margin[k] = min(min_margin[k], slack)
+                    miss = min(slack, 0.0)
+                    hit = slack < 0.0
+                    violations[k] += 1 if hit else 0
+                    dc = max(clearance, 0.0)
+                    near = a_o / (dc * dc + sigma11) - eq11_offset
+                    cost[k] += (
+                        w_cc * miss * miss
+                        + (violation_cost if hit else 0.0)
+                        + (near if clearance <= d_min else 0.0)
+                    )
+                continue
+            for k in range(samples):
+                d2min = max(best[k] + o2, 1e-12)
+                clearance = math.sqrt(d2min) - margin
+                # sigma_n = sqrt(n^T Sigma n), n from the obstacle to the closest sphere
+                arg = lo
+                for p in range(lo, hi + 1):
+                    if cxy[p, k] * lin[k] + cz[p, k] * bz == best[k]:
+                        arg = p
+                        break
+                x0 = u[0, n, k]
+                x1 = u[1, n, k]
+                rx = x0 * cxy[arg, k] - ox
+                ry = x1 * cxy[arg, k] - oy
+                rz = cz[arg, k] - oz
+                quad = (
+                    rx * rx * cov[n, j, 0, 0]
+                    + ry * ry * cov[n, j, 1, 1]
+                    + rz * rz * cov[n, j, 2, 2]
+                    + 2.0
+                    * (
+                        rx * ry * cov[n, j, 0, 1]
+                        + rx * rz * cov[n, j, 0, 2]
+                        + ry * rz * cov[n, j, 1, 2]
+                    )
+                )
+                slack = clearance - safety - z * math.sqrt(max(quad, 0.0) / d2min)
+                min_clear[k] = min(min_clear[k], clearance)
+                min_margin[k] = min(min_margin[k], slack)
+                if slack < 0.0:
+                    cost[k] += w_cc * slack * slack + violation_cost
+                    violations[k] += 1
+                if clearance <= d_min:
+                    dc = max(clearance, 0.0)
+                    cost[k] += a_o / (dc * dc + sigma11) - eq11_offset
+
+
+@kernel
+def _broad_phase(
+    u: FloatArray,
+    params: FloatArray,
+    centres: FloatArray,
+    radii: FloatArray,
+    sigma_max: FloatArray,
+    span: IntArray,
+) -> None:
+    """(N, J, 2): first and last sphere of some sample that may reach obstacle j at knot n.
+
+    As ``TrajectoryEvaluator._broad_phase``: sample 0 is the reference; a backbone point at
+    arc length s moves at most ``s |du|`` for a change ``du`` of the bending vector (the
+    Jacobian of paper eq. (1) has norm <= s / 2), so every sample's sphere p is at least as
+    far as sample 0's minus ``s_p max_k |u_k - u_0|``. Pairs with no sphere get (1, 0).
+    """
+    length = params[P_LENGTH]
+    bend_points = int(params[P_POINTS])
+    sphere = params[P_SPHERE_RADIUS]
+    z = params[P_Z]
+    need_base = params[P_SAFETY]
+    d_min = params[P_INFLUENCE]
+    steps = u.shape[1]
+    samples = u.shape[2]
+    for n in range(steps):
+        r0 = u[0, n, 0]
+        r1 = u[1, n, 0]
+        spread2 = 0.0
+        for k in range(samples):
+            d0 = u[0, n, k] - r0
+            d1 = u[1, n, k] - r1
+            spread2 = max(spread2, d0 * d0 + d1 * d1)
+        spread = math.sqrt(spread2)
+        theta = max(math.sqrt(r0 * r0 + r1 * r1), _THETA_GUARD_RAD)
+        for j in range(radii.shape[0]):
+            need = max(d_min, need_base + z * sigma_max[n, j]) + 1e-6
+            span[n, j, 0] = 1
+            span[n, j, 1] = 0
+            for p in range(bend_points + 1):
+                f = (p + 0.5) / bend_points if p < bend_points else 1.0
+                h = 0.5 * f * theta
+                sh = math.sin(h)
+                cxy = 2.0 * length * sh * sh / (theta * theta)
+                cz = 2.0 * length * sh * math.cos(h) / theta
+                dx = cxy * r0 - centres[n, j, 0]
+                dy = cxy * r1 - centres[n, j, 1]
+                dz = cz - centres[n, j, 2]
+                lower = math.sqrt(dx * dx + dy * dy + dz * dz) - length * f * spread
+                if lower - radii[j] - sphere <= need:
+                    if span[n, j, 0] > span[n, j, 1]:
+                        span[n, j, 0] = p
+                    span[n, j, 1] = p
+
+
+@kernel
+def rollout_evaluate(
+    u0: FloatArray,
+    du0: FloatArray,
+    ddu: FloatArray,
+    params: FloatArray,
+    refs: FloatArray,
+    prev_ddu: FloatArray,
+    tip0: FloatArray,
+    centres: FloatArray,
+    norm2: FloatArray,
+    radii: FloatArray,
+    sigma_max: FloatArray,
+    isotropic: BoolArray,
+    cov: FloatArray,
+    span: IntArray,
+    u: FloatArray,
+    du: FloatArray,
+    eff: FloatArray,
+    speed_excess: FloatArray,
+    bend_excess: FloatArray,
+    tip: FloatArray,
+    cost: FloatArray,
+    violations: IntArray,
+    min_clear: FloatArray,
+    min_margin: FloatArray,
+) -> None:
+    """Roll out and evaluate all K candidates ``ddu`` (2, N, K) (``rollout`` + ``evaluate``).
+
+    With K > 1 the broad phase (sample 0 the reference) skips the (knot, obstacle, sphere)
+    combinations no sample can reach, as the numpy evaluator does (``span`` (N, J, 2) scratch);
+    with K = 1 every one is evaluated.
+    """
+    rollout_batch(u0, du0, ddu, params, u, du, eff, speed_excess, bend_excess)
+    if ddu.shape[2] > 1:
+        _broad_phase(u, params, centres, radii, sigma_max, span)
+    else:
+        span[:, :, 0] = 0
+        span[:, :, 1] = int(params[P_POINTS])
+    evaluate_batch(
+        u,
+        du,
+        eff,
+        speed_excess,
+        bend_excess,
+        params,
+        refs,
+        prev_ddu,
+        tip0,
+        centres,
+        norm2,
+        radii,
+        sigma_max,
+        isotropic,
+        cov,
+        span,
+        tip,
+        cost,
+        violations,
+        min_clear,
+        min_margin,
+    )
+
+
+@kernel
+def mppi_update(
+    cost: FloatArray,
+    eff: FloatArray,
+    nominal: FloatArray,
+    control_gain: float,
+    temperature: float,
+    out: FloatArray,
+) -> float:
+    """MPPI weighted screening (Williams et al. 2017) into ``out`` (N, 2); returns the ESS.
+
+    Adds the control cost ``gamma / sigma^2 U^T (v - U)`` (``control_gain`` = gamma /
+    sigma^2) to ``cost`` (K,) in place, then ``w = softmax(-(S - min S) / lambda)`` and
+    ``U <- sum_k w_k v_k`` over the effective controls ``eff`` (2, N, K).
+    """
+    steps = eff.shape[1]
+    samples = eff.shape[2]
+    if control_gain > 0.0:
+        uu = 0.0
+        for n in range(steps):
+            uu += nominal[n, 0] * nominal[n, 0] + nominal[n, 1] * nominal[n, 1]
+        for k in range(samples):
+            cost[k] -= control_gain * uu
+        for a in range(2):
+            for n in range(steps):
+                g = control_gain * nominal[n, a]
+                row = eff[a, n]
+                for k in range(samples):
+                    cost[k] += g * row[k]
+    lowest = math.inf
+    for k in range(samples):
+        lowest = min(lowest, cost[k])
+    weights = np.empty(samples)
+    total = 0.0
+    inv_t = 1.0 / temperature
+    for k in range(samples):
+        w = math.exp(-(cost[k] - lowest) * inv_t)
+        weights[k] = w
+        total += w
+    square = 0.0
+    for k in range(samples):
+        weights[k] /= total
+        square += weights[k] * weights[k]
+    for a in range(2):
+        for n in range(steps):
+            row = eff[a, n]
+            acc = 0.0
+            for k in range(samples):
+                acc += weights[k] * row[k]
+            out[n, a] = acc
+    return 1.0 / square
+
+
+@kernel
+def peak_torque(
+    u: FloatArray,
+    du: FloatArray,
+    ddu: FloatArray,
+    fractions: FloatArray,
+    masses_kg: FloatArray,
+    model: FloatArray,
+) -> float:
+    """``max |tau|`` [N m] over the knots (rows of (T, 2) arrays) of paper eq. (4) inverse
+    dynamics ``tau = Q ddu + F du + E + psi_f`` (``contiro_model.kernels.inverse_dynamics``)."""
+    peak = 0.0
+    for i in range(u.shape[0]):
+        t0, t1 = model_kernels.inverse_dynamics(
+            u[i, 0], u[i, 1], du[i, 0], du[i, 1], ddu[i, 0], ddu[i, 1], fractions, masses_kg, model
+        )
+        peak = max(peak, abs(t0), abs(t1))
+    return peak
+
+
+@kernel
+def tip_positions(u: FloatArray, length_m: float, out: FloatArray) -> None:
+    """Tips (T, 3) [m] of bending vectors ``u`` (T, 2) (paper eq. (1),
+    ``contiro_model.kernels.tip_position``)."""
+    for i in range(u.shape[0]):
+        x, y, z = model_kernels.tip_position(u[i, 0], u[i, 1], length_m)
+        out[i, 0] = x
+        out[i, 1] = y
+        out[i, 2] = z
