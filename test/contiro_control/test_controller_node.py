@@ -31,23 +31,39 @@ MEAS_X = 15
 
 # The relay runs as its own process (not in the probe's executor thread, which also records
 # three 100 Hz topics and starved the relay on a loaded machine). /test/relay_enable (latched
-# Bool) switches it, to simulate a dead state source.
+# Bool) switches it, to simulate a dead state source; /test/stamp_age_s (latched Float64) makes
+# the relayed samples' stamps that much older (a state that arrives late).
 RELAY_CODE = """
 import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
+from std_msgs.msg import Bool, Float64
 from contiro_ros_common.qos import LATCHED_QOS, qos_for_topic
 
 rclpy.init()
 node = Node('arm_state_relay')
-state = {'on': True}
+state = {'on': True, 'age_ns': 0}
 out = node.create_publisher(JointState, '/arm/state', qos_for_topic('/arm/state'))
-node.create_subscription(
-    JointState, '/mock/arm_state', lambda m: out.publish(m) if state['on'] else None, 10
-)
+
+
+def relay(m):
+    if not state['on']:
+        return
+    if state['age_ns']:
+        ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec - state['age_ns']
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+    out.publish(m)
+
+
+node.create_subscription(JointState, '/mock/arm_state', relay, 10)
 node.create_subscription(
     Bool, '/test/relay_enable', lambda m: state.__setitem__('on', bool(m.data)), LATCHED_QOS
+)
+node.create_subscription(
+    Float64,
+    '/test/stamp_age_s',
+    lambda m: state.__setitem__('age_ns', round(m.data * 1e9)),
+    LATCHED_QOS,
 )
 try:
     rclpy.spin(node)
@@ -61,14 +77,20 @@ class Relay:
 
     def __init__(self, launcher, probe) -> None:  # type: ignore[no-untyped-def]
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Bool
+        from std_msgs.msg import Bool, Float64
 
         from contiro_ros_common.qos import LATCHED_QOS
 
         launcher.start('relay', '', command=[sys.executable, '-c', RELAY_CODE])
         self.switch = probe.publisher('/test/relay_enable', Bool, LATCHED_QOS)
+        self.age = probe.publisher('/test/stamp_age_s', Float64, LATCHED_QOS)
         self.truth = probe.record('/mock/arm_state', JointState)
         self._bool = Bool
+        self._float = Float64
+
+    def set_stamp_age(self, age_s: float) -> None:
+        """Relay the samples with stamps ``age_s`` older than the mock's."""
+        self.age.publish(self._float(data=float(age_s)))
 
     def enable(self, on: bool) -> None:
         self.switch.publish(self._bool(data=on))
@@ -344,3 +366,54 @@ def test_invalid_state_age_bounds_refuse_to_start(launcher) -> None:  # type: ig
     assert wait_until(lambda: not process.is_running(), 30.0)
     assert process.returncode == 2
     assert 'state age' in process.output()
+
+
+@pytest.mark.ros
+def test_state_age_blends_then_holds_then_resumes(launcher, probe, tmp_path: Path) -> None:
+    """Samples stamped 35 ms old: commands blended (0 < weight < 1, still active); 150 ms old:
+    safe hold ``state_age`` on one constant command; fresh stamps: active again."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from contiro_control.controller_node import DEBUG_FIELDS
+
+    age_i = DEBUG_FIELDS.index('state_age_s')
+    weight_i = DEBUG_FIELDS.index('state_weight')
+    relay = Relay(launcher, probe)
+    commands = probe.record('/servo/command', JointState)
+    debug = probe.record('/controller/debug', Float64MultiArray)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    # a generous stale timeout: only the stamp age may decide here
+    start_graph(launcher, tmp_path, stale_timeout_s=1.0)
+    assert wait_until(lambda: last_mode(debug) == 1.0 and commands.count() > 50, 40.0)
+    fresh = [m.data[weight_i] for m in debug.snapshot()[0][-30:]]
+    assert np.median(fresh) == 1.0, fresh
+
+    relay.set_stamp_age(0.035)  # inside (20 ms, 50 ms): weight 0.5 minus transport latency
+    time.sleep(1.0)
+    n0 = debug.count()
+    time.sleep(1.0)
+    window = debug.snapshot()[0][n0:]
+    assert len(window) > 20
+    blended = [m for m in window if m.data[MODE] == 1.0 and 0.0 < m.data[weight_i] < 1.0]
+    assert len(blended) > 0.5 * len(window), [(m.data[MODE], m.data[weight_i]) for m in window]
+    for m in blended:
+        expected = (0.05 - m.data[age_i]) / 0.03
+        assert abs(m.data[weight_i] - expected) < 1e-9
+
+    relay.set_stamp_age(0.15)  # beyond the hard bound: never acts on the state
+    assert wait_until(lambda: last_mode(debug) == 2.0, 5.0)
+    time.sleep(0.5)
+    n1 = commands.count()
+    time.sleep(0.5)
+    held = [np.asarray(m.position) for m in commands.snapshot()[0][n1:]]
+    assert len(held) > 10 and all(len(h) == 4 for h in held)
+    assert all(np.array_equal(h, held[0]) for h in held), 'one constant hold command'
+    assert last_mode(debug) == 2.0
+    assert wait_until(
+        lambda: int(controller_diagnostics(diagnostics).get('safe_hold_state_age', 0)) >= 1, 3.0
+    )
+
+    relay.set_stamp_age(0.0)
+    assert wait_until(lambda: last_mode(debug) == 1.0, 5.0)
