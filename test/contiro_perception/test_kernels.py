@@ -327,3 +327,39 @@ def test_tip_pose_matches_kinematics(theta: float, alpha: float) -> None:
     q = rotation_to_quaternion(kinematics.tip_rotation(u, RIG.arm_length_m))
     np.testing.assert_allclose(got[3:7], [q.x, q.y, q.z, q.w], rtol=1e-9, atol=1e-12)
     assert got[6] >= 0.0
+    rot = np.empty((3, 3))
+    kernels.tip_rotation_into(u[0], u[1], rot)
+    np.testing.assert_allclose(
+        rot, kinematics.tip_rotation(u, RIG.arm_length_m), rtol=1e-11, atol=1e-14
+    )
+
+
+@pytest.mark.parametrize('kind', KINDS)
+@pytest.mark.parametrize('compiled', [True, False])
+def test_state_into_equals_state(kind: str, compiled: bool) -> None:
+    est = make_estimator(kind, compiled=compiled)  # type: ignore[arg-type]
+    x, cov = np.full(6, np.nan), np.full((6, 6), np.nan)
+    est.state_into(x, cov)  # before the first measurement: zero state, unit covariance
+    np.testing.assert_array_equal(cov, np.eye(6))
+    for k in range(10):
+        est.update(0.1 * k, [0.01 * k, 0.0, 0.2])
+    for t in (0.9, 1.3, 4.0):
+        est.predict(t)
+        est.state_into(x, cov)
+        st = est.state
+        np.testing.assert_array_equal(x, np.concatenate([st.position_m, st.velocity_m_s]))
+        np.testing.assert_array_equal(cov, est.covariance)
+
+
+def test_arm_state_into_equals_state() -> None:
+    est = ArmStateEstimator(RIG)
+    u, du = np.full(2, np.nan), np.full(2, np.nan)
+    est.state_into(u, du)
+    np.testing.assert_array_equal(np.concatenate([u, du]), np.zeros(4))
+    for k in range(5):
+        q = cables.servo_angles_from_bending_vector(np.array([0.02 * k, -0.01 * k]), RIG)
+        est.update_encoder_angles(0.01 * k, q)
+    est.predict(0.07)
+    est.state_into(u, du)
+    np.testing.assert_array_equal(u, est.state[0])
+    np.testing.assert_array_equal(du, est.state[1])

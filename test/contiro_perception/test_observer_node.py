@@ -34,6 +34,7 @@ covariance grows while only bad input arrives.
 from __future__ import annotations
 
 import math
+import signal
 import time
 from pathlib import Path
 
@@ -506,3 +507,58 @@ def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
     values = _diagnostic_values(diagnostics)
     assert values['estimator'] == 'super_twisting'
     print('\n' + ', '.join(f'{k}={v}' for k, v in sorted(values.items()) if 'rejected' in k))
+
+
+@pytest.mark.ros
+def test_observer_sigint_logs_no_exception(launcher, probe) -> None:
+    """SIGINT while the timers publish and inputs stream in: a clean exit, nothing logged.
+
+    rclpy's signal handler shuts the context down between or during callbacks; a publish then
+    fails ("publisher's context is invalid"), which the executor used to log as a FATAL
+    exception in 'timers' callback. The timers run fast here to make that race likely.
+    """
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PointStamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+
+    parameters = {**scenario_parameters(), 'publish_rate_hz': 500.0, 'markers_rate_hz': 100.0}
+    node = launcher.start('observer', 'observer_node', (RIG, OBSERVER), parameters)
+    odom = probe.record('/obstacles/odom', Odometry)
+    enc = probe.publisher('/encoders/joint_states', JointState)
+    cam = probe.publisher('/camera/obstacles', PointStamped)
+    assert wait_until(
+        lambda: probe.node.count_subscribers('/encoders/joint_states') > 0, timeout_s=20.0
+    ), 'the observer must subscribe to its inputs'
+    clock = probe.node.get_clock()
+
+    def stamp() -> Time:
+        t = clock.now().nanoseconds * 1e-9
+        sec = math.floor(t)
+        return Time(sec=sec, nanosec=int((t - sec) * 1e9))
+
+    def feed() -> None:
+        message = JointState(name=['enc_0', 'enc_1', 'enc_2', 'enc_3'], position=[0.0] * 4)
+        message.header.stamp = stamp()
+        enc.publish(message)
+        point = PointStamped()
+        point.header.stamp = message.header.stamp
+        point.header.frame_id = 'static_0'
+        point.point.x = 0.26
+        cam.publish(point)
+
+    deadline = time.monotonic() + 20.0
+    while odom.count() < 50 and time.monotonic() < deadline:
+        feed()
+        time.sleep(0.01)
+    assert odom.count() >= 50, 'the observer must publish /obstacles/odom'
+    node.signal(signal.SIGINT)
+    end = time.monotonic() + 10.0
+    while node.is_running() and time.monotonic() < end:
+        feed()  # keep the subscriptions busy while it shuts down
+        time.sleep(0.005)
+    code = node.stop()
+    output = node.output()
+    assert code == 0, output[-3000:]
+    for word in ('Exception', 'Traceback', 'FATAL'):
+        assert word not in output, output[-3000:]

@@ -261,6 +261,17 @@ class ArmStateEstimator:
         dt = min(self._t_query_s - self._t_s, self.max_coast_s)
         return self._diff.z0 + dt * self._diff.z1, self._diff.z1.copy()
 
+    def state_into(self, u_out: FloatArray, du_out: FloatArray) -> None:
+        """Write ``state`` into the caller's (2,) arrays (no allocation; the node's 100 Hz path)."""
+        if not self._started:
+            u_out[:] = 0.0
+            du_out[:] = 0.0
+            return
+        dt = min(self._t_query_s - self._t_s, self.max_coast_s)
+        np.multiply(self._diff.z1, dt, out=u_out)
+        u_out += self._diff.z0
+        du_out[:] = self._diff.z1
+
     @property
     def t_s(self) -> float:
         """Time [s] of ``state`` (``-inf`` before the first sample)."""

@@ -17,7 +17,8 @@ test_kernels.py`` checks kernel against oracle over multi-step sequences.
   Mahalanobis gate and correction of the three obstacle estimators (kalman.py,
   super_twisting.py, finite_difference.py, with the residual covariance of
   obstacle_estimator.py);
-* :func:`tip_pose` -- tip position (paper eq. (1)) and tip orientation as a quaternion.
+* :func:`tip_pose`, :func:`tip_rotation_into` -- tip position (paper eq. (1)) and tip
+  orientation (quaternion, rotation matrix).
 
 The estimator kernels never leave a half-written state: they compute into caller-owned scratch
 arrays, check that everything is finite and only then copy into the state arrays. Return codes
@@ -53,6 +54,7 @@ __all__ = [
     'sto_step',
     'sto_step_into',
     'tip_pose',
+    'tip_rotation_into',
 ]
 
 ACCEPTED = 0
@@ -230,6 +232,22 @@ def tip_pose(u0: float, u1: float, length_m: float) -> tuple[float, ...]:
     if qw < 0.0:
         qx, qy, qw = -qx, -qy, -qw
     return x, y, z, qx, qy, 0.0, qw
+
+
+@kernel
+def tip_rotation_into(u0: float, u1: float, out: FloatArray) -> None:
+    """Tip rotation (3, 3) ``R = I + S K + C K^2``, ``K = [(-u1, u0, 0)]x`` (paper eq. (1);
+    ``kinematics.tip_rotation``, with ``C``, ``S`` the shape functions at ``theta^2``)."""
+    c, _, _, s, _, _ = model_kernels.shape_functions_at(u0 * u0 + u1 * u1)
+    out[0, 0] = 1.0 - c * u0 * u0
+    out[0, 1] = -c * u0 * u1
+    out[0, 2] = s * u0
+    out[1, 0] = -c * u0 * u1
+    out[1, 1] = 1.0 - c * u1 * u1
+    out[1, 2] = s * u1
+    out[2, 0] = -s * u0
+    out[2, 1] = -s * u1
+    out[2, 2] = 1.0 - c * (u0 * u0 + u1 * u1)
 
 
 # ---------------------------------------------------------------------- obstacle estimators

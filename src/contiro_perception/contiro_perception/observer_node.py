@@ -21,11 +21,19 @@ Bad input (NaN/inf, REP 117 +-inf ranges, stamps older than ``stale_timeout_s`` 
 out of order, outside the gate, unknown ids) is rejected and counted per source and reason on
 /diagnostics; estimates then coast with growing covariance. Nothing non-finite is published.
 Output stamps come from the node clock; the estimates are extrapolated to that time.
+
+Per-message cost: the estimators run their compiled steps (contiro_perception.kernels); the
+output messages, their arrays and the diagnostics rate meters are made once and refilled; the
+per-obstacle status strings are built by a 2 Hz timer, not per cycle. Callbacks that find the
+context shut down (SIGINT/SIGTERM) return quietly instead of failing to publish.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Point, PointStamped, PoseStamped
@@ -34,7 +42,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState, Range
 from visualization_msgs.msg import Marker, MarkerArray
 
-from contiro_model import kinematics
+from contiro_perception import kernels as pk
 from contiro_perception.arm_state import ArmStateEstimator
 from contiro_perception.obstacle_estimator import CHI2_3DOF_99_99, make_estimator
 from contiro_perception.obstacle_measurement import (
@@ -51,8 +59,6 @@ from contiro_ros_common.conversions import (
     ENCODER_JOINTS,
     SERVO_JOINTS,
     MessageError,
-    joint_state,
-    pose,
     read_joint_state,
     s_to_stamp,
     stamp_to_s,
@@ -74,6 +80,7 @@ from contiro_ros_common.qos import (
 
 KINDS = ('super_twisting', 'kalman', 'finite_difference')
 UNKNOWN_ROTATION_VAR = 1.0e6  # Odometry orientation / angular-rate blocks: not estimated
+STATUS_PERIOD_S = 0.5  # per-obstacle status strings for /diagnostics (reported at 1 Hz)
 
 PARAMS = (
     ParamSpec('estimator', 'super_twisting', 'obstacle state estimator', choices=KINDS),
@@ -169,6 +176,46 @@ class _Track:
         self.radius_m = radius_m
         self.rail = rail
         self.estimator = estimator
+        # Made once, refilled each cycle (no per-cycle message construction).
+        self.odom = Odometry()
+        self.odom.header.frame_id = 'world'
+        self.odom.child_frame_id = obstacle_id
+        self.odom.pose.pose.orientation.w = 1.0
+        for field in (self.odom.pose.covariance, self.odom.twist.covariance):
+            block = field.reshape(6, 6)
+            block[3:6, 3:6] = UNKNOWN_ROTATION_VAR * np.eye(3)
+        self.camera_var_m2 = np.zeros(3)  # set by the node: constant per track
+
+
+def _write_stamp(stamp: Any, t_s: float) -> None:
+    """``s_to_stamp`` into an existing builtin_interfaces/Time."""
+    sec = math.floor(t_s)
+    stamp.sec = sec
+    stamp.nanosec = round((t_s - sec) * 1e9) % 1_000_000_000
+
+
+def _quiet_on_shutdown(callback: Callable[..., None]) -> Callable[..., None]:
+    """Run ``callback`` unless the context is shut down; swallow its failure if that happened
+    meanwhile.
+
+    rclpy's SIGINT/SIGTERM handler shuts the context down between two callbacks or during one;
+    a publish then fails with "publisher's context is invalid" and the executor would log it
+    as a FATAL exception. That is the shutdown, not a fault. Any failure while the context is
+    fine propagates.
+    """
+    node = callback.__self__  # type: ignore[attr-defined]
+
+    @functools.wraps(callback)
+    def guarded(*args: Any) -> None:
+        if not node.context.ok():
+            return
+        try:
+            callback(*args)
+        except Exception:
+            if node.context.ok():
+                raise
+
+    return guarded
 
 
 def _finite(*values: float) -> bool:
@@ -189,6 +236,14 @@ class ObserverNode(Node):
         self.tracks = self._make_tracks(p)
         self.by_id = {t.obstacle_id: t for t in self.tracks}
         self.camera_var_m2 = float(p['camera.noise_m']) ** 2
+        for track in self.tracks:
+            # The camera noise and the rail are fixed: so is a camera sample's variance.
+            cov = self.camera_var_m2 * np.eye(3)
+            if track.rail is not None:
+                cov = project_covariance_onto_line(
+                    cov, track.rail.direction, track.rail.floor_variance_m2
+                )
+            track.camera_var_m2 = np.diag(cov).copy()
 
         try:
             self.mount = SonarMount(
@@ -214,31 +269,56 @@ class ObserverNode(Node):
         self.arm_source = source
         self._last_stamp = {'servo': -math.inf, 'encoders': -math.inf}
         self._last_arm_publish_s = -math.inf
+        self._now_checked_s = -math.inf  # node clock read by the last _check_stamp
         self.period_s = 1.0 / p['publish_rate_hz']
+        # Parameters read on every message, looked up once.
+        self._stale_timeout_s = float(p['stale_timeout_s'])
+        self._max_future_s = float(p['max_future_s'])
+        self._fallback_timeout_s = float(p['arm.fallback_timeout_s'])
+        self._obstacle_timeout_s = float(p['obstacle_timeout_s'])
+        self._association_gate = float(p['sonar.association_gate_chi2'])
+        self._names = {'servo': list(SERVO_JOINTS), 'encoders': list(ENCODER_JOINTS)}
+        self._meters: dict[str, diag.RateMeter] = {}
+        # Output messages and arrays, made once and refilled.
+        self._u = np.zeros(2)
+        self._du = np.zeros(2)
+        self._x6 = np.zeros(6)
+        self._cov6 = np.zeros((6, 6))
+        self._tip_rot = np.eye(3)
+        self._arm_msg = JointState(name=list(ARM_JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
+        self._tip_msg = PoseStamped()
+        self._tip_msg.header.frame_id = 'world'
 
         self.pub_arm = self.create_publisher(JointState, '/arm/state', COMMAND_QOS)
         self.pub_tip = self.create_publisher(PoseStamped, '/arm/tip_pose', DEFAULT_QOS)
         self.pub_odom = self.create_publisher(Odometry, '/obstacles/odom', STATE_QOS)
         self.pub_markers = self.create_publisher(MarkerArray, '/obstacles/markers', DEFAULT_QOS)
 
+        quiet = _quiet_on_shutdown
         self.create_subscription(
-            JointState, '/servo/joint_states', self._on_servo, qos_for_topic('/servo/joint_states')
+            JointState,
+            '/servo/joint_states',
+            quiet(self._on_servo),
+            qos_for_topic('/servo/joint_states'),
         )
         self.create_subscription(
             JointState,
             '/encoders/joint_states',
-            self._on_encoders,
+            quiet(self._on_encoders),
             qos_for_topic('/encoders/joint_states'),
         )
         if p['arm.imu_weight'] > 0.0:
-            self.create_subscription(Imu, '/tip/imu', self._on_imu, SENSOR_QOS)
+            self.create_subscription(Imu, '/tip/imu', quiet(self._on_imu), SENSOR_QOS)
         if p['sonar.enabled']:
-            self.create_subscription(Range, '/tip/range', self._on_range, SENSOR_QOS)
+            self.create_subscription(Range, '/tip/range', quiet(self._on_range), SENSOR_QOS)
         if p['camera.enabled']:
-            self.create_subscription(PointStamped, p['camera.topic'], self._on_camera, STATE_QOS)
-        self.create_timer(self.period_s, self._on_timer)
+            self.create_subscription(
+                PointStamped, p['camera.topic'], quiet(self._on_camera), STATE_QOS
+            )
+        self.create_timer(self.period_s, quiet(self._on_timer))
+        self.create_timer(STATUS_PERIOD_S, quiet(self._update_status))
         if p['markers_rate_hz'] > 0.0:
-            self.create_timer(1.0 / p['markers_rate_hz'], self._publish_markers)
+            self.create_timer(1.0 / p['markers_rate_hz'], quiet(self._publish_markers))
         self.diagnostics.set_status(diag.WARN, 'waiting for input')
 
     # ------------------------------------------------------------------ set-up
@@ -315,16 +395,26 @@ class ObserverNode(Node):
     def _reject(self, source: str, reason: str) -> None:
         self.diagnostics.count(f'{source}_rejected_{reason}')
 
+    def _tick(self, key: str) -> None:
+        """``diagnostics.tick`` with the rate meter looked up once per key."""
+        meter = self._meters.get(key)
+        if meter is None:
+            meter = self.diagnostics.rates.setdefault(key, diag.RateMeter())
+            self._meters[key] = meter
+        self.diagnostics.counters[key] += 1
+        meter.tick()
+
     def _check_stamp(self, source: str, t_s: float) -> bool:
         """Stamp sanity against the node clock (stale / future); counts the rejection."""
         now = self._now_s()
+        self._now_checked_s = now
         if not math.isfinite(t_s):
             self._reject(source, 'nonfinite')
             return False
-        if t_s < now - self.p['stale_timeout_s']:
+        if t_s < now - self._stale_timeout_s:
             self._reject(source, 'stale')
             return False
-        if t_s > now + self.p['max_future_s']:
+        if t_s > now + self._max_future_s:
             self._reject(source, 'future')
             return False
         return True
@@ -337,7 +427,7 @@ class ObserverNode(Node):
         before = est.stats  # type: ignore[attr-defined]
         counts = (before.rejected_nonfinite, before.rejected_stale, before.rejected_gate)
         if est.update(t_s, z, var):  # type: ignore[attr-defined]
-            self.diagnostics.tick(f'{source}_accepted')
+            self._tick(f'{source}_accepted')
             return True
         after = est.stats  # type: ignore[attr-defined]
         if after.rejected_gate > counts[2]:
@@ -355,15 +445,43 @@ class ObserverNode(Node):
     def _on_encoders(self, message: JointState) -> None:
         self._on_arm_sample('encoders', message, ENCODER_JOINTS)
 
-    def _on_arm_sample(self, source: str, message: JointState, names: tuple[str, ...]) -> None:
-        t = stamp_to_s(message.header.stamp)
+    def _read_positions(self, source: str, message: JointState) -> np.ndarray | None:
+        """The four positions in ``names`` order, or ``None`` (rejection counted).
+
+        Fast path: the drivers send the joints in our order, so the array fields are read in
+        place (no dict, no copies); anything else goes through ``read_joint_state``.
+        """
+        n = len(message.name)
+        if (
+            n == 4
+            and len(message.position) == 4
+            and len(message.velocity) in (0, 4)
+            and len(message.effort) in (0, 4)
+            and message.name == self._names[source]
+        ):
+            position = np.frombuffer(message.position, dtype=np.float64)
+            finite = pk.all_finite(position)
+            for field in (message.velocity, message.effort):
+                if len(field):
+                    finite = finite and pk.all_finite(np.frombuffer(field, dtype=np.float64))
+            if not finite:
+                self._reject(source, 'nonfinite')
+                return None
+            return position
         try:
-            position, _velocity, _effort = read_joint_state(message, names)
+            read, _velocity, _effort = read_joint_state(message, self._names[source])
         except MessageError:
             self._reject(source, 'nonfinite')
-            return
-        if position is None:
+            return None
+        if read is None:
             self._reject(source, 'no_position')
+        return read
+
+    def _on_arm_sample(self, source: str, message: JointState, names: tuple[str, ...]) -> None:
+        del names  # self._names[source]
+        t = stamp_to_s(message.header.stamp)
+        position = self._read_positions(source, message)
+        if position is None:
             return
         if not self._check_stamp(source, t):
             return
@@ -372,9 +490,7 @@ class ObserverNode(Node):
             return
         self._last_stamp[source] = t
         primary_age_s = t - self._last_stamp.get(self.arm_source, -math.inf)
-        if self.arm_source not in ('blend', source) and (
-            primary_age_s <= self.p['arm.fallback_timeout_s']
-        ):
+        if self.arm_source not in ('blend', source) and (primary_age_s <= self._fallback_timeout_s):
             # Fallback stream: used only while the primary one has been silent for a while
             # (servo angles include cable stretch, so switching costs a small jump).
             self.diagnostics.count(f'{source}_standby')
@@ -383,7 +499,7 @@ class ObserverNode(Node):
             self.arm.update_servo_angles if source == 'servo' else self.arm.update_encoder_angles
         )
         if update(t, position):
-            self.diagnostics.tick(f'{source}_accepted')
+            self._tick(f'{source}_accepted')
             self._publish_arm(t)
         else:
             # Same stamp as the partner stream (kept for the blend) or non-finite result.
@@ -399,7 +515,7 @@ class ObserverNode(Node):
         if not self._check_stamp('imu', t):
             return
         if self.arm.update_imu_orientation(t, quat):
-            self.diagnostics.tick('imu_accepted')
+            self._tick('imu_accepted')
         else:
             self._reject('imu', 'nonfinite')
 
@@ -416,13 +532,9 @@ class ObserverNode(Node):
             return
         if not self._check_stamp('camera', t):
             return
-        cov = self.camera_var_m2 * np.eye(3)
         if track.rail is not None:
             z = project_onto_line(z, track.rail.point_m, track.rail.direction)
-            cov = project_covariance_onto_line(
-                cov, track.rail.direction, track.rail.floor_variance_m2
-            )
-        self._offer('camera', track, t, z, np.diag(cov).copy())
+        self._offer('camera', track, t, z, track.camera_var_m2)
 
     def _on_range(self, message: Range) -> None:
         r = float(message.range)
@@ -450,9 +562,12 @@ class ObserverNode(Node):
         # measurement_covariance reads the accuracy as a uniform +-a (variance a^2/3).
         accuracy = math.sqrt(3.0 * var) if _finite(var) and var > 0.0 else self.rig.sonar_accuracy_m
         self.arm.predict(t)
-        u, _du = self.arm.state
+        u = self._u
+        self.arm.state_into(u, self._du)
         length = self.rig.arm_length_m
-        tip_p, tip_r = kinematics.tip_position(u, length), kinematics.tip_rotation(u, length)
+        tip_p = np.array(pk.tip_pose(u[0], u[1], length)[0:3])
+        tip_r = self._tip_rot
+        pk.tip_rotation_into(u[0], u[1], tip_r)
         best: tuple[float, _Track, np.ndarray, np.ndarray] | None = None
         for track in self.tracks:
             est = track.estimator
@@ -490,73 +605,88 @@ class ObserverNode(Node):
                 continue
             if math.isfinite(d2) and (best is None or d2 < best[0]):
                 best = (d2, track, centre, cov)
-        if best is None or best[0] > self.p['sonar.association_gate_chi2']:
+        if best is None or best[0] > self._association_gate:
             self._reject('sonar', 'unassociated')
             return
         _d2, track, centre, cov = best
         if self._offer('sonar', track, t, centre, np.diag(cov).copy()):
-            self.diagnostics.tick(f'sonar_associated_{track.obstacle_id}')
+            self._tick(f'sonar_associated_{track.obstacle_id}')
 
     # ------------------------------------------------------------------ outputs
     def _publish_arm(self, t_s: float | None = None) -> None:
         """Publish the arm state at the sample time ``t_s`` or, coasting, at the node clock."""
-        now = self._now_s() if t_s is None else t_s
+        clock_now = self._now_s() if t_s is None else self._now_checked_s
+        now = clock_now if t_s is None else t_s
         self.arm.predict(now)
-        u, du = self.arm.state
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(du))):
+        u, du = self._u, self._du
+        self.arm.state_into(u, du)
+        u0, u1, du0, du1 = float(u[0]), float(u[1]), float(du[0]), float(du[1])
+        if not (_finite(u0, u1) and _finite(du0, du1)):
             self.diagnostics.count('output_nonfinite_suppressed')
             return
-        stamp = s_to_stamp(now)
-        self.pub_arm.publish(joint_state(ARM_JOINTS, stamp, u, du))
-        length = self.rig.arm_length_m
-        message = PoseStamped()
-        message.header.stamp = stamp
-        message.header.frame_id = 'world'
-        message.pose = pose(kinematics.tip_position(u, length), kinematics.tip_rotation(u, length))
-        self.pub_tip.publish(message)
-        self._last_arm_publish_s = self._now_s()
-        self.diagnostics.tick('arm_published')
+        arm = self._arm_msg
+        _write_stamp(arm.header.stamp, now)
+        position, velocity = arm.position, arm.velocity
+        position[0], position[1] = u0, u1
+        velocity[0], velocity[1] = du0, du1
+        self.pub_arm.publish(arm)
+        x, y, z, qx, qy, qz, qw = pk.tip_pose(u0, u1, self.rig.arm_length_m)
+        tip = self._tip_msg
+        tip.header.stamp = arm.header.stamp
+        p, o = tip.pose.position, tip.pose.orientation
+        p.x, p.y, p.z = x, y, z
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
+        self.pub_tip.publish(tip)
+        # The clock read for this sample's stamp check (or just now, coasting): a second read
+        # here would only move the coasting decision by the few us of this callback.
+        self._last_arm_publish_s = clock_now
+        self._tick('arm_published')
 
     def _on_timer(self) -> None:
         now = self._now_s()
         if self.arm.t_s > -math.inf and now - self._last_arm_publish_s > 1.5 * self.period_s:
             self._publish_arm()  # coasting: no arm sample for more than a period
-        stamp = s_to_stamp(now)
-        lost = []
         for track in self.tracks:
             est = track.estimator
             if not est.initialised:  # type: ignore[attr-defined]
                 continue
             est.predict(now)  # type: ignore[attr-defined]
-            if est.time_since_update_s > self.p['obstacle_timeout_s']:  # type: ignore[attr-defined]
-                lost.append(track.obstacle_id)
-            odom = self._odometry(track, stamp)
-            if odom is None:
+            if not self._fill_odometry(track, now):
                 self.diagnostics.count('output_nonfinite_suppressed')
                 continue
-            self.pub_odom.publish(odom)
-            self.diagnostics.tick('odom_published')
-        self._update_status(lost)
+            self.pub_odom.publish(track.odom)
+            self._tick('odom_published')
 
-    def _odometry(self, track: _Track, stamp: object) -> Odometry | None:
-        st = track.estimator.state  # type: ignore[attr-defined]
-        values = (st.position_m, st.velocity_m_s, st.position_cov_m2, st.velocity_cov_m2_s2)
-        if not all(np.all(np.isfinite(v)) for v in values):
-            return None
-        odom = Odometry()
-        odom.header.stamp = stamp
-        odom.header.frame_id = 'world'
-        odom.child_frame_id = track.obstacle_id
+    def _fill_odometry(self, track: _Track, now_s: float) -> bool:
+        """Refill ``track.odom`` with the estimate at the query time; ``False`` if not finite."""
+        x, cov = self._x6, self._cov6
+        track.estimator.state_into(x, cov)  # type: ignore[attr-defined]
+        if not (pk.all_finite(x) and pk.all_finite(cov.reshape(36))):
+            return False
+        odom = track.odom
+        _write_stamp(odom.header.stamp, now_s)
         pos = odom.pose.pose.position
-        pos.x, pos.y, pos.z = (float(v) for v in st.position_m)
-        odom.pose.pose.orientation.w = 1.0
+        pos.x, pos.y, pos.z = float(x[0]), float(x[1]), float(x[2])
         lin = odom.twist.twist.linear
-        lin.x, lin.y, lin.z = (float(v) for v in st.velocity_m_s)
-        odom.pose.covariance = _covariance6(st.position_cov_m2)
-        odom.twist.covariance = _covariance6(st.velocity_cov_m2_s2)
-        return odom
+        lin.x, lin.y, lin.z = float(x[3]), float(x[4]), float(x[5])
+        pose_cov = odom.pose.covariance.reshape(6, 6)  # views: written in place
+        twist_cov = odom.twist.covariance.reshape(6, 6)
+        pose_cov[0:3, 0:3] = cov[0:3, 0:3]
+        pose_cov[0:3, 0:3] += cov[0:3, 0:3].T
+        pose_cov[0:3, 0:3] *= 0.5
+        twist_cov[0:3, 0:3] = cov[3:6, 3:6]
+        twist_cov[0:3, 0:3] += cov[3:6, 3:6].T
+        twist_cov[0:3, 0:3] *= 0.5
+        return True
 
-    def _update_status(self, lost: list[str]) -> None:
+    def _update_status(self) -> None:
+        """Counters and status line for /diagnostics (a 2 Hz timer: strings off the hot path)."""
+        lost = [
+            t.obstacle_id
+            for t in self.tracks
+            if t.estimator.initialised  # type: ignore[attr-defined]
+            and t.estimator.time_since_update_s > self._obstacle_timeout_s  # type: ignore[attr-defined]
+        ]
         started = [t for t in self.tracks if t.estimator.initialised]  # type: ignore[attr-defined]
         for track in self.tracks:
             s = track.estimator.stats  # type: ignore[attr-defined]
@@ -622,15 +752,6 @@ class ObserverNode(Node):
             arrow.color.g, arrow.color.a = 0.8, 1.0
             array.markers += [body, arrow]
         self.pub_markers.publish(array)
-
-
-def _covariance6(cov3: np.ndarray) -> list[float]:
-    """Odometry 6x6 row-major covariance: the 3x3 linear block, rotation blocks unknown."""
-    out = np.zeros((6, 6))
-    sym = 0.5 * (cov3 + cov3.T)
-    out[0:3, 0:3] = sym
-    out[3:6, 3:6] = UNKNOWN_ROTATION_VAR * np.eye(3)
-    return [float(x) for x in out.ravel()]
 
 
 main = main_for(ObserverNode)

@@ -410,6 +410,20 @@ class BaseObstacleEstimator(ABC):
             velocity_cov_m2_s2=cov[3:6, 3:6].copy(),
         )
 
+    def state_into(self, x_out: FloatArray, cov_out: FloatArray) -> None:
+        """Write ``[position, velocity]`` (6,) and its 6x6 covariance at the query time into
+        the caller's arrays (``state`` without allocating; for the observer node's timer)."""
+        dt = min(max(0.0, self.time_since_update_s), self.max_coast_s)
+        if dt == 0.0 or not self._initialised:
+            x_out[:] = self._x
+            cov_out[:] = self._cov
+        elif self.compiled:
+            kernels.cv_extrapolate(self._x, self._cov, dt, self.accel_psd_m2_s3, x_out, cov_out)
+        else:
+            x, cov = self._extrapolate(dt)
+            x_out[:] = x
+            cov_out[:] = cov
+
     @property
     def covariance(self) -> FloatArray:
         """Joint 6x6 covariance of ``[position, velocity]`` at the query time."""
