@@ -142,3 +142,45 @@ def test_vectors_counts_to_angles() -> None:
         assert u.initialised.tolist() == ok.tolist()
         checked += 1
     assert checked >= 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    max_step=st.integers(1, 2047),
+    fault_rate=st.sampled_from([0.0, 0.1, 0.5]),
+)
+def test_update_sample_matches_the_numpy_batch_unwrap_with_faults(
+    seed: int, max_step: int, fault_rate: float
+) -> None:
+    """The per-frame path (plain ints, in place) against the batch numpy oracle: each channel
+    of a 4-channel walk, faulted samples skipped, tracks the oracle's unwrap of the samples it
+    was given; to 1e-12 rad (the same integer count times the same constant)."""
+    rng = np.random.default_rng(seed)
+    offsets = rng.integers(0, 4096, size=4)
+    directions = rng.choice([-1, 1], size=4)
+    truth = rng.integers(-9000, 9000, size=4) + np.cumsum(
+        rng.integers(-max_step // 2, max_step // 2 + 1, size=(120, 4)), axis=0
+    )
+    raw = truth % 4096
+    faults = rng.random((120, 4)) < fault_rate
+    fast = enc.EncoderUnwrapper(4, offsets.tolist(), directions.tolist())
+    checked = enc.EncoderUnwrapper(4, offsets.tolist(), directions.tolist())
+    got = np.array(
+        [list(fast.update_sample(r.tolist(), f.tolist())) for r, f in zip(raw, faults, strict=True)]
+    )
+    for r, f in zip(raw, faults, strict=True):  # the validating entry point agrees exactly
+        checked.update(r, f)
+    np.testing.assert_array_equal(checked.angles_rad(), got[-1])
+    for k in range(4):
+        seen = ~faults[:, k]
+        if not seen.any():
+            assert not fast.initialised[k] and got[-1, k] == 0.0
+            continue
+        first = int(np.argmax(seen))
+        # the oracle: unwrap of the healthy samples, the first one put in [-2048, 2047]
+        # relative to the offset (as the tracker does)
+        counts = enc.unwrap_counts(raw[seen, k], initial=int(offsets[k]))
+        want = directions[k] * (counts - offsets[k]) * enc.RAD_PER_COUNT
+        held = np.maximum.accumulate(np.where(seen, np.arange(120), -1))[first:]
+        np.testing.assert_allclose(got[first:, k], want[np.cumsum(seen)[held] - 1], atol=1e-12)

@@ -28,6 +28,7 @@ This module holds
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import asdict, dataclass
@@ -345,14 +346,19 @@ def decode_encoders(frame: Frame) -> EncoderReading:
     if len(payload) < 4 or (len(payload) - 4) % 2:
         raise FrameDecodeError(f'ENCODERS payload must be 4 + 2n bytes, got {len(payload)}')
     (time_us,) = _U32.unpack_from(payload)
-    n = (len(payload) - 4) // 2
-    words = struct.unpack_from(f'<{n}H', payload, 4)
+    words = _u16_words((len(payload) - 4) // 2).unpack_from(payload, 4)
     for k, w in enumerate(words):
         if w & _ENCODER_RESERVED_BITS:
             raise FrameDecodeError(f'ENCODERS channel {k}: reserved bits 12..14 set (0x{w:04X})')
     counts = tuple(w & ENCODER_COUNT_MASK for w in words)
     faults = tuple(bool(w & ENCODER_FAULT_BIT) for w in words)
     return EncoderReading(time_us, counts, faults)
+
+
+@functools.cache
+def _u16_words(n: int) -> struct.Struct:
+    """``n`` little-endian u16, compiled once per channel count (not formatted per frame)."""
+    return struct.Struct(f'<{n}H')
 
 
 def decode_heartbeat(frame: Frame) -> Heartbeat:

@@ -23,6 +23,7 @@ The first valid sample of each channel picks the turn so that the angle is in [-
 
 from __future__ import annotations
 
+import array
 import math
 from collections.abc import Sequence
 from typing import Final
@@ -103,6 +104,12 @@ class EncoderUnwrapper:
     the counts and (optionally) the fault flags; it returns the angles in rad. A faulted
     channel keeps its last angle and does not advance its tracking state (see the module
     docstring for the speed limit this implies).
+
+    The state is kept in plain Python ints: with 4 channels the per-frame step is a handful of
+    integer operations, which numpy's per-call overhead would multiply several times over
+    (the 100 Hz driver path uses :meth:`update_sample`; :meth:`update` validates array-likes
+    and runs the same step; :func:`unwrap_counts` is the batch numpy oracle the tests hold
+    both to).
     """
 
     def __init__(
@@ -114,44 +121,72 @@ class EncoderUnwrapper:
         if not isinstance(n_channels, int) or n_channels < 1:
             raise ValueError(f'n_channels must be a positive int, got {n_channels!r}')
         offs = np.zeros(n_channels, dtype=np.int64) if offsets_counts is None else offsets_counts
-        self._offsets = _counts(offs, 'offsets_counts')
-        if self._offsets.shape != (n_channels,):
+        offsets = _counts(offs, 'offsets_counts')
+        if offsets.shape != (n_channels,):
             raise ValueError(f'offsets_counts must have {n_channels} entries')
         dirs = np.ones(n_channels, dtype=np.int64) if directions is None else directions
         d = np.asarray(dirs)
         if d.shape != (n_channels,) or not np.all((d == 1) | (d == -1)):
             raise ValueError(f'directions must be {n_channels} values of +1 or -1')
-        self._directions = d.astype(np.int64)
         self.n_channels = n_channels
-        self._last_raw = np.zeros(n_channels, dtype=np.int64)
-        self._multi = np.zeros(n_channels, dtype=np.int64)  # unwrapped count minus offset
-        self._initialised = np.zeros(n_channels, dtype=bool)
+        self._offsets = [int(v) for v in offsets]
+        self._directions = [int(v) for v in d]
+        self._last_raw = [0] * n_channels
+        self._multi = [0] * n_channels  # unwrapped count minus offset
+        self._initialised = [False] * n_channels
+        #: The current angles [rad], updated in place by :meth:`update_sample`.
+        self.angles = array.array('d', [0.0] * n_channels)
 
     def reset(self) -> None:
         """Forget the tracking state; the next valid sample re-initialises each channel."""
-        self._initialised[:] = False
-        self._multi[:] = 0
-        self._last_raw[:] = 0
+        n = self.n_channels
+        self._initialised[:] = [False] * n
+        self._multi[:] = [0] * n
+        self._last_raw[:] = [0] * n
+        self.angles[:] = array.array('d', [0.0] * n)
 
     @property
     def initialised(self) -> BoolArray:
         """Per channel: has a valid sample been seen since construction/reset."""
-        return self._initialised.copy()
+        return np.array(self._initialised, dtype=bool)
 
     @property
     def unwrapped_counts(self) -> IntArray:
         """Multi-turn count relative to the offset, per channel (before the direction sign)."""
-        return self._multi.copy()
+        return np.array(self._multi, dtype=np.int64)
 
     @property
     def turns(self) -> IntArray:
         """Whole signed revolutions of each channel's angle (floor of angle / 2pi)."""
-        result: IntArray = np.floor_divide(self._directions * self._multi, COUNTS_PER_REV)
+        signed = np.array(self._directions, dtype=np.int64) * self.unwrapped_counts
+        result: IntArray = np.floor_divide(signed, COUNTS_PER_REV)
         return result
 
     def angles_rad(self) -> FloatArray:
         """Current angles (rad); 0.0 for channels never initialised."""
-        return (self._directions * self._multi).astype(np.float64) * RAD_PER_COUNT
+        return np.array(self.angles, dtype=np.float64)
+
+    def update_sample(
+        self, counts: Sequence[int], faults: Sequence[bool] | None = None
+    ) -> array.array[float]:
+        """One sample, unchecked: ``counts`` are n ints in 0..4095 (the board decoder masks
+        them to 12 bits), ``faults`` n flags. Returns :attr:`angles` (updated in place: copy
+        it to keep a sample)."""
+        multi, last, init = self._multi, self._last_raw, self._initialised
+        angles, directions = self.angles, self._directions
+        for k in range(self.n_channels):
+            if faults is not None and faults[k]:
+                continue
+            c = counts[k]
+            if init[k]:
+                multi[k] += (c - last[k] + HALF_REV) % COUNTS_PER_REV - HALF_REV
+            else:
+                # First sample: the turn that puts (raw - offset) in [-2048, 2047].
+                multi[k] = (c - self._offsets[k] + HALF_REV) % COUNTS_PER_REV - HALF_REV
+                init[k] = True
+            last[k] = c
+            angles[k] = float(directions[k] * multi[k]) * RAD_PER_COUNT
+        return angles
 
     def update(self, counts: npt.ArrayLike, faults: npt.ArrayLike | None = None) -> FloatArray:
         """Process one sample of all channels; returns the angles in rad, shape (n,).
@@ -161,18 +196,11 @@ class EncoderUnwrapper:
         c = _counts(counts)
         if c.shape != (self.n_channels,):
             raise ValueError(f'counts must have shape ({self.n_channels},), got {c.shape}')
-        if faults is None:
-            ok = np.ones(self.n_channels, dtype=bool)
-        else:
-            f = np.asarray(faults, dtype=bool)
-            if f.shape != (self.n_channels,):
-                raise ValueError(f'faults must have shape ({self.n_channels},), got {f.shape}')
-            ok = ~f
-        first = ok & ~self._initialised
-        track = ok & self._initialised
-        # First sample: the turn that puts (raw - offset) in [-2048, 2047].
-        self._multi[first] = shortest_step(c[first], self._offsets[first])
-        self._multi[track] += shortest_step(c[track], self._last_raw[track])
-        self._last_raw[ok] = c[ok]
-        self._initialised |= ok
+        f: list[bool] | None = None
+        if faults is not None:
+            fa = np.asarray(faults, dtype=bool)
+            if fa.shape != (self.n_channels,):
+                raise ValueError(f'faults must have shape ({self.n_channels},), got {fa.shape}')
+            f = [bool(v) for v in fa]
+        self.update_sample([int(v) for v in c], f)
         return self.angles_rad()

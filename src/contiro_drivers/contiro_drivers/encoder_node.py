@@ -21,9 +21,9 @@ faulted, counters of frames, CRC/length errors, lost frames, reconnects and the 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
@@ -43,6 +43,7 @@ from contiro_drivers.ros_serial_driver import (
     SerialDriverNode,
     link_parameter_specs,
     port_parameter_specs,
+    set_stamp,
 )
 from contiro_ros_common.conversions import ENCODER_JOINTS, joint_state
 from contiro_ros_common.node_main import StartupError, main_for
@@ -96,6 +97,11 @@ class EncoderNode(SerialDriverNode):
         self._fault_text = ''
         self._wrong_board = ''
         self._publisher = self.create_publisher(JointState, '/encoders/joint_states', SENSOR_QOS)
+        # One message for the node's life: the names are set once, per frame only the stamp and
+        # the positions (a copy of the unwrapper's array('d'), no float conversion per value)
+        # change; publish serialises at once, so reusing the message is safe.
+        self._message = joint_state(ENCODER_JOINTS, Time())
+        self._stamp = self._message.header.stamp
         self.start_driver(
             p,
             hardware='encoder board',
@@ -118,7 +124,7 @@ class EncoderNode(SerialDriverNode):
     # ------------------------------------------------------------------ reading
     def on_bytes(self, data: bytes, now_s: float) -> None:
         frames = self._decoder.feed(data)
-        stamps = iter(self.receipt_stamps(sum(f.frame_type == TYPE_ENCODERS for f in frames)))
+        stamps = iter(self.receipt_stamps_ns(sum(f.frame_type == TYPE_ENCODERS for f in frames)))
         for frame in frames:
             try:
                 if frame.frame_type == TYPE_ENCODERS:
@@ -139,15 +145,13 @@ class EncoderNode(SerialDriverNode):
                 self._diag.count('payload_errors')
                 self._diag.error(str(error))
 
-    def _on_encoders(self, reading: EncoderReading, stamp: Time, now_s: float) -> None:
+    def _on_encoders(self, reading: EncoderReading, stamp_ns: int, now_s: float) -> None:
         if len(reading.counts) != N_CHANNELS:
             self._diag.count('wrong_channel_count')
             self._diag.error(f'ENCODERS frame with {len(reading.counts)} channels')
             return
         self._health.frame_received(now_s)  # the board is alive, faulted or not
-        angles = self._unwrapper.update(
-            np.asarray(reading.counts, dtype=np.int64), np.asarray(reading.faults, dtype=bool)
-        )
+        angles = self._unwrapper.update_sample(reading.counts, reading.faults)
         if any(reading.faults):
             names = [n for n, f in zip(ENCODER_JOINTS, reading.faults, strict=True) if f]
             for name in names:
@@ -159,10 +163,12 @@ class EncoderNode(SerialDriverNode):
             self._fault_text = text
             return
         self._fault_text = ''
-        if not np.all(np.isfinite(angles)):
+        if not all(map(math.isfinite, angles)):
             self._diag.count('invalid_readings')
             return
-        self._publisher.publish(joint_state(ENCODER_JOINTS, stamp, position=angles))
+        set_stamp(self._stamp, stamp_ns)
+        self._message.position = angles
+        self._publisher.publish(self._message)
         self._diag.tick('published')
 
     # ------------------------------------------------------------------ diagnostics

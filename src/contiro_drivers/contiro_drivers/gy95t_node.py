@@ -30,7 +30,7 @@ import math
 import time
 from collections.abc import Mapping
 
-from builtin_interfaces.msg import Time
+import numpy as np
 from sensor_msgs.msg import Imu
 
 from contiro_drivers.gy95t_protocol import (
@@ -52,6 +52,7 @@ from contiro_drivers.ros_serial_driver import (
     SerialDriverNode,
     link_parameter_specs,
     port_parameter_specs,
+    set_stamp,
 )
 from contiro_ros_common.node_main import StartupError, main_for
 from contiro_ros_common.params import ParamSpec
@@ -129,6 +130,7 @@ class Gy95tNode(SerialDriverNode):
             accel_range_idx=int(p['accel_range_idx']),
             mag_range_idx=int(p['mag_range_idx']),
         )
+        self._mode_byte = self._mode.to_byte()
         self._mode_cmd = mode_command(self._mode)
         self._commands = [rate_command(int(rate_hz)), self._mode_cmd, CMD_CONTINUOUS_OUTPUT]
         self._calibrate = bool(p['calibrate_on_start'])
@@ -153,6 +155,20 @@ class Gy95tNode(SerialDriverNode):
         self._configured = False
         self._calibrating_until_s = -math.inf
         self._publisher = self.create_publisher(Imu, '/tip/imu', SENSOR_QOS)
+        # One message for the node's life (publish serialises at once): the frame id and the
+        # covariances are set here, per frame only the stamp, the vectors, the quaternion and
+        # which orientation covariance (given / "not provided") is referenced change.
+        self._accel_cov = np.array(self._accel_cov, dtype=np.float64)
+        self._gyro_cov = np.array(self._gyro_cov, dtype=np.float64)
+        self._orientation_cov = np.array(self._orientation_cov, dtype=np.float64)
+        self._no_orientation_cov = np.array(self._no_orientation_cov, dtype=np.float64)
+        message = Imu()
+        message.header.frame_id = self._frame_id
+        message.linear_acceleration_covariance = self._accel_cov
+        message.angular_velocity_covariance = self._gyro_cov
+        self._message = message
+        self._stamp = message.header.stamp
+        self._temperature_c: float | None = None
         self.start_driver(
             p,
             hardware='gy-95t',
@@ -203,7 +219,7 @@ class Gy95tNode(SerialDriverNode):
     # ------------------------------------------------------------------ reading
     def on_bytes(self, data: bytes, now_s: float) -> None:
         items = self._parser.feed(data)
-        stamps = iter(self.receipt_stamps(sum(isinstance(i, Gy95tFrame) for i in items)))
+        stamps = iter(self.receipt_stamps_ns(sum(isinstance(i, Gy95tFrame) for i in items)))
         for item in items:
             if isinstance(item, CommandEcho):
                 self._on_echo(item, now_s)
@@ -214,7 +230,7 @@ class Gy95tNode(SerialDriverNode):
         if self._link.connected:
             self._check_config(now_s)
 
-    def _on_frame(self, frame: Gy95tFrame, stamp: Time, now_s: float) -> None:
+    def _on_frame(self, frame: Gy95tFrame, stamp_ns: int, now_s: float) -> None:
         self._health.frame_received(now_s)  # the module is alive (even if not yet usable)
         if not self._configured:
             self._diag.count('frames_before_config')
@@ -222,7 +238,7 @@ class Gy95tNode(SerialDriverNode):
         if now_s < self._calibrating_until_s:
             self._diag.count('frames_while_calibrating')
             return
-        if frame.covers(REG_MODE) and frame.register(REG_MODE) != self._mode.to_byte():
+        if frame.covers(REG_MODE) and frame.register(REG_MODE) != self._mode_byte:
             self._diag.count('mode_mismatch')
             self._diag.error(f'frame reports reg 0x07 = 0x{frame.register(REG_MODE):02X}')
             return
@@ -231,30 +247,37 @@ class Gy95tNode(SerialDriverNode):
         if accel is None or gyro is None:
             self._diag.count('frames_incomplete')
             return
-        if not all(math.isfinite(v) for v in (*accel, *gyro)):
+        isfinite = math.isfinite
+        if not (
+            isfinite(accel[0])
+            and isfinite(accel[1])
+            and isfinite(accel[2])
+            and isfinite(gyro[0])
+            and isfinite(gyro[1])
+            and isfinite(gyro[2])
+        ):
             self._diag.count('invalid_readings')
             return
-        message = Imu()
-        message.header.stamp = stamp
-        message.header.frame_id = self._frame_id
+        message = self._message
+        set_stamp(self._stamp, stamp_ns)
         a, w = message.linear_acceleration, message.angular_velocity
-        a.x, a.y, a.z = (float(v) for v in accel)
-        w.x, w.y, w.z = (float(v) for v in gyro)
-        message.linear_acceleration_covariance = self._accel_cov
-        message.angular_velocity_covariance = self._gyro_cov
+        a.x, a.y, a.z = accel
+        w.x, w.y, w.z = gyro
         q = sample.quaternion_wxyz
         if self._use_quaternion and sample.quaternion_valid and q is not None:
             o = message.orientation
-            o.w, o.x, o.y, o.z = (float(v) for v in q)
+            o.w, o.x, o.y, o.z = q
             message.orientation_covariance = self._orientation_cov
         else:
             if self._use_quaternion:
                 self._diag.count('quaternion_invalid')
+            o = message.orientation  # the message is reused: no stale quaternion
+            o.w, o.x, o.y, o.z = 1.0, 0.0, 0.0, 0.0
             message.orientation_covariance = self._no_orientation_cov
         self._publisher.publish(message)
         self._diag.tick('published')
         if sample.temperature_c is not None:
-            self._diag.set_value('temperature_c', f'{sample.temperature_c:.2f}')
+            self._temperature_c = sample.temperature_c  # formatted once per report
 
     # ------------------------------------------------------------------ diagnostics
     def parser_counters(self) -> Mapping[str, int]:
@@ -276,6 +299,10 @@ class Gy95tNode(SerialDriverNode):
 
     def status_details(self) -> Mapping[str, object]:
         return {'configured': self._configured}
+
+    def before_report(self) -> None:
+        if self._temperature_c is not None:
+            self._diag.set_value('temperature_c', f'{self._temperature_c:.2f}')
 
 
 main = main_for(Gy95tNode)

@@ -39,6 +39,7 @@ mode register 0x07 (:class:`ModeConfig`):
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import asdict, dataclass
@@ -491,11 +492,14 @@ class ImuSample:
     quaternion_valid: bool
 
 
-def _block(frame: Gy95tFrame, reg: int, size: int) -> bytes | None:
-    if not frame.covers(reg, size):
-        return None
-    off = reg - frame.start_reg
-    return frame.data[off : off + size]
+@functools.cache
+def _scales(mode: ModeConfig) -> tuple[float, float]:
+    """(accel m/s^2 per LSB, gyro rad/s per LSB) of a mode, computed once per mode."""
+    accel = 2.0 ** (mode.accel_range_idx + 1) / 32768.0 * STANDARD_GRAVITY_M_S2
+    return accel, math.radians(500.0 / 65536.0 * 2.0**mode.gyro_range_idx)
+
+
+_EULER_RAD_PER_LSB: Final = math.radians(0.01)
 
 
 def decode_sample(
@@ -519,34 +523,35 @@ def decode_sample(
     if not math.isfinite(quaternion_tolerance) or not 0.0 <= quaternion_tolerance < 1.0:
         raise ValueError(f'quaternion_tolerance must be in [0, 1), got {quaternion_tolerance}')
 
+    # Byte offsets into frame.data, computed once here (this runs for every 100 Hz frame).
+    data, start = frame.data, frame.start_reg
+    end = start + len(data)
+    accel_k, gyro_k = _scales(mode)
     accel = gyro = euler = None
-    raw = _block(frame, REG_ACCEL, 6)
-    if raw is not None:
-        ax, ay, az = _I16X3.unpack(raw)
-        k = 2.0 ** (mode.accel_range_idx + 1) / 32768.0 * STANDARD_GRAVITY_M_S2
-        accel = (ax * k, ay * k, az * k)
-    raw = _block(frame, REG_GYRO, 6)
-    if raw is not None:
-        gx, gy, gz = _I16X3.unpack(raw)
-        k = math.radians(500.0 / 65536.0 * 2.0**mode.gyro_range_idx)
-        gyro = (gx * k, gy * k, gz * k)
-    raw = _block(frame, REG_EULER, 6)
-    if raw is not None:
-        r, p, y = _I16X3.unpack(raw)
-        k = math.radians(0.01)
+    if start <= REG_ACCEL and end >= REG_ACCEL + 6:
+        ax, ay, az = _I16X3.unpack_from(data, REG_ACCEL - start)
+        accel = (ax * accel_k, ay * accel_k, az * accel_k)
+    if start <= REG_GYRO and end >= REG_GYRO + 6:
+        gx, gy, gz = _I16X3.unpack_from(data, REG_GYRO - start)
+        gyro = (gx * gyro_k, gy * gyro_k, gz * gyro_k)
+    if start <= REG_EULER and end >= REG_EULER + 6:
+        r, p, y = _I16X3.unpack_from(data, REG_EULER - start)
+        k = _EULER_RAD_PER_LSB
         euler = (r * k, p * k, y * k)
-    cal = frame.register(REG_MAG_CAL_LEVEL) if frame.covers(REG_MAG_CAL_LEVEL) else None
-    raw = _block(frame, REG_TEMPERATURE, 2)
-    temperature = _I16.unpack(raw)[0] / 100.0 if raw is not None else None
-    raw = _block(frame, REG_MAG, 6)
-    mag = _I16X3.unpack(raw) if raw is not None else None
+    cal = data[REG_MAG_CAL_LEVEL - start] if start <= REG_MAG_CAL_LEVEL < end else None
+    temperature = None
+    if start <= REG_TEMPERATURE and end >= REG_TEMPERATURE + 2:
+        temperature = _I16.unpack_from(data, REG_TEMPERATURE - start)[0] / 100.0
+    mag = None
+    if start <= REG_MAG and end >= REG_MAG + 6:
+        mag = _I16X3.unpack_from(data, REG_MAG - start)
 
     quat: tuple[float, float, float, float] | None = None
     norm: float | None = None
     valid = False
-    raw = _block(frame, REG_QUATERNION, 8)
-    if raw is not None:
-        w, x, y, z = (v / 10000.0 for v in _I16X4.unpack(raw))
+    if start <= REG_QUATERNION and end >= REG_QUATERNION + 8:
+        qw, qx, qy, qz = _I16X4.unpack_from(data, REG_QUATERNION - start)
+        w, x, y, z = qw / 10000.0, qx / 10000.0, qy / 10000.0, qz / 10000.0
         norm = math.sqrt(w * w + x * x + y * y + z * z)
         if abs(norm - 1.0) <= quaternion_tolerance:
             quat = (w / norm, x / norm, y / norm, z / norm)

@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from builtin_interfaces.msg import Time
 from sensor_msgs.msg import Range
 
 from contiro_drivers.board_protocol import (
@@ -45,6 +44,7 @@ from contiro_drivers.ros_serial_driver import (
     SerialDriverNode,
     link_parameter_specs,
     port_parameter_specs,
+    set_stamp,
 )
 from contiro_ros_common.node_main import StartupError, main_for
 from contiro_ros_common.params import ParamSpec
@@ -92,6 +92,17 @@ class Hcsr04Node(SerialDriverNode):
         self._host_seq = 0
         self._wrong_board = ''
         self._publisher = self.create_publisher(Range, '/tip/range', SENSOR_QOS)
+        # One message for the node's life: only the stamp and the range change per frame.
+        message = Range()
+        message.header.frame_id = self._frame_id
+        message.radiation_type = Range.ULTRASOUND
+        message.field_of_view = float(self.rig.sonar_field_of_view_rad)
+        message.min_range = float(self.rig.sonar_min_range_m)
+        message.max_range = float(self.rig.sonar_max_range_m)
+        message.variance = float(self._variance)
+        self._message = message
+        self._stamp = message.header.stamp
+        self._temperature_c: float | None = None
         self.start_driver(
             p,
             hardware='hc-sr04 board',
@@ -115,7 +126,7 @@ class Hcsr04Node(SerialDriverNode):
     # ------------------------------------------------------------------ reading
     def on_bytes(self, data: bytes, now_s: float) -> None:
         frames = self._decoder.feed(data)
-        stamps = iter(self.receipt_stamps(sum(f.frame_type == TYPE_RANGE for f in frames)))
+        stamps = iter(self.receipt_stamps_ns(sum(f.frame_type == TYPE_RANGE for f in frames)))
         for frame in frames:
             try:
                 if frame.frame_type == TYPE_RANGE:
@@ -136,28 +147,22 @@ class Hcsr04Node(SerialDriverNode):
             self._diag.error(str(error))
             return echo_time_to_range_m(echo_us, None, compensate=False)
 
-    def _publish_range(self, reading: RangeReading, stamp: Time, now_s: float) -> None:
+    def _publish_range(self, reading: RangeReading, stamp_ns: int, now_s: float) -> None:
         self._health.frame_received(now_s)
         distance = self._distance_m(reading.echo_us, reading.temperature_c)
         value = range_for_message(distance, self.rig.sonar_min_range_m, self.rig.sonar_max_range_m)
         if math.isnan(value):
             self._diag.count('invalid_readings')
             return
-        message = Range()
-        message.header.stamp = stamp
-        message.header.frame_id = self._frame_id
-        message.radiation_type = Range.ULTRASOUND
-        message.field_of_view = float(self.rig.sonar_field_of_view_rad)
-        message.min_range = float(self.rig.sonar_min_range_m)
-        message.max_range = float(self.rig.sonar_max_range_m)
+        message = self._message
+        set_stamp(self._stamp, stamp_ns)
         message.range = float(value)
-        message.variance = float(self._variance)
         self._publisher.publish(message)
         self._diag.tick('published')
         if math.isinf(value):
             self._diag.count('no_echo' if value > 0 else 'too_close')
         if reading.temperature_c is not None:
-            self._diag.set_value('air_temperature_c', f'{reading.temperature_c:.2f}')
+            self._temperature_c = reading.temperature_c  # formatted once per report
 
     def _on_heartbeat(self, heartbeat: Heartbeat) -> None:
         self._diag.count('heartbeats')
@@ -183,6 +188,10 @@ class Hcsr04Node(SerialDriverNode):
 
     def status_warning(self, now_s: float) -> str:
         return self._wrong_board
+
+    def before_report(self) -> None:
+        if self._temperature_c is not None:
+            self._diag.set_value('air_temperature_c', f'{self._temperature_c:.2f}')
 
 
 main = main_for(Hcsr04Node)

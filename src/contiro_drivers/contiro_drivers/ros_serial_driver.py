@@ -15,7 +15,8 @@ the port, so ``on_connected`` may run inside it). At run time the base calls the
   :meth:`receipt_stamps`); :meth:`on_poll` after every poll, data or not;
 * :meth:`on_connected` on every (re)connect (reset the parser, configure the device),
   :meth:`on_disconnected` after a lost connection was recorded;
-* :meth:`parser_counters` (merged into the diagnostics counters with the link's),
+* :meth:`parser_counters` (merged into the diagnostics counters with the link's, before each
+  report), :meth:`before_report` (format per-frame values once per report),
   :meth:`status_warning` (forces WARN while non-empty) and :meth:`status_details` (extra
   diagnostics values refreshed on a status change).
 
@@ -43,6 +44,9 @@ from contiro_ros_common.params import (
 )
 
 LEVELS = {'OK': OK, 'WARN': WARN, 'ERROR': ERROR}
+#: Read-timer rate while the port watcher reads the frames [Hz]: reconnect attempts (the
+#: backoff starts at 50 ms) and staleness (timeouts of 200 ms and more) need no more.
+HOUSEKEEPING_RATE_HZ = 25.0
 
 
 def port_parameter_specs(
@@ -58,7 +62,15 @@ def port_parameter_specs(
 def link_parameter_specs(stale_timeout_s: float) -> tuple[ParamSpec, ...]:
     """Polling, reconnect backoff, staleness and /diagnostics period, the last parameters."""
     return (
-        ParamSpec('read_rate_hz', 250.0, 'port polling rate [Hz]', 20.0, 2000.0, True),
+        ParamSpec(
+            'read_rate_hz',
+            250.0,
+            'port polling rate [Hz]; with read_on_data the timer only reconnects and checks '
+            f'staleness, at min(read_rate_hz, {HOUSEKEEPING_RATE_HZ:.0f} Hz)',
+            20.0,
+            2000.0,
+            True,
+        ),
         ParamSpec(
             'read_on_data',
             True,
@@ -81,11 +93,17 @@ def link_parameter_specs(stale_timeout_s: float) -> tuple[ParamSpec, ...]:
     )
 
 
+def set_stamp(stamp: Time, ns: int) -> None:
+    """Write ``ns`` [ns] into the Time message ``stamp`` in place."""
+    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+
+
 class SerialDriverNode(Node):
     """Base of the serial sensor drivers (see the module docstring)."""
 
     def __init__(self, node_name: str) -> None:
         super().__init__(node_name)
+        self._ros_clock = self.get_clock()
         self.rig = declare_rig_parameters(self)
         self._frame_period_ns = 1
         self._last_ns: int | None = None
@@ -120,6 +138,7 @@ class SerialDriverNode(Node):
             hardware_id=f'{hardware} at {p["port"]}',
             period_s=float(p['diagnostics_period_s']),
             lock=self._read_lock,
+            before_report=self._sync_counters,
         )
         self._diag.set_value('port', p['port'])
         for key, value in values.items():
@@ -138,12 +157,16 @@ class SerialDriverNode(Node):
                 f'{self._link.path} not available ({self._link.stats.last_error}); retrying'
             )
         self._update_status()
-        self.create_timer(1.0 / float(p['read_rate_hz']), self._on_read_timer)
         # Data-driven reads: the timer alone quantises receipt times (and so the stamps and the
         # control loop's period) to its period. A thread waits for the port to become readable
         # and reads at once (rclpy's EventsExecutor has no guard conditions to hand over with);
-        # the timer keeps polling for reconnects and staleness.
+        # the timer keeps polling for reconnects and staleness. That needs no 250 Hz: at
+        # 250 Hz the idle timer alone cost about 2 % of a core per driver (docs/status.md).
         self._watcher: PortWatcher | None = None
+        rate_hz = float(p['read_rate_hz'])
+        if p['read_on_data']:
+            rate_hz = min(rate_hz, HOUSEKEEPING_RATE_HZ)
+        self.create_timer(1.0 / rate_hz, self._on_read_timer)
         if p['read_on_data']:
             self._watcher = PortWatcher(self._link.fileno, self._read_on_data).start()
 
@@ -173,6 +196,10 @@ class SerialDriverNode(Node):
         """Extra diagnostics values refreshed on each status change."""
         return {}
 
+    def before_report(self) -> None:
+        """Format values kept per frame (e.g. a temperature) into the diagnostics, once per
+        report instead of once per frame."""
+
     # ------------------------------------------------------------------ link events
     def _on_disconnect(self, reason: str) -> None:
         self._diag.error(reason)
@@ -185,8 +212,7 @@ class SerialDriverNode(Node):
             data = self._link.poll()
             now_s = time.monotonic()
             if data:
-                self.on_bytes(data, now_s)
-                self._sync_counters()
+                self.on_bytes(data, now_s)  # counters are copied once per report, not here
             self.on_poll(now_s)
             self._update_status()
 
@@ -202,16 +228,27 @@ class SerialDriverNode(Node):
             with self._read_lock:
                 self._diag.error(f'read on data: {error!r}')
 
-    def receipt_stamps(self, count: int) -> list[Time]:
-        """Receipt stamps on the node clock now; frames that queued up are back-dated."""
-        now_ns = self.get_clock().now().nanoseconds
+    def receipt_stamps_ns(self, count: int) -> list[int]:
+        """Receipt stamps [ns] on the node clock now; frames that queued up are back-dated.
+
+        Integers, written into the driver's preallocated message with :func:`set_stamp` (no
+        Time message per frame)."""
+        now_ns = self._ros_clock.now().nanoseconds
         stamps = receipt_stamps_ns(now_ns, count, self._frame_period_ns, self._last_ns)
         if stamps:
             self._last_ns = stamps[-1]
-        return [Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000) for ns in stamps]
+        return stamps
+
+    def receipt_stamps(self, count: int) -> list[Time]:
+        """:meth:`receipt_stamps_ns` as Time messages."""
+        return [
+            Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+            for ns in self.receipt_stamps_ns(count)
+        ]
 
     # ------------------------------------------------------------------ diagnostics
     def _sync_counters(self) -> None:
+        """Copy the parser's and the link's counters into the report (before each one)."""
         counters = self._diag.counters
         for key, value in self.parser_counters().items():  # set, not add (Counter.update)
             counters[key] = value
@@ -220,24 +257,21 @@ class SerialDriverNode(Node):
         counters['disconnects'] = link.disconnects
         counters['open_failures'] = link.open_failures
         counters['write_errors'] = link.write_errors
+        if not self._link.connected:
+            self._diag.last_error = link.last_error
+        self.before_report()
 
     def _update_status(self) -> None:
         now_s = time.monotonic()
         level, message, changed = self._health.evaluate(now_s, self.status_warning(now_s))
         if changed:
-            self._sync_counters()
-            if not self._link.connected:
-                self._diag.last_error = self._link.stats.last_error
             self._diag.set_value('link', self._link.state)
             for key, value in self.status_details().items():
                 self._diag.set_value(key, value)
             self._diag.set_status(LEVELS[level], message)
-            self._diag.publish()
-        elif level != 'OK':  # keep text and counters current for the periodic report
+            self._diag.publish()  # copies the counters and the last error first
+        elif level != 'OK':  # keep the text current for the periodic report
             self._diag.message = message
-            if not self._link.connected:
-                self._sync_counters()
-                self._diag.last_error = self._link.stats.last_error
 
     def shutdown(self) -> None:
         if self._watcher is not None:

@@ -11,6 +11,7 @@ import contextlib
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
@@ -56,11 +57,15 @@ class DiagnosticsReporter:
         hardware_id: str = '',
         period_s: float = 1.0,
         lock: threading.RLock | None = None,
+        before_report: Callable[[], None] | None = None,
     ) -> None:
         """``lock``: held while a report is built, for nodes that also count from a thread of
-        their own under that lock (the serial drivers' data-driven reads)."""
+        their own under that lock (the serial drivers' data-driven reads). ``before_report``:
+        called (under ``lock``) before every report is built, so a node can copy counters it
+        keeps elsewhere into :attr:`counters` once per report instead of once per message."""
         self._node = node
         self._lock = lock
+        self.before_report = before_report
         self.name = name or node.get_fully_qualified_name()
         self.hardware_id = hardware_id
         self.counters: Counter[str] = Counter()
@@ -112,6 +117,8 @@ class DiagnosticsReporter:
         array = DiagnosticArray()
         array.header.stamp = self._node.get_clock().now().to_msg()
         with self._lock if self._lock is not None else contextlib.nullcontext():
+            if self.before_report is not None:
+                self.before_report()
             array.status = [self.status()]
         try:
             self._publisher.publish(array)
