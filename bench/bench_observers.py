@@ -20,18 +20,38 @@ specified; the filtered finite difference stands in for it.
 
     .venv/bin/python bench/bench_observers.py            # 10 seeds, 6 s runs
     .venv/bin/python bench/bench_observers.py --quick    # 3 seeds, 4 s runs
+    .venv/bin/python bench/bench_observers.py --step-only --json out.json
+
+Step timing (issue 12): one observer step is what observer_node does per
+/encoders/joint_states sample (arm state: encoder angles -> bending vector by the cable map, one
+super-twisting step, the state at the sample time) plus one obstacle-estimator update per range
+sample. It is timed with ``time.perf_counter`` around each step, numpy oracle
+(``compiled=False``) and numba kernels in the same run, ``--steps`` steps after 500 of warm-up;
+target p99 <= 100 us. The first-call compile time (empty numba cache) and the start with a
+warm cache are measured in fresh subprocesses. ``--json PATH`` writes every figure as one JSON
+object.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from contiro_model import metrics
+from contiro_model import cables, metrics
+from contiro_model.rig import load_rig
+from contiro_perception.arm_state import ArmStateEstimator
 from contiro_perception.obstacle_estimator import EstimatorKind, make_estimator
 
 FloatArray = NDArray[np.float64]
@@ -181,6 +201,151 @@ def _fmt_conv(r: dict[str, float], n: int) -> str:
     return f'{med}/{mx} ({int(r["n_conv"])}/{n})'
 
 
+STEP_TARGET_P99_US = 100.0
+ARM_PERIOD_S = 0.01  # /encoders/joint_states at 100 Hz
+RANGE_EVERY = 6  # a range sample every 6th arm sample (~16 Hz)
+
+
+def _percentiles_us(samples_s: list[float]) -> dict[str, float]:
+    a = np.asarray(samples_s) * 1e6
+    return {
+        'p50_us': float(np.percentile(a, 50)),
+        'p99_us': float(np.percentile(a, 99)),
+        'max_us': float(np.max(a)),
+    }
+
+
+def time_steps(
+    kind: EstimatorKind, compiled: bool, steps: int, warmup: int = 500
+) -> dict[str, Any]:
+    """p50/p99 [us] of the arm step alone, the obstacle update alone and the observer step."""
+    rig = load_rig()
+    arm = ArmStateEstimator(rig, encoder_weight=1.0, compiled=compiled)
+    est = make_estimator(kind, compiled=compiled, initial_velocity_m_s=SPEED_M_S * RAIL_DIR)
+    rng = np.random.default_rng(3)
+    u_out, du_out = np.zeros(2), np.zeros(2)
+    arm_s: list[float] = []
+    obs_s: list[float] = []
+    both_s: list[float] = []
+    clock = time.perf_counter
+    j = 0
+    for k in range(warmup + steps * RANGE_EVERY):
+        t = k * ARM_PERIOD_S
+        u = np.array([0.3 * math.sin(0.5 * t), 0.2 * math.cos(0.4 * t)])
+        angles = cables.servo_angles_from_bending_vector(u, rig) + rng.normal(0.0, 1e-3, 4)
+        range_sample = k % RANGE_EVERY == 0
+        if range_sample:
+            z = START_M + SPEED_M_S * t * RAIL_DIR + rng.uniform(-0.003, 0.003, 3)
+        t0 = clock()
+        arm.update_encoder_angles(t, angles)
+        arm.predict(t)
+        arm.state_into(u_out, du_out)
+        t1 = clock()
+        if range_sample:
+            est.update(t, z)
+            t2 = clock()
+        if k < warmup:
+            continue
+        arm_s.append(t1 - t0)
+        if range_sample and j < steps:
+            obs_s.append(t2 - t1)
+            both_s.append(t2 - t0)
+            j += 1
+    assert arm.rejected == 0 and est.stats.rejected == 0, 'the timed steps must all be accepted'
+    return {
+        'arm': _percentiles_us(arm_s),
+        'obstacle_update': _percentiles_us(obs_s),
+        'observer_step': _percentiles_us(both_s),
+        'steps': len(both_s),
+    }
+
+
+_START_PROBE = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+from contiro_model.rig import load_rig
+from contiro_perception.arm_state import ArmStateEstimator
+from contiro_perception.obstacle_estimator import make_estimator
+t1 = time.perf_counter()
+arm = ArmStateEstimator(load_rig())
+arm.update_encoder_angles(0.0, np.zeros(4))
+arm.update_encoder_angles(0.01, np.full(4, 1e-3))
+arm.state_into(np.zeros(2), np.zeros(2))
+for kind in ('super_twisting', 'kalman', 'finite_difference'):
+    est = make_estimator(kind)
+    est.update(0.0, [0.1, 0.2, 0.3])
+    est.update(0.1, [0.1, 0.2, 0.3])
+    est.state_into(np.zeros(6), np.zeros((6, 6)))
+    est.predict(0.2)
+    est.state
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def start_times() -> dict[str, float]:
+    """Import and first-use times [s] in fresh interpreters: empty numba cache, then warm."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, 'NUMBA_CACHE_DIR': cache}
+        for label in ('compile', 'cached'):
+            res = subprocess.run(
+                [sys.executable, '-c', _START_PROBE],
+                env=env,
+                check=True,
+                capture_output=True,
+                text=True,
+            )
+            t_import, t_first = (float(v) for v in res.stdout.split())
+            out[f'{label}_import_s'] = t_import
+            out[f'{label}_first_steps_s'] = t_first
+    return out
+
+
+def step_section(steps: int, with_start: bool) -> dict[str, Any]:
+    """Print and return the step timing (numpy vs compiled) and the start-up times."""
+    print(
+        f'# Observer step timing: arm state update per /encoders sample + one obstacle update '
+        f'per range sample; {steps} steps after 500 warm-up; target p99 <= '
+        f'{STEP_TARGET_P99_US:.0f} us'
+    )
+    hdr = (
+        f'{"estimator":<18} {"path":<9} {"arm p50/p99 us":>15} {"obstacle p50/p99":>17} '
+        f'{"step p50/p99 us":>16} {"target":>7} {"met":>4}'
+    )
+    print(hdr)
+    print('-' * len(hdr))
+    result: dict[str, Any] = {'target_p99_us': STEP_TARGET_P99_US, 'steps': steps, 'kinds': {}}
+    for kind in KINDS:
+        per: dict[str, Any] = {}
+        for label, compiled in (('numpy', False), ('compiled', True)):
+            r = time_steps(kind, compiled, steps)
+            per[label] = r
+            a, o, s = r['arm'], r['obstacle_update'], r['observer_step']
+            met = 'yes' if s['p99_us'] <= STEP_TARGET_P99_US else 'no'
+            print(
+                f'{kind:<18} {label:<9} {a["p50_us"]:>7.1f}/{a["p99_us"]:<7.1f} '
+                f'{o["p50_us"]:>8.1f}/{o["p99_us"]:<8.1f} {s["p50_us"]:>7.1f}/{s["p99_us"]:<8.1f} '
+                f'{STEP_TARGET_P99_US:>7.0f} {met:>4}'
+            )
+        per['speedup_p50'] = (
+            per['numpy']['observer_step']['p50_us'] / per['compiled']['observer_step']['p50_us']
+        )
+        result['kinds'][kind] = per
+    if with_start:
+        st = start_times()
+        result['start'] = st
+        print(
+            f'# start-up in a fresh interpreter: import {st["compile_import_s"]:.2f} s, first '
+            f'steps of every kernel with an empty numba cache {st["compile_first_steps_s"]:.2f} s '
+            f'(compilation); with the cache: import {st["cached_import_s"]:.2f} s, first steps '
+            f'{st["cached_first_steps_s"]:.3f} s'
+        )
+    print()
+    return result
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or '').splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='3 seeds, 4 s runs, no sweep')
@@ -188,10 +353,18 @@ def main() -> None:
     ap.add_argument('--duration', type=float, default=6.0, help='run length [s]')
     ap.add_argument('--band', type=float, default=0.005, help='convergence band [m/s]')
     ap.add_argument('--window', type=float, default=1.0, help='steady-state window [s]')
+    ap.add_argument('--steps', type=int, default=3000, help='timed observer steps per path')
+    ap.add_argument('--step-only', action='store_true', help='only the step timing')
+    ap.add_argument('--no-start', action='store_true', help='skip the start-up subprocesses')
+    ap.add_argument('--json', type=Path, default=None, help='write the figures as JSON here')
     args = ap.parse_args()
     n_seeds = 3 if args.quick else args.seeds
     duration = 4.0 if args.quick else args.duration
     seeds = list(range(n_seeds))
+    figures: dict[str, Any] = {'step': step_section(args.steps, not args.no_start)}
+    if args.step_only:
+        _write_json(args.json, figures)
+        return
     print(
         f'# Table 3 shape: {n_seeds} seeds x {duration:.1f} s, ~16 Hz, +-3 mm uniform noise, '
         f'{DROPOUT_P:.0%} dropouts + {BLACKOUT_S:.1f} s blackout, v = {SPEED_M_S} m/s, '
@@ -208,6 +381,7 @@ def main() -> None:
     print('-' * len(hdr))
     for kind in KINDS:
         r = evaluate(kind, seeds, duration, args.band, args.window)
+        figures.setdefault('table3', {})[kind] = r
         name, p_rmse, p_conv, p_ss = PAPER[kind]
         rmse_s = f'{r["rmse"]:.4f}+-{r["rmse_sd"]:.4f}'
         print(
@@ -216,6 +390,7 @@ def main() -> None:
             f'{r["rmse3"]:>7.4f} | {name:<8} {p_rmse:>6.4f} {p_conv:>5.2f} {p_ss:>6.4f}'
         )
     if args.quick:
+        _write_json(args.json, figures)
         return
     dur_rev = max(duration, REVERSAL_T_S + 2.0)
     print()
@@ -227,6 +402,7 @@ def main() -> None:
     print(f'{"estimator":<18} {"RMSE m/s":>9} {"peak |e| m/s":>13} {"gated":>6}')
     for kind in KINDS:
         r = evaluate(kind, seeds, dur_rev, args.band, args.window, 'reversal')
+        figures.setdefault('reversal', {})[kind] = r
         print(f'{kind:<18} {r["rmse"]:>9.4f} {r["peak"]:>13.4f} {r["gated"]:>6.1f}')
     print()
     print(
@@ -243,11 +419,26 @@ def main() -> None:
             params = {knob: value}
             r = evaluate(kind, seeds, duration, args.band, args.window, params=params)
             rv = evaluate(kind, seeds, dur_rev, args.band, args.window, 'reversal', params)
+            figures.setdefault('sweep', []).append(
+                {'kind': kind, 'knob': knob, 'value': value, 'constant': r, 'reversal': rv}
+            )
             print(
                 f'{kind:<18} {knob:<21} {value:>8.3g} {r["rmse"]:>7.4f} '
                 f'{_fmt_conv(r, n_seeds):>20} {r["ss"]:>7.4f} | {rv["rmse"]:>8.4f} '
                 f'{rv["peak"]:>8.4f} {rv["gated"]:>5.1f}'
             )
+
+    _write_json(args.json, figures)
+
+
+def _write_json(path: Path | None, figures: dict[str, Any]) -> None:
+    if path is None:
+        return
+    # inf (a run that never converged) is not JSON: written as null.
+    text = json.dumps(figures, indent=2, default=float)
+    text = text.replace('Infinity', 'null').replace('NaN', 'null')
+    path.write_text(text + '\n', encoding='utf-8')
+    print(f'# figures written to {path}')
 
 
 if __name__ == '__main__':
