@@ -82,7 +82,19 @@ def test_replanner_plans_and_refuses_bad_input(launcher, probe, tmp_path: Path) 
     )
     stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in messages]
     assert all(b >= a for a, b in itertools.pairwise(stamps)), 'references never go back in time'
-    assert stats.last().data[4] == 1.0, 'the plan should be feasible'
+    last = stats.last()
+    assert last.data[4] == 1.0, 'the plan should be feasible'
+    # the layout travels with the message; the anytime budget of the solve is within its limits
+    from contiro_planner.replanner_node import STATS_LAYOUT
+
+    layout = dict(zip(STATS_LAYOUT, last.data, strict=True))
+    assert last.layout.dim[0].label == ','.join(STATS_LAYOUT)
+    node_params = read_ros_params_yaml(CONFIG / 'replanner.yaml')
+    nominal = int(node_params.get('samples', 1024))
+    floor = int(node_params.get('min_samples', 128))
+    assert layout['min_samples'] == floor
+    assert floor <= layout['samples'] <= nominal
+    assert layout['iterations'] >= 1
 
     # Non-finite state: refused and counted. (The relay pauses: /arm/state is keep-last-1, so a
     # bad sample interleaved with 100 Hz good ones may be superseded before delivery.)

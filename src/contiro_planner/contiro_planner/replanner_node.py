@@ -8,6 +8,9 @@ accelerations), /planner/path (the planned tip path), /planner/markers, /planner
 
 Each cycle runs in a worker thread. When a cycle's solve is still running at the next tick, the
 previous plan is shifted to the current time and republished, and the overrun is counted.
+STO-MPC runs on an anytime budget (contiro_planner.anytime): its sample count and iterations
+shrink when solves take more than ``solve_budget_fraction`` of the period, never below
+``min_samples``, and grow back with headroom; /planner/stats carries the budget of each solve.
 """
 
 from __future__ import annotations
@@ -29,9 +32,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from contiro_model import kinematics
 from contiro_model.references import blend_from
+from contiro_planner.anytime import AnytimeBudget, AnytimeConfig
 from contiro_planner.planner import PLANNER_KINDS, ObstaclePrediction, Plan, make_planner
 from contiro_planner.problem import TabulatedReference
 from contiro_planner.receding import cylinder_as_spheres, plan_start, shift_plan
+from contiro_planner.sto_mpc import StoMpc
 from contiro_planner.tasks import (
     TASK_DEFAULTS,
     ShiftedReference,
@@ -64,6 +69,9 @@ STATS_LAYOUT = (
     'violating_samples',
     'used_fallback',
     'overruns',
+    'samples',  # K of this solve (STO-MPC's anytime budget; 0 for the NLP planners)
+    'iterations',  # sampling rounds (STO-MPC) or NLP iterations of this solve
+    'min_samples',  # the budget's floor (0 for the NLP planners)
 )
 
 _TASK_DESCRIPTIONS = {
@@ -126,6 +134,22 @@ PARAMS = (
         'obstacles.cylinder_height_m', 0.6, 'height of the vertical cylinders [m]', 0.0, 10.0
     ),
     ParamSpec('samples', 1024, 'STO-MPC: sampled control sequences K', 8, 65536, read_only=True),
+    ParamSpec(
+        'min_samples',
+        128,
+        'STO-MPC: fewest samples the anytime budget may use when solves run long (<= samples)',
+        8,
+        65536,
+        read_only=True,
+    ),
+    ParamSpec(
+        'solve_budget_fraction',
+        0.5,
+        'STO-MPC: the anytime budget keeps solves within this fraction of the replanning period',
+        0.1,
+        1.0,
+        read_only=True,
+    ),
     ParamSpec('horizon_steps', 0, 'horizon N (0 = rig.mpc_horizon_steps)', 0, 500, read_only=True),
     ParamSpec('step_s', 0.0, 'horizon step dt [s] (0 = rig.mpc_step_s)', 0.0, 1.0, read_only=True),
     ParamSpec('confidence', 0.95, 'chance-constraint confidence level', 0.5, 0.999, read_only=True),
@@ -232,6 +256,22 @@ class ReplannerNode(Node):
             self.planner = make_planner(p['planner'], self.rig, **planner_params)
         except ValueError as error:
             raise StartupError(f'planner parameters refused: {error}') from None
+        self.budget: AnytimeBudget | None = None
+        if isinstance(self.planner, StoMpc):
+            fraction = float(p['solve_budget_fraction'])
+            try:
+                self.budget = AnytimeBudget(
+                    AnytimeConfig(
+                        period_s=1.0 / p['replan_rate_hz'],
+                        nominal_samples=int(p['samples']),
+                        min_samples=int(p['min_samples']),
+                        nominal_iterations=self.planner.config.iterations,
+                        target_fraction=fraction,
+                        grow_fraction=0.6 * fraction,
+                    )
+                )
+            except ValueError as error:
+                raise StartupError(f'anytime budget refused: {error}') from None
 
         self.diagnostics = diag.DiagnosticsReporter(self, hardware_id=p['planner'])
         self.diagnostics.set_value('planner', p['planner'])
@@ -387,6 +427,8 @@ class ReplannerNode(Node):
             return
         u0, du0 = self._plan_start(now, _stamp, u, du)
         obstacles = self._planner_obstacles(list(fresh.values()), u0)
+        if self.budget is not None and isinstance(self.planner, StoMpc):
+            self.planner.set_budget(self.budget.samples, self.budget.iterations)
         started = time.perf_counter()
         try:
             plan = self.planner.plan(now, u0, du0, reference, obstacles)
@@ -395,6 +437,8 @@ class ReplannerNode(Node):
             self.diagnostics.error(f'plan: {error}')
             return
         solve_s = time.perf_counter() - started
+        if self.budget is not None:
+            self.budget.record(solve_s)
         self._last_plan = plan
         # Published from the publish time on: the controller then never receives a reference
         # older than one already sent (an overrun cycle may have sent a shifted plan meanwhile).
@@ -486,6 +530,9 @@ class ReplannerNode(Node):
             float(stats.num_violating_samples),
             float(stats.used_fallback),
             float(self.overruns),
+            float(stats.num_samples),
+            float(stats.iterations),
+            float(self.budget.min_samples if self.budget is not None else 0),
         ]
         stats_message = Float64MultiArray(data=[v if math.isfinite(v) else 1.0e9 for v in values])
         stats_message.layout.dim = [
@@ -502,6 +549,9 @@ class ReplannerNode(Node):
         self.diagnostics.set_value('solve_time_p50_ms', f'{1e3 * np.percentile(recent, 50):.2f}')
         self.diagnostics.set_value('solve_time_max_ms', f'{1e3 * max(recent):.2f}')
         self.diagnostics.set_value('min_clearance_m', f'{plan.min_clearance_m:.4f}')
+        if self.budget is not None:
+            self.diagnostics.set_value('samples', str(stats.num_samples))
+            self.diagnostics.set_value('budget_shrinks', str(self.budget.shrinks))
         if plan.feasible:
             self.diagnostics.set_status(diag.OK, 'planning')
         else:
