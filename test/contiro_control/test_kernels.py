@@ -359,3 +359,22 @@ def test_state_age_blend_is_exactly_the_hold_at_the_bound() -> None:
 def test_state_age_policy_rejects_bad_bounds(soft: float, hard: float) -> None:
     with pytest.raises(ValueError, match='state age'):
         StateAgePolicy(soft, hard)
+
+
+def test_warm_up_leaves_the_controller_state_alone() -> None:
+    rows = _sequence(11, 20, False)
+    for make in (lambda: AdoRitsmcController(RIG), lambda: FntsmcController(RIG)):
+        a = make()
+        b = make()
+        for k, row in enumerate(rows):
+            if k == 10:
+                b.warm_up()
+            _compare(a.step(*row), b.step(*row), f'step {k}')
+    f = StateFilter('lowpass', 15.0, 0.7, 100.0)
+    g = StateFilter('lowpass', 15.0, 0.7, 100.0)
+    out = np.zeros(2), np.zeros(2)
+    f.apply_into(np.ones(2), np.ones(2), *out)
+    g.apply_into(np.ones(2), np.ones(2), *out)
+    f.warm_up()
+    u = np.array([0.3, 0.1])
+    np.testing.assert_array_equal(f.apply(u, u)[0], g.apply(u, u)[0])

@@ -564,6 +564,11 @@ class StateFilter:
         out_du: FloatArray = y[2:]
         return out_u, out_du
 
+    def warm_up(self) -> None:
+        """Load (or compile) the filter kernel now, on scratch arrays (state untouched)."""
+        z = np.zeros(4)
+        k.biquad_into(z, np.zeros(5), z.copy(), z.copy(), False, z.copy())
+
     def apply_into(
         self, u: FloatArray, du: FloatArray, out_u: FloatArray, out_du: FloatArray
     ) -> None:

@@ -410,6 +410,13 @@ class ControllerNode(Node):
         self.last_cycle_s = -1.0e9
         self.cycle_state_stamp_s = -1.0e9  # stamp of the /arm/state the last event cycle used
         self.diagnostics.set_value('trigger', p['trigger'])
+        # Load the compiled kernels before the first cycle (numba's on-disk cache: ~0.5 s; a
+        # fresh machine compiles for seconds), not inside it.
+        self.law.warm_up()
+        self.filter.warm_up()
+        kernels.servo_positions_into(
+            0.0, 0.0, np.zeros(4), self.alloc_k, 1.0, 1.0, 0.0, np.zeros(4)
+        )
         self.create_timer(self.dt_s, self._on_timer)
 
     # ------------------------------------------------------------------ helpers

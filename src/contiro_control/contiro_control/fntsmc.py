@@ -198,6 +198,15 @@ class FntsmcController:
         if code:
             raise_input_error(code, t, dt)
 
+    def warm_up(self) -> None:
+        """Load (or compile) the kernel now, on scratch outputs (see ``AdoRitsmcController``)."""
+        fr, ms, par = self._model
+        z = np.zeros(2)
+        k.fntsmc_step(
+            0.0, 0.01, z, z, z, z, z, self._no_imu, False, self._gains_k, fr, ms, par,
+            self._alloc_k, np.zeros(k.OUT_SIZE), np.zeros(k.DBG_SIZE),
+        )  # fmt: skip
+
     def step_numpy(
         self,
         t_s: float,

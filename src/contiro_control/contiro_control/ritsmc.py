@@ -438,6 +438,20 @@ class AdoRitsmcController:
         if code:
             raise_input_error(code, t, dt)
 
+    def warm_up(self) -> None:
+        """Load (or compile) the kernels now, on scratch state: the first control cycle then
+        does not pay for it (0.5-1 s from the on-disk cache, seconds on a fresh machine)."""
+        fr, ms, par = self._model
+        state = self._state_k.copy()
+        k.ritsmc_reset(0.0, 0.0, 0.0, 0.0, self._gains_k, state, fr, ms, par)
+        z = np.zeros(2)
+        for imu in (None, np.zeros(3)):
+            k.ritsmc_step(
+                0.0, 0.01, z, z, z, z, z, self._no_imu if imu is None else imu, imu is not None,
+                self._gains_k, state, fr, ms, par, self._alloc_k,
+                np.zeros(k.OUT_SIZE), np.zeros(k.DBG_SIZE),
+            )  # fmt: skip
+
     def debug_dict(self) -> dict[str, Any]:
         """The numpy path's debug dict from :attr:`debug_array` (built on request only)."""
         d = self.debug_array
