@@ -295,3 +295,43 @@ def test_port_reads_block_briefly_instead_of_spinning(client: DynamixelBusClient
     # 50 ms of polling: about 50 blocking reads, not hundreds of thousands of empty ones
     assert polls < 200
     assert time.process_time() - started_cpu < 0.04
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(-(2**15), 2**15 - 1),
+            st.integers(-(2**31), 2**31 - 1),
+            st.integers(-(2**31), 2**31 - 1),
+        ),
+        min_size=4,
+        max_size=4,
+    ),
+    st.floats(0.1, 10.0),
+)
+def test_the_per_cycle_2_0_decode_equals_the_unit_functions_bit_for_bit(
+    values: list[tuple[int, int, int]], kt: float
+) -> None:
+    """The bridge's struct/float decode of the present blocks against dynamixel_units'
+    numpy conversions (the oracle): equal to the last bit, extremes of each field included."""
+    import struct
+
+    client = DynamixelBusClient(
+        '/dev/null', 1_000_000, 2, (1, 2, 3, 4), torque_constant_nm_per_a=kt
+    )
+    blocks = [struct.pack('<hii', c, v, p) for c, v, p in values]
+    reading = client._decode(blocks, 1.5)
+    arr = np.frombuffer(b''.join(blocks), dtype=np.uint8).reshape(4, -1)
+    current, velocity, position = du.decode_present_blocks(arr)
+    np.testing.assert_array_equal(
+        reading.position_rad, du.p2_position_raw_to_rad(position, signed=True)
+    )
+    np.testing.assert_array_equal(
+        reading.velocity_rad_s, du.p2_velocity_raw_to_rad_s(velocity, signed=True)
+    )
+    np.testing.assert_array_equal(
+        reading.effort_nm, du.p2_current_raw_to_torque_nm(current, kt, signed=True)
+    )
+    assert reading.raw == tuple((p, v, c) for c, v, p in values)
+    assert reading.stamp_s == 1.5

@@ -43,6 +43,7 @@ import threading
 import time
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -58,6 +59,7 @@ from contiro_drivers.dynamixel_bus_client import (
     ServoReading,
     describe_hardware_error,
 )
+from contiro_drivers.ros_serial_driver import set_stamp
 from contiro_ros_common.conversions import SERVO_JOINTS, MessageError, joint_state, read_joint_state
 from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter, RateMeter
 from contiro_ros_common.node_main import StartupError, main_for
@@ -166,7 +168,11 @@ class DynamixelBridgeNode(Node):
         )
         self.budget = ErrorBudget(float(p['bus_error_tolerance_s']))
         self._lock = threading.RLock()  # the bus and the output state
+        # The newest command: handed over under a lock of its own that is never held over bus
+        # I/O, so the /servo/command callback never waits for a bus cycle on the executor.
+        self._command_lock = threading.Lock()
         self._stop = threading.Event()
+        self._wake = threading.Event()  # run a cycle now (e-stop, stop), not at the next period
         self._connected = False
         self._next_reconnect_s = 0.0
         self._torque_on: bool | None = None  # None: unknown (a torque-off write failed)
@@ -207,6 +213,11 @@ class DynamixelBridgeNode(Node):
             self.diag.set_value(f'hardware_error_{dxl_id}', '0x00')
 
         self.pub_states = self.create_publisher(JointState, '/servo/joint_states', SENSOR_QOS)
+        # One message for the node's life: names once; per cycle the stamp and the three arrays
+        # (publish serialises at once, so reusing it is safe).
+        self._state_message = joint_state(SERVO_JOINTS, Time())
+        self._state_stamp = self._state_message.header.stamp
+        self._ros_clock = self.get_clock()
         self.create_subscription(JointState, '/servo/command', self._on_command, COMMAND_QOS)
         self.create_subscription(Bool, '/estop', self._on_estop, LATCHED_QOS)
         self.create_service(SetBool, '~/enable_torque', self._on_enable_torque)
@@ -306,7 +317,9 @@ class DynamixelBridgeNode(Node):
     # ------------------------------------------------------------------ bus thread
     def _run(self) -> None:
         next_s = time.monotonic()
+        early = False
         while not self._stop.is_set():
+            started_s = time.monotonic()
             try:
                 with self._lock:
                     self._cycle()
@@ -314,12 +327,16 @@ class DynamixelBridgeNode(Node):
                 self.diag.error(f'cycle: {type(error).__name__}: {error}')
                 self.get_logger().error(f'bus cycle failed: {error}')
             self._update_status()
+            if early:  # a cycle run at once (e-stop) restarts the period from its start
+                next_s = started_s
             next_s += self.period_s
             now = time.monotonic()
             if next_s < now:
                 self.diag.count('overruns')
                 next_s = now
-            self._stop.wait(max(next_s - now, 0.0))
+            early = self._wake.wait(max(next_s - now, 0.0))
+            if early:
+                self._wake.clear()
 
     def _cycle(self) -> None:
         now = time.monotonic()
@@ -355,13 +372,15 @@ class DynamixelBridgeNode(Node):
         if blocked:
             self._set_output_off(blocked)
             return
+        with self._command_lock:
+            command, command_time_s = self._command, self._command_time_s
         fresh = (
-            self._command is not None
-            and self._command_time_s >= self._fresh_after_s
-            and now - self._command_time_s <= self.command_timeout_s
+            command is not None
+            and command_time_s >= self._fresh_after_s
+            and now - command_time_s <= self.command_timeout_s
         )
         if not fresh:
-            reason = 'no command' if self._command_time_s < self._fresh_after_s else 'timeout'
+            reason = 'no command' if command_time_s < self._fresh_after_s else 'timeout'
             if self.safe_state == 'hold' and self._torque_on:
                 self._enter_hold()
                 self.diag.set_value('output', f'hold ({reason})')
@@ -370,11 +389,11 @@ class DynamixelBridgeNode(Node):
             return
         if self._holding:
             self._leave_hold()
-        assert self._command is not None
+        assert command is not None
         if self.mode is ControlMode.TORQUE:
-            error = client.write_goal_torque(self._command)
+            error = client.write_goal_torque(command)
         else:
-            error = client.write_goal_position(self._command)
+            error = client.write_goal_position(command)
         if error:
             self.diag.error(f'write: {error}')
             return
@@ -387,7 +406,8 @@ class DynamixelBridgeNode(Node):
                 self.diag.error(str(failure))
                 self._torque_off('torque on failed')
                 return
-        self.diag.set_value('output', 'active')
+        if self.diag.values.get('output') != 'active':
+            self.diag.set_value('output', 'active')
 
     def _blocked_reason(self) -> str:
         if self._fault:
@@ -467,13 +487,11 @@ class DynamixelBridgeNode(Node):
         self._torque_off('hardware error')
 
     def _publish(self, reading: ServoReading) -> None:
-        message = joint_state(
-            SERVO_JOINTS,
-            self.get_clock().now().to_msg(),
-            reading.position_rad,
-            reading.velocity_rad_s,
-            reading.effort_nm,
-        )
+        message = self._state_message
+        set_stamp(self._state_stamp, self._ros_clock.now().nanoseconds)
+        message.position = reading.position_rad
+        message.velocity = reading.velocity_rad_s
+        message.effort = reading.effort_nm
         try:
             self.pub_states.publish(message)
         except Exception:  # context shut down (SIGINT): shutdown() takes over
@@ -517,7 +535,7 @@ class DynamixelBridgeNode(Node):
             self.diag.count('commands_rejected')
             self.diag.error(f'/servo/command rejected: {error}')
             return
-        with self._lock:
+        with self._command_lock:  # never the bus lock: that one is held over bus I/O
             self._command = values
             self._command_time_s = time.monotonic()
         self.diag.count('commands')
@@ -540,18 +558,18 @@ class DynamixelBridgeNode(Node):
         return position
 
     def _on_estop(self, message: Bool) -> None:
-        with self._lock:
-            engaged = bool(message.data)
-            if engaged:
-                self._estop = True
-                self.diag.count('estops')
-                self._torque_off('estop')
-                self.diag.set_value('output', 'off (estop)')
-            elif self._estop:
-                self._estop = False
-                self._fresh_after_s = time.monotonic()  # only commands after the release
-            self.diag.set_value('estop', str(engaged).lower())
-        self._update_status()
+        """Flags only: the bus thread, woken at once, turns the torque off (at most the rest
+        of a running cycle later, as when this callback waited for the bus lock), so the
+        executor never waits for the bus."""
+        engaged = bool(message.data)
+        if engaged:
+            self._estop = True
+            self.diag.count('estops')
+        elif self._estop:
+            self._fresh_after_s = time.monotonic()  # only commands after the release
+            self._estop = False
+        self.diag.set_value('estop', str(engaged).lower())
+        self._wake.set()
 
     def _on_enable_torque(
         self, request: SetBool.Request, response: SetBool.Response
@@ -643,8 +661,9 @@ class DynamixelBridgeNode(Node):
 
     # ------------------------------------------------------------------ shutdown
     def shutdown(self) -> None:
-        """Called after rclpy shut down (SIGINT/SIGTERM): safe state through the SDK."""
+        """Called on SIGINT/SIGTERM once the executor stopped: safe state through the SDK."""
         self._stop.set()
+        self._wake.set()
         self._thread.join(timeout=2.0)
         with self._lock:
             if self._connected:

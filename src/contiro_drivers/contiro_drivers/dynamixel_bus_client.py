@@ -38,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import struct
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -111,6 +112,11 @@ P1_PRESENT_LEN: Final = 6  # position(2) speed(2) load(2): 36..41
 P1_TORQUE_CTRL_MODE_TORQUE: Final = 1
 _SDK_LATENCY_TIMER_MS: Final = float(sdk_port_handler.LATENCY_TIMER)
 _RETRYABLE: Final = (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT)
+#: One 2.0 present block (126..135): current int16, velocity int32, position int32.
+_P2_PRESENT: Final = struct.Struct('<hii')
+# The unit factors of dynamixel_units' p2_*_raw_to_* conversions, as one float each (the
+# per-cycle decode multiplies by the same numbers, so it equals those functions bit for bit).
+_P2_RAD_S_PER_UNIT: Final = du.P2_VELOCITY_RPM_PER_UNIT * (2.0 * math.pi / 60.0)
 
 
 class BusError(RuntimeError):
@@ -281,6 +287,10 @@ def _le_bytes(value: int, size: int) -> list[int]:
     return list(int(value).to_bytes(size, 'little', signed=False))
 
 
+def _tx_group(_port: object, group: Any) -> Any:
+    return group.txPacket()
+
+
 def p1_goal_torque_block(raw: int) -> list[int]:
     """Goal Torque(71) raw (bit-10 direction word) as the 2 bytes a Sync Write carries."""
     return _le_bytes(raw, 2)
@@ -373,6 +383,7 @@ class DynamixelBusClient:
         self.write_errors = 0
         self._sync_read: Any = None
         self._bulk_read: Any = None
+        self._write_groups: dict[tuple[int, int], Any] = {}  # (address, length) -> group
 
     # ------------------------------------------------------------------ port
     @property
@@ -404,6 +415,7 @@ class DynamixelBusClient:
         self._make_groups()
 
     def close(self) -> None:
+        self._write_groups.clear()
         port, self.port = self.port, None
         if port is not None and port.ser is not None:
             with contextlib.suppress(Exception):
@@ -695,10 +707,19 @@ class DynamixelBusClient:
         return [int(v) for v in raw]
 
     def _sync_write(self, address: int, length: int, words: Sequence[int]) -> str:
-        group = sdk.GroupSyncWrite(self.port, self.packets, address, length)
-        for dxl_id, word in zip(self.ids, words, strict=True):
-            group.addParam(dxl_id, _le_bytes(word, length))
-        out, port_error = self._sdk(lambda _port: group.txPacket())
+        # One group per (port, address, length), its parameters changed in place each cycle
+        # (a new GroupSyncWrite per cycle rebuilt the SDK's dicts and lists every 5 ms).
+        key = (address, length)
+        group = self._write_groups.get(key)
+        if group is None:
+            group = sdk.GroupSyncWrite(self.port, self.packets, address, length)
+            for dxl_id, word in zip(self.ids, words, strict=True):
+                group.addParam(dxl_id, _le_bytes(word, length))
+            self._write_groups[key] = group
+        else:
+            for dxl_id, word in zip(self.ids, words, strict=True):
+                group.changeParam(dxl_id, _le_bytes(word, length))
+        out, port_error = self._sdk(_tx_group, group)
         if port_error:
             self.write_errors += 1
             return port_error
@@ -711,7 +732,7 @@ class DynamixelBusClient:
         """One Sync Write of the torque command (see :meth:`torque_to_raw`); '' or the error."""
         raw = self.torque_to_raw(torque_nm)
         if self.protocol == 2:
-            words = [int(v) for v in du.from_signed(raw, 16)]
+            words = [v & 0xFFFF for v in raw]  # two's complement (|raw| <= the current limit)
             return self._sync_write(
                 du.ControlTableP2.ADDR_GOAL_CURRENT, du.ControlTableP2.LEN_GOAL_CURRENT, words
             )
@@ -723,7 +744,7 @@ class DynamixelBusClient:
         """One Sync Write of Goal Position (see :meth:`position_to_raw`); '' or the error."""
         raw = self.position_to_raw(position_rad)
         if self.protocol == 2:
-            words = [int(v) for v in du.from_signed(raw, 32)]
+            words = raw  # 0..4095: the unsigned word is the value
             return self._sync_write(
                 du.ControlTableP2.ADDR_GOAL_POSITION, du.ControlTableP2.LEN_GOAL_POSITION, words
             )
@@ -809,17 +830,17 @@ class DynamixelBusClient:
 
     def _decode(self, blocks: Sequence[bytes], stamp_s: float) -> ServoReading:
         if self.protocol == 2:
-            arr = np.frombuffer(b''.join(blocks), dtype=np.uint8).reshape(len(blocks), -1)
-            current, velocity, position = du.decode_present_blocks(arr)
-            pos = du.p2_position_raw_to_rad(position, signed=True)
-            vel = du.p2_velocity_raw_to_rad_s(velocity, signed=True)
-            eff = du.p2_current_raw_to_torque_nm(
-                current, self.torque_constant_nm_per_a, signed=True
-            )
-            raw = tuple(
-                (int(p), int(v), int(c))
-                for p, v, c in zip(position, velocity, current, strict=True)
-            )
+            # Per cycle: struct and float arithmetic on 4 servos (numpy's per-call overhead was
+            # most of the cost); the same formulas as du.p2_*_raw_to_* (tested bit for bit).
+            unpack = _P2_PRESENT.unpack
+            values = [unpack(b) for b in blocks]  # (current, velocity, position), signed
+            zero, rad = du.POSITION_ZERO_RAW, du.POSITION_RAD_PER_UNIT
+            kt_a = du.P2_CURRENT_A_PER_UNIT
+            kt = self.torque_constant_nm_per_a
+            pos = np.array([float(p - zero) * rad for _c, _v, p in values])
+            vel = np.array([float(v) * _P2_RAD_S_PER_UNIT for _c, v, _p in values])
+            eff = np.array([float(c) * kt_a * kt for c, _v, _p in values])
+            raw = tuple((p, v, c) for c, v, p in values)
         else:
             words = np.array(
                 [[int.from_bytes(b[k : k + 2], 'little') for k in (0, 2, 4)] for b in blocks],
