@@ -26,6 +26,11 @@ from contiro_perception.obstacle_estimator import (
     constant_velocity_transition,
     make_estimator,
 )
+from contiro_perception.obstacle_measurement import (
+    RailLine,
+    SonarMount,
+    obstacle_measurement_from_range,
+)
 from contiro_perception.super_twisting import SuperTwistingDifferentiator, sto_step_implicit
 from contiro_ros_common.conversions import rotation_to_quaternion
 
@@ -363,3 +368,92 @@ def test_arm_state_into_equals_state() -> None:
     est.state_into(u, du)
     np.testing.assert_array_equal(u, est.state[0])
     np.testing.assert_array_equal(du, est.state[1])
+
+
+# ---------------------------------------------------------------------- sonar measurement
+_unit_ish = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(
+    lambda v: float(np.linalg.norm(v)) > 0.1
+)
+
+
+@SETTINGS
+@given(
+    st.floats(0.02, 4.0),
+    st.tuples(st.floats(0.0, 2.0), st.floats(-math.pi, math.pi)),
+    st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3),
+    _unit_ish,
+    st.floats(0.0, 0.1),
+    st.floats(1e-4, 0.01),
+    st.floats(0.01, 3.0),
+    st.one_of(st.none(), st.tuples(_unit_ish, st.floats(1e-10, 1e-4))),
+)
+def test_sonar_measurement_matches_numpy(
+    range_m: float,
+    bend: tuple[float, float],
+    offset: list[float],
+    axis: list[float],
+    radius: float,
+    accuracy: float,
+    fov: float,
+    rail_spec: tuple[list[float], float] | None,
+) -> None:
+    theta, alpha = bend
+    u = np.array([theta * math.cos(alpha), theta * math.sin(alpha)])
+    tip_p = kinematics.tip_position(u, RIG.arm_length_m)
+    tip_r = kinematics.tip_rotation(u, RIG.arm_length_m)
+    mount = SonarMount(tuple(offset), tuple(axis))  # type: ignore[arg-type]
+    rail = None
+    if rail_spec is not None:
+        rail = RailLine((0.1, 0.2, 0.5), tuple(rail_spec[0]), rail_spec[1])  # type: ignore[arg-type]
+    expected = obstacle_measurement_from_range(
+        range_m,
+        tip_p,
+        tip_r,
+        mount=mount,
+        obstacle_radius_m=radius,
+        accuracy_m=accuracy,
+        field_of_view_rad=fov,
+        min_range_m=0.02,
+        max_range_m=4.0,
+        rail=rail,
+    )
+    assert expected is not None
+    centre, cov = np.empty(3), np.empty((3, 3))
+    kernels.sonar_measurement(
+        range_m,
+        tip_p,
+        tip_r,
+        np.array(offset),
+        np.array(axis),
+        radius,
+        accuracy,
+        fov,
+        rail is not None,
+        np.array(rail.point_m if rail else (0.0, 0.0, 0.0)),
+        np.array(rail.direction if rail else (1.0, 0.0, 0.0)),
+        rail.floor_variance_m2 if rail else 1.0,
+        centre,
+        cov,
+    )
+    np.testing.assert_allclose(centre, expected[0], rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(cov, expected[1], rtol=1e-9, atol=1e-15)
+
+
+@SETTINGS
+@given(
+    st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3),
+    st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
+    st.floats(1e-8, 1e-2),
+)
+def test_association_d2_matches_numpy(nu: list[float], entries: list[float], var: float) -> None:
+    lower = np.zeros((3, 3))
+    lower[np.tril_indices(3)] = entries
+    p = 1e-3 * lower @ lower.T
+    c = var * np.eye(3)
+    centre, position = np.array(nu) + 0.5, np.full(3, 0.5)
+    expected = float((centre - position) @ np.linalg.solve(p + c, centre - position))
+    got = kernels.association_d2(centre, c, position, p, np.zeros((3, 10)))
+    assert got == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    # Singular sum (a cylinder's zeroed z with no track variance): inf, as numpy raises.
+    flat = np.zeros((3, 3))
+    assert kernels.association_d2(centre, flat, position, flat, np.zeros((3, 10))) == math.inf

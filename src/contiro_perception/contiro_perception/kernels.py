@@ -18,7 +18,9 @@ test_kernels.py`` checks kernel against oracle over multi-step sequences.
   super_twisting.py, finite_difference.py, with the residual covariance of
   obstacle_estimator.py);
 * :func:`tip_pose`, :func:`tip_rotation_into` -- tip position (paper eq. (1)) and tip
-  orientation (quaternion, rotation matrix).
+  orientation (quaternion, rotation matrix);
+* :func:`sonar_measurement`, :func:`association_d2` -- obstacle centre and covariance from a
+  range reading and its Mahalanobis distance to a track (obstacle_measurement.py).
 
 The estimator kernels never leave a half-written state: they compute into caller-owned scratch
 arrays, check that everything is finite and only then copy into the state arrays. Return codes
@@ -46,10 +48,12 @@ __all__ = [
     'REJECTED_NONFINITE',
     'all_finite',
     'arm_step',
+    'association_d2',
     'cable_bending_vector',
     'cv_extrapolate',
     'fd_obstacle_update',
     'kalman_update',
+    'sonar_measurement',
     'sto_obstacle_update',
     'sto_step',
     'sto_step_into',
@@ -562,3 +566,93 @@ def fd_obstacle_update(
     _commit(xn, pn, x, cov)
     _commit_residuals(res_new, residuals)
     return ACCEPTED, d2
+
+
+# ---------------------------------------------------------------------- sonar measurement
+@kernel
+def sonar_measurement(
+    range_m: float,
+    tip_position_m: FloatArray,
+    tip_rotation: FloatArray,
+    mount_offset_m: FloatArray,
+    mount_axis: FloatArray,
+    obstacle_radius_m: float,
+    accuracy_m: float,
+    field_of_view_rad: float,
+    has_rail: bool,
+    rail_point_m: FloatArray,
+    rail_direction: FloatArray,
+    rail_floor_variance_m2: float,
+    centre_out: FloatArray,
+    cov_out: FloatArray,
+) -> None:
+    """Obstacle centre (3,) and covariance (3, 3) from one valid range reading
+    (``obstacle_measurement.obstacle_measurement_from_range``; the caller checks the reading).
+
+    Beam ``d = unit(R unit(axis))`` from ``o = p + R offset``; centre ``o + (r + rho) d``;
+    covariance ``sigma_a^2 d d^T + sigma_l^2 (I - d d^T)``, ``sigma_a^2 = a^2 / 3``,
+    ``sigma_l^2 = ((r + rho) tan(fov / 2))^2 / 4``; with a rail, both projected on it:
+    ``p0 + ((c - p0) . e) e`` and ``(e^T C e) e e^T + floor I``.
+    """
+    n_ax = math.sqrt(mount_axis[0] ** 2 + mount_axis[1] ** 2 + mount_axis[2] ** 2)
+    d0 = 0.0
+    d1 = 0.0
+    d2 = 0.0
+    for j in range(3):
+        a = mount_axis[j] / n_ax
+        d0 += tip_rotation[0, j] * a
+        d1 += tip_rotation[1, j] * a
+        d2 += tip_rotation[2, j] * a
+    n_d = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    d = (d0 / n_d, d1 / n_d, d2 / n_d)
+    reach = range_m + obstacle_radius_m
+    for i in range(3):
+        o = tip_position_m[i]
+        for j in range(3):
+            o += tip_rotation[i, j] * mount_offset_m[j]
+        centre_out[i] = o + reach * d[i]
+    var_a = accuracy_m**2 / 3.0
+    radius_b = reach * math.tan(0.5 * field_of_view_rad)
+    var_l = radius_b**2 / 4.0
+    for i in range(3):
+        for j in range(3):
+            dd = d[i] * d[j]
+            cov_out[i, j] = var_a * dd + var_l * ((1.0 if i == j else 0.0) - dd)
+    if not has_rail:
+        return
+    n_e = math.sqrt(rail_direction[0] ** 2 + rail_direction[1] ** 2 + rail_direction[2] ** 2)
+    e = (rail_direction[0] / n_e, rail_direction[1] / n_e, rail_direction[2] / n_e)
+    s = 0.0
+    for i in range(3):
+        s += (centre_out[i] - rail_point_m[i]) * e[i]
+    for i in range(3):
+        centre_out[i] = rail_point_m[i] + s * e[i]
+    ece = 0.0
+    for i in range(3):
+        for j in range(3):
+            ece += e[i] * cov_out[i, j] * e[j]
+    for i in range(3):
+        for j in range(3):
+            cov_out[i, j] = ece * e[i] * e[j] + (rail_floor_variance_m2 if i == j else 0.0)
+
+
+@kernel
+def association_d2(
+    centre: FloatArray,
+    cov: FloatArray,
+    position: FloatArray,
+    position_cov: FloatArray,
+    work: FloatArray,
+) -> float:
+    """``nu^T (P + C)^-1 nu`` with ``nu = centre - position`` (the sonar's association to a
+    track, observer_node.py); ``inf`` when the sum is singular. ``work``: (3, 10) scratch."""
+    for i in range(3):
+        for j in range(3):
+            work[i, j] = position_cov[i, j] + cov[i, j]
+        work[i, 3] = centre[i] - position[i]
+    if not _solve3(work, 1):
+        return math.inf
+    out = 0.0
+    for i in range(3):
+        out += (centre[i] - position[i]) * work[i, 3]
+    return out

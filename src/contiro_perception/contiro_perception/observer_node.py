@@ -48,7 +48,6 @@ from contiro_perception.obstacle_estimator import CHI2_3DOF_99_99, make_estimato
 from contiro_perception.obstacle_measurement import (
     RailLine,
     SonarMount,
-    obstacle_measurement_from_range,
     project_covariance_onto_line,
     project_onto_line,
     range_is_valid,
@@ -185,6 +184,13 @@ class _Track:
             block = field.reshape(6, 6)
             block[3:6, 3:6] = UNKNOWN_ROTATION_VAR * np.eye(3)
         self.camera_var_m2 = np.zeros(3)  # set by the node: constant per track
+        self.sonar_centre = np.zeros(3)
+        self.sonar_cov = np.zeros((3, 3))
+        self.sonar_var = np.zeros(3)
+        self.sonar_key = f'sonar_associated_{obstacle_id}'
+        self.rail_point = np.array(rail.point_m if rail is not None else (0.0, 0.0, 0.0))
+        self.rail_direction = np.array(rail.direction if rail is not None else (1.0, 0.0, 0.0))
+        self.rail_floor = float(rail.floor_variance_m2) if rail is not None else 1.0
 
 
 def _write_stamp(stamp: Any, t_s: float) -> None:
@@ -285,6 +291,10 @@ class ObserverNode(Node):
         self._x6 = np.zeros(6)
         self._cov6 = np.zeros((6, 6))
         self._tip_rot = np.eye(3)
+        self._tip_pos = np.zeros(3)
+        self._work = np.zeros((3, 10))
+        self._mount_offset = np.array(self.mount.offset_m, dtype=np.float64)
+        self._mount_axis = np.array(self.mount.axis, dtype=np.float64)
         self._arm_msg = JointState(name=list(ARM_JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
         self._tip_msg = PoseStamped()
         self._tip_msg.header.frame_id = 'world'
@@ -564,53 +574,54 @@ class ObserverNode(Node):
         self.arm.predict(t)
         u = self._u
         self.arm.state_into(u, self._du)
-        length = self.rig.arm_length_m
-        tip_p = np.array(pk.tip_pose(u[0], u[1], length)[0:3])
-        tip_r = self._tip_rot
-        pk.tip_rotation_into(u[0], u[1], tip_r)
-        best: tuple[float, _Track, np.ndarray, np.ndarray] | None = None
+        u0, u1 = float(u[0]), float(u[1])
+        tip_p, tip_r = self._tip_pos, self._tip_rot
+        tip_p[0], tip_p[1], tip_p[2] = pk.tip_pose(u0, u1, self.rig.arm_length_m)[0:3]
+        pk.tip_rotation_into(u0, u1, tip_r)
+        x, pcov = self._x6, self._cov6
+        best_d2 = math.inf
+        best: _Track | None = None
         for track in self.tracks:
             est = track.estimator
             if not est.initialised:  # type: ignore[attr-defined]
                 continue
-            meas = obstacle_measurement_from_range(
+            # obstacle_measurement_from_range (the range was checked above), compiled.
+            centre, cov = track.sonar_centre, track.sonar_cov
+            pk.sonar_measurement(
                 r,
                 tip_p,
                 tip_r,
-                mount=self.mount,
-                obstacle_radius_m=track.radius_m,
-                accuracy_m=accuracy,
-                field_of_view_rad=fov,
-                min_range_m=lo,
-                max_range_m=hi,
-                rail=track.rail,
+                self._mount_offset,
+                self._mount_axis,
+                track.radius_m,
+                accuracy,
+                fov,
+                track.rail is not None,
+                track.rail_point,
+                track.rail_direction,
+                track.rail_floor,
+                centre,
+                cov,
             )
-            if meas is None:
-                continue
-            centre, cov = meas
             est.predict(t)  # type: ignore[attr-defined]
-            st = est.state  # type: ignore[attr-defined]
+            est.state_into(x, pcov)  # type: ignore[attr-defined]
             if track.kind == 'cylinder':
                 # The axis of a vertical cylinder has no height: keep the track's z.
-                centre = centre.copy()
-                centre[2] = st.position_m[2]
-                cov = cov.copy()
+                centre[2] = x[2]
                 cov[2, :] = 0.0
                 cov[:, 2] = 0.0
-                cov[2, 2] = max(float(st.position_cov_m2[2, 2]), 1e-8)
-            nu = centre - st.position_m
-            try:
-                d2 = float(nu @ np.linalg.solve(st.position_cov_m2 + cov, nu))
-            except np.linalg.LinAlgError:
-                continue
-            if math.isfinite(d2) and (best is None or d2 < best[0]):
-                best = (d2, track, centre, cov)
-        if best is None or best[0] > self._association_gate:
+                cov[2, 2] = max(float(pcov[2, 2]), 1e-8)
+            d2 = pk.association_d2(centre, cov, x[0:3], pcov[0:3, 0:3], self._work)
+            if math.isfinite(d2) and (best is None or d2 < best_d2):
+                best_d2, best = d2, track
+        if best is None or best_d2 > self._association_gate:
             self._reject('sonar', 'unassociated')
             return
-        _d2, track, centre, cov = best
-        if self._offer('sonar', track, t, centre, np.diag(cov).copy()):
-            self._tick(f'sonar_associated_{track.obstacle_id}')
+        cov = best.sonar_cov
+        var = best.sonar_var
+        var[0], var[1], var[2] = cov[0, 0], cov[1, 1], cov[2, 2]
+        if self._offer('sonar', best, t, best.sonar_centre, var):
+            self._tick(best.sonar_key)
 
     # ------------------------------------------------------------------ outputs
     def _publish_arm(self, t_s: float | None = None) -> None:
