@@ -25,6 +25,7 @@ from contiro_control.allocation import TensionAllocator, servo_commands
 from contiro_control.controller import (
     Biquad,
     ControlOutput,
+    SampledReference,
     StateAgePolicy,
     StateFilter,
     allocation_array,
@@ -378,3 +379,33 @@ def test_warm_up_leaves_the_controller_state_alone() -> None:
     f.warm_up()
     u = np.array([0.3, 0.1])
     np.testing.assert_array_equal(f.apply(u, u)[0], g.apply(u, u)[0])
+
+
+@SETTINGS
+@given(
+    st.integers(1, 8),
+    st.booleans(),
+    st.booleans(),
+    st.integers(0, 2**31 - 1),
+)
+def test_reference_sample_into_matches_numpy(
+    n: int, with_du: bool, with_ddu: bool, seed: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    times = 10.0 + np.cumsum(rng.uniform(0.01, 0.5, n))
+    reference = SampledReference(
+        times,
+        rng.uniform(-0.5, 0.5, (n, 2)),
+        rng.normal(size=(n, 2)) if with_du else None,
+        rng.normal(size=(n, 2)) if with_ddu else None,
+    )
+    out = np.zeros(6)
+    probes = np.concatenate(
+        [times, rng.uniform(times[0] - 1.0, times[-1] + 1.0, 20), [times[0] - 1e-12]]
+    )
+    for t in probes:
+        expected = np.concatenate(reference.sample(float(t)))
+        reference.sample_into(float(t), out)
+        np.testing.assert_allclose(out, expected, rtol=RTOL, atol=1e-12, err_msg=f't = {t}')
+    with pytest.raises(ValueError, match='t_s'):
+        reference.sample_into(math.nan, out)

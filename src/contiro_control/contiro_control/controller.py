@@ -456,6 +456,11 @@ class SampledReference:
         self._u = pos
         self._du = table(du, 'velocities')
         self._ddu = table(ddu, 'accelerations')
+        # the compiled sample_into takes arrays for the absent tables too
+        self._du_k = np.zeros_like(pos) if self._du is None else np.ascontiguousarray(self._du)
+        self._ddu_k = np.zeros_like(pos) if self._ddu is None else np.ascontiguousarray(self._ddu)
+        self._u_k = np.ascontiguousarray(pos)
+        self._t_k = np.ascontiguousarray(t)
 
     @property
     def start_s(self) -> float:
@@ -464,6 +469,15 @@ class SampledReference:
     @property
     def end_s(self) -> float:
         return float(self._t[-1])
+
+    def sample_into(self, t_s: float, out: FloatArray) -> None:
+        """:meth:`sample` compiled (``kernels.reference_sample_into``): ``out`` (6,) gets
+        ``[u (2), du (2), ddu (2)]``; no new arrays. ValueError for a non-finite ``t_s``."""
+        t = check_time(t_s)
+        k.reference_sample_into(
+            t, self._t_k, self._u_k, self._du_k, self._ddu_k,
+            self._du is not None, self._ddu is not None, out,
+        )  # fmt: skip
 
     def sample(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``(u, du, ddu)`` (2,) each at the time ``t_s`` (same clock as ``times_s``)."""

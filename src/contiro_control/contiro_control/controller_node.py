@@ -363,6 +363,11 @@ class ControllerNode(Node):
         self.u_pred = np.zeros(2)
         self.u_filt = np.zeros(2)
         self.du_filt = np.zeros(2)
+        self.ref_buffer = np.zeros(6)  # u, du, ddu of the effective reference
+        self.ref_u = self.ref_buffer[0:2]
+        self.ref_du = self.ref_buffer[2:4]
+        self.ref_ddu = self.ref_buffer[4:6]
+        self.blending = False
         self.state_u = np.zeros(2)
         self.state_du = np.zeros(2)
         self.state_pair = (self.state_u, self.state_du)
@@ -414,6 +419,10 @@ class ControllerNode(Node):
         # fresh machine compiles for seconds), not inside it.
         self.law.warm_up()
         self.filter.warm_up()
+        SampledReference([0.0, 1.0], np.zeros((2, 2)), np.zeros((2, 2))).sample_into(
+            0.5, self.ref_buffer
+        )
+        SampledReference([0.0, 1.0], np.zeros((2, 2))).sample_into(0.5, self.ref_buffer)
         kernels.servo_positions_into(
             0.0, 0.0, np.zeros(4), self.alloc_k, 1.0, 1.0, 0.0, np.zeros(4)
         )
@@ -738,29 +747,37 @@ class ControllerNode(Node):
 
     def _begin_blend(self, offset: np.ndarray, now: float) -> None:
         self.blend_offset = np.asarray(offset, dtype=np.float64).copy()
+        self.blending = bool(np.any(self.blend_offset))
         self.blend_t0 = now
 
     def _reference_at(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The effective reference ``(u, du, ddu)`` at ``now``: views of one preallocated
+        buffer, valid until the next call."""
+        ur, dur, ddur = self.ref_u, self.ref_du, self.ref_ddu
         if self.reference is None:
             assert self.start_pose is not None
-            ur, dur, ddur = self.start_pose.copy(), np.zeros(2), np.zeros(2)
+            ur[:] = self.start_pose
+            dur.fill(0.0)
+            ddur.fill(0.0)
         else:
-            ur, dur, ddur = self.reference.sample(now)
+            self.reference.sample_into(now, self.ref_buffer)
             if not self.had_reference:
                 # first reference while holding: blend from the reference held so far
                 self.had_reference = True
                 self._begin_blend(self.last_ref - ur, now)
         blend = float(self.params['blend_s'])
-        if blend > 0.0 and np.any(self.blend_offset):
+        if blend > 0.0 and self.blending:
             tau = (now - self.blend_t0) / blend
             if tau >= 1.0:
-                self.blend_offset = np.zeros(2)
+                self.blend_offset.fill(0.0)
+                self.blending = False
             else:
                 s, ds, dds = (float(v) for v in min_jerk(tau))
-                ur = ur + (1.0 - s) * self.blend_offset
-                dur = dur - (ds / blend) * self.blend_offset
-                ddur = ddur - (dds / blend**2) * self.blend_offset
-        self.last_ref = ur.copy()
+                offset = self.blend_offset
+                ur += (1.0 - s) * offset
+                dur -= (ds / blend) * offset
+                ddur -= (dds / blend**2) * offset
+        self.last_ref[:] = ur
         return ur, dur, ddur
 
     def _active_cycle(self, now: float) -> None:

@@ -39,6 +39,7 @@ __all__ = [
     'coriolis_matrix_at',
     'fntsmc_step',
     'momentum_and_beta',
+    'reference_sample_into',
     'ritsmc_reset',
     'ritsmc_step',
     'servo_positions_into',
@@ -711,3 +712,71 @@ def servo_positions_into(
         out[i] = -(u0 * a0 + u1 * a1) / pulley + (tensions[i] - installed_n) / (
             stiffness_n_per_m * pulley
         )
+
+
+@kernel
+def reference_sample_into(
+    t_s: float,
+    times_s: FloatArray,
+    u: FloatArray,
+    du: FloatArray,
+    ddu: FloatArray,
+    has_du: bool,
+    has_ddu: bool,
+    out: FloatArray,
+) -> None:
+    """``controller.SampledReference.sample`` into ``out`` = ``[u (2), du (2), ddu (2)]``.
+
+    Cubic Hermite in each interval with velocities (``has_du``), else linear; accelerations
+    interpolated linearly when given (``has_ddu``), else the Hermite's second derivative; the
+    first / last point held (rates 0) outside ``[times_s[0], times_s[-1]]``.
+    """
+    n = times_s.size
+    if t_s < times_s[0] or n == 1 or t_s > times_s[n - 1]:
+        j = 0 if (t_s < times_s[0] or n == 1) else n - 1
+        for i in range(2):
+            out[i] = u[j, i]
+            out[2 + i] = 0.0
+            out[4 + i] = 0.0
+        return
+    # k = searchsorted(times, t, 'right') - 1, at most n - 2
+    lo = 0
+    hi = n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if times_s[mid] <= t_s:
+            lo = mid + 1
+        else:
+            hi = mid
+    k = min(lo - 1, n - 2)
+    h = times_s[k + 1] - times_s[k]
+    x = (t_s - times_s[k]) / h
+    x2 = x * x
+    x3 = x2 * x
+    for i in range(2):
+        p0 = u[k, i]
+        p1 = u[k + 1, i]
+        if not has_du:
+            out[i] = p0 + x * (p1 - p0)
+            out[2 + i] = (p1 - p0) / h
+            out[4 + i] = 0.0
+        else:
+            m0 = du[k, i] * h
+            m1 = du[k + 1, i] * h
+            out[i] = (
+                (2 * x3 - 3 * x2 + 1) * p0
+                + (x3 - 2 * x2 + x) * m0
+                + (-2 * x3 + 3 * x2) * p1
+                + (x3 - x2) * m1
+            )
+            out[2 + i] = (
+                (6 * x2 - 6 * x) * p0
+                + (3 * x2 - 4 * x + 1) * m0
+                + (-6 * x2 + 6 * x) * p1
+                + (3 * x2 - 2 * x) * m1
+            ) / h
+            out[4 + i] = (
+                (12 * x - 6) * p0 + (6 * x - 4) * m0 + (-12 * x + 6) * p1 + (6 * x - 2) * m1
+            ) / (h * h)
+        if has_ddu:
+            out[4 + i] = ddu[k, i] + x * (ddu[k + 1, i] - ddu[k, i])
