@@ -38,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import select
 import struct
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -49,6 +50,7 @@ from typing import Any, Final
 import dynamixel_sdk as sdk
 import numpy as np
 import numpy.typing as npt
+import serial
 from dynamixel_sdk import port_handler as sdk_port_handler
 
 from contiro_drivers import dynamixel_units as du
@@ -202,6 +204,45 @@ class TimedPortHandler(sdk.PortHandler):  # type: ignore[misc]
         opened = bool(super().setupPort(cflag_baud))
         self.ser.timeout = self.READ_BLOCK_S
         return opened
+
+    def readPort(self, length: int) -> bytes:
+        """``ser.read(length)`` with the same timeout and errors, in fewer Python steps.
+
+        The SDK calls this about 8 times per bridge cycle; pyserial's read (timeout object,
+        abort pipe, retry loop) cost more CPU than the rest of the cycle's own code. Wait for
+        the descriptor (at most READ_BLOCK_S in all), read what is there, repeat until
+        ``length`` bytes or the time is up. A descriptor that is readable but gives no bytes is
+        a hung-up device: SerialException, as pyserial raises."""
+        ser = self.ser
+        if ser is None or not ser.is_open:
+            raise serial.PortNotOpenError()
+        if length <= 0:
+            return b''
+        fd = ser.fd
+        out = b''
+        deadline = time.monotonic() + self.READ_BLOCK_S
+        wait_s = self.READ_BLOCK_S
+        while True:
+            ready, _, _ = select.select((fd,), (), (), wait_s)
+            if ready:
+                try:
+                    chunk = os.read(fd, length - len(out))
+                except (BlockingIOError, InterruptedError):  # spurious wake-up: wait again
+                    chunk = None
+                except OSError as error:
+                    raise serial.SerialException(f'read failed: {error}') from error
+                if chunk == b'':
+                    raise serial.SerialException(
+                        'device reports readiness to read but returned no data '
+                        '(device disconnected or multiple access on port?)'
+                    )
+                if chunk:
+                    out += chunk
+                    if len(out) >= length:
+                        return out
+            wait_s = deadline - time.monotonic()
+            if wait_s <= 0.0:
+                return out
 
 
 # --------------------------------------------------------------------------- results
