@@ -30,6 +30,7 @@ from contiro_perception.obstacle_measurement import (
     RailLine,
     SonarMount,
     obstacle_measurement_from_range,
+    project_onto_line,
 )
 from contiro_perception.super_twisting import SuperTwistingDifferentiator, sto_step_implicit
 from contiro_ros_common.conversions import rotation_to_quaternion
@@ -457,3 +458,32 @@ def test_association_d2_matches_numpy(nu: list[float], entries: list[float], var
     # Singular sum (a cylinder's zeroed z with no track variance): inf, as numpy raises.
     flat = np.zeros((3, 3))
     assert kernels.association_d2(centre, flat, position, flat, np.zeros((3, 10))) == math.inf
+
+
+@SETTINGS
+@given(
+    st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3),
+    st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3),
+    _unit_ish,
+)
+def test_project_onto_line_matches_numpy(
+    point: list[float], line_point: list[float], direction: list[float]
+) -> None:
+    out = np.array(point)  # in place, as the node does
+    kernels.project_onto_line_into(out, np.array(line_point), np.array(direction), out)
+    expected = project_onto_line(point, line_point, direction)
+    np.testing.assert_allclose(out, expected, rtol=1e-12, atol=1e-14)
+
+
+def test_fill_odometry_covariances_and_positive_finite() -> None:
+    rng = np.random.default_rng(4)
+    cov = rng.normal(size=(6, 6))
+    pose_cov, twist_cov = np.full(36, 7.0), np.full(36, 7.0)
+    kernels.fill_odometry_covariances(cov, pose_cov, twist_cov)
+    pose, twist = pose_cov.reshape(6, 6), twist_cov.reshape(6, 6)
+    np.testing.assert_allclose(pose[0:3, 0:3], 0.5 * (cov[0:3, 0:3] + cov[0:3, 0:3].T))
+    np.testing.assert_allclose(twist[0:3, 0:3], 0.5 * (cov[3:6, 3:6] + cov[3:6, 3:6].T))
+    assert np.all(pose[3:6, :] == 7.0) and np.all(twist[:, 3:6] == 7.0)  # rotation blocks kept
+    assert kernels.all_positive_finite(np.array([1e-9, 1.0, 3.0]))
+    for bad in ([0.0, 1.0, 1.0], [1.0, -1e-9, 1.0], [1.0, 1.0, math.nan], [math.inf, 1.0, 1.0]):
+        assert not kernels.all_positive_finite(np.array(bad))

@@ -47,12 +47,15 @@ __all__ = [
     'REJECTED_GATE',
     'REJECTED_NONFINITE',
     'all_finite',
+    'all_positive_finite',
     'arm_step',
     'association_d2',
     'cable_bending_vector',
     'cv_extrapolate',
     'fd_obstacle_update',
+    'fill_odometry_covariances',
     'kalman_update',
+    'project_onto_line_into',
     'sonar_measurement',
     'sto_obstacle_update',
     'sto_step',
@@ -129,6 +132,15 @@ def all_finite(values: FloatArray) -> bool:
     """``True`` when every element of the 1-D array is finite."""
     for i in range(values.size):  # noqa: SIM110 (a plain loop: numba compiles it, exits early)
         if not math.isfinite(values[i]):
+            return False
+    return True
+
+
+@kernel
+def all_positive_finite(values: FloatArray) -> bool:
+    """``True`` when every element of the 1-D array is finite and > 0 (a variance)."""
+    for i in range(values.size):  # noqa: SIM110 (a plain loop: numba compiles it, exits early)
+        if not (math.isfinite(values[i]) and values[i] > 0.0):
             return False
     return True
 
@@ -656,3 +668,27 @@ def association_d2(
     for i in range(3):
         out += (centre[i] - position[i]) * work[i, 3]
     return out
+
+
+@kernel
+def project_onto_line_into(
+    point_m: FloatArray, line_point_m: FloatArray, line_direction: FloatArray, out: FloatArray
+) -> None:
+    """``p0 + ((p - p0) . e) e`` with ``e`` the unit ``line_direction``
+    (``obstacle_measurement.project_onto_line``; ``out`` may alias ``point_m``)."""
+    n_e = math.sqrt(line_direction[0] ** 2 + line_direction[1] ** 2 + line_direction[2] ** 2)
+    s = 0.0
+    for i in range(3):
+        s += (point_m[i] - line_point_m[i]) * (line_direction[i] / n_e)
+    for i in range(3):
+        out[i] = line_point_m[i] + s * (line_direction[i] / n_e)
+
+
+@kernel
+def fill_odometry_covariances(cov: FloatArray, pose_cov: FloatArray, twist_cov: FloatArray) -> None:
+    """The symmetrised position and velocity blocks of ``cov`` (6, 6) into the linear blocks of
+    nav_msgs/Odometry's row-major (36,) pose and twist covariances (the rest is left as is)."""
+    for i in range(3):
+        for j in range(3):
+            pose_cov[6 * i + j] = 0.5 * (cov[i, j] + cov[j, i])
+            twist_cov[6 * i + j] = 0.5 * (cov[3 + i, 3 + j] + cov[3 + j, 3 + i])

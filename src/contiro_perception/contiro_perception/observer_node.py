@@ -49,7 +49,6 @@ from contiro_perception.obstacle_measurement import (
     RailLine,
     SonarMount,
     project_covariance_onto_line,
-    project_onto_line,
     range_is_valid,
 )
 from contiro_ros_common import diagnostics as diag
@@ -184,6 +183,7 @@ class _Track:
             block = field.reshape(6, 6)
             block[3:6, 3:6] = UNKNOWN_ROTATION_VAR * np.eye(3)
         self.camera_var_m2 = np.zeros(3)  # set by the node: constant per track
+        self.camera_z = np.zeros(3)
         self.sonar_centre = np.zeros(3)
         self.sonar_cov = np.zeros((3, 3))
         self.sonar_var = np.zeros(3)
@@ -536,15 +536,19 @@ class ObserverNode(Node):
             self._reject('camera', 'unknown_id')
             return
         t = stamp_to_s(message.header.stamp)
-        z = np.array([message.point.x, message.point.y, message.point.z], dtype=np.float64)
-        if not np.all(np.isfinite(z)):
+        point = message.point
+        x, y, z = point.x, point.y, point.z
+        if not _finite(x, y, z):
             self._reject('camera', 'nonfinite')
             return
         if not self._check_stamp('camera', t):
             return
+        centre = track.camera_z  # the estimators copy what they keep
+        centre[0], centre[1], centre[2] = x, y, z
         if track.rail is not None:
-            z = project_onto_line(z, track.rail.point_m, track.rail.direction)
-        self._offer('camera', track, t, z, track.camera_var_m2)
+            # project_onto_line, compiled.
+            pk.project_onto_line_into(centre, track.rail_point, track.rail_direction, centre)
+        self._offer('camera', track, t, centre, track.camera_var_m2)
 
     def _on_range(self, message: Range) -> None:
         r = float(message.range)
@@ -680,14 +684,8 @@ class ObserverNode(Node):
         pos.x, pos.y, pos.z = float(x[0]), float(x[1]), float(x[2])
         lin = odom.twist.twist.linear
         lin.x, lin.y, lin.z = float(x[3]), float(x[4]), float(x[5])
-        pose_cov = odom.pose.covariance.reshape(6, 6)  # views: written in place
-        twist_cov = odom.twist.covariance.reshape(6, 6)
-        pose_cov[0:3, 0:3] = cov[0:3, 0:3]
-        pose_cov[0:3, 0:3] += cov[0:3, 0:3].T
-        pose_cov[0:3, 0:3] *= 0.5
-        twist_cov[0:3, 0:3] = cov[3:6, 3:6]
-        twist_cov[0:3, 0:3] += cov[3:6, 3:6].T
-        twist_cov[0:3, 0:3] *= 0.5
+        # The messages' covariances are numpy arrays: written in place.
+        pk.fill_odometry_covariances(cov, odom.pose.covariance, odom.twist.covariance)
         return True
 
     def _update_status(self) -> None:

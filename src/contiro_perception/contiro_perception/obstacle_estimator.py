@@ -321,7 +321,8 @@ class BaseObstacleEstimator(ABC):
         p = _vector3(position_m, 'position_m')
         t = float(t_s)
         r = self._variance(variance_m2)
-        if not math.isfinite(t) or not np.all(np.isfinite(p)) or r is None:
+        finite = kernels.all_finite(p) if self.compiled else np.all(np.isfinite(p))
+        if not math.isfinite(t) or not finite or r is None:
             self.stats.rejected_nonfinite += 1
             return False
         if not self._initialised:
@@ -475,6 +476,8 @@ class BaseObstacleEstimator(ABC):
             r = np.full(3, float(r))
         if r.shape != (3,):
             raise ValueError(f'variance_m2 must have shape (3,), got {r.shape}')
+        if self.compiled:
+            return r if kernels.all_positive_finite(r) else None
         if not np.all(np.isfinite(r)) or np.any(r <= 0.0):
             return None
         return r
