@@ -409,3 +409,25 @@ def test_reference_sample_into_matches_numpy(
         np.testing.assert_allclose(out, expected, rtol=RTOL, atol=1e-12, err_msg=f't = {t}')
     with pytest.raises(ValueError, match='t_s'):
         reference.sample_into(math.nan, out)
+
+
+@SETTINGS
+@given(bending(), st.sampled_from([0, 1]))
+def test_hold_command_matches_numpy(u: np.ndarray, preload: int) -> None:
+    """The safe-hold command: static nominal load -> tensions -> servo angles and torques."""
+    from contiro_control.allocation import position_commands
+
+    installed = RIG.cable_pretension_n * preload
+    theta = float(np.linalg.norm(u))
+    uc = u * (RIG.max_bending_rad / theta) if theta > RIG.max_bending_rad else u
+    static = MODEL.gravity_vector(uc) + MODEL.elastic_force(uc, np.zeros(2))
+    tensions = TensionAllocator(RIG).allocate(static).tensions_n
+    angles = np.zeros(4)
+    efforts = np.zeros(4)
+    kernels.hold_command_into(
+        u[0], u[1], FRACTIONS, MASSES, PARAMS, ALLOC, RIG.max_bending_rad,
+        RIG.cable_stiffness_n_per_m, installed, np.zeros(kernels.OUT_SIZE), angles, efforts,
+    )  # fmt: skip
+    expected = position_commands(uc, RIG, tensions, installed_tension_n=installed)
+    np.testing.assert_allclose(angles, expected, rtol=RTOL, atol=1e-12)
+    np.testing.assert_allclose(efforts, tensions * RIG.pulley_radius_m, rtol=RTOL, atol=1e-14)

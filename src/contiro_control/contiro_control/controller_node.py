@@ -22,10 +22,11 @@ Supervision:
   new state sample (``stale_state``) or a new valid reference message (the other two);
 * state age (``now - /arm/state`` sample stamp, ``controller.StateAgePolicy``): up to
   ``state_age_soft_periods`` control periods the law's command goes out as computed; from there
-  to ``state_age_hard_s`` (default 50 ms) it is blended linearly towards the hold command of the
-  last pose controlled at full weight (servo angles, or servo torques in torque actuation); at
-  or above it the state is not acted on: safe hold (reason ``state_age``) on that command, left
-  on the next sample younger than the hard bound, the law continuing without a restart;
+  to ``state_age_hard_s`` (default 50 ms) it is blended linearly towards the safe-hold command
+  at the pose acted on (servo angles, or servo torques in torque actuation): the feedback fades
+  out with age; at or above it the state is not acted on: safe hold (reason ``state_age``) on
+  the hold command of the last pose acted on, left on the next sample younger than the hard
+  bound, the law continuing without a restart;
 * /estop (``std_msgs/Bool``, transient local): ``true`` latches the emergency stop
   (``estop_action``: ``zero_effort`` = all servo torques 0, or ``hold`` = the safe-hold
   command) until ``false`` is received;
@@ -352,9 +353,12 @@ class ControllerNode(Node):
         self.step_count = 0
         self.state_age_max_s = 0.0
         self.state_weight_min = 1.0
-        # state-age degradation: the last pose acted on at full weight and its hold command
+        # state-age degradation: the pose of the last state the law acted on
         self.safe_pose: np.ndarray | None = None
-        self.safe_command: tuple[np.ndarray, np.ndarray] | None = None
+        self.kernel_model = self.dynamics.kernel_model()
+        self.hold_scratch = np.zeros(kernels.OUT_SIZE)
+        self.hold_angles = np.zeros(4)
+        self.hold_efforts = np.zeros(4)
         self.resume_without_reset = False
 
         # preallocated per-cycle buffers (the 100 Hz path allocates nothing of its own)
@@ -426,6 +430,9 @@ class ControllerNode(Node):
         kernels.servo_positions_into(
             0.0, 0.0, np.zeros(4), self.alloc_k, 1.0, 1.0, 0.0, np.zeros(4)
         )
+        self.safe_pose = np.zeros(2)
+        self._safe_hold()
+        self.safe_pose = None
         self.create_timer(self.dt_s, self._on_timer)
 
     # ------------------------------------------------------------------ helpers
@@ -591,12 +598,17 @@ class ControllerNode(Node):
         return angles, tensions * self.rig.pulley_radius_m
 
     def _safe_hold(self) -> tuple[np.ndarray, np.ndarray]:
-        """The hold command of the last pose controlled at full weight (computed once per pose,
-        only when the state ages: normal cycles only copy the pose)."""
-        if self.safe_command is None:
-            pose = self.safe_pose if self.safe_pose is not None else self._measured_pose()
-            self.safe_command = self._hold_for(pose)
-        return self.safe_command
+        """``(servo angles, servo torques)`` (preallocated, overwritten by the next call): the
+        safe-hold command at the pose of the last state the law acted on (compiled
+        ``kernels.hold_command_into``, the same as :meth:`_hold_for`)."""
+        pose = self.safe_pose if self.safe_pose is not None else self._measured_pose()
+        fr, ms, par = self.kernel_model
+        kernels.hold_command_into(
+            float(pose[0]), float(pose[1]), fr, ms, par, self.alloc_k,
+            self.rig.max_bending_rad, self.rig.cable_stiffness_n_per_m, self.installed_n,
+            self.hold_scratch, self.hold_angles, self.hold_efforts,
+        )  # fmt: skip
+        return self.hold_angles, self.hold_efforts
 
     def _publish_debug_mode(self, now: float, mode: float) -> None:
         """/controller/debug of a cycle without control law: time, mode, state age/weight."""
@@ -622,7 +634,7 @@ class ControllerNode(Node):
             # a state-age hold from active control continues the law (no restart) on fresh state
             self.resume_without_reset = reason == 'state_age' and self.mode == MODE_ACTIVE
             if reason == 'state_age' and self.safe_pose is not None:
-                # the command the blend was fading towards: the last safe one
+                # the command the blend was fading towards: the hold at the last pose acted on
                 self.hold_pose = self.safe_pose.copy()
                 self.hold_command = self._safe_hold()[0].copy()
             else:
@@ -834,18 +846,18 @@ class ControllerNode(Node):
             assert self.hold_command is not None
             self._publish_command(self.hold_command, 'position')
             return
+        if self.safe_pose is None:
+            self.safe_pose = np.zeros(2)
+        self.safe_pose[:] = u
         if weight < 1.0:
-            # aging state: fade towards the last safe command (weight 0 at the hard bound)
+            # aging state: fade towards the safe-hold command at this pose (weight 0 at the hard
+            # bound), i.e. the feedback action fades out; not towards an older pose, which a
+            # persistently late state would pull the arm back to
             hold_angles, hold_efforts = self._safe_hold()
             self.age_policy.blend_into(
                 command, command, hold_efforts if torque_mode else hold_angles, weight
             )
             self.diagnostics.count('state_age_blend_cycles')
-        else:
-            if self.safe_pose is None:
-                self.safe_pose = np.zeros(2)
-            self.safe_pose[:] = u
-            self.safe_command = None
         elapsed_us = (time.perf_counter() - started) * 1e6
         self._publish_command(command, self.actuation)
         self._account(elapsed_us, age_s, weight)

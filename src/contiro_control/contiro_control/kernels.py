@@ -38,6 +38,7 @@ __all__ = [
     'biquad_into',
     'coriolis_matrix_at',
     'fntsmc_step',
+    'hold_command_into',
     'momentum_and_beta',
     'reference_sample_into',
     'ritsmc_reset',
@@ -780,3 +781,34 @@ def reference_sample_into(
             ) / (h * h)
         if has_ddu:
             out[4 + i] = ddu[k, i] + x * (ddu[k + 1, i] - ddu[k, i])
+
+
+@kernel
+def hold_command_into(
+    u0: float,
+    u1: float,
+    fractions: FloatArray,
+    masses_kg: FloatArray,
+    params: FloatArray,
+    alloc: FloatArray,
+    max_bend: float,
+    stiffness_n_per_m: float,
+    installed_n: float,
+    out: FloatArray,
+    angles: FloatArray,
+    efforts: FloatArray,
+) -> None:
+    """The safe-hold command at ``u`` (clipped to ``max_bend``): the tensions that balance the
+    static nominal load ``E(u) + K u`` (paper eq. (4) at rest), allocated (eq. (2)-(3)), as
+    servo ``angles`` [rad] (position mode) and servo torques ``efforts`` [N m]; ``out`` is
+    scratch (``OUT_SIZE``)."""
+    theta = math.sqrt(u0 * u0 + u1 * u1)
+    if theta > max_bend:
+        u0 *= max_bend / theta
+        u1 *= max_bend / theta
+    _, _, _, _, e0, e1, psi0, psi1 = nominal_terms(u0, u1, 0.0, 0.0, fractions, masses_kg, params)
+    allocate_into(e0 + psi0, e1 + psi1, alloc, out)
+    tensions = out[OUT_TENSIONS : OUT_TENSIONS + 4]
+    servo_positions_into(u0, u1, tensions, alloc, max_bend, stiffness_n_per_m, installed_n, angles)
+    for i in range(4):
+        efforts[i] = out[OUT_SERVO + i]
