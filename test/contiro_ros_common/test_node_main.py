@@ -81,3 +81,23 @@ def test_without_a_stderr_descriptor_the_classic_executor_is_used(
         executor.shutdown()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_the_stop_request_raises_in_start_up_flags_while_spinning_and_ignores_while_stopping() -> (
+    None
+):
+    import signal
+
+    from contiro_ros_common.node_main import StopRequest
+
+    stop = StopRequest()
+    with pytest.raises(KeyboardInterrupt):  # start-up may take long: Ctrl-C ends it
+        stop(signal.SIGINT, None)
+    stop.phase = 'spinning'
+    stop(signal.SIGTERM, None)  # only a flag: no exception inside a running callback
+    assert stop.event.is_set()
+    with pytest.raises(KeyboardInterrupt):  # a second one: the loop did not return (hung)
+        stop(signal.SIGINT, None)
+    stop.phase = 'stopping'
+    stop(signal.SIGINT, None)  # the safe stop is not cut short
+    assert stop.signals_received == 4
