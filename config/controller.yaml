@@ -9,6 +9,9 @@ controller:
     rate_hz: 100.0                 # paper: servo commands at 100 Hz
     trigger: state                 # state: run on each fresh /arm/state (least latency); timer
     stale_timeout_s: 0.2           # /arm/state older than this -> safe hold (20 missed samples)
+    state_age_soft_periods: 2.0    # state age (now - sample stamp) up to this many periods: full law
+    state_age_hard_s: 0.05         # ... blended linearly to the safe-hold command up to this age;
+                                   # at or above it the state is not acted on (safe hold)
     reference_timeout_s: 0.0       # > 0: a /planner/reference older than this -> safe hold
     imu_timeout_s: 0.05            # older tip IMU samples are not fed to the vibration term
     use_imu: true
