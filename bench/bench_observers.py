@@ -28,8 +28,11 @@ super-twisting step, the state at the sample time) plus one obstacle-estimator u
 sample. It is timed with ``time.perf_counter`` around each step, numpy oracle
 (``compiled=False``) and numba kernels in the same run, ``--steps`` steps after 500 of warm-up;
 target p99 <= 100 us. The first-call compile time (empty numba cache) and the start with a
-warm cache are measured in fresh subprocesses. ``--json PATH`` writes every figure as one JSON
-object.
+warm cache are measured in fresh subprocesses. ``--node`` also times observer_node's callbacks
+in this process (the node built from config/rig.yaml + config/observer.yaml, its callbacks
+called directly with prepared messages: encoders 100 Hz, camera for both obstacles, the odom
+timer, a sonar reading every third cycle; publishing to no subscriber). ``--json PATH``
+writes every figure as one JSON object.
 """
 
 from __future__ import annotations
@@ -346,6 +349,95 @@ def step_section(steps: int, with_start: bool) -> dict[str, Any]:
     return result
 
 
+def node_section(steps: int) -> dict[str, Any]:
+    """p50/p99 [us] of observer_node's callbacks, called in-process (module docstring)."""
+    from contiro_ros_common.process import reserve_domain_id
+
+    reservation = reserve_domain_id()
+    os.environ['ROS_DOMAIN_ID'] = str(reservation.domain_id)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    import rclpy
+    from geometry_msgs.msg import PointStamped
+    from sensor_msgs.msg import JointState, Range
+
+    from contiro_perception.observer_node import ObserverNode
+    from contiro_ros_common.conversions import s_to_stamp
+
+    config = Path(__file__).resolve().parents[1] / 'config'
+    rclpy.init(
+        args=[
+            '--ros-args',
+            '--params-file',
+            str(config / 'rig.yaml'),
+            '--params-file',
+            str(config / 'observer.yaml'),
+            # the slider's rail above the straight arm, so that the sonar sees it
+            '-p',
+            'obstacles.rail_values:=[0.0, 0.0, 0.9, 0.0, 1.0, 0.0]',
+        ]
+    )
+    node = ObserverNode()
+    try:
+        enc = JointState(name=['enc_0', 'enc_1', 'enc_2', 'enc_3'], position=[0.0] * 4)
+        cams = [PointStamped(), PointStamped()]
+        cams[0].header.frame_id, cams[1].header.frame_id = 'slider_0', 'static_0'
+        sonar = Range(
+            radiation_type=Range.ULTRASOUND,
+            field_of_view=0.2618,
+            min_range=0.02,
+            max_range=4.0,
+            variance=9e-6,
+        )
+        rng = np.random.default_rng(5)
+        times: dict[str, list[float]] = {'encoders': [], 'camera': [], 'timer': [], 'range': []}
+        clock = time.perf_counter
+        warmup = 500
+        for k in range(warmup + steps):
+            t = node.get_clock().now().nanoseconds * 1e-9
+            stamp = s_to_stamp(t)
+            enc.header.stamp = stamp
+            enc.position = [1e-3 * math.sin(0.01 * k + i) for i in range(4)]
+            cams[0].header.stamp = cams[1].header.stamp = stamp
+            cams[0].point.x, cams[0].point.y, cams[0].point.z = 0.0, rng.normal(0, 1e-3), 0.9
+            cams[1].point.x, cams[1].point.y, cams[1].point.z = 0.26, 0.0, 0.0
+            t0 = clock()
+            node._on_encoders(enc)
+            t1 = clock()
+            node._on_camera(cams[0])
+            node._on_camera(cams[1])
+            t2 = clock()
+            node._on_timer()
+            t3 = clock()
+            keep = k >= warmup
+            if k % 3 == 0:
+                # a millisecond after the camera: estimators take strictly newer samples only
+                sonar.header.stamp = s_to_stamp(t + 0.001)
+                sonar.range = 0.275 + 1e-3 * float(rng.normal())
+                t4 = clock()
+                node._on_range(sonar)
+                if keep:
+                    times['range'].append(clock() - t4)
+            if keep:
+                times['encoders'].append(t1 - t0)
+                times['camera'].append(0.5 * (t2 - t1))
+                times['timer'].append(t3 - t2)
+            time.sleep(0.002)  # next cycle strictly later than this sonar stamp
+        counters = dict(node.diagnostics.counters)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        reservation.release()
+    result: dict[str, Any] = {k: _percentiles_us(v) for k, v in times.items()}
+    result['counters'] = counters
+    print(f'# observer_node callbacks in-process, {steps} cycles after {warmup} warm-up')
+    print(f'{"callback":<10} {"p50 us":>8} {"p99 us":>8}')
+    for k in times:
+        print(f'{k:<10} {result[k]["p50_us"]:>8.1f} {result[k]["p99_us"]:>8.1f}')
+    print(f'# counters: {counters}')
+    print()
+    return result
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=(__doc__ or '').splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='3 seeds, 4 s runs, no sweep')
@@ -357,11 +449,14 @@ def main() -> None:
     ap.add_argument('--step-only', action='store_true', help='only the step timing')
     ap.add_argument('--no-start', action='store_true', help='skip the start-up subprocesses')
     ap.add_argument('--json', type=Path, default=None, help='write the figures as JSON here')
+    ap.add_argument('--node', action='store_true', help="also time observer_node's callbacks")
     args = ap.parse_args()
     n_seeds = 3 if args.quick else args.seeds
     duration = 4.0 if args.quick else args.duration
     seeds = list(range(n_seeds))
     figures: dict[str, Any] = {'step': step_section(args.steps, not args.no_start)}
+    if args.node:
+        figures['node'] = node_section(args.steps)
     if args.step_only:
         _write_json(args.json, figures)
         return

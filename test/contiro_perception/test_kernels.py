@@ -357,8 +357,9 @@ def test_state_into_equals_state(kind: str, compiled: bool) -> None:
         np.testing.assert_array_equal(cov, est.covariance)
 
 
-def test_arm_state_into_equals_state() -> None:
-    est = ArmStateEstimator(RIG)
+@pytest.mark.parametrize('compiled', [True, False])
+def test_arm_state_into_equals_state(compiled: bool) -> None:
+    est = ArmStateEstimator(RIG, compiled=compiled)
     u, du = np.full(2, np.nan), np.full(2, np.nan)
     est.state_into(u, du)
     np.testing.assert_array_equal(np.concatenate([u, du]), np.zeros(4))

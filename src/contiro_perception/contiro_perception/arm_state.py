@@ -268,6 +268,9 @@ class ArmStateEstimator:
             du_out[:] = 0.0
             return
         dt = min(self._t_query_s - self._t_s, self.max_coast_s)
+        if self.compiled:
+            kernels.extrapolate_into(self._diff.z0, self._diff.z1, dt, u_out, du_out)
+            return
         np.multiply(self._diff.z1, dt, out=u_out)
         u_out += self._diff.z0
         du_out[:] = self._diff.z1

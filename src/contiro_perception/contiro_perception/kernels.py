@@ -52,6 +52,7 @@ __all__ = [
     'association_d2',
     'cable_bending_vector',
     'cv_extrapolate',
+    'extrapolate_into',
     'fd_obstacle_update',
     'fill_odometry_covariances',
     'kalman_update',
@@ -225,6 +226,17 @@ def arm_step(
     z1[0] = b0
     z1[1] = b1
     return ARM_FED
+
+
+@kernel
+def extrapolate_into(
+    z0: FloatArray, z1: FloatArray, dt_s: float, z0_out: FloatArray, z1_out: FloatArray
+) -> None:
+    """``z0_out = z0 + dt z1``, ``z1_out = z1`` (the arm state at the query time: eq. (9)
+    with ``xi = 0`` in bending-vector coordinates)."""
+    for i in range(z0.size):
+        z0_out[i] = z0[i] + dt_s * z1[i]
+        z1_out[i] = z1[i]
 
 
 @kernel
