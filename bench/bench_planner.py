@@ -5,8 +5,10 @@ plan's first step) on the same scenario: the paper's O path (radius 0.2 m, 20 s,
 a static 50 mm obstacle on the path and a 50 mm slider obstacle crossing it at 0.3 m/s (paper
 Sec. 3.1 rig). The solve time of every cycle after a short warm-up is recorded; the table gives
 p50 / p99 / max, the feasible fraction and, for the sampling planners, the cost per
-sample-step (solve time / (K N)). Target (50 ms planning period): STO-MPC K = 1024, N = 20
-p99 < 5 ms and >= 10x faster than GO-MPC at p99.
+sample-step (solve time / (K N)). Targets (50 ms planning period): STO-MPC K = 1024, N = 20
+p99 <= 2 ms and <= 60 ns CPU per sample-step on its compiled (numba) path, and >= 10x faster
+than GO-MPC at p99. The numpy path of STO-MPC (``compiled=False``, the kernels' oracle) runs as
+the ``sto_mpc_numpy`` rows, so one run shows the speed-up.
 
 The pytorch_mppi peer (``pip install torch==2.13.0`` first, then ``pytorch-mppi==0.9.1``;
 see requirements-bench.txt) solves the same dynamics and cost with the same K, N, lambda and
@@ -14,6 +16,7 @@ sigma; it is skipped with a message when torch is not installed.
 
     .venv/bin/python bench/bench_planner.py            # full run
     .venv/bin/python bench/bench_planner.py --quick    # short run (fewer cycles, fewer sizes)
+    .venv/bin/python bench/bench_planner.py --quick --json out.json   # figures as JSON too
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('OMP_NUM_THREADS', '1')
 
 import argparse
+import json
 import math
 import platform
 import time
@@ -268,26 +272,55 @@ def run_pytorch_mppi(samples: int, steps: int, cycles: int, rig: RigParameters) 
 
 
 # --------------------------------------------------------------------------- main
+P99_TARGET_MS = 2.0  # STO-MPC K = 1024, N = 20, compiled path
+NS_TARGET = 60.0  # CPU ns per sample-step, same
+GO_RATIO_TARGET = 10.0
+
+
+def row(r: Result) -> dict[str, Any]:
+    """One result as plain numbers (the JSON rows)."""
+    return {
+        'planner': r.label,
+        'samples': r.samples,
+        'steps': r.steps,
+        'p50_ms': r.p(50),
+        'p99_ms': r.p(99),
+        'max_ms': float(r.times_ms.max()),
+        'cpu_p50_ms': float(np.percentile(r.cpu_ms, 50)),
+        'cpu_p99_ms': float(np.percentile(r.cpu_ms, 99)),
+        'cpu_ns_per_sample_step': None
+        if math.isnan(r.ns_per_sample_step)
+        else r.ns_per_sample_step,
+        'feasible_fraction': None if math.isnan(r.feasible) else r.feasible,
+        'min_clearance_m': r.min_clearance_m,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--quick', action='store_true', help='short run')
     parser.add_argument('--cycles', type=int, default=0, help='cycles per planner (0: default)')
+    parser.add_argument('--json', metavar='PATH', help='also write the figures as JSON to PATH')
     args = parser.parse_args()
     rig = load_rig()
     cycles = args.cycles or (30 if args.quick else 120)
     sizes = (256, 1024) if args.quick else (256, 1024, 4096)
     horizons = (10, 20)
+    load_start = os.getloadavg()[0]
     print('times are per plan() call: wall clock (p50 / p99 / max) and process CPU time')
     print(
         f'bench_planner: {cycles} cycles per planner after {WARMUP} warm-up, '
         f'python {platform.python_version()}, numpy {np.__version__}, '
-        f'{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}'
+        f'{os.cpu_count()} CPUs, load {load_start:.2f}'
     )
     results: list[Result] = []
     for steps in horizons:
-        for samples in sizes:
-            planner = make_planner('sto_mpc', rig, num_samples=samples, horizon_steps=steps)
-            results.append(run_planner(planner, 'sto_mpc', samples, cycles, rig))
+        for label, compiled in (('sto_mpc', True), ('sto_mpc_numpy', False)):
+            for samples in sizes:
+                planner = make_planner(
+                    'sto_mpc', rig, num_samples=samples, horizon_steps=steps, compiled=compiled
+                )
+                results.append(run_planner(planner, label, samples, cycles, rig))
         for kind in ('go_mpc', 'apf_mpc'):
             planner = make_planner(kind, rig, horizon_steps=steps)
             results.append(run_planner(planner, kind, 0, cycles, rig))
@@ -307,10 +340,14 @@ def main() -> None:
     )
     print(header)
     print('-' * len(header))
-    for steps in horizons:
-        ref = next(
-            r for r in results if r.planner == 'sto_mpc' and r.samples == 1024 and r.steps == steps
+
+    def find(label: str, steps: int, samples: int = 1024) -> Result:
+        return next(
+            r for r in results if r.label == label and r.samples == samples and r.steps == steps
         )
+
+    for steps in horizons:
+        ref = find('sto_mpc', steps)
         for r in (r for r in results if r.steps == steps):
             ratio = r.p(99) / ref.p(99)
             feas = '-' if math.isnan(r.feasible) else f'{100 * r.feasible:.0f} %'
@@ -323,19 +360,57 @@ def main() -> None:
                 f'{ratio:14.1f}x'
             )
         print()
-    target = next(
-        r for r in results if r.planner == 'sto_mpc' and r.samples == 1024 and r.steps == 20
-    )
+    target = find('sto_mpc', 20)
+    numpy_row = find('sto_mpc_numpy', 20)
     go = next(r for r in results if r.planner == 'go_mpc' and r.steps == 20)
+    load_end = os.getloadavg()[0]
+
+    def verdict(ok: bool) -> str:
+        return 'met' if ok else 'NOT met'
+
+    summary = {
+        'sto_mpc_compiled_p50_ms': target.p(50),
+        'sto_mpc_compiled_p99_ms': target.p(99),
+        'sto_mpc_compiled_p99_target_ms': P99_TARGET_MS,
+        'sto_mpc_compiled_cpu_ns_per_sample_step': target.ns_per_sample_step,
+        'sto_mpc_compiled_cpu_ns_target': NS_TARGET,
+        'sto_mpc_numpy_p50_ms': numpy_row.p(50),
+        'sto_mpc_numpy_p99_ms': numpy_row.p(99),
+        'sto_mpc_numpy_cpu_ns_per_sample_step': numpy_row.ns_per_sample_step,
+        'speedup_p99': numpy_row.p(99) / target.p(99),
+        'speedup_cpu_ns': numpy_row.ns_per_sample_step / target.ns_per_sample_step,
+        'go_mpc_over_sto_mpc_p99': go.p(99) / target.p(99),
+        'go_mpc_ratio_target': GO_RATIO_TARGET,
+    }
     print(
-        f'load average at the end {os.getloadavg()[0]:.2f}. '
-        f'STO-MPC K=1024 N=20: p99 {target.p(99):.2f} ms (target < 5 ms: '
-        f'{"met" if target.p(99) < 5.0 else "NOT met"}), GO-MPC/STO-MPC p99 ratio '
-        f'{go.p(99) / target.p(99):.1f}x (target >= 10x: '
-        f'{"met" if go.p(99) >= 10 * target.p(99) else "NOT met"}); '
-        f'{target.ns_per_sample_step:.0f} ns (CPU, p50) per sample-step '
-        '(nav2 C++ MPPI ~33 ns on an i9-13900K, for scale)'
+        f'load average at the start {load_start:.2f}, at the end {load_end:.2f}. '
+        f'STO-MPC K=1024 N=20, compiled: p50 {target.p(50):.2f} ms, p99 {target.p(99):.2f} ms '
+        f'(target <= {P99_TARGET_MS:.0f} ms: {verdict(target.p(99) <= P99_TARGET_MS)}), '
+        f'{target.ns_per_sample_step:.0f} ns CPU (p50) per sample-step (target <= '
+        f'{NS_TARGET:.0f} ns: {verdict(target.ns_per_sample_step <= NS_TARGET)}); numpy path: '
+        f'p50 {numpy_row.p(50):.2f} ms, p99 {numpy_row.p(99):.2f} ms, '
+        f'{numpy_row.ns_per_sample_step:.0f} ns; speed-up {summary["speedup_p99"]:.1f}x (p99), '
+        f'{summary["speedup_cpu_ns"]:.1f}x (CPU per sample-step); GO-MPC/STO-MPC p99 ratio '
+        f'{summary["go_mpc_over_sto_mpc_p99"]:.1f}x (target >= {GO_RATIO_TARGET:.0f}x: '
+        f'{verdict(go.p(99) >= GO_RATIO_TARGET * target.p(99))}) '
+        '(nav2 C++ MPPI ~33 ns per sample-step on an i9-13900K, for scale)'
     )
+    if args.json:
+        document = {
+            'command': 'bench/bench_planner.py' + (' --quick' if args.quick else ''),
+            'cycles': cycles,
+            'python': platform.python_version(),
+            'numpy': np.__version__,
+            'cpus': os.cpu_count(),
+            'load_average_start': load_start,
+            'load_average_end': load_end,
+            'summary': summary,
+            'rows': [row(r) for r in results],
+        }
+        with open(args.json, 'w', encoding='utf-8') as handle:
+            json.dump(document, handle, indent=2)
+            handle.write('\n')
+        print(f'figures written to {args.json}')
 
 
 if __name__ == '__main__':

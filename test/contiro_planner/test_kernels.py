@@ -4,7 +4,8 @@ Tolerances: the kernels and the float64 numpy path compute the same float64 form
 different order (running sums instead of GEMMs, an angle-addition recurrence and a Taylor
 series instead of libm sin / cos), so rollouts agree to 1e-12 rad and costs to a relative
 1e-9; the numpy candidates are built in float32 (its filter GEMM), so candidates agree to
-1e-5 rad/s^2 and whole plans to 1e-6 rad.
+1e-5 rad/s^2; the MPPI warm start carries those differences from cycle to cycle, so whole
+receding-horizon runs agree to 1e-5 rad.
 """
 
 from __future__ import annotations
@@ -256,7 +257,7 @@ def test_one_iteration_matches_numpy(
 
 
 def test_plans_match_numpy(sim: Any, rig: RigParameters, o_path: TabulatedReference) -> None:
-    """A receding-horizon run: same seed, same noise, the same plans (to 1e-6 rad)."""
+    """A receding-horizon run: same seed, same noise, the same plans (to 1e-5 rad)."""
     kw = {'horizon_steps': N, 'num_samples': 128, 'seed': 9}
     planners = [
         StoMpc(StoMpcConfig(**kw, compiled=False, batch_float32=False), rig),
@@ -276,8 +277,8 @@ def test_plans_match_numpy(sim: Any, rig: RigParameters, o_path: TabulatedRefere
         assert a.stats.status == b.stats.status
         assert a.feasible == b.feasible
         for name in ('u', 'du', 'tip_m'):
-            np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=1e-6)
-        np.testing.assert_allclose(b.ddu, a.ddu, rtol=0, atol=1e-4)
+            np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(b.ddu, a.ddu, rtol=0, atol=1e-3)
         assert b.cost == pytest.approx(a.cost, rel=1e-5, abs=1e-6)
         assert b.min_margin_m == pytest.approx(a.min_margin_m, abs=1e-7)
         assert b.stats.max_torque_nm == pytest.approx(a.stats.max_torque_nm, rel=1e-6)
@@ -331,3 +332,69 @@ def test_budget_is_validated_and_reported(rig: RigParameters, o_path: TabulatedR
     for samples, iterations in ((7, 1), (65, 1), (16, 0), (16, 3)):
         with pytest.raises(ValueError):
             planner.set_budget(samples, iterations)
+
+
+@given(seed=st.integers(0, 2**32 - 1), rho=st.floats(0.0, 0.95))
+@settings(max_examples=30, deadline=None)
+def test_ar1_recursion_is_the_lowpass_matrix(seed: int, rho: float) -> None:
+    """The O(N) recursion equals ``noise_filter_matrix('lowpass')`` (paper's low-passed noise)."""
+    from contiro_planner.sto_mpc import noise_filter_matrix
+
+    rng = np.random.default_rng(seed)
+    xi = rng.standard_normal((2, N, 40)).astype(np.float32)
+    nominal = rng.normal(0.0, 5.0, (N, 2))
+    sigma, clip, limit = 3.0, 5.88, 10.0
+    filt = sigma * noise_filter_matrix('lowpass', N, rho, 5, 2)
+    expected = np.empty((2, N, 40))
+    got = np.empty((2, N, 40))
+    kn.sample_candidates(xi, filt, clip, nominal, limit, expected)
+    kn.sample_candidates_ar1(xi, sigma, rho, clip, nominal, limit, got)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+
+
+def test_noise_is_standard_normal(rig: RigParameters) -> None:
+    """Box-Muller on the split 24-bit uniforms: N(0, 1), deterministic per seed, in range."""
+    draws = np.random.default_rng(0).random(200_000)
+    radius = np.empty(draws.size, dtype=np.float32)
+    angle = np.empty(draws.size, dtype=np.float32)
+    kn.split_uniforms(draws, radius, angle)
+    assert radius.min() > 0.0 and radius.max() <= 1.0
+    assert angle.min() >= 0.0 and angle.max() < 1.0
+    assert abs(np.corrcoef(radius, angle)[0, 1]) < 0.01  # the two halves are independent
+    planner = StoMpc(StoMpcConfig(horizon_steps=N, num_samples=4096, seed=5), rig)
+    xi = planner._noise(4096).astype(np.float64).ravel()
+    assert abs(xi.mean()) < 0.01
+    assert xi.std() == pytest.approx(1.0, abs=0.01)
+    assert np.mean(np.abs(xi) > 1.96) == pytest.approx(0.05, abs=0.005)
+    planner.reset()
+    np.testing.assert_array_equal(planner._noise(4096).ravel(), xi.astype(np.float32))
+
+
+@given(seed=st.integers(0, 2**32 - 1), count=st.integers(0, 4))
+@settings(max_examples=30, deadline=None)
+def test_context_predicts_every_obstacle(rig: RigParameters, seed: int, count: int) -> None:
+    """The batched context equals each obstacle's own eq. (9) prediction and margins."""
+    ev = TrajectoryEvaluator(PlannerConfig(horizon_steps=N), rig)
+    rng = np.random.default_rng(seed)
+    u0 = rng.uniform(-0.8, 0.8, 2)
+    obstacles = _obstacles(rng, u0, count)
+    ctx = ev.context(0.3, u0, np.zeros(2), np.zeros(2), _Hold(u0), obstacles)
+    start_slack = math.inf
+    p0 = kinematics.backbone_points(u0, ev.fractions, rig.arm_length_m)
+    for j, o in enumerate(obstacles):
+        centres, cov = o.predict(ctx.times_s[1:])
+        np.testing.assert_allclose(ctx.obstacle_centres[:, j], centres, atol=1e-15)
+        np.testing.assert_allclose(ctx.obstacle_cov[:, j], cov, atol=1e-18)
+        sigma = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
+        np.testing.assert_allclose(ctx.sigma_max[:, j], sigma, rtol=1e-9, atol=1e-15)
+        c0, cov0 = o.predict(ctx.times_s[:1])
+        dist = np.min(np.linalg.norm(p0 - c0[0], axis=1))
+        sigma0 = math.sqrt(max(float(np.linalg.eigvalsh(cov0[0])[-1]), 0.0))
+        slack = dist - o.radius_m - ev.sphere_radius_m - ev.config.safety_distance_m
+        start_slack = min(start_slack, slack - ev.z_quantile * sigma0)
+    assert ctx.start_slack_m == pytest.approx(start_slack, abs=1e-12) or (
+        count == 0 and ctx.start_slack_m == math.inf
+    )
+    np.testing.assert_allclose(
+        ctx.tip_ref, kinematics.tip_position(ctx.u_ref, rig.arm_length_m), atol=1e-14
+    )

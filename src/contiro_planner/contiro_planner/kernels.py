@@ -44,6 +44,8 @@ __all__ = [
     'rollout_batch',
     'rollout_evaluate',
     'sample_candidates',
+    'sample_candidates_ar1',
+    'split_uniforms',
     'tip_positions',
 ]
 
@@ -78,6 +80,33 @@ _THETA_GUARD_RAD = 1e-9
 
 
 @kernel
+def _lo(a: float, b: float) -> float:
+    """``min(a, b)`` as a plain compare-select (numba's ``min`` is NaN-aware and keeps loops
+    from vectorising); the kernels' operands are finite."""
+    return a if a < b else b
+
+
+@kernel
+def _hi(a: float, b: float) -> float:
+    """``max(a, b)`` as a plain compare-select (see :func:`_lo`)."""
+    return a if a > b else b
+
+
+@kernel
+def split_uniforms(draws: FloatArray, radius: Float32Array, angle: Float32Array) -> None:
+    """Two 24-bit float32 uniforms from each 53-bit float64 uniform ``draws[k]`` in [0, 1).
+
+    ``radius`` in (0, 1] (``1 - u``, ready for the log of Box-Muller), ``angle`` in [0, 1);
+    both exact in float32 (24-bit integers times 2^-24).
+    """
+    scale = 2.0**-24
+    for k in range(draws.shape[0]):
+        bits = np.int64(draws[k] * 9007199254740992.0)  # the 53 random bits, exactly
+        radius[k] = np.float32(1.0 - (bits & 0xFFFFFF) * scale)
+        angle[k] = np.float32(((bits >> 24) & 0xFFFFFF) * scale)
+
+
+@kernel
 def sample_candidates(
     xi: Float32Array,
     filt: FloatArray,
@@ -108,8 +137,47 @@ def sample_candidates(
                     row[k] += f * src[k]
             base = nominal[n, a]
             for k in range(samples):
-                e = min(max(row[k], -clip), clip)
-                row[k] = min(max(base + e, -limit), limit)
+                e = _lo(_hi(row[k], -clip), clip)
+                row[k] = _lo(_hi(base + e, -limit), limit)
+
+
+@kernel
+def sample_candidates_ar1(
+    xi: Float32Array,
+    sigma: float,
+    correlation: float,
+    clip: float,
+    nominal: FloatArray,
+    limit: float,
+    out: FloatArray,
+) -> None:
+    """:func:`sample_candidates` for the AR(1) low-pass filter, by its recursion.
+
+    ``y_0 = x_0``, ``y_k = rho y_{k-1} + sqrt(1 - rho^2) x_k`` (``noise_filter_matrix``
+    'lowpass', unit variance), ``eps = sigma y``: O(N) per sample instead of the O(N^2)
+    matrix product, the same values to rounding.
+    """
+    steps = xi.shape[1]
+    samples = xi.shape[2]
+    gain = math.sqrt(1.0 - correlation * correlation)
+    for a in range(2):
+        for n in range(steps):
+            row = out[a, n]
+            src = xi[a, n]
+            if n == 0:
+                for k in range(samples):
+                    row[k] = src[k]
+            else:
+                prev = out[a, n - 1]
+                for k in range(samples):
+                    row[k] = correlation * prev[k] + gain * src[k]
+        # the recursion needs the unclipped y_{k-1}: clip once every step is filtered
+        for n in range(steps):
+            row = out[a, n]
+            base = nominal[n, a]
+            for k in range(samples):
+                e = _lo(_hi(sigma * row[k], -clip), clip)
+                row[k] = _lo(_hi(base + e, -limit), limit)
 
 
 @kernel
@@ -154,8 +222,8 @@ def rollout_batch(
         for k in range(samples):
             raw0 = state[0, k] + ddu[0, n, k] * dt
             raw1 = state[1, k] + ddu[1, n, k] * dt
-            v0 = min(max(raw0, -vmax), vmax)
-            v1 = min(max(raw1, -vmax), vmax)
+            v0 = _lo(_hi(raw0, -vmax), vmax)
+            v1 = _lo(_hi(raw1, -vmax), vmax)
             speed_excess[k] += (raw0 - v0) ** 2 + (raw1 - v1) ** 2
             prev0 = state[2, k]
             prev1 = state[3, k]
@@ -173,10 +241,10 @@ def rollout_batch(
             if q > limit2:  # rare: project onto |u| = theta_max, drop the outward speed
                 theta = math.sqrt(q)
                 bend_excess[k] += (theta - bend) ** 2
-                scale = bend / max(theta, _THETA_GUARD_RAD)
+                scale = bend / _hi(theta, _THETA_GUARD_RAD)
                 x0 *= scale
                 x1 *= scale
-                radial = (v0 * x0 + v1 * x1) / max(q * scale * scale, 1e-30)
+                radial = (v0 * x0 + v1 * x1) / _hi(q * scale * scale, 1e-30)
                 if radial > 0.0:
                     v0 -= radial * x0
                     v1 -= radial * x1
@@ -315,26 +383,27 @@ def evaluate_batch(
         weight = params[P_TERMINAL] if n == steps - 1 else 1.0
         # geometry of paper eq. (1): c_xy = 2L sin^2(h)/theta^2, c_z = 2L sin h cos h/theta,
         # h = f theta / 2 = (2i + 1) phi for the spheres, 2M phi for the tip
-        largest = 0.0
         for k in range(samples):
             x0 = u[0, n, k]
             x1 = u[1, n, k]
-            theta = max(math.sqrt(x0 * x0 + x1 * x1), _THETA_GUARD_RAD)
-            phi = theta * quarter
-            largest = max(largest, phi)
-            s1, c1 = _sin_cos_series(phi)
+            theta = _hi(math.sqrt(x0 * x0 + x1 * x1), _THETA_GUARD_RAD)
+            s1, c1 = _sin_cos_series(theta * quarter)
             trig[0, k] = s1
             trig[1, k] = c1
             trig[2, k] = 2.0 * s1 * c1
             trig[3, k] = c1 * c1 - s1 * s1
             inv = two_l / theta
             trig[4, k] = inv
-            trig[5, k] = inv / theta
-        if largest > _SERIES_MAX_PHI:  # rare (few spheres, large bending): exact libm values
+            trig[5, k] = inv * (1.0 / theta)
+        # (a separate loop: a float max-reduction would keep the one above from vectorising)
+        largest = 0.0
+        for k in range(samples):
+            largest = _hi(largest, u[0, n, k] * u[0, n, k] + u[1, n, k] * u[1, n, k])
+        if math.sqrt(largest) * quarter > _SERIES_MAX_PHI:  # rare (few spheres, large bending)
             for k in range(samples):
                 x0 = u[0, n, k]
                 x1 = u[1, n, k]
-                phi = max(math.sqrt(x0 * x0 + x1 * x1), _THETA_GUARD_RAD) * quarter
+                phi = _hi(math.sqrt(x0 * x0 + x1 * x1), _THETA_GUARD_RAD) * quarter
                 if phi > _SERIES_MAX_PHI:
                     s1 = math.sin(phi)
                     c1 = math.cos(phi)
@@ -345,13 +414,22 @@ def evaluate_batch(
         for k in range(samples):
             trig[6, k] = trig[0, k]
             trig[7, k] = trig[1, k]
+        # only the spheres some obstacle may reach at this knot are stored
+        stored_from = bend_points
+        for j in range(num_obstacles):
+            if span[n, j, 0] <= span[n, j, 1]:
+                stored_from = min(stored_from, span[n, j, 0])
         for p in range(bend_points):
+            if p >= stored_from:
+                for k in range(samples):
+                    sh = trig[6, k]
+                    ch = trig[7, k]
+                    cxy[p, k] = trig[5, k] * sh * sh
+                    cz[p, k] = trig[4, k] * sh * ch
             for k in range(samples):
+                # angle addition: (2i + 3) phi = (2i + 1) phi + 2 phi
                 sh = trig[6, k]
                 ch = trig[7, k]
-                cxy[p, k] = trig[5, k] * sh * sh
-                cz[p, k] = trig[4, k] * sh * ch
-                # angle addition: (2i + 3) phi = (2i + 1) phi + 2 phi
                 trig[6, k] = sh * trig[3, k] + ch * trig[2, k]
                 trig[7, k] = ch * trig[3, k] - sh * trig[2, k]
         ref_u0 = refs[n, 0]
@@ -410,7 +488,7 @@ def evaluate_batch(
                 q0 = tip[0, n, k] - 2.0 * tip[0, n - 1, k] + b0
                 q1 = tip[1, n, k] - 2.0 * tip[1, n - 1, k] + b1
                 q2 = tip[2, n, k] - 2.0 * tip[2, n - 1, k] + b2
-                excess = max(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2) * inv_dt2 - acc_limit, 0.0)
+                excess = _hi(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2) * inv_dt2 - acc_limit, 0.0)
                 cost[k] += w_acc * excess * excess
         # obstacles: chance constraint and paper eq. (10)-(11)
         for j in range(num_obstacles):
@@ -429,29 +507,33 @@ def evaluate_batch(
                 best[k] = cxy[lo, k] * a + cz[lo, k] * bz
             for p in range(lo + 1, hi + 1):
                 for k in range(samples):
-                    best[k] = min(best[k], cxy[p, k] * lin[k] + cz[p, k] * bz)
+                    best[k] = _lo(best[k], cxy[p, k] * lin[k] + cz[p, k] * bz)
             o2 = norm2[n, j]
             margin = radii[j] + sphere
             if isotropic[j]:
+                # short loops touching few arrays each, so that every one vectorises
                 need = safety + z * sigma_max[n, j]
                 for k in range(samples):
-                    clearance = math.sqrt(max(best[k] + o2, 1e-12)) - margin
-                    slack = clearance - need
-                    min_clear[k] = min(min_clear[k], clearance)
-                    min_margin[k] = min(min_margin[k], slack)
-                    miss = min(slack, 0.0)
-                    hit = slack < 0.0
-                    violations[k] += 1 if hit else 0
-                    dc = max(clearance, 0.0)
+                    lin[k] = math.sqrt(_hi(best[k] + o2, 1e-12)) - margin  # clearance
+                for k in range(samples):
+                    min_clear[k] = _lo(min_clear[k], lin[k])
+                for k in range(samples):
+                    min_margin[k] = _lo(min_margin[k], lin[k] - need)
+                for k in range(samples):
+                    violations[k] += 1 if lin[k] < need else 0
+                for k in range(samples):
+                    clearance = lin[k]
+                    miss = _lo(clearance - need, 0.0)
+                    dc = _hi(clearance, 0.0)
                     near = a_o / (dc * dc + sigma11) - eq11_offset
                     cost[k] += (
                         w_cc * miss * miss
-                        + (violation_cost if hit else 0.0)
+                        + (violation_cost if clearance < need else 0.0)
                         + (near if clearance <= d_min else 0.0)
                     )
                 continue
             for k in range(samples):
-                d2min = max(best[k] + o2, 1e-12)
+                d2min = _hi(best[k] + o2, 1e-12)
                 clearance = math.sqrt(d2min) - margin
                 # sigma_n = sqrt(n^T Sigma n), n from the obstacle to the closest sphere
                 arg = lo
@@ -475,14 +557,14 @@ def evaluate_batch(
                         + ry * rz * cov[n, j, 1, 2]
                     )
                 )
-                slack = clearance - safety - z * math.sqrt(max(quad, 0.0) / d2min)
-                min_clear[k] = min(min_clear[k], clearance)
-                min_margin[k] = min(min_margin[k], slack)
+                slack = clearance - safety - z * math.sqrt(_hi(quad, 0.0) / d2min)
+                min_clear[k] = _lo(min_clear[k], clearance)
+                min_margin[k] = _lo(min_margin[k], slack)
                 if slack < 0.0:
                     cost[k] += w_cc * slack * slack + violation_cost
                     violations[k] += 1
                 if clearance <= d_min:
-                    dc = max(clearance, 0.0)
+                    dc = _hi(clearance, 0.0)
                     cost[k] += a_o / (dc * dc + sigma11) - eq11_offset
 
 

@@ -640,42 +640,45 @@ class TrajectoryEvaluator:
         for name, arr in (('u', u_ref), ('du', du_ref), ('ddu', ddu_ref)):
             if arr.shape != (n + 1, 2) or not np.all(np.isfinite(arr)):
                 raise ValueError(f'reference {name} must be finite with shape {(n + 1, 2)}')
-        tips = self.tip(np.vstack([u0, u_ref]))
+        tips = np.empty((n + 2, 3))
+        kn.tip_positions(np.vstack([u0, u_ref]), self.length_m, tips)  # paper eq. (1)
         tip0, tip_ref = tips[0], tips[1:]
         j = len(obstacles)
-        centres = np.zeros((n, j, 3))
-        cov = np.zeros((n, j, 3, 3))
-        radii = np.zeros(j)
-        for index, obstacle in enumerate(obstacles):
-            c, s = obstacle.predict(times[1:])
-            centres[:, index] = c
-            cov[:, index] = s
-            radii[index] = obstacle.radius_m
+        # eq. (9) for all obstacles at once (one array op per quantity, not per obstacle)
+        position = np.array([o.position_m for o in obstacles]).reshape(j, 3)
+        velocity = np.array([o.velocity_m_s for o in obstacles]).reshape(j, 3)
+        position_cov = np.array([o.position_cov_m2 for o in obstacles]).reshape(j, 3, 3)
+        velocity_cov = np.array([o.velocity_cov_m2_s2 for o in obstacles]).reshape(j, 3, 3)
+        radii = np.array([o.radius_m for o in obstacles], dtype=np.float64).reshape(j)
+        stamps = np.array([o.stamp_s for o in obstacles], dtype=np.float64).reshape(j)
+        tau = times[:, None] - stamps  # (N+1, J)
+        centres_all = position + tau[:, :, None] * velocity  # (N+1, J, 3)
+        tau_pos = np.maximum(tau, 0.0)
+        cov_all = position_cov + (tau_pos * tau_pos)[:, :, None, None] * velocity_cov
+        centres = np.ascontiguousarray(centres_all[1:])
+        cov = np.ascontiguousarray(cov_all[1:])
         base = radii + self.sphere_radius_m + self.config.safety_distance_m
-        iso = np.zeros(j, dtype=np.bool_)
-        sigma_max = np.zeros((n, j))
-        for index in range(j):
-            s = cov[:, index]
-            diag = s[:, 0, 0]
-            iso[index] = bool(np.max(np.abs(s - diag[:, None, None] * np.eye(3))) <= 1e-15)
-            var = diag if iso[index] else np.linalg.eigvalsh(s)[:, -1]
-            sigma_max[:, index] = np.sqrt(np.maximum(var, 0.0))
+        diag = cov[:, :, 0, 0]  # (N, J)
+        off = np.abs(cov - diag[:, :, None, None] * np.eye(3)).reshape(n, j, 9)
+        iso: BoolArray = np.all(off.max(axis=2) <= 1e-15, axis=0)
+        var = diag.copy()
+        if not np.all(iso):
+            var[:, ~iso] = np.linalg.eigvalsh(cov[:, ~iso])[..., -1]
+        sigma_max = np.sqrt(np.maximum(var, 0.0))
         start_slack = math.inf
         if j:
             c_xy0, c_z0 = self.coefficients(u0)
             p0 = np.concatenate([c_xy0[:, None] * u0, c_z0[:, None]], axis=1)  # (P, 3)
-            for obstacle in obstacles:
-                c0, cov0 = obstacle.predict(times[:1])
-                dist = float(np.min(np.linalg.norm(p0 - c0[0], axis=1)))
-                sigma0 = math.sqrt(max(float(np.linalg.eigvalsh(cov0[0])[-1]), 0.0))
-                slack0 = (
-                    dist
-                    - obstacle.radius_m
-                    - self.sphere_radius_m
-                    - self.config.safety_distance_m
-                    - self.z_quantile * sigma0
-                )
-                start_slack = min(start_slack, slack0)
+            dist = np.min(np.linalg.norm(p0[:, None] - centres_all[0][None], axis=2), axis=0)
+            sigma0 = np.sqrt(np.maximum(np.linalg.eigvalsh(cov_all[0])[:, -1], 0.0))
+            slack0 = (
+                dist
+                - radii
+                - self.sphere_radius_m
+                - self.config.safety_distance_m
+                - self.z_quantile * sigma0
+            )
+            start_slack = float(np.min(slack0))
         return ProblemContext(
             t_s=t_s,
             times_s=times,

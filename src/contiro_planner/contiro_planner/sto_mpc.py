@@ -179,6 +179,7 @@ class StoMpc:
         self._xi_flat = np.empty(2 * n * k, dtype=np.float32)
         self._u1 = np.empty(n * k, dtype=np.float32)  # Box-Muller uniforms (2 n k / 2 each)
         self._u2 = np.empty(n * k, dtype=np.float32)
+        self._u64 = np.empty(n * k)  # one float64 draw per pair of uniforms
         self._eps_flat = np.empty(2 * n * k, dtype=np.float32)
         # sigma folded into the filter: eps = (sigma F) xi, then clipped at +-z_c sigma
         self._filter32 = (cfg.noise_std_rad_s2 * self._filter).astype(np.float32)
@@ -276,14 +277,16 @@ class StoMpc:
 
         Exact Gaussian (up to the 24-bit uniforms, i.e. |z| <= 5.8, far beyond the 1.96 clip),
         3-4x faster here than ``Generator.standard_normal`` since log / sqrt / cos / sin are
-        SIMD-vectorised in float32. Deterministic for the seed.
+        SIMD-vectorised in float32. Both 24-bit uniforms of a pair come from one 53-bit float64
+        draw of the seeded generator (half the generator calls of two float32 draws).
+        Deterministic for the seed; shared by the compiled and the numpy path.
         """
         flat = out.reshape(-1)
         half = flat.size // 2
         radius, angle = self._u1[:half], self._u2[:half]
-        self._rng.random(dtype=np.float32, out=radius)
-        self._rng.random(dtype=np.float32, out=angle)
-        np.subtract(np.float32(1.0), radius, out=radius)  # (0, 1]
+        bits = self._u64[:half]
+        self._rng.random(out=bits)
+        kn.split_uniforms(bits, radius, angle)  # radius in (0, 1], angle in [0, 1)
         np.log(radius, out=radius)
         radius *= np.float32(-2.0)
         np.sqrt(radius, out=radius)
@@ -407,9 +410,12 @@ class StoMpc:
         nominal = np.ascontiguousarray(nominal, dtype=np.float64)
         xi = self._noise(samples)
         v = self._view(self._kflat['v'], samples)
-        kn.sample_candidates(
-            xi, self._filter64, self._clip, nominal, cfg.joint_accel_limit_rad_s2, v
-        )
+        limit = cfg.joint_accel_limit_rad_s2
+        if cfg.noise_smoothing == 'lowpass':  # the AR(1) recursion instead of F (N, N)
+            sigma, rho = cfg.noise_std_rad_s2, cfg.lowpass_correlation
+            kn.sample_candidates_ar1(xi, sigma, rho, self._clip, nominal, limit, v)
+        else:
+            kn.sample_candidates(xi, self._filter64, self._clip, nominal, limit, v)
         self._set_specials(v, nominal, specials)
         _, _, eff, result = self._kernel_evaluate(ctx, v, self._kflat, single=False)
         updated = np.empty_like(nominal)
