@@ -562,3 +562,36 @@ def test_observer_sigint_logs_no_exception(launcher, probe) -> None:
     assert code == 0, output[-3000:]
     for word in ('Exception', 'Traceback', 'FATAL'):
         assert word not in output, output[-3000:]
+
+
+def test_quiet_on_shutdown_swallows_only_shutdown_failures() -> None:
+    """The callback guard: skipped on a dead context, a failure swallowed only if the context
+    went down meanwhile, re-raised otherwise."""
+    from contiro_perception.observer_node import _quiet_on_shutdown
+
+    class Context:
+        def __init__(self) -> None:
+            self.up = True
+
+        def ok(self) -> bool:
+            return self.up
+
+    class FakeNode:
+        def __init__(self) -> None:
+            self.context = Context()
+            self.calls = 0
+
+        def publish_and_fail(self, shut_down: bool) -> None:
+            self.calls += 1
+            if shut_down:
+                self.context.up = False  # SIGINT arrives during the callback
+            raise RuntimeError("publisher's context is invalid")
+
+    node = FakeNode()
+    guarded = _quiet_on_shutdown(node.publish_and_fail)
+    with pytest.raises(RuntimeError):
+        guarded(False)  # a real failure while running: propagates
+    guarded(True)  # the context went down meanwhile: quiet
+    assert node.calls == 2
+    guarded(False)  # the context is down: not even called
+    assert node.calls == 2

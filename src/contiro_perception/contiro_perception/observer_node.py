@@ -285,6 +285,9 @@ class ObserverNode(Node):
         self._association_gate = float(p['sonar.association_gate_chi2'])
         self._names = {'servo': list(SERVO_JOINTS), 'encoders': list(ENCODER_JOINTS)}
         self._meters: dict[str, diag.RateMeter] = {}
+        self._accepted_keys = {
+            source: f'{source}_accepted' for source in ('servo', 'encoders', 'camera', 'sonar')
+        }
         # Output messages and arrays, made once and refilled.
         self._u = np.zeros(2)
         self._du = np.zeros(2)
@@ -437,7 +440,7 @@ class ObserverNode(Node):
         before = est.stats  # type: ignore[attr-defined]
         counts = (before.rejected_nonfinite, before.rejected_stale, before.rejected_gate)
         if est.update(t_s, z, var):  # type: ignore[attr-defined]
-            self._tick(f'{source}_accepted')
+            self._tick(self._accepted_keys[source])
             return True
         after = est.stats  # type: ignore[attr-defined]
         if after.rejected_gate > counts[2]:
@@ -509,7 +512,7 @@ class ObserverNode(Node):
             self.arm.update_servo_angles if source == 'servo' else self.arm.update_encoder_angles
         )
         if update(t, position):
-            self._tick(f'{source}_accepted')
+            self._tick(self._accepted_keys[source])
             self._publish_arm(t)
         else:
             # Same stamp as the partner stream (kept for the blend) or non-finite result.
