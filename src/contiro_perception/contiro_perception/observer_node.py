@@ -333,6 +333,56 @@ class ObserverNode(Node):
         if p['markers_rate_hz'] > 0.0:
             self.create_timer(1.0 / p['markers_rate_hz'], quiet(self._publish_markers))
         self.diagnostics.set_status(diag.WARN, 'waiting for input')
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (first start on a machine, ~3 s) or load from numba's disk cache (~0.4 s)
+        every kernel of the callbacks now, before spinning, with the argument types the
+        callbacks use: otherwise the first samples wait for it and are rejected as stale."""
+        buffer = JointState(position=[0.0, 0.0, 0.0, 0.0]).position
+        angles = np.frombuffer(buffer, dtype=np.float64)  # what _read_positions passes on
+        pk.all_finite(angles)
+        arm = ArmStateEstimator(self.rig)
+        arm.update_encoder_angles(0.0, angles)
+        arm.update_servo_angles(0.005, angles)
+        arm.update_encoder_angles(0.01, angles)
+        arm.predict(0.02)
+        arm.state_into(self._u, self._du)
+        est = make_estimator(self.kind)
+        x, cov = self._x6, self._cov6
+        for k in range(3):
+            est.update(0.1 * k, np.array([0.1, 0.2, 0.3]), np.full(3, 1e-6))
+        est.predict(0.5)
+        est.state_into(x, cov)
+        pk.all_finite(cov.reshape(36))
+        odom = Odometry()
+        pk.fill_odometry_covariances(cov, odom.pose.covariance, odom.twist.covariance)
+        u0, u1 = float(self._u[0]), float(self._u[1])
+        pk.tip_pose(u0, u1, self.rig.arm_length_m)
+        pk.tip_rotation_into(u0, u1, self._tip_rot)
+        for track in self.tracks:
+            pk.project_onto_line_into(
+                track.camera_z, track.rail_point, track.rail_direction, track.camera_z
+            )
+            pk.sonar_measurement(
+                0.3,
+                self._tip_pos,
+                self._tip_rot,
+                self._mount_offset,
+                self._mount_axis,
+                track.radius_m,
+                0.003,
+                0.26,
+                track.rail is not None,
+                track.rail_point,
+                track.rail_direction,
+                track.rail_floor,
+                track.sonar_centre,
+                track.sonar_cov,
+            )
+            pk.association_d2(
+                track.sonar_centre, track.sonar_cov, x[0:3], cov[0:3, 0:3], self._work
+            )
 
     # ------------------------------------------------------------------ set-up
     def _make_tracks(self, p: dict[str, object]) -> list[_Track]:
