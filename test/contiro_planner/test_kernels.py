@@ -115,6 +115,7 @@ def _kernel_eval(
         out['viol'],
         out['clear'],
         out['margin'],
+        np.empty(kn.scratch_size(ev.fractions.size, k)),
     )
     return out
 
@@ -297,7 +298,7 @@ def test_mppi_update_is_the_softmax_average() -> None:
     w /= w.sum()
     out = np.empty((6, 2))
     got = cost.copy()
-    ess = kn.mppi_update(got, eff, nominal, gain, lam, out)
+    ess = kn.mppi_update(got, eff, nominal, gain, lam, out, np.empty(50))
     np.testing.assert_allclose(got, total, rtol=1e-12)
     np.testing.assert_allclose(out, (eff @ w).T, rtol=1e-12, atol=1e-14)
     assert ess == pytest.approx(1.0 / np.sum(w * w), rel=1e-12)

@@ -45,6 +45,7 @@ __all__ = [
     'rollout_evaluate',
     'sample_candidates',
     'sample_candidates_ar1',
+    'scratch_size',
     'split_uniforms',
     'tip_positions',
 ]
@@ -75,6 +76,13 @@ P_SIGMA_EQ11 = 21  # sigma of eq. (10)-(11) [m^2]
 P_POINTS = 22  # M covering spheres before the tip
 P_CONTINUOUS = 23  # 1.0: continuous eq. (11) (subtract its value at d_min)
 NUM_PARAMS = 24
+
+
+def scratch_size(points: int, samples: int) -> int:
+    """Floats of the ``scratch`` buffer the rollout / evaluation kernels need for ``points``
+    collision spheres (M + 1 with the tip) and ``samples`` K."""
+    return (2 * points + 11) * samples
+
 
 _THETA_GUARD_RAD = 1e-9
 
@@ -191,6 +199,7 @@ def rollout_batch(
     eff: FloatArray,
     speed_excess: FloatArray,
     bend_excess: FloatArray,
+    scratch: FloatArray,
 ) -> None:
     """``problem.rollout`` of the K samples of ``ddu`` (2, N, K) into the output arrays.
 
@@ -199,6 +208,8 @@ def rollout_batch(
     piecewise-constant acceleration), then the bending limit ``|u| <= theta_max`` by radial
     projection with the outward speed removed (per knot). Steps outside, samples inside: every
     access is contiguous (a per-sample loop strides N K-wide rows, which thrashes L1).
+    ``scratch``: at least ``scratch_size(1, K)`` floats (preallocated by the caller: fresh
+    memory per call would page-fault on every solve).
     """
     dt = params[P_DT]
     vmax = params[P_SPEED_LIMIT]
@@ -208,7 +219,7 @@ def rollout_batch(
     half_dt = 0.5 * dt
     samples = ddu.shape[2]
     # per sample: raw speed (2), clipped speed of the previous knot (2), unprojected u (2)
-    state = np.empty((6, samples))
+    state = scratch[: 6 * samples].reshape(6, samples)
     for k in range(samples):
         state[0, k] = du0[0]
         state[1, k] = du0[1]
@@ -320,6 +331,7 @@ def evaluate_batch(
     violations: IntArray,
     min_clear: FloatArray,
     min_margin: FloatArray,
+    scratch: FloatArray,
 ) -> None:
     """``TrajectoryEvaluator.evaluate`` of rolled-out trajectories (2, N, K) into (K,) outputs.
 
@@ -368,12 +380,14 @@ def evaluate_batch(
     steps = u.shape[1]
     samples = u.shape[2]
     num_obstacles = radii.shape[0]
-    cxy = np.empty((points, samples))
-    cz = np.empty((points, samples))
+    plane = points * samples
+    cxy = scratch[:plane].reshape(points, samples)
+    cz = scratch[plane : 2 * plane].reshape(points, samples)
     # per sample: sin/cos of phi and 2 phi, 2L/theta, 2L/theta^2, the running sin/cos
-    trig = np.empty((8, samples))
-    lin = np.empty(samples)
-    best = np.empty(samples)
+    trig = scratch[2 * plane : 2 * plane + 8 * samples].reshape(8, samples)
+    lin = scratch[2 * plane + 8 * samples : 2 * plane + 9 * samples]
+    best = scratch[2 * plane + 9 * samples : 2 * plane + 10 * samples]
+    closest = scratch[2 * plane + 10 * samples : 2 * plane + 11 * samples]  # sphere index
     for k in range(samples):
         cost[k] = speed_excess[k] * params[P_W_SPEED] + bend_excess[k] * params[P_W_CURV]
         violations[k] = 0
@@ -501,28 +515,32 @@ def evaluate_batch(
             oz = centres[n, j, 2]
             bz = -2.0 * oz
             # d^2 = c_xy (2L - 2 u.o_xy) - 2 o_z c_z + |o|^2, closest sphere first
+            iso = isotropic[j]
             for k in range(samples):
                 a = two_l - 2.0 * (u[0, n, k] * ox + u[1, n, k] * oy)
                 lin[k] = a
                 best[k] = cxy[lo, k] * a + cz[lo, k] * bz
+                closest[k] = float(lo)
             for p in range(lo + 1, hi + 1):
-                for k in range(samples):
-                    best[k] = _lo(best[k], cxy[p, k] * lin[k] + cz[p, k] * bz)
+                if iso:
+                    for k in range(samples):
+                        best[k] = _lo(best[k], cxy[p, k] * lin[k] + cz[p, k] * bz)
+                else:  # the line of sight needs the closest sphere too
+                    for k in range(samples):
+                        d2 = cxy[p, k] * lin[k] + cz[p, k] * bz
+                        nearer = d2 < best[k]
+                        best[k] = d2 if nearer else best[k]
+                        closest[k] = float(p) if nearer else closest[k]
             o2 = norm2[n, j]
             margin = radii[j] + sphere
-            if isotropic[j]:
+            if iso:
                 # short loops touching few arrays each, so that every one vectorises
                 need = safety + z * sigma_max[n, j]
                 for k in range(samples):
-                    lin[k] = math.sqrt(_hi(best[k] + o2, 1e-12)) - margin  # clearance
-                for k in range(samples):
-                    min_clear[k] = _lo(min_clear[k], lin[k])
-                for k in range(samples):
-                    min_margin[k] = _lo(min_margin[k], lin[k] - need)
-                for k in range(samples):
-                    violations[k] += 1 if lin[k] < need else 0
-                for k in range(samples):
-                    clearance = lin[k]
+                    clearance = math.sqrt(_hi(best[k] + o2, 1e-12)) - margin
+                    min_clear[k] = _lo(min_clear[k], clearance)
+                    min_margin[k] = _lo(min_margin[k], clearance - need)
+                    violations[k] += 1 if clearance < need else 0
                     miss = _lo(clearance - need, 0.0)
                     dc = _hi(clearance, 0.0)
                     near = a_o / (dc * dc + sigma11) - eq11_offset
@@ -536,11 +554,7 @@ def evaluate_batch(
                 d2min = _hi(best[k] + o2, 1e-12)
                 clearance = math.sqrt(d2min) - margin
                 # sigma_n = sqrt(n^T Sigma n), n from the obstacle to the closest sphere
-                arg = lo
-                for p in range(lo, hi + 1):
-                    if cxy[p, k] * lin[k] + cz[p, k] * bz == best[k]:
-                        arg = p
-                        break
+                arg = int(closest[k])
                 x0 = u[0, n, k]
                 x1 = u[1, n, k]
                 rx = x0 * cxy[arg, k] - ox
@@ -648,14 +662,15 @@ def rollout_evaluate(
     violations: IntArray,
     min_clear: FloatArray,
     min_margin: FloatArray,
+    scratch: FloatArray,
 ) -> None:
     """Roll out and evaluate all K candidates ``ddu`` (2, N, K) (``rollout`` + ``evaluate``).
 
     With K > 1 the broad phase (sample 0 the reference) skips the (knot, obstacle, sphere)
     combinations no sample can reach, as the numpy evaluator does (``span`` (N, J, 2) scratch);
-    with K = 1 every one is evaluated.
+    with K = 1 every one is evaluated. ``scratch``: ``scratch_size(M + 1, K)`` floats.
     """
-    rollout_batch(u0, du0, ddu, params, u, du, eff, speed_excess, bend_excess)
+    rollout_batch(u0, du0, ddu, params, u, du, eff, speed_excess, bend_excess, scratch)
     if ddu.shape[2] > 1:
         _broad_phase(u, params, centres, radii, sigma_max, span)
     else:
@@ -683,6 +698,7 @@ def rollout_evaluate(
         violations,
         min_clear,
         min_margin,
+        scratch,
     )
 
 
@@ -694,12 +710,14 @@ def mppi_update(
     control_gain: float,
     temperature: float,
     out: FloatArray,
+    weights: FloatArray,
 ) -> float:
     """MPPI weighted screening (Williams et al. 2017) into ``out`` (N, 2); returns the ESS.
 
     Adds the control cost ``gamma / sigma^2 U^T (v - U)`` (``control_gain`` = gamma /
     sigma^2) to ``cost`` (K,) in place, then ``w = softmax(-(S - min S) / lambda)`` and
-    ``U <- sum_k w_k v_k`` over the effective controls ``eff`` (2, N, K).
+    ``U <- sum_k w_k v_k`` over the effective controls ``eff`` (2, N, K); ``weights`` (>= K)
+    receives the normalised weights.
     """
     steps = eff.shape[1]
     samples = eff.shape[2]
@@ -718,7 +736,6 @@ def mppi_update(
     lowest = math.inf
     for k in range(samples):
         lowest = min(lowest, cost[k])
-    weights = np.empty(samples)
     total = 0.0
     inv_t = 1.0 / temperature
     for k in range(samples):

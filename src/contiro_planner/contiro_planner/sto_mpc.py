@@ -194,6 +194,10 @@ class StoMpc:
         self._k1['tip'] = np.empty((3, n, 1))
         self._kvec = {name: np.empty(k) for name in ('speed', 'bend', 'cost', 'clear', 'margin')}
         self._kvec1 = {name: np.empty(1) for name in ('speed', 'bend', 'cost', 'clear', 'margin')}
+        points = ev.fractions.size
+        self._kscratch = np.empty(kn.scratch_size(points, k))
+        self._kscratch1 = np.empty(kn.scratch_size(points, 1))
+        self._kweights = np.empty(k)
         self._kviol = np.empty(k, dtype=np.int64)
         self._kviol1 = np.empty(1, dtype=np.int64)
         self._kspan: dict[int, NDArray[np.int64]] = {}
@@ -379,6 +383,7 @@ class StoMpc:
             violations,
             clear,
             margin,
+            self._kscratch1 if single else self._kscratch,
         )
         return u, du, eff, Evaluation(cost, violations, clear, margin, tip)
 
@@ -420,7 +425,7 @@ class StoMpc:
         _, _, eff, result = self._kernel_evaluate(ctx, v, self._kflat, single=False)
         updated = np.empty_like(nominal)
         ess = kn.mppi_update(
-            result.cost, eff, nominal, self._control_gain, cfg.temperature, updated
+            result.cost, eff, nominal, self._control_gain, cfg.temperature, updated, self._kweights
         )
         if cfg.smooth_update:
             updated = self._smooth(updated)
