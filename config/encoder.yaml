@@ -8,8 +8,9 @@ encoder:
     period_ms: 10                     # SET_PERIOD sent on every connect (100 Hz)
     offset_counts: [0, 0, 0, 0]       # raw count meaning 0 rad, enc_0..enc_3 (0..4095)
     directions: [1, 1, 1, 1]          # +1 or -1 per channel
-    read_rate_hz: 250.0
-    read_on_data: true            # also read the moment bytes arrive (watcher thread)
+    read_rate_hz: 250.0               # port polling rate when read_on_data is false;
+                                      # with the watcher: a backstop timer at min(this, 25 Hz)
+    read_on_data: true                # read the moment bytes arrive (watcher thread)
     reconnect_min_backoff_s: 0.05
     reconnect_max_backoff_s: 0.5
     stale_timeout_s: 0.2

@@ -18,8 +18,9 @@ gy95t:
     orientation_stddev_rad: 0.0       # 0.0 = unknown (zero covariance, REP 145)
     quaternion_tolerance: 0.05        # accept | |q| - 1 | up to this
     frame_id: tip_imu
-    read_rate_hz: 250.0
-    read_on_data: true            # also read the moment bytes arrive (watcher thread)
+    read_rate_hz: 250.0               # port polling rate when read_on_data is false;
+                                      # with the watcher: a backstop timer at min(this, 25 Hz)
+    read_on_data: true                # read the moment bytes arrive (watcher thread)
     reconnect_min_backoff_s: 0.05
     reconnect_max_backoff_s: 0.5
     stale_timeout_s: 0.2

@@ -8,8 +8,9 @@ hcsr04:
     period_ms: 60                     # SET_PERIOD sent on every connect (= rig.sonar_cycle_s; min 60)
     temperature_compensation: true    # speed of sound from the board thermometer, else 343.0 m/s
     frame_id: tip_sonar
-    read_rate_hz: 100.0               # port polling timer (the sonar measures at ~16 Hz)
-    read_on_data: true            # also read the moment bytes arrive (watcher thread)
+    read_rate_hz: 100.0               # port polling rate when read_on_data is false;
+                                      # with the watcher: a backstop timer at min(this, 25 Hz)
+    read_on_data: true                # read the moment bytes arrive (watcher thread)
     reconnect_min_backoff_s: 0.05     # first retry after an unplug/failed open
     reconnect_max_backoff_s: 0.5      # backoff cap (doubling); a reappearing port is retried at once
     stale_timeout_s: 0.5              # no valid frame this long -> diagnostics WARN
