@@ -51,10 +51,19 @@ def _controller_calls(kind: str, calls: int) -> None:
     du = du_ref + 1e-2 * rng.standard_normal(du_ref.shape)
     accel = np.zeros(3)
     controller.reset(u[0], du[0])
+    # The node's path: the lean compiled step where there is one (issue 12), else step().
+    lean = getattr(controller, 'step_into', None)
+    if lean is not None:
+        from contiro_control.kernels import OUT_SIZE
+
+        out = np.zeros(OUT_SIZE)
+        step = lambda *a: lean(out, *a)  # noqa: E731
+    else:
+        step = controller.step
     for k in range(total):
         if k == WARMUP_CALLS:
             started = time.perf_counter()
-        controller.step(t[k], u[k], du[k], u_ref[k], du_ref[k], ddu_ref[k], accel, dt)
+        step(t[k], u[k], du[k], u_ref[k], du_ref[k], ddu_ref[k], accel, dt)
     print(f'{kind}: {calls} steps, {1e6 * (time.perf_counter() - started) / calls:.1f} us each')
 
 
