@@ -232,6 +232,7 @@ class ObserverNode(Node):
     def __init__(self) -> None:
         super().__init__('observer')
         self.rig = declare_rig_parameters(self)
+        self._node_clock = self.get_clock()  # looked up once: read on every message
         p = declare_parameters(self, PARAMS)
         add_validation(self, PARAMS)
         self.p = p
@@ -453,7 +454,7 @@ class ObserverNode(Node):
 
     # ------------------------------------------------------------------ helpers
     def _now_s(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        return self._node_clock.now().nanoseconds * 1e-9
 
     def _reject(self, source: str, reason: str) -> None:
         self.diagnostics.count(f'{source}_rejected_{reason}')

@@ -251,7 +251,11 @@ class SuperTwistingObstacleEstimator(BaseObstacleEstimator):
 
     @property
     def differentiator(self) -> SuperTwistingDifferentiator:
-        """The underlying per-axis differentiator (its gains ``lambda1``, ``lambda2``)."""
+        """The underlying per-axis differentiator (its gains ``lambda1``, ``lambda2``).
+
+        Its ``z0``, ``z1`` follow the estimate only on the numpy path (``compiled=False``); the
+        compiled step keeps the state in the estimator's own arrays (see ``state``).
+        """
         return self._diff
 
     def _initialise(
