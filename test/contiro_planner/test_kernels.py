@@ -399,3 +399,16 @@ def test_context_predicts_every_obstacle(rig: RigParameters, seed: int, count: i
     np.testing.assert_allclose(
         ctx.tip_ref, kinematics.tip_position(ctx.u_ref, rig.arm_length_m), atol=1e-14
     )
+
+
+@given(times=st.lists(st.floats(-5.0, 30.0), min_size=1, max_size=40))
+@settings(max_examples=50, deadline=None)
+def test_tabulated_reference_kernel_matches_numpy(
+    o_path: TabulatedReference, times: list[float]
+) -> None:
+    """The compiled Hermite table equals its numpy form, inside the grid and held outside."""
+    t = np.array(times)
+    for got, expected in zip(o_path.sample(t), o_path.sample_numpy(t), strict=True):
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-14)
+    u, du, ddu = o_path.sample(np.array(3.0))  # scalar time: (2,) each
+    assert u.shape == du.shape == ddu.shape == (2,)

@@ -39,6 +39,7 @@ __all__ = [
     'NUM_PARAMS',
     'P_LENGTH',
     'evaluate_batch',
+    'hermite',
     'mppi_update',
     'peak_torque',
     'rollout_batch',
@@ -268,6 +269,21 @@ def rollout_batch(
 _SERIES_MAX_PHI = 0.4  # |phi| up to which the series below is exact to < 1e-17
 
 
+_SHORT_SERIES_MAX_PHI = 0.07  # |phi| up to which the short series is exact to < 1e-20
+
+
+@kernel
+def _sin_cos_short(phi: float) -> tuple[float, float]:
+    """``(sin phi, cos phi)`` to phi^9 / phi^10, exact to < 1e-20 for ``|phi| <= 0.07``
+    (eight covering spheres and any bending up to 2.2 rad: ``phi = theta / 32``)."""
+    p2 = phi * phi
+    s = phi * (1.0 + p2 * (-1.0 / 6.0 + p2 * (1.0 / 120.0 + p2 * (-1.0 / 5040.0 + p2 / 362880.0))))
+    c = 1.0 + p2 * (
+        -0.5 + p2 * (1.0 / 24.0 + p2 * (-1.0 / 720.0 + p2 * (1.0 / 40320.0 - p2 / 3628800.0)))
+    )
+    return s, c
+
+
 @kernel
 def _sin_cos_series(phi: float) -> tuple[float, float]:
     """``(sin phi, cos phi)`` by Taylor series (terms to phi^13 / phi^14), exact to < 1e-17
@@ -397,22 +413,28 @@ def evaluate_batch(
         weight = params[P_TERMINAL] if n == steps - 1 else 1.0
         # geometry of paper eq. (1): c_xy = 2L sin^2(h)/theta^2, c_z = 2L sin h cos h/theta,
         # h = f theta / 2 = (2i + 1) phi for the spheres, 2M phi for the tip
+        # (a loop of its own: a float max-reduction keeps a loop from vectorising)
+        largest = 0.0
+        for k in range(samples):
+            largest = _hi(largest, u[0, n, k] * u[0, n, k] + u[1, n, k] * u[1, n, k])
+        short = math.sqrt(largest) * quarter <= _SHORT_SERIES_MAX_PHI
         for k in range(samples):
             x0 = u[0, n, k]
             x1 = u[1, n, k]
             theta = _hi(math.sqrt(x0 * x0 + x1 * x1), _THETA_GUARD_RAD)
-            s1, c1 = _sin_cos_series(theta * quarter)
+            if short:  # loop-invariant: LLVM unswitches, both loops vectorise
+                s1, c1 = _sin_cos_short(theta * quarter)
+            else:
+                s1, c1 = _sin_cos_series(theta * quarter)
             trig[0, k] = s1
             trig[1, k] = c1
             trig[2, k] = 2.0 * s1 * c1
             trig[3, k] = c1 * c1 - s1 * s1
-            inv = two_l / theta
-            trig[4, k] = inv
-            trig[5, k] = inv * (1.0 / theta)
-        # (a separate loop: a float max-reduction would keep the one above from vectorising)
-        largest = 0.0
-        for k in range(samples):
-            largest = _hi(largest, u[0, n, k] * u[0, n, k] + u[1, n, k] * u[1, n, k])
+            r = 1.0 / theta
+            trig[4, k] = two_l * r
+            trig[5, k] = two_l * r * r
+            trig[6, k] = s1
+            trig[7, k] = c1
         if math.sqrt(largest) * quarter > _SERIES_MAX_PHI:  # rare (few spheres, large bending)
             for k in range(samples):
                 x0 = u[0, n, k]
@@ -425,9 +447,8 @@ def evaluate_batch(
                     trig[1, k] = c1
                     trig[2, k] = 2.0 * s1 * c1
                     trig[3, k] = c1 * c1 - s1 * s1
-        for k in range(samples):
-            trig[6, k] = trig[0, k]
-            trig[7, k] = trig[1, k]
+                    trig[6, k] = s1
+                    trig[7, k] = c1
         # only the spheres some obstacle may reach at this knot are stored
         stored_from = bend_points
         for j in range(num_obstacles):
@@ -785,3 +806,46 @@ def tip_positions(u: FloatArray, length_m: float, out: FloatArray) -> None:
         out[i, 0] = x
         out[i, 1] = y
         out[i, 2] = z
+
+
+@kernel
+def hermite(
+    t_s: FloatArray,
+    t0_s: float,
+    step_s: float,
+    u: FloatArray,
+    du: FloatArray,
+    ddu: FloatArray,
+    out: FloatArray,
+) -> None:
+    """``TabulatedReference.sample``: (u, du, ddu) at ``t_s`` (T,) into ``out`` (3, T, 2).
+
+    ``u`` cubic-Hermite from the tabulated ``(u, du)``, ``du`` from ``(du, ddu)``, ``ddu``
+    linear, on the grid ``t0 + step i`` (C knots); the end values are held outside it.
+    """
+    count = u.shape[0]
+    for m in range(t_s.shape[0]):
+        x = (t_s[m] - t0_s) / step_s
+        x = min(max(x, 0.0), count - 1.0)
+        i = min(math.floor(x), count - 2)
+        s = x - i
+        s2 = s * s
+        s3 = s2 * s
+        h00 = 2 * s3 - 3 * s2 + 1
+        h10 = s3 - 2 * s2 + s
+        h01 = -2 * s3 + 3 * s2
+        h11 = s3 - s2
+        for a in range(2):
+            out[0, m, a] = (
+                h00 * u[i, a]
+                + h10 * du[i, a] * step_s
+                + h01 * u[i + 1, a]
+                + h11 * du[i + 1, a] * step_s
+            )
+            out[1, m, a] = (
+                h00 * du[i, a]
+                + h10 * ddu[i, a] * step_s
+                + h01 * du[i + 1, a]
+                + h11 * ddu[i + 1, a] * step_s
+            )
+            out[2, m, a] = (1.0 - s) * ddu[i, a] + s * ddu[i + 1, a]

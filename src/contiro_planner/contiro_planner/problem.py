@@ -1185,14 +1185,23 @@ class TabulatedReference:
         u, du, ddu = (np.asarray(a, dtype=np.float64) for a in reference.sample(grid))
         if not all(np.all(np.isfinite(a)) for a in (u, du, ddu)):
             raise ValueError('reference returned non-finite values')
-        self._u, self._du, self._ddu = u, du, ddu
+        self._u, self._du, self._ddu = (np.ascontiguousarray(a) for a in (u, du, ddu))
 
     @property
     def duration_s(self) -> float:
         return self._h * (self._count - 1)
 
     def sample(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """``(u, du, ddu)`` at ``t_s`` (...,), each (..., 2)."""
+        """``(u, du, ddu)`` at ``t_s`` (...,), each (..., 2) (compiled: ``kernels.hermite``)."""
+        t = np.asarray(t_s, dtype=np.float64)
+        flat = np.ascontiguousarray(t.reshape(-1))
+        out = np.empty((3, flat.size, 2))
+        kn.hermite(flat, self._t0, self._h, self._u, self._du, self._ddu, out)
+        shape = (*t.shape, 2)
+        return out[0].reshape(shape), out[1].reshape(shape), out[2].reshape(shape)
+
+    def sample_numpy(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`sample` in numpy (the kernel's oracle)."""
         t = np.asarray(t_s, dtype=np.float64)
         x = np.clip((t - self._t0) / self._h, 0.0, self._count - 1.0)
         i = np.minimum(np.floor(x).astype(np.int64), self._count - 2)
