@@ -83,7 +83,10 @@ class DiagnosticsReporter:
     def tick(self, key: str) -> None:
         """Count one event of ``key`` and feed its rate meter."""
         self.counters[key] += 1
-        self.rates.setdefault(key, RateMeter()).tick()
+        meter = self.rates.get(key)
+        if meter is None:  # not setdefault: that would build a RateMeter on every call
+            meter = self.rates[key] = RateMeter()
+        meter.tick()
 
     def set_value(self, key: str, value: object) -> None:
         self.values[key] = str(value)
