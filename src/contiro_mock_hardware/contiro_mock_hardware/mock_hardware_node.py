@@ -24,6 +24,7 @@ from sensor_msgs.msg import Imu, JointState, Range
 from std_msgs.msg import Bool, Float64, String
 
 from contiro_mock_hardware.mock_rig import MockRig, parse_scenario
+from contiro_mock_hardware.pacing import SimPacer
 from contiro_mock_hardware.plant import ServoMode
 from contiro_ros_common import diagnostics as diag
 from contiro_ros_common.conversions import (
@@ -68,6 +69,22 @@ PARAMS = (
     ),
     ParamSpec(
         'real_time_factor', 1.0, 'simulated seconds per wall second', 0.05, 10.0, read_only=True
+    ),
+    ParamSpec(
+        'max_catch_up_s',
+        0.05,
+        'most sim time one physics pass may advance; a later pass slows the sim clock [s]',
+        0.002,
+        0.1,
+        read_only=True,
+    ),
+    ParamSpec(
+        'slow_real_time_fraction',
+        0.8,
+        'warn when the measured real-time factor falls below this x real_time_factor',
+        0.1,
+        1.0,
+        read_only=True,
     ),
     ParamSpec('publish_clock', False, 'publish /clock (run the graph on sim time)', read_only=True),
     ParamSpec('flex_mode', True, 'simulate the first flexible bending mode', read_only=True),
@@ -116,6 +133,9 @@ PARAMS = (
     ),
     ParamSpec('scenario.initial_u', [0.0, 0.0], 'initial bending vector [rad]', read_only=True),
 )
+
+
+_PACING_LOG_PERIOD_S = 10.0  # at most one pacing log line of each kind per this
 
 
 class MockHardwareNode(Node):
@@ -182,33 +202,64 @@ class MockHardwareNode(Node):
             self.create_timer(self.rig.sonar_cycle_s, self._publish_range)
 
         self._stop = threading.Event()
-        self._wall_start = time.monotonic()
+        self._pacer = SimPacer(
+            time.monotonic,
+            real_time_factor=self._rtf,
+            max_step_s=p['max_catch_up_s'],
+            slow_below=p['slow_real_time_fraction'],
+            recover_above=min(1.0, 0.5 * (1.0 + p['slow_real_time_fraction'])),
+        )
         self._physics = threading.Thread(target=self._run_physics, daemon=True)
         self._physics.start()
         self.diagnostics.set_status(diag.OK, 'simulating')
 
     # ------------------------------------------------------------------ physics thread
     def _run_physics(self) -> None:
-        """Keep the plant at wall time x real-time factor; emulators are served on the way."""
+        """Advance the plant to the pacer's sim clock (wall time x real-time factor, at most
+        ``max_catch_up_s`` per pass: a late pass slows the sim clock, see ``SimPacer``);
+        emulators are served on the way. Sleeps until the next plant step is due."""
         last_clock_s = -1.0
+        dt = self.mock.plant.config.dt_s
+        pacer = self._pacer
+        clock = Clock()
         while not self._stop.is_set():
-            target = (time.monotonic() - self._wall_start) * self._rtf
             try:
-                self.mock.advance_to(target)
+                self.mock.advance_to(pacer.target())
             except Exception as error:  # report, keep the rig alive for the drivers
+                if self._stop.is_set():
+                    return  # ports closed under a last pass at shutdown
                 self.diagnostics.error(f'physics: {error}')
                 self.diagnostics.set_status(diag.ERROR, f'physics error: {error}')
                 time.sleep(0.01)
             # /clock at the plant's step (1 kHz), not on every pass of this loop
             if self.pub_clock is not None and self.mock.plant.time_s >= last_clock_s + 1e-3:
                 last_clock_s = self.mock.plant.time_s
-                clock = Clock()
                 clock.clock = s_to_stamp(last_clock_s)
                 try:
                     self.pub_clock.publish(clock)
                 except Exception:
-                    return
-            time.sleep(0.0005)
+                    return  # the context is gone (shutdown)
+            self._stop.wait(max(2e-4, pacer.wall_until(self.mock.plant.time_s + dt)))
+
+    def _report_pacing(self) -> None:
+        """Real-time factor on /diagnostics; a log line when it falls below / recovers."""
+        pacer = self._pacer
+        rtf = pacer.measured_real_time_factor
+        self.diagnostics.set_value('real_time_factor', f'{rtf:.3f}')
+        self.diagnostics.set_value('sim_time_dropped_s', f'{pacer.dropped_s:.3f}')
+        if pacer.take_transition():
+            if pacer.slow:
+                message = (
+                    f'real-time factor {rtf:.2f} < {pacer.slow_below:.2f} x '
+                    f'{pacer.real_time_factor:g}: the sim clock runs slow (device frames stay '
+                    f'due on it; {pacer.dropped_s:.2f} s of wall time not simulated so far)'
+                )
+                self.get_logger().warning(message, throttle_duration_sec=_PACING_LOG_PERIOD_S)
+                self.diagnostics.set_status(diag.WARN, message)
+            else:
+                line = f'real-time factor back to {rtf:.2f}'
+                self.get_logger().info(line, throttle_duration_sec=_PACING_LOG_PERIOD_S)
+                self.diagnostics.set_status(diag.OK, 'simulating')
 
     def _stamp(self):  # type: ignore[no-untyped-def]
         if self._sim_time:
@@ -251,6 +302,7 @@ class MockHardwareNode(Node):
         )
         self.pub_accel.publish(accel)
         self.diagnostics.set_value('sim_time_s', f'{state.time_s:.3f}')
+        self._report_pacing()
         self.diagnostics.set_value('min_clearance_m', f'{state.min_clearance_m:.4f}')
         if state.contacts:
             self.diagnostics.count('contact_samples')

@@ -670,6 +670,28 @@ class Plant:
         self._k_no_rows7 = np.zeros((0, 7))
         self._k_forces = (self._k_no_rows5, self._k_no_rows5, self._k_no_rows7)
         self._k_forces_revision = -1
+        # compile (first start on a machine) or load the cached machine code now, not in the
+        # first step: zero steps, with the very array types the steps will use
+        kernels.advance(
+            0,
+            cfg.dt_s,
+            1,
+            0.0,
+            np.zeros(4),
+            np.zeros(4),
+            self._k_servos,
+            consts,
+            self._k_params,
+            self._k_cable_a,
+            self._table.data,
+            np.zeros(2),
+            self._k_no_noise,
+            *self._k_forces,
+            0,
+            4,
+            self._k_out,
+            self._k_work,
+        )
 
     # ------------------------------------------------------------------ setup
     @property
