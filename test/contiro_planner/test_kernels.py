@@ -146,6 +146,52 @@ def _check_batch(
     if k == 1:  # no broad phase: everything is evaluated on both sides
         np.testing.assert_allclose(got['clear'], ref.min_clearance_m, atol=1e-12)
         np.testing.assert_allclose(got['margin'], ref.min_margin_m, atol=1e-12)
+    # the unfused kernels (rollout, then evaluation of every pair) agree with the fused one
+    points = ev.fractions.size
+    scratch = np.empty(kn.scratch_size(points, k))
+    sep = {name: np.empty_like(got[name]) for name in got}
+    kn.rollout_batch(
+        ctx.u0,
+        ctx.du0,
+        np.ascontiguousarray(ddu),
+        ev.kernel_params(continuous),
+        sep['u'],
+        sep['du'],
+        sep['eff'],
+        sep['speed'],
+        sep['bend'],
+        scratch,
+    )
+    span = np.zeros((n, ctx.num_obstacles, 2), dtype=np.int64)
+    span[:, :, 1] = points - 1
+    kn.evaluate_batch(
+        sep['u'],
+        sep['du'],
+        sep['eff'],
+        sep['speed'],
+        sep['bend'],
+        ev.kernel_params(continuous),
+        ctx.kernel_refs,
+        ctx.prev_ddu,
+        ctx.tip0,
+        ctx.obstacle_centres,
+        ctx.obstacle_norm2,
+        ctx.obstacle_radii,
+        ctx.sigma_max,
+        ctx.isotropic,
+        ctx.obstacle_cov,
+        span,
+        sep['tip'],
+        sep['cost'],
+        sep['viol'],
+        sep['clear'],
+        sep['margin'],
+        scratch,
+    )
+    for name in ('u', 'du', 'eff', 'tip', 'cost', 'viol'):
+        np.testing.assert_array_equal(sep[name], got[name])
+    if k == 1:
+        np.testing.assert_array_equal(sep['clear'], got['clear'])
     return got
 
 
