@@ -187,10 +187,17 @@ def validate_state(
 
 def validate_obstacles(obstacles: Sequence[ObstaclePrediction]) -> None:
     """Re-check obstacle arrays (they are read-only, but a caller may pass foreign objects)."""
+    attrs = ('position_m', 'velocity_m_s', 'position_cov_m2', 'velocity_cov_m2_s2')
     for index, obstacle in enumerate(obstacles):
         if not isinstance(obstacle, ObstaclePrediction):
             raise ValueError(f'obstacles[{index}] is not an ObstaclePrediction')
-        for attr in ('position_m', 'velocity_m_s', 'position_cov_m2', 'velocity_cov_m2_s2'):
+    if not obstacles:
+        return
+    values = np.concatenate([np.ravel(getattr(o, attr)) for o in obstacles for attr in attrs])
+    if np.all(np.isfinite(values)):
+        return  # one check for all (the usual case); else find the culprit for the message
+    for index, obstacle in enumerate(obstacles):
+        for attr in attrs:
             if not np.all(np.isfinite(getattr(obstacle, attr))):
                 raise ValueError(f'obstacles[{index}].{attr} contains NaN or inf')
 
@@ -670,7 +677,10 @@ class TrajectoryEvaluator:
             c_xy0, c_z0 = self.coefficients(u0)
             p0 = np.concatenate([c_xy0[:, None] * u0, c_z0[:, None]], axis=1)  # (P, 3)
             dist = np.min(np.linalg.norm(p0[:, None] - centres_all[0][None], axis=2), axis=0)
-            sigma0 = np.sqrt(np.maximum(np.linalg.eigvalsh(cov_all[0])[:, -1], 0.0))
+            var0 = cov_all[0][:, 0, 0].copy()  # isotropic at knots 1..N: so at knot 0
+            if not np.all(iso):
+                var0[~iso] = np.linalg.eigvalsh(cov_all[0][~iso])[:, -1]
+            sigma0 = np.sqrt(np.maximum(var0, 0.0))
             slack0 = (
                 dist
                 - radii
