@@ -102,6 +102,38 @@ def _hi(a: float, b: float) -> float:
 
 
 @kernel
+def _max_sq_distance(u: FloatArray, n: int, r0: float, r1: float) -> float:
+    """``max_k |u[:, n, k] - r|^2``, four partial maxima (a float max-reduction in one
+    accumulator does not vectorise)."""
+    samples = u.shape[2]
+    m0 = 0.0
+    m1 = 0.0
+    m2 = 0.0
+    m3 = 0.0
+    k = 0
+    while k + 4 <= samples:
+        d0 = u[0, n, k] - r0
+        d1 = u[1, n, k] - r1
+        m0 = _hi(m0, d0 * d0 + d1 * d1)
+        d0 = u[0, n, k + 1] - r0
+        d1 = u[1, n, k + 1] - r1
+        m1 = _hi(m1, d0 * d0 + d1 * d1)
+        d0 = u[0, n, k + 2] - r0
+        d1 = u[1, n, k + 2] - r1
+        m2 = _hi(m2, d0 * d0 + d1 * d1)
+        d0 = u[0, n, k + 3] - r0
+        d1 = u[1, n, k + 3] - r1
+        m3 = _hi(m3, d0 * d0 + d1 * d1)
+        k += 4
+    while k < samples:
+        d0 = u[0, n, k] - r0
+        d1 = u[1, n, k] - r1
+        m0 = _hi(m0, d0 * d0 + d1 * d1)
+        k += 1
+    return _hi(_hi(m0, m1), _hi(m2, m3))
+
+
+@kernel
 def split_uniforms(draws: FloatArray, radius: Float32Array, angle: Float32Array) -> None:
     """Two 24-bit float32 uniforms from each 53-bit float64 uniform ``draws[k]`` in [0, 1).
 
@@ -414,9 +446,7 @@ def evaluate_batch(
         # geometry of paper eq. (1): c_xy = 2L sin^2(h)/theta^2, c_z = 2L sin h cos h/theta,
         # h = f theta / 2 = (2i + 1) phi for the spheres, 2M phi for the tip
         # (a loop of its own: a float max-reduction keeps a loop from vectorising)
-        largest = 0.0
-        for k in range(samples):
-            largest = _hi(largest, u[0, n, k] * u[0, n, k] + u[1, n, k] * u[1, n, k])
+        largest = _max_sq_distance(u, n, 0.0, 0.0)
         short = math.sqrt(largest) * quarter <= _SHORT_SERIES_MAX_PHI
         for k in range(samples):
             x0 = u[0, n, k]
@@ -626,16 +656,10 @@ def _broad_phase(
     need_base = params[P_SAFETY]
     d_min = params[P_INFLUENCE]
     steps = u.shape[1]
-    samples = u.shape[2]
     for n in range(steps):
         r0 = u[0, n, 0]
         r1 = u[1, n, 0]
-        spread2 = 0.0
-        for k in range(samples):
-            d0 = u[0, n, k] - r0
-            d1 = u[1, n, k] - r1
-            spread2 = max(spread2, d0 * d0 + d1 * d1)
-        spread = math.sqrt(spread2)
+        spread = math.sqrt(_max_sq_distance(u, n, r0, r1))
         theta = max(math.sqrt(r0 * r0 + r1 * r1), _THETA_GUARD_RAD)
         for j in range(radii.shape[0]):
             need = max(d_min, need_base + z * sigma_max[n, j]) + 1e-6
@@ -769,12 +793,30 @@ def mppi_update(
         square += weights[k] * weights[k]
     for a in range(2):
         for n in range(steps):
-            row = eff[a, n]
-            acc = 0.0
-            for k in range(samples):
-                acc += weights[k] * row[k]
-            out[n, a] = acc
+            out[n, a] = _dot(weights, eff[a, n])
     return 1.0 / square
+
+
+@kernel
+def _dot(x: FloatArray, y: FloatArray) -> float:
+    """``sum_k x_k y_k`` over ``y``'s length, four partial sums (one accumulator is a
+    latency-bound chain that does not vectorise)."""
+    size = y.shape[0]
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    k = 0
+    while k + 4 <= size:
+        s0 += x[k] * y[k]
+        s1 += x[k + 1] * y[k + 1]
+        s2 += x[k + 2] * y[k + 2]
+        s3 += x[k + 3] * y[k + 3]
+        k += 4
+    while k < size:
+        s0 += x[k] * y[k]
+        k += 1
+    return (s0 + s1) + (s2 + s3)
 
 
 @kernel
