@@ -202,10 +202,18 @@ def _check_batch(
     sigma=st.floats(0.1, 30.0),
     count=st.integers(0, 4),
     continuous=st.booleans(),
+    samples=st.sampled_from([16, 300]),
 )
 @settings(max_examples=60, deadline=None)
 def test_rollout_and_cost_match_numpy(
-    rig: RigParameters, seed: int, ux: float, uy: float, sigma: float, count: int, continuous: bool
+    rig: RigParameters,
+    seed: int,
+    ux: float,
+    uy: float,
+    sigma: float,
+    count: int,
+    continuous: bool,
+    samples: int,
 ) -> None:
     ev = TrajectoryEvaluator(PlannerConfig(horizon_steps=N, joint_speed_limit_rad_s=1.0), rig)
     rng = np.random.default_rng(seed)
@@ -213,7 +221,7 @@ def test_rollout_and_cost_match_numpy(
     if math.hypot(ux, uy) > ev.max_bending_rad:
         u0 *= 0.99 * ev.max_bending_rad / math.hypot(ux, uy)
     ctx = _context(ev, rng, u0, count)
-    ddu = rng.normal(0.0, sigma, (2, N, 16))
+    ddu = rng.normal(0.0, sigma, (2, N, samples))
     ddu[:, :, 0] = 0.0  # the broad phase's reference
     _check_batch(ev, ctx, ddu, continuous)
     _check_batch(ev, ctx, ddu[:, :, 3:4].copy(), continuous)  # K = 1: no broad phase
