@@ -132,6 +132,10 @@ def main() -> int:
     for name, (small, large) in WORKLOADS.items():
         if args.only and name != args.only:
             continue
+        # valgrind's virtual CPU has other features than the host, so numba's on-disk cache
+        # misses under it once: a priming run compiles and caches for it, then both measured
+        # runs load the same code.
+        callgrind_total(name, 1)
         per_call = (callgrind_total(name, large) - callgrind_total(name, small)) / (large - small)
         records.append({'name': name, 'instructions_per_call': per_call})
         print(f'{name:32s} {per_call:22,.0f}')
