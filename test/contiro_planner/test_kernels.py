@@ -146,7 +146,7 @@ def _check_batch(
     if k == 1:  # no broad phase: everything is evaluated on both sides
         np.testing.assert_allclose(got['clear'], ref.min_clearance_m, atol=1e-12)
         np.testing.assert_allclose(got['margin'], ref.min_margin_m, atol=1e-12)
-    # the unfused kernels (rollout, then evaluation of every pair) agree with the fused one
+    # the separate kernels (rollout, then evaluation of every pair) agree with the combined one
     points = ev.fractions.size
     scratch = np.empty(kn.scratch_size(points, k))
     sep = {name: np.empty_like(got[name]) for name in got}
