@@ -466,3 +466,14 @@ def test_tabulated_reference_kernel_matches_numpy(
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-14)
     u, du, ddu = o_path.sample(np.array(3.0))  # scalar time: (2,) each
     assert u.shape == du.shape == ddu.shape == (2,)
+
+
+def test_warm_up_leaves_the_plans_unchanged(rig: RigParameters, o_path: TabulatedReference) -> None:
+    u, du, _ = o_path.sample(np.array(0.0))
+    plans = []
+    for warm in (False, True):
+        planner = StoMpc(StoMpcConfig(horizon_steps=N, num_samples=64, seed=3), rig)
+        if warm:
+            planner.warm_up()
+        plans.append(planner.plan(0.0, u, du, o_path, []))
+    np.testing.assert_array_equal(plans[0].ddu, plans[1].ddu)

@@ -272,6 +272,8 @@ class ReplannerNode(Node):
                 )
             except ValueError as error:
                 raise StartupError(f'anytime budget refused: {error}') from None
+            # compile / load the kernels now, not in the first solve (a cold compile is ~10 s)
+            self.planner.warm_up()
 
         self.diagnostics = diag.DiagnosticsReporter(self, hardware_id=p['planner'])
         self.diagnostics.set_value('planner', p['planner'])

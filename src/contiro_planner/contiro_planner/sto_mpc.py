@@ -60,6 +60,7 @@ from contiro_planner.problem import (
     PlanStats,
     ProblemContext,
     ReferenceLike,
+    TabulatedReference,
     TrajectoryEvaluator,
     build_plan,
     chance_quantile,
@@ -73,6 +74,18 @@ from contiro_planner.problem import (
 from contiro_planner.rrt import FreeFn, RrtConfig, rrt_plan
 
 __all__ = ['StoMpc', 'StoMpcConfig', 'noise_filter_matrix']
+
+
+class _Hold:
+    """A reference holding one bending vector (warm-up input)."""
+
+    def __init__(self, u: FloatArray) -> None:
+        self._u = u
+
+    def sample(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        zero = np.zeros((*np.shape(t_s), 2))
+        return zero + self._u, zero.copy(), zero.copy()
+
 
 _SMOOTHING_KINDS = ('none', 'lowpass', 'savgol')
 _BRAKE_INDEX = 2  # sample columns: 0 nominal, 1 reference tracker, 2 brake, 3 RRT seed
@@ -249,6 +262,26 @@ class StoMpc:
         self._rrt_age = 0  # knots the RRT seed has been shifted (dropped after N)
         self._last_t: float | None = None
         self._prev_ddu = np.zeros(2)
+
+    def warm_up(self) -> None:
+        """Compile (or load from numba's on-disk cache) the kernels of the plan path, then
+        :meth:`reset`. A cold compile takes ~10 s; a node calls this at start so that its
+        first solve is not that long."""
+        hold = TabulatedReference(_Hold(np.array([0.3, 0.0])), 0.0, 2.0, 0.01)
+        still = np.zeros(3)
+        obstacles = [  # one isotropic, one anisotropic covariance: both code paths
+            ObstaclePrediction(
+                np.array([0.2, 0.0, 0.55]), still, 0.02, position_cov_m2=1e-6 * np.eye(3)
+            ),
+            ObstaclePrediction(
+                np.array([0.1, 0.1, 0.5]),
+                still,
+                0.02,
+                position_cov_m2=np.diag([1e-6, 2e-6, 3e-6]),
+            ),
+        ]
+        self.plan(0.0, np.array([0.3, 0.0]), np.zeros(2), hold, obstacles)
+        self.reset()
 
     # ---------------------------------------------------------------- helpers
     def _shift(self, controls: FloatArray, steps: int) -> FloatArray:
