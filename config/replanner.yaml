@@ -13,7 +13,9 @@ replanner:
       radii_m: [0.025, 0.025]   # 50 mm obstacles (paper)
       kinds: [cylinder, sphere] # the post is a vertical cylinder (odom gives its axis foot)
       cylinder_height_m: 0.6
-    samples: 1024               # K
+    samples: 1024               # K (nominal)
+    min_samples: 128            # anytime budget: K shrinks towards this when solves run long
+    solve_budget_fraction: 0.5  # ... to keep a solve within this fraction of the period
     horizon_steps: 20           # 1 s at dt = 0.05 s: sees the 0.1 m/s slider early enough to
                                 # straighten out of its way (paper: horizon 1-5 s; its N = 10)
     step_s: 0.0                 # 0 = rig.mpc_step_s (paper dt = 0.05 s)
