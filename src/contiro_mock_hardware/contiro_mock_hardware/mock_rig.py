@@ -106,12 +106,14 @@ class MockRig:
         physics_step_s: float = 1e-3,
         flex_mode: bool = True,
         seed: int = 0,
+        compiled_plant: bool = True,
     ) -> None:
         self.rig = rig
         overrides: dict[str, object] = {'dt_s': physics_step_s}
         if not flex_mode:
             overrides['flex_mode_enabled'] = False  # the mode frozen at zero: a rigid CC arm
-        self.plant = Plant(PlantConfig.from_rig(rig, **overrides), seed=seed)
+        config = PlantConfig.from_rig(rig, **overrides)
+        self.plant = Plant(config, seed=seed, compiled=compiled_plant)  # False: the numpy oracle
         self.plant.reset(u=scenario.initial_u)
         self.lock = threading.RLock()
         self._torque_constant = self.plant.config.servo_torque_constant_nm_per_a
