@@ -8,7 +8,8 @@ specific force reaches 1e2 m/s^2 in a random state far from equilibrium); multi-
 ``1e-9 + 1e-9 |x|``, which lets rounding differences grow through the ~2500 steps of the
 lightly damped mode without hiding a wrong term (a model difference shows at 1e-4 or more
 within a few steps). The IMU outputs use the ``ddq`` of the last step, ``(v+ - v) / dt``, so
-their tolerances are ``1 / dt`` times those.
+their tolerances are ``1 / dt`` times those; that also covers ``kernels.imu`` taking ``dR/du``
+analytically where the numpy plant takes central differences (h = 1e-6 rad: ~1e-10 relative).
 """
 
 from __future__ import annotations

@@ -29,15 +29,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from contiro_model.jit import kernel
+from contiro_model.kernels import shape_functions_at
 
 FloatArray = NDArray[np.float64]
 
 __all__ = [
     'CONST_SIZE',
+    'IMU_OUT_SIZE',
     'OUT_SIZE',
     'PARAM_SIZE',
     'SERVO_FIELDS',
     'advance',
+    'imu',
 ]
 
 # servo rows: mode code (0 off, 1 torque, 2 position), goal [N m | rad], shaft angle [rad],
@@ -553,3 +556,136 @@ def advance(
             t = t + h
             k += 1
     return t
+
+
+IMU_OUT_SIZE = 24  # specific force (3), rate (3), tip Jacobian (3 x 2), tip rotation (3 x 3)
+
+
+@kernel
+def imu(
+    q: FloatArray,
+    v: FloatArray,
+    ddq: FloatArray,
+    length_m: float,
+    gravity: FloatArray,
+    out: FloatArray,
+) -> None:
+    """Tip IMU of ``Plant._imu``: ``f = R^T (a_tip - g)``, ``omega = vee(R^T dR/dt)``.
+
+    ``a_tip = J ddu + d2p/du2 [du, du] + N ddw + 2 Ndot dw + (dN/du ddu) w`` with ``p`` the tip
+    of paper eq. (1) (``J``, ``d2p/du2`` as ``kinematics.backbone_point_derivatives`` at
+    ``f = 1``) and ``R = I + S K + C K^2`` (``kinematics.tip_rotation``); ``dR/du`` analytic
+    here (the numpy plant takes central differences, h = 1e-6 rad). Writes
+    ``out = [f (3), omega (3), J (3x2 row-major), R (3x3 row-major)]``.
+    """
+    u0 = q[0]
+    u1 = q[1]
+    du0 = v[0]
+    du1 = v[1]
+    c0, c1, c2, s0, s1, s2 = shape_functions_at(u0 * u0 + u1 * u1)
+    length = length_m
+    uu = (u0, u1)
+    dd = (du0, du1)
+    # tip Jacobian (3, 2) and H[du, du] (3,)
+    jac = np.empty((3, 2))
+    hdd = np.zeros(3)
+    for i in range(2):
+        for a in range(2):
+            jac[i, a] = length * ((c0 if i == a else 0.0) + 2.0 * c1 * uu[i] * uu[a])
+    for a in range(2):
+        jac[2, a] = 2.0 * length * s1 * uu[a]
+    for a in range(2):
+        for b in range(2):
+            d_ab = 1.0 if a == b else 0.0
+            for i in range(2):
+                d_ia = 1.0 if i == a else 0.0
+                d_ib = 1.0 if i == b else 0.0
+                h = length * (
+                    2.0 * c1 * (d_ia * uu[b] + d_ib * uu[a] + d_ab * uu[i])
+                    + 4.0 * c2 * uu[i] * uu[a] * uu[b]
+                )
+                hdd[i] += h * dd[a] * dd[b]
+            hz = 2.0 * length * (s1 * d_ab + 2.0 * s2 * uu[a] * uu[b])
+            hdd[2] += hz * dd[a] * dd[b]
+    # R = I + S K + C K^2, K = [k]x with k = (-uy, ux, 0); dR/du_a analytic
+    kmat = np.zeros((3, 3))
+    kmat[0, 2] = u0
+    kmat[1, 2] = u1
+    kmat[2, 0] = -u0
+    kmat[2, 1] = -u1
+    k2 = np.zeros((3, 3))
+    k2[0, 0] = -u0 * u0
+    k2[0, 1] = -u0 * u1
+    k2[1, 0] = -u0 * u1
+    k2[1, 1] = -u1 * u1
+    k2[2, 2] = -(u0 * u0 + u1 * u1)
+    rot = np.empty((3, 3))
+    dr0 = np.empty((3, 3))
+    dr1 = np.empty((3, 3))
+    dk0 = np.zeros((3, 3))
+    dk0[0, 2] = 1.0
+    dk0[2, 0] = -1.0
+    dk1 = np.zeros((3, 3))
+    dk1[1, 2] = 1.0
+    dk1[2, 1] = -1.0
+    dk20 = np.zeros((3, 3))
+    dk20[0, 0] = -2.0 * u0
+    dk20[0, 1] = -u1
+    dk20[1, 0] = -u1
+    dk20[2, 2] = -2.0 * u0
+    dk21 = np.zeros((3, 3))
+    dk21[0, 1] = -u0
+    dk21[1, 0] = -u0
+    dk21[1, 1] = -2.0 * u1
+    dk21[2, 2] = -2.0 * u1
+    for i in range(3):
+        for j in range(3):
+            eye = 1.0 if i == j else 0.0
+            rot[i, j] = eye + s0 * kmat[i, j] + c0 * k2[i, j]
+            dr0[i, j] = (
+                2.0 * u0 * s1 * kmat[i, j] + s0 * dk0[i, j] + 2.0 * u0 * c1 * k2[i, j]
+            ) + c0 * dk20[i, j]
+            dr1[i, j] = (
+                2.0 * u1 * s1 * kmat[i, j] + s0 * dk1[i, j] + 2.0 * u1 * c1 * k2[i, j]
+            ) + c0 * dk21[i, j]
+    w0 = q[2]
+    w1 = q[3]
+    dw0 = v[2]
+    dw1 = v[3]
+    acc = np.empty(3)
+    for i in range(3):
+        d_rot0 = dr0[i, 0] * du0 + dr1[i, 0] * du1
+        d_rot1 = dr0[i, 1] * du0 + dr1[i, 1] * du1
+        dn0 = dr0[i, 0] * ddq[0] + dr1[i, 0] * ddq[1]
+        dn1 = dr0[i, 1] * ddq[0] + dr1[i, 1] * ddq[1]
+        acc[i] = (
+            jac[i, 0] * ddq[0]
+            + jac[i, 1] * ddq[1]
+            + hdd[i]
+            + rot[i, 0] * ddq[2]
+            + rot[i, 1] * ddq[3]
+            + 2.0 * (d_rot0 * dw0 + d_rot1 * dw1)
+            + dn0 * w0
+            + dn1 * w1
+        )
+    for j in range(3):
+        spec = 0.0
+        for i in range(3):
+            spec += rot[i, j] * (acc[i] - gravity[i])
+        out[j] = spec
+    # omega_hat = R^T dR/dt
+    oh = np.zeros((3, 3))
+    for a in range(3):
+        for b in range(3):
+            acc_ab = 0.0
+            for i in range(3):
+                acc_ab += rot[i, a] * (dr0[i, b] * du0 + dr1[i, b] * du1)
+            oh[a, b] = acc_ab
+    out[3] = 0.5 * (oh[2, 1] - oh[1, 2])
+    out[4] = 0.5 * (oh[0, 2] - oh[2, 0])
+    out[5] = 0.5 * (oh[1, 0] - oh[0, 1])
+    for i in range(3):
+        for a in range(2):
+            out[6 + 2 * i + a] = jac[i, a]
+        for j in range(3):
+            out[12 + 3 * i + j] = rot[i, j]

@@ -670,6 +670,7 @@ class Plant:
         self._k_no_rows7 = np.zeros((0, 7))
         self._k_forces = (self._k_no_rows5, self._k_no_rows5, self._k_no_rows7)
         self._k_forces_revision = -1
+        self._k_imu = np.zeros(kernels.IMU_OUT_SIZE)
         # compile (first start on a machine) or load the cached machine code now, not in the
         # first step: zero steps, with the very array types the steps will use
         kernels.advance(
@@ -1428,6 +1429,17 @@ class Plant:
 
     def _imu(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Specific force, angular rate, tip Jacobian (3, 2) and tip rotation (3, 3)."""
+        if self._compiled:  # kernels.imu: the same terms, dR/du analytic
+            out = self._k_imu
+            kernels.imu(
+                self._q, self._v, self._last.ddq, self._rig.arm_length_m, self._gravity, out
+            )
+            return (
+                out[0:3].copy(),
+                out[3:6].copy(),
+                out[6:12].reshape(3, 2).copy(),  # copies: a PlantState keeps them
+                out[12:21].reshape(3, 3).copy(),
+            )
         u = self._q[:2].copy()
         du = self._v[:2]
         length = self._rig.arm_length_m
