@@ -20,6 +20,7 @@ Coupling per physics tick (1 kHz by default):
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 from collections.abc import Sequence
@@ -130,6 +131,12 @@ class MockRig:
         self._last_sonar = SonarPhysicalState()
         self._last_encoders = EncoderPhysicalState()
         if serial:
+            # Once a port exists a host may talk to it, and the bus emulator's thread must answer
+            # within the SDK's ~30 ms: freeze what start-up allocated (numba, numpy, rclpy) out
+            # of the collector's reach first, so no later full collection walks it with the GIL
+            # held (one took ~70 ms and timed out the first pings).
+            gc.collect()
+            gc.freeze()
             self.emulators = self._make_emulators(Path(device_dir), dynamixel_model, seed)
 
     # ------------------------------------------------------------------ set-up

@@ -670,7 +670,7 @@ class Plant:
         self._k_no_rows7 = np.zeros((0, 7))
         self._k_forces = (self._k_no_rows5, self._k_no_rows5, self._k_no_rows7)
         self._k_forces_revision = -1
-        self._k_imu = np.zeros(kernels.IMU_OUT_SIZE)
+        self._k_imu = np.zeros(kernels.IMU_OUT_SIZE)  # the IMU kernel's output
         # compile (first start on a machine) or load the cached machine code now, not in the
         # first step: zero steps, with the very array types the steps will use
         kernels.advance(
@@ -693,6 +693,8 @@ class Plant:
             self._k_out,
             self._k_work,
         )
+        zeros = np.zeros(4)
+        kernels.imu(zeros, zeros, zeros, rig.arm_length_m, self._gravity, self._k_imu)
 
     # ------------------------------------------------------------------ setup
     @property
