@@ -103,7 +103,7 @@ def test_rk4_step_matches_numpy(
 
 
 def test_kernel_model_is_a_copy() -> None:
-    fractions, masses, params = MODEL.kernel_model()
+    _fractions, masses, params = MODEL.kernel_model()
     masses[0] = 99.0
     assert MODEL.point_masses_kg[0] != 99.0
     assert params[kernels.PARAM_LENGTH] == RIG.arm_length_m
