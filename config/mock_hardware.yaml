@@ -6,6 +6,9 @@ mock_hardware:
     dynamixel_model: 311         # 310 = Protocol 1.0 firmware, 311 = 2.0 firmware
     physics_step_s: 0.001        # 1 kHz fixed-step plant
     real_time_factor: 1.0
+    max_catch_up_s: 0.05         # most sim time one physics pass may add; a later pass slows the
+                                 # sim clock (reported on /diagnostics) instead of bursting
+    slow_real_time_fraction: 0.8 # warn when the measured factor falls below this x the target
     publish_clock: false
     flex_mode: true              # first flexible bending mode on
     seed: 0
