@@ -111,14 +111,16 @@ def planner_workload() -> tuple[Call, int]:
     ref, obstacles = scenario(rig)
     start_u, start_du, _ = ref.sample(np.array(T_START_S))
     state = {'i': 0, 'u': start_u, 'du': start_du}
+    cycles = 150  # stay on the part of the path the scenario's obstacles are set up for
+    times = T_START_S + np.arange(cycles) * planner.step_s
+    predictions = [obstacles(t) for t in times]  # built outside the timed call, as bench_planner
 
     def call() -> None:
         i = state['i']
-        if i >= 150:  # stay on the part of the path the scenario's obstacles are set up for
+        if i >= cycles:
             state.update(i=0, u=start_u, du=start_du)
             i = 0
-        t = T_START_S + i * planner.step_s
-        plan = planner.plan(t, state['u'], state['du'], ref, obstacles(t))
+        plan = planner.plan(times[i], state['u'], state['du'], ref, predictions[i])
         state.update(i=i + 1, u=plan.u[1], du=plan.du[1])
 
     return call, 1024 * 20
