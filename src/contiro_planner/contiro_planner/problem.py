@@ -43,11 +43,11 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
+from statistics import NormalDist
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import ndtri
 
 from contiro_model import kinematics
 from contiro_model.rig import RigParameters
@@ -290,9 +290,13 @@ def config_value_error(cls: type, params: dict[str, Any]) -> None:
         raise ValueError(f'unknown {cls.__name__} parameter(s): {", ".join(unknown)}')
 
 
+_STANDARD_NORMAL = NormalDist()
+
+
 def chance_quantile(confidence: float) -> float:
     """z = Phi^-1(confidence): deterministic margin factor of a Gaussian chance constraint."""
-    return float(ndtri(confidence))
+    # stdlib inverse normal CDF (Wichura's AS241, ~1e-16): scipy.special costs ~11 MB resident
+    return _STANDARD_NORMAL.inv_cdf(confidence)
 
 
 def collision_fractions(points: int) -> FloatArray:

@@ -45,7 +45,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import savgol_filter
 
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.rig import RigParameters, load_rig
@@ -73,7 +72,7 @@ from contiro_planner.problem import (
 )
 from contiro_planner.rrt import FreeFn, RrtConfig, rrt_plan
 
-__all__ = ['StoMpc', 'StoMpcConfig', 'noise_filter_matrix']
+__all__ = ['StoMpc', 'StoMpcConfig', 'noise_filter_matrix', 'savgol_smooth']
 
 
 class _Hold:
@@ -143,6 +142,54 @@ class StoMpcConfig(PlannerConfig):
             raise ValueError('tracking_bandwidth_rad_s and rrt_speed_rad_s must be > 0')
 
 
+def _hat_matrix(window: int, order: int) -> FloatArray:
+    """Least-squares projection (window, window) onto polynomials of degree ``order`` on the
+    window's centred sample positions: row i gives the fitted value at sample i."""
+    half = window // 2
+    positions = np.arange(window, dtype=np.float64) - half
+    q, _ = np.linalg.qr(np.vander(positions, order + 1, increasing=True))
+    hat: FloatArray = q @ q.T
+    return hat
+
+
+def savgol_smooth(x: ArrayLike, window: int, order: int, mode: str) -> FloatArray:
+    """Savitzky-Golay smoothing along axis 0 (Savitzky & Golay 1964), as
+    ``scipy.signal.savgol_filter(x, window, order, axis=0, mode=mode)`` for ``mode`` in
+    ``('nearest', 'interp')``, without importing scipy.signal (~50 MB resident).
+
+    Interior samples: the centre row of the least-squares polynomial fit over the window.
+    ``nearest``: the input is padded with its edge values. ``interp``: the first and last
+    ``window // 2`` outputs are the fitted polynomial of the first / last full window
+    (needs ``window <= len(x)``).
+    """
+    data = np.asarray(x, dtype=np.float64)
+    if mode not in ('nearest', 'interp'):
+        raise ValueError(f'mode must be nearest or interp, got {mode!r}')
+    if window % 2 == 0 or window < 1 or not 0 <= order < window:
+        raise ValueError('window must be odd and positive and order in [0, window)')
+    n = data.shape[0]
+    half = window // 2
+    hat = _hat_matrix(window, order)
+    centre = hat[half]
+    if mode == 'nearest':
+        padded = np.concatenate(
+            [np.repeat(data[:1], half, axis=0), data, np.repeat(data[-1:], half, axis=0)]
+        )
+    else:
+        if window > n:
+            raise ValueError('mode interp needs window <= len(x)')
+        padded = np.concatenate(
+            [np.zeros((half, *data.shape[1:])), data, np.zeros((half, *data.shape[1:]))]
+        )
+    out = np.zeros_like(data)
+    for j in range(window):  # correlation with the centre row (symmetric for smoothing)
+        out += centre[j] * padded[j : j + n]
+    if mode == 'interp':
+        out[:half] = np.tensordot(hat[:half], data[:window], axes=1)
+        out[n - half :] = np.tensordot(hat[window - half :], data[n - window :], axes=1)
+    return out
+
+
 def noise_filter_matrix(
     kind: str, steps: int, correlation: float, window: int, order: int
 ) -> FloatArray:
@@ -165,7 +212,7 @@ def noise_filter_matrix(
     win = min(window, steps if steps % 2 else steps - 1)
     if win <= order:
         return np.eye(steps)
-    mat = np.asarray(savgol_filter(np.eye(steps), win, order, axis=0, mode='interp'))
+    mat = savgol_smooth(np.eye(steps), win, order, 'interp')
     mat /= np.linalg.norm(mat, axis=1, keepdims=True)
     return mat
 
@@ -501,10 +548,7 @@ class StoMpc:
         win = min(cfg.savgol_window, n if n % 2 else n - 1)
         if win <= cfg.savgol_order:
             return controls
-        out: FloatArray = np.asarray(
-            savgol_filter(controls, win, cfg.savgol_order, axis=0, mode='nearest')
-        )
-        return out
+        return savgol_smooth(controls, win, cfg.savgol_order, 'nearest')
 
     # ---------------------------------------------------------------- RRT fallback
     def _free_predicate(
