@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_mock.py [--quick] [--seconds 60] [--json PATH]
 
 Paced run: the plant advances on the node's pacing (``SimPacer``: wall clock x 1, at most
-``max_catch_up_s`` per pass, sleeping until the next 1 ms step is due) with every emulator
+``max_catch_up_s`` per pass, sleeping until the next device I/O point is due) with every emulator
 streaming into its pty and a reader draining each port like a driver would; the CPU time of this
 process over the wall time is the share of one core the mock needs (target < 50 %; the drain
 thread is included), beside the real-time factor the pacer measured and each sensor's frame
@@ -70,13 +70,13 @@ def paced(seconds: float, compiled: bool) -> dict[str, float]:
         stop = threading.Event()
         reader = threading.Thread(target=drain, args=(paths, stop, counts), daemon=True)
         reader.start()
-        dt = mock.plant.config.dt_s
         pacer = SimPacer(time.monotonic, max_step_s=0.05)  # the node's default
         imu0 = mock.emulators.imu_emulator.frames_sent
         cpu0, wall0 = time.process_time(), time.monotonic()
         while time.monotonic() - wall0 < seconds:
             mock.advance_to(pacer.target())
-            time.sleep(max(2e-4, pacer.wall_until(mock.plant.time_s + dt)))
+            # as the node: sleep until the next device I/O point on the sim clock
+            time.sleep(min(0.02, max(2e-4, pacer.wall_until(mock.next_due_s()))))
         cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
         stop.set()
         reader.join()

@@ -136,6 +136,7 @@ PARAMS = (
 
 
 _PACING_LOG_PERIOD_S = 10.0  # at most one pacing log line of each kind per this
+_MAX_SLEEP_S = 0.02  # longest physics-thread sleep (stop latency) [s]
 
 
 class MockHardwareNode(Node):
@@ -217,29 +218,38 @@ class MockHardwareNode(Node):
     def _run_physics(self) -> None:
         """Advance the plant to the pacer's sim clock (wall time x real-time factor, at most
         ``max_catch_up_s`` per pass: a late pass slows the sim clock, see ``SimPacer``);
-        emulators are served on the way. Sleeps until the next plant step is due."""
+        emulators are served on the way. Sleeps until the next device I/O point is due on the
+        sim clock (``MockRig.next_due_s``: servo sync, sensor frame, host poll; and the next
+        /clock tick when publishing it), not every plant step: the plant catches up in one
+        compiled call, and the frames are served at their sim time as before."""
         last_clock_s = -1.0
-        dt = self.mock.plant.config.dt_s
         pacer = self._pacer
+        mock = self.mock
+        stop = self._stop
         clock = Clock()
-        while not self._stop.is_set():
+        sleep = time.sleep  # a plain sleep: Event.wait(timeout) costs a Condition per call
+        while not stop.is_set():
             try:
-                self.mock.advance_to(pacer.target())
+                mock.advance_to(pacer.target())
             except Exception as error:  # report, keep the rig alive for the drivers
-                if self._stop.is_set():
+                if stop.is_set():
                     return  # ports closed under a last pass at shutdown
                 self.diagnostics.error(f'physics: {error}')
                 self.diagnostics.set_status(diag.ERROR, f'physics error: {error}')
                 time.sleep(0.01)
+            due_s = mock.next_due_s()
             # /clock at the plant's step (1 kHz), not on every pass of this loop
-            if self.pub_clock is not None and self.mock.plant.time_s >= last_clock_s + 1e-3:
-                last_clock_s = self.mock.plant.time_s
-                clock.clock = s_to_stamp(last_clock_s)
-                try:
-                    self.pub_clock.publish(clock)
-                except Exception:
-                    return  # the context is gone (shutdown)
-            self._stop.wait(max(2e-4, pacer.wall_until(self.mock.plant.time_s + dt)))
+            if self.pub_clock is not None:
+                if mock.plant.time_s >= last_clock_s + 1e-3:
+                    last_clock_s = mock.plant.time_s
+                    clock.clock = s_to_stamp(last_clock_s)
+                    try:
+                        self.pub_clock.publish(clock)
+                    except Exception:
+                        return  # the context is gone (shutdown)
+                due_s = min(due_s, last_clock_s + 1e-3)
+            # at most _MAX_SLEEP_S, so a stop is seen promptly
+            sleep(min(_MAX_SLEEP_S, max(2e-4, pacer.wall_until(due_s))))
 
     def _report_pacing(self) -> None:
         """Real-time factor on /diagnostics; a log line when it falls below / recovers."""

@@ -212,7 +212,27 @@ class MockRig:
                 plant.steps(max(1, math.floor((horizon - plant.time_s) / dt + 0.5)))
                 if plant.time_s < t_s and min(due.values()) <= plant.time_s:
                     self._serve_sensors(plant.time_s)
+            # A sync falling due at the end of this advance is done now, not at the start of
+            # the next pass: the physics thread sleeps until the next I/O point, so the
+            # registers would otherwise lag a whole sync period.
+            if plant.time_s >= self._next_servo_sync_s - 0.5 * dt:
+                self._sync_servos()
+                self._next_servo_sync_s += self.servo_sync_period_s
             self._serve_sensors(max(plant.time_s, t_s))
+
+    def next_due_s(self) -> float:
+        """Sim time [s] of the next device I/O point: a servo-register sync, a sensor frame or
+        a host-command poll (serial interface); without emulators nothing is due on the sim
+        clock, and one servo-sync period ahead is returned so a caller still keeps the plant
+        fresh for the topics it publishes. The physics thread sleeps until then: between two
+        I/O points nobody can observe the plant's steps."""
+        with self.lock:
+            if self.emulators is None:
+                return self.plant.time_s + self.servo_sync_period_s
+            due = self._next_due_s
+            return min(
+                self._next_servo_sync_s, due['gy95t'], due['sonar'], due['encoders'], due['poll']
+            )
 
     def _sync_servos(self) -> None:
         assert self.emulators is not None
