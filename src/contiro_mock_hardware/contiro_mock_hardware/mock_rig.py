@@ -168,7 +168,11 @@ class MockRig:
     def _make_emulators(self, device_dir: Path, model: int, seed: int) -> EmulatorSet:
         devices = {name: PtyDevice(name, device_dir) for name in DEVICES}
         bus = DynamixelBus(model_number=model, ids=self.rig.servo_ids, return_delay_time=0)
-        server = DynamixelBusEmulator(bus, devices['dynamixel'], honour_return_delay=True)
+        # The server blocks in poll() on the pty until the host writes; the interval only
+        # bounds how long a stop waits, so it need not wake the thread 200 times a second.
+        server = DynamixelBusEmulator(
+            bus, devices['dynamixel'], honour_return_delay=True, poll_interval_s=0.05
+        )
         for name in ('gy95t', 'sonar', 'encoders'):
             devices[name].open()
         imu_emulator = Gy95tEmulator(self.rig, seed=seed + 1)

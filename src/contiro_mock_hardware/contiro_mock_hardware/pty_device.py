@@ -38,6 +38,7 @@ import os
 import random
 import select
 import threading
+import time
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -126,6 +127,8 @@ class PtyDevice:
         self._slave: int | None = None
         self._slave_name: str | None = None
         self._lock = threading.RLock()
+        self._poller: select.poll | None = None  # for the current master fd
+        self._poller_fd = -1
         self.bytes_in = 0
         self.bytes_out = 0
 
@@ -223,14 +226,20 @@ class PtyDevice:
 
         Returns b'' when nothing arrived or the device is unplugged (then it just waits out
         the timeout, so a serving loop keeps its pace)."""
-        with self._lock:
-            fd = self._master
+        fd = self._master  # one attribute read is atomic; the fd is re-checked under the lock
         if fd is None:
             if timeout_s > 0.0:
-                threading.Event().wait(timeout_s)
+                time.sleep(timeout_s)
             return b''
+        poller = self._poller
+        if poller is None or self._poller_fd != fd:
+            # one poll object per pty (a replug makes a new fd): no list built per wait
+            poller = select.poll()
+            poller.register(fd, select.POLLIN)
+            self._poller, self._poller_fd = poller, fd
         try:
-            ready, _, _ = select.select([fd], [], [], max(timeout_s, 0.0))
+            # blocks in the kernel until the host writes (or the timeout): no busy polling
+            ready = poller.poll(max(timeout_s, 0.0) * 1000.0)
         except (OSError, ValueError):
             return b''  # closed by a concurrent unplug
         if not ready:
