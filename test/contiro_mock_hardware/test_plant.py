@@ -15,6 +15,7 @@ from contiro_mock_hardware.obstacles import CylinderShape, SliderMotion, SphereS
 from contiro_mock_hardware.plant import (
     HW_ERROR_OVERHEAT,
     HW_ERROR_OVERLOAD,
+    GroundTruth,
     Plant,
     PlantConfig,
     flex_shape,
@@ -656,3 +657,55 @@ def test_flex_mode_can_be_disabled() -> None:
     flexible.set_servo_command(0, 'torque', 0.5)
     flexible.advance(0.5)
     assert abs(flexible.w[0]) > 1e-4
+
+
+@SETTINGS
+@given(
+    st.floats(-0.8, 0.8),
+    st.floats(-0.8, 0.8),
+    st.floats(-1.0, 1.0),
+    st.floats(-0.5, 0.5),
+    st.booleans(),
+    st.integers(0, 40),
+)
+def test_ground_truth_into_matches_the_full_state(
+    u0: float, u1: float, du0: float, torque_nm: float, compiled: bool, steps: int
+) -> None:
+    """The /mock/* ground truth filled in place equals the full snapshot's fields (the oracle)
+    to 1e-12, numpy and compiled plant, with and without obstacles, a contact included, and a
+    reused ``GroundTruth`` (its arrays filled, not replaced); u = 0 (straight arm) included."""
+    plant = Plant(PlantConfig.from_rig(RIG), seed=0, compiled=compiled)
+    plant.reset(u=(u0, u1), du=(du0, 0.0))
+    plant.set_servo_command(0, 'torque', torque_nm)
+    truth = GroundTruth()
+    arrays = (truth.u, truth.tip_position_m, truth.cable_tension_n)
+    for obstacles in range(3):
+        if obstacles == 1:
+            plant.add_static_sphere('touch', (0.0, 0.0, 0.45))  # on the straight arm's axis
+        elif obstacles == 2:
+            plant.add_slider_obstacle(
+                'slider', SliderMotion((0.1, 0.0, 0.55), (0.0, 1.0, 0.0), -0.2, 0.2, 0.1)
+            )
+        plant.steps(steps)
+        state = plant.state
+        assert plant.ground_truth_into(truth) is truth
+        assert truth.time_s == state.time_s
+        for name in (
+            'u',
+            'du',
+            'tip_position_m',
+            'tip_quaternion_xyzw',
+            'imu_specific_force_m_s2',
+            'cable_tension_n',
+        ):
+            np.testing.assert_allclose(getattr(truth, name), getattr(state, name), atol=1e-12)
+        assert truth.min_clearance_m == pytest.approx(state.min_clearance_m, abs=1e-12)
+        assert truth.contact == bool(state.contacts)
+        assert [o.obstacle_id for o in truth.obstacles] == [o.obstacle_id for o in state.obstacles]
+        for mine, theirs in zip(truth.obstacles, state.obstacles, strict=True):
+            np.testing.assert_allclose(mine.position_m, theirs.position_m, atol=1e-12)
+            np.testing.assert_allclose(mine.velocity_m_s, theirs.velocity_m_s, atol=1e-12)
+    assert all(
+        a is b
+        for a, b in zip(arrays, (truth.u, truth.tip_position_m, truth.cable_tension_n), strict=True)
+    )

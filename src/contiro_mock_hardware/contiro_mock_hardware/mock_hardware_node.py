@@ -25,7 +25,7 @@ from std_msgs.msg import Bool, Float64, String
 
 from contiro_mock_hardware.mock_rig import MockRig, parse_scenario
 from contiro_mock_hardware.pacing import SimPacer
-from contiro_mock_hardware.plant import ServoMode
+from contiro_mock_hardware.plant import GroundTruth, ServoMode
 from contiro_ros_common import diagnostics as diag
 from contiro_ros_common.conversions import (
     ARM_JOINTS,
@@ -33,7 +33,6 @@ from contiro_ros_common.conversions import (
     SERVO_JOINTS,
     MessageError,
     joint_state,
-    pose,
     read_joint_state,
     rotation_to_quaternion,
     s_to_stamp,
@@ -187,6 +186,7 @@ class MockHardwareNode(Node):
         self.pub_camera = self.create_publisher(PointStamped, '/camera/obstacles', STATE_QOS)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self._sim_time else None
         self.create_subscription(String, '/mock/fault', self._on_fault, 10)
+        self._make_truth_messages()
         self.create_timer(1.0 / p['truth_rate_hz'], self._publish_truth)
         if p['camera_rate_hz'] > 0.0:
             self.create_timer(1.0 / p['camera_rate_hz'], self._publish_camera)
@@ -277,44 +277,79 @@ class MockHardwareNode(Node):
         return self.get_clock().now().to_msg()
 
     # ------------------------------------------------------------------ ground truth
+    def _make_truth_messages(self) -> None:
+        """The /mock/* messages, built once and refilled per publish (no per-cycle churn)."""
+        self._truth = GroundTruth()
+        self._msg_tip = PoseStamped()
+        self._msg_tip.header.frame_id = 'world'
+        self._msg_arm = JointState(name=list(ARM_JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
+        self._msg_tensions = JointState(
+            name=['cable_0', 'cable_1', 'cable_2', 'cable_3'], effort=[0.0] * 4
+        )
+        self._msg_clearance = Float64()
+        self._msg_contact = Bool()
+        self._msg_accel = Vector3Stamped()
+        self._msg_accel.header.frame_id = 'tip'
+        self._msg_odom: dict[str, Odometry] = {}  # per obstacle id
+
+    def _odometry(self, obstacle_id: str) -> Odometry:
+        odom = self._msg_odom.get(obstacle_id)
+        if odom is None:
+            odom = Odometry()
+            odom.header.frame_id = 'world'
+            odom.child_frame_id = obstacle_id
+            odom.pose.pose.orientation.w = 1.0
+            self._msg_odom[obstacle_id] = odom
+        return odom
+
     def _publish_truth(self) -> None:
         with self.mock.lock:
-            state = self.mock.plant.state
+            truth = self.mock.plant.ground_truth_into(self._truth)
         stamp = self._stamp()
-        message = PoseStamped()
-        message.header.stamp = stamp
-        message.header.frame_id = 'world'
-        message.pose = pose(state.tip_position_m, state.tip_rotation)
-        self.pub_tip.publish(message)
-        self.pub_arm.publish(joint_state(ARM_JOINTS, stamp, state.u, state.du))
-        for obstacle in state.obstacles:
-            odom = Odometry()
+        tip = self._msg_tip
+        tip.header.stamp = stamp
+        p = truth.tip_position_m
+        position = tip.pose.position
+        position.x, position.y, position.z = float(p[0]), float(p[1]), float(p[2])
+        q = truth.tip_quaternion_xyzw
+        orientation = tip.pose.orientation
+        orientation.x, orientation.y = float(q[0]), float(q[1])
+        orientation.z, orientation.w = float(q[2]), float(q[3])
+        self.pub_tip.publish(tip)
+        arm = self._msg_arm
+        arm.header.stamp = stamp
+        arm.position[0], arm.position[1] = float(truth.u[0]), float(truth.u[1])
+        arm.velocity[0], arm.velocity[1] = float(truth.du[0]), float(truth.du[1])
+        self.pub_arm.publish(arm)
+        for obstacle in truth.obstacles:
+            odom = self._odometry(obstacle.obstacle_id)
             odom.header.stamp = stamp
-            odom.header.frame_id = 'world'
-            odom.child_frame_id = obstacle.obstacle_id
-            odom.pose.pose.position.x, odom.pose.pose.position.y, odom.pose.pose.position.z = (
-                float(v) for v in obstacle.position_m
-            )
-            odom.pose.pose.orientation.w = 1.0
-            vx, vy, vz = (float(v) for v in obstacle.velocity_m_s)
-            odom.twist.twist.linear.x, odom.twist.twist.linear.y = vx, vy
-            odom.twist.twist.linear.z = vz
+            x, y, z = obstacle.position_m
+            point = odom.pose.pose.position
+            point.x, point.y, point.z = float(x), float(y), float(z)
+            vx, vy, vz = obstacle.velocity_m_s
+            linear = odom.twist.twist.linear
+            linear.x, linear.y, linear.z = float(vx), float(vy), float(vz)
             self.pub_obstacles.publish(odom)
-        self.pub_clearance.publish(Float64(data=float(min(state.min_clearance_m, 1.0e9))))
-        self.pub_contact.publish(Bool(data=bool(state.contacts)))
-        cables = ('cable_0', 'cable_1', 'cable_2', 'cable_3')
-        self.pub_tensions.publish(joint_state(cables, stamp, effort=state.cable_tension_n))
-        accel = Vector3Stamped()
+        self._msg_clearance.data = min(truth.min_clearance_m, 1.0e9)
+        self.pub_clearance.publish(self._msg_clearance)
+        self._msg_contact.data = truth.contact
+        self.pub_contact.publish(self._msg_contact)
+        tensions = self._msg_tensions
+        tensions.header.stamp = stamp
+        c = truth.cable_tension_n
+        tensions.effort[0], tensions.effort[1] = float(c[0]), float(c[1])
+        tensions.effort[2], tensions.effort[3] = float(c[2]), float(c[3])
+        self.pub_tensions.publish(tensions)
+        accel = self._msg_accel
         accel.header.stamp = stamp
-        accel.header.frame_id = 'tip'
-        accel.vector.x, accel.vector.y, accel.vector.z = (
-            float(v) for v in state.imu_specific_force_m_s2
-        )
+        f = truth.imu_specific_force_m_s2
+        accel.vector.x, accel.vector.y, accel.vector.z = float(f[0]), float(f[1]), float(f[2])
         self.pub_accel.publish(accel)
-        self.diagnostics.set_value('sim_time_s', f'{state.time_s:.3f}')
+        self.diagnostics.set_value('sim_time_s', f'{truth.time_s:.3f}')
         self._report_pacing()
-        self.diagnostics.set_value('min_clearance_m', f'{state.min_clearance_m:.4f}')
-        if state.contacts:
+        self.diagnostics.set_value('min_clearance_m', f'{truth.min_clearance_m:.4f}')
+        if truth.contact:
             self.diagnostics.count('contact_samples')
 
     def _publish_camera(self) -> None:

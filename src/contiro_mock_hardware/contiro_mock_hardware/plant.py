@@ -93,6 +93,7 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     'HW_ERROR_OVERHEAT',
     'HW_ERROR_OVERLOAD',
+    'GroundTruth',
     'Plant',
     'PlantConfig',
     'PlantState',
@@ -466,6 +467,25 @@ class PlantState:
     min_clearance_m: float  # +inf without obstacles
     contacts: tuple[str, ...]  # ids with clearance <= 0
     sonar_range_m: float | None  # nearest surface in the beam, None if none within max range
+
+
+class GroundTruth:
+    """The part of :class:`PlantState` the mock's /mock/* ground truth publishes, filled in
+    place by :meth:`Plant.ground_truth_into` (preallocated: the arrays are reused, so copy what
+    must outlive the next fill). Same values as the full snapshot's fields of the same names;
+    ``contact`` is ``bool(PlantState.contacts)``."""
+
+    def __init__(self) -> None:
+        self.time_s = 0.0
+        self.u = np.zeros(2)  # [rad]
+        self.du = np.zeros(2)  # [rad/s]
+        self.tip_position_m = np.zeros(3)
+        self.tip_quaternion_xyzw = np.array([0.0, 0.0, 0.0, 1.0])
+        self.imu_specific_force_m_s2 = np.zeros(3)
+        self.cable_tension_n = np.zeros(4)  # elastic tension (mid-cable) [N]
+        self.min_clearance_m = math.inf
+        self.contact = False
+        self.obstacles: tuple[ObstacleSnapshot, ...] = ()
 
 
 # --------------------------------------------------------------------------- the plant
@@ -1481,6 +1501,30 @@ class Plant:
         if self._state_cache is None:
             self._state_cache = self._build_state()
         return self._state_cache
+
+    def ground_truth_into(self, out: GroundTruth) -> GroundTruth:
+        """Fill ``out`` with the ground truth /mock/* publishes; cheaper than :attr:`state`
+        (no sonar cone, servo state, per-obstacle dict or the other tension arrays), and it
+        reuses ``out``'s arrays. Returns ``out``."""
+        u = self._q[:2]
+        out.time_s = self._t
+        out.u[:] = u
+        out.du[:] = self._v[:2]
+        points = self._points(u.copy())
+        out.tip_position_m[:] = points[-1]
+        specific, _rate, _jac, rot = self._imu()
+        out.imu_specific_force_m_s2[:] = specific
+        out.tip_quaternion_xyzw[:] = rotation_to_quaternion_xyzw(rot)
+        out.cable_tension_n[:] = self._last.tension
+        if self._obstacles.obstacles:
+            # min over obstacles and points of the signed distance, less the tube radius
+            dist = self._obstacles.signed_distances(points, self._t)
+            out.min_clearance_m = float(dist.min()) - 0.5 * self._rig.disk_diameter_m
+        else:
+            out.min_clearance_m = math.inf
+        out.contact = out.min_clearance_m <= 0.0
+        out.obstacles = self._obstacles.snapshots(self._t)
+        return out
 
     def _build_state(self) -> PlantState:
         rig = self._rig
