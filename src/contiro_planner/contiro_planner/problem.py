@@ -103,9 +103,24 @@ def _vector(value: ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
     arr = np.array(value, dtype=np.float64)
     if arr.shape != shape:
         raise ValueError(f'{name} must have shape {shape}, got {arr.shape}')
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # the method: np.all's dispatch costs more on (3,) arrays
         raise ValueError(f'{name} contains NaN or inf')
     return arr
+
+
+def _psd_symmetric(cov: FloatArray) -> tuple[bool, bool]:
+    """(symmetric, positive semi-definite) of a finite (3, 3) covariance, as
+    ``np.allclose(cov, cov.T, rtol=1e-9, atol=1e-15)`` and ``min eig >= -1e-12 max(1, max)``;
+    a diagonal covariance (the usual message) skips the eigendecomposition."""
+    transposed = cov.T
+    symmetric = bool((np.abs(cov - transposed) <= 1e-15 + 1e-9 * np.abs(transposed)).all())
+    if not symmetric:
+        return False, False
+    floor = -1e-12 * max(1.0, float(cov.max()))
+    d = cov.diagonal()
+    if not (cov - np.diag(d)).any():
+        return True, float(d.min()) >= floor
+    return True, float(np.linalg.eigvalsh(cov)[0]) >= floor
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,9 +152,10 @@ class ObstaclePrediction:
         )
         for attr in ('position_cov_m2', 'velocity_cov_m2_s2'):
             cov = _vector(getattr(self, attr), (3, 3), f'{name} {attr}')
-            if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-15):
+            symmetric, psd = _psd_symmetric(cov)
+            if not symmetric:
                 raise ValueError(f'{name} {attr} is not symmetric')
-            if float(np.min(np.linalg.eigvalsh(cov))) < -1e-12 * max(1.0, float(np.max(cov))):
+            if not psd:
                 raise ValueError(f'{name} {attr} is not positive semi-definite')
             object.__setattr__(self, attr, 0.5 * (cov + cov.T))
         radius = float(self.radius_m)
@@ -153,6 +169,33 @@ class ObstaclePrediction:
         for arr in (self.position_m, self.velocity_m_s, self.position_cov_m2):
             arr.setflags(write=False)
         self.velocity_cov_m2_s2.setflags(write=False)
+
+    @classmethod
+    def derived(
+        cls,
+        source: ObstaclePrediction,
+        position_m: FloatArray,
+        velocity_m_s: FloatArray,
+        radius_m: float,
+        obstacle_id: str,
+    ) -> ObstaclePrediction:
+        """A prediction sharing ``source``'s stamp and (validated, read-only) covariances, with
+        the given finite (3,) position / velocity and radius > 0, built without re-validating:
+        the replanner derives the spheres of a post from a checked message every cycle."""
+        out = object.__new__(cls)
+        for attr, value in (
+            ('position_m', position_m),
+            ('velocity_m_s', velocity_m_s),
+            ('radius_m', float(radius_m)),
+            ('stamp_s', source.stamp_s),
+            ('position_cov_m2', source.position_cov_m2),
+            ('velocity_cov_m2_s2', source.velocity_cov_m2_s2),
+            ('obstacle_id', obstacle_id),
+        ):
+            object.__setattr__(out, attr, value)
+        position_m.setflags(write=False)
+        velocity_m_s.setflags(write=False)
+        return out
 
     def predict(self, times_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Centres (T, 3) [m] and position covariances (T, 3, 3) [m^2] at ``times_s`` (T,)."""

@@ -74,15 +74,14 @@ def cylinder_as_spheres(
     spheres = []
     for k, dz in enumerate((0.0, 0.04)):
         z = min(max(tip_z_m - dz, base), base + height_m)
+        position = obstacle.position_m.copy()
+        position[2] = z
+        velocity = obstacle.velocity_m_s.copy()
+        velocity[2] = 0.0
+        # derived from a validated obstacle: no second validation every cycle
         spheres.append(
-            ObstaclePrediction(
-                position_m=np.array([obstacle.position_m[0], obstacle.position_m[1], z]),
-                velocity_m_s=np.array([obstacle.velocity_m_s[0], obstacle.velocity_m_s[1], 0.0]),
-                radius_m=radius,
-                stamp_s=obstacle.stamp_s,
-                position_cov_m2=obstacle.position_cov_m2,
-                velocity_cov_m2_s2=obstacle.velocity_cov_m2_s2,
-                obstacle_id=f'{obstacle.obstacle_id}#{k}',
+            ObstaclePrediction.derived(
+                obstacle, position, velocity, radius, f'{obstacle.obstacle_id}#{k}'
             )
         )
     return spheres

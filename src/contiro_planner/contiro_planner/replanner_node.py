@@ -18,10 +18,10 @@ from __future__ import annotations
 import math
 import threading
 import time
+from array import array
 from typing import Any
 
 import numpy as np
-from builtin_interfaces.msg import Duration as DurationMsg
 from geometry_msgs.msg import Point, PointStamped, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
@@ -208,11 +208,6 @@ PARAMS = (
 )
 
 
-def _duration(seconds: float) -> DurationMsg:
-    whole = math.floor(seconds)
-    return DurationMsg(sec=int(whole), nanosec=round((seconds - whole) * 1e9) % 1_000_000_000)
-
-
 class ReplannerNode(Node):
     def __init__(self) -> None:
         super().__init__('replanner')
@@ -299,6 +294,7 @@ class ReplannerNode(Node):
         self._worker: threading.Thread | None = None
         self.overruns = 0
         self._publish_lock = threading.Lock()
+        self._init_reference_message(self.planner.horizon_steps + 1)
         self._last_published_s = -math.inf
         self._solve_times: list[float] = []
         self.create_timer(1.0 / p['replan_rate_hz'], self._tick)
@@ -478,29 +474,45 @@ class ReplannerNode(Node):
         return u0, du0
 
     # ------------------------------------------------------------------ outputs
+    def _init_reference_message(self, points: int) -> None:
+        """The /planner/reference message and its points, allocated once."""
+        self._reference_message = JointTrajectory()
+        self._reference_message.header.frame_id = 'world'
+        self._reference_message.joint_names = list(ARM_JOINTS)
+        self._reference_points = [JointTrajectoryPoint() for _ in range(points)]
+
     def _publish_reference(
         self, times: np.ndarray, u: np.ndarray, du: np.ndarray, ddu: np.ndarray
     ) -> None:
         now = float(times[0])
+        count = len(times)
         with self._publish_lock:
             if now < self._last_published_s:
                 return
             self._last_published_s = now
-        message = JointTrajectory()
-        message.header.stamp = s_to_stamp(now)
-        message.header.frame_id = 'world'
-        message.joint_names = list(ARM_JOINTS)
-        for k in range(len(times)):
-            point = JointTrajectoryPoint()
-            point.positions = [float(x) for x in u[k]]
-            point.velocities = [float(x) for x in du[k]]
-            point.accelerations = [float(x) for x in ddu[k]]
-            point.time_from_start = _duration(float(times[k] - now))
-            message.points.append(point)
-        try:
-            self.pub_reference.publish(message)
-        except Exception:  # shutting down
-            return
+            # one preallocated message refilled in place (publish serialises it before it
+            # returns); array('d') fields skip the per-element checks of list assignment
+            message = self._reference_message
+            points = self._reference_points
+            while len(points) < count:  # a longer plan than the horizon (never in practice)
+                points.append(JointTrajectoryPoint())
+            message.header.stamp = s_to_stamp(now)
+            offsets = times - now
+            wholes = np.floor(offsets)
+            nanos = np.round((offsets - wholes) * 1e9).astype(np.int64) % 1_000_000_000
+            for k in range(count):
+                point = points[k]
+                point.positions = array('d', u[k].tobytes())
+                point.velocities = array('d', du[k].tobytes())
+                point.accelerations = array('d', ddu[k].tobytes())
+                duration = point.time_from_start
+                duration.sec = int(wholes[k])
+                duration.nanosec = int(nanos[k])
+            message.points = points[:count]
+            try:
+                self.pub_reference.publish(message)
+            except Exception:  # shutting down
+                return
         self.diagnostics.tick('plans')
 
     def _publish_extras(self, now: float, plan: Plan, solve_s: float) -> None:
