@@ -236,8 +236,8 @@ def validate_obstacles(obstacles: Sequence[ObstaclePrediction]) -> None:
             raise ValueError(f'obstacles[{index}] is not an ObstaclePrediction')
     if not obstacles:
         return
-    values = np.concatenate([np.ravel(getattr(o, attr)) for o in obstacles for attr in attrs])
-    if np.all(np.isfinite(values)):
+    values = np.concatenate([getattr(o, attr).ravel() for o in obstacles for attr in attrs])
+    if np.isfinite(values).all():
         return  # one check for all (the usual case); else find the culprit for the message
     for index, obstacle in enumerate(obstacles):
         for attr in attrs:
@@ -692,7 +692,7 @@ class TrajectoryEvaluator:
         times: FloatArray = t_s + self.step_s * np.arange(n + 1, dtype=np.float64)
         u_ref, du_ref, ddu_ref = (np.asarray(a, dtype=np.float64) for a in reference.sample(times))
         for name, arr in (('u', u_ref), ('du', du_ref), ('ddu', ddu_ref)):
-            if arr.shape != (n + 1, 2) or not np.all(np.isfinite(arr)):
+            if arr.shape != (n + 1, 2) or not np.isfinite(arr).all():
                 raise ValueError(f'reference {name} must be finite with shape {(n + 1, 2)}')
         tips = np.empty((n + 2, 3))
         kn.tip_positions(np.vstack([u0, u_ref]), self.length_m, tips)  # paper eq. (1)
@@ -714,9 +714,9 @@ class TrajectoryEvaluator:
         base = radii + self.sphere_radius_m + self.config.safety_distance_m
         diag = cov[:, :, 0, 0]  # (N, J)
         off = np.abs(cov - diag[:, :, None, None] * np.eye(3)).reshape(n, j, 9)
-        iso: BoolArray = np.all(off.max(axis=2) <= 1e-15, axis=0)
+        iso: BoolArray = (off.max(axis=2) <= 1e-15).all(axis=0)
         var = diag.copy()
-        if not np.all(iso):
+        if not iso.all():
             var[:, ~iso] = np.linalg.eigvalsh(cov[:, ~iso])[..., -1]
         sigma_max = np.sqrt(np.maximum(var, 0.0))
         start_slack = math.inf
@@ -725,7 +725,7 @@ class TrajectoryEvaluator:
             p0 = np.concatenate([c_xy0[:, None] * u0, c_z0[:, None]], axis=1)  # (P, 3)
             dist = np.min(np.linalg.norm(p0[:, None] - centres_all[0][None], axis=2), axis=0)
             var0 = cov_all[0][:, 0, 0].copy()  # isotropic at knots 1..N: so at knot 0
-            if not np.all(iso):
+            if not iso.all():
                 var0[~iso] = np.linalg.eigvalsh(cov_all[0][~iso])[:, -1]
             sigma0 = np.sqrt(np.maximum(var0, 0.0))
             slack0 = (
