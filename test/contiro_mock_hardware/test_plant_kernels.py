@@ -249,3 +249,27 @@ def test_state_snapshots_do_not_alias_the_kernel_buffers() -> None:
     assert np.array_equal(before.tip_force_n, kept[1])
     assert np.array_equal(before.u, kept[2])
     assert not np.array_equal(plant.state.cable_tension_n, kept[0])
+
+
+@settings(derandomize=True, deadline=None, max_examples=60, database=None)
+@given(
+    st.floats(-1.1, 1.1),  # |u| up to the rig's max bending (pi/2) on the diagonal
+    st.floats(-1.1, 1.1),
+    st.floats(-0.02, 0.02),
+    st.floats(-0.02, 0.02),
+)
+def test_backbone_points_kernel_follows_the_numpy_points(
+    u0: float, u1: float, w0: float, w1: float
+) -> None:
+    """kernels.backbone_points (paper eq. (1) per sample + the flexible mode) against the numpy
+    plant's points to 1e-12 m, theta -> 0 (the series branch) and large bends included."""
+    for u in ((u0, u1), (0.0, 0.0), (1e-9, -1e-9)):
+        numpy_plant = Plant(PlantConfig.from_rig(RIG), seed=0, compiled=False)
+        compiled = Plant(PlantConfig.from_rig(RIG), seed=0, compiled=True)
+        for plant in (numpy_plant, compiled):
+            plant.reset(u=u, w=(w0, w1))
+        expected = numpy_plant._points(numpy_plant.u.copy())
+        np.testing.assert_allclose(compiled._points(compiled.u.copy()), expected, atol=1e-12)
+        np.testing.assert_allclose(
+            compiled.state.backbone_points_m, numpy_plant.state.backbone_points_m, atol=1e-12
+        )

@@ -689,3 +689,38 @@ def imu(
             out[6 + 2 * i + a] = jac[i, a]
         for j in range(3):
             out[12 + 3 * i + j] = rot[i, j]
+
+
+@kernel
+def backbone_points(
+    u0: float,
+    u1: float,
+    w0: float,
+    w1: float,
+    fractions: FloatArray,
+    delta: FloatArray,
+    length_m: float,
+    out: FloatArray,
+) -> None:
+    """Backbone sample points of ``Plant._points`` into ``out`` (M, 3) [m], base to tip.
+
+    Paper eq. (1) with ``L -> s = f L`` (``kinematics.backbone_points``): ``xy = L f^2 C u``,
+    ``z = L f S`` at ``x = f^2 |u|^2``, plus the flexible deflection ``delta(f) R(f u)[:, :2] w``
+    with ``R = I + S K + C K^2`` (``kinematics.tip_rotation`` of ``f u``), bending vector
+    ``u = (u0, u1)`` [rad], mode deflection ``w = (w0, w1)`` [m].
+    """
+    norm2 = u0 * u0 + u1 * u1
+    for m in range(fractions.shape[0]):
+        f = fractions[m]
+        c0, _, _, s0, _, _ = shape_functions_at(f * f * norm2)
+        a0 = f * u0
+        a1 = f * u1
+        d = delta[m]
+        # columns 0 and 1 of R(f u), applied to the mode's deflection w
+        bx = (1.0 - c0 * a0 * a0) * w0 - c0 * a0 * a1 * w1
+        by = -c0 * a0 * a1 * w0 + (1.0 - c0 * a1 * a1) * w1
+        bz = -s0 * (a0 * w0 + a1 * w1)
+        lf = length_m * f
+        out[m, 0] = lf * c0 * a0 + d * bx
+        out[m, 1] = lf * c0 * a1 + d * by
+        out[m, 2] = lf * s0 + d * bz

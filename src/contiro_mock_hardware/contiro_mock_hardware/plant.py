@@ -1409,6 +1409,20 @@ class Plant:
     def _points(self, u: FloatArray) -> FloatArray:
         """Backbone sample points (M, 3) [m], base to tip, incl. the flexible deflection."""
         length = self._rig.arm_length_m
+        if self._compiled:  # kernels.backbone_points: the same terms, one pass over the samples
+            out_k: FloatArray = np.empty((self._sample_fractions.shape[0], 3))
+            w = self._q
+            kernels.backbone_points(
+                float(u[0]),
+                float(u[1]),
+                float(w[2]),
+                float(w[3]),
+                self._sample_fractions,
+                self._sample_delta,
+                length,
+                out_k,
+            )
+            return out_k
         fr = self._sample_fractions
         points = backbone_points(u, fr, length)
         rot = tip_rotation(u[None, :] * fr[:, None], length)
@@ -1510,7 +1524,7 @@ class Plant:
         out.time_s = self._t
         out.u[:] = u
         out.du[:] = self._v[:2]
-        points = self._points(u.copy())
+        points = self._points(u)
         out.tip_position_m[:] = points[-1]
         specific, _rate, _jac, rot = self._imu()
         out.imu_specific_force_m_s2[:] = specific
