@@ -37,6 +37,7 @@ Formulation (details in docs/planner.md and :mod:`contiro_planner.problem`):
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -142,13 +143,19 @@ class StoMpcConfig(PlannerConfig):
             raise ValueError('tracking_bandwidth_rad_s and rrt_speed_rad_s must be > 0')
 
 
+@functools.lru_cache(maxsize=16)
 def _hat_matrix(window: int, order: int) -> FloatArray:
     """Least-squares projection (window, window) onto polynomials of degree ``order`` on the
-    window's centred sample positions: row i gives the fitted value at sample i."""
+    window's centred sample positions: row i gives the fitted value at sample i.
+
+    Cached (read-only): a QR per plan would call LAPACK every cycle, and a threaded BLAS
+    waking its worker threads 20 times a second delayed every other node of the graph
+    (encoder sample stamps jittered p50 2.4 ms instead of 0.2 ms in bench_graph)."""
     half = window // 2
     positions = np.arange(window, dtype=np.float64) - half
     q, _ = np.linalg.qr(np.vander(positions, order + 1, increasing=True))
     hat: FloatArray = q @ q.T
+    hat.setflags(write=False)
     return hat
 
 
