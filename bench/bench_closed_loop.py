@@ -4,7 +4,9 @@
         [--task o] [--seconds 20] [--json PATH]
 
 Each run starts the `sim` graph (the demo's graph) with it and this process's recorder pinned
-to ``--cpus``, with ``--busy-loops`` spinning processes on the whole machine beside it, records
+to ``--cpus``, with ``--busy-loops`` spinning processes on the whole machine beside it (each in
+a session of its own, as a program started from another terminal; ``--same-session`` puts them
+in this one, where the kernel's session autogrouping does not shield the graph), records
 ``--seconds`` after start-up and summarises the bag like ``contiro demo``'s report. Printed per
 run and over all runs: tip vs plan RMSE (target <= 10 mm), contact samples (target 0), minimum
 clearance, peak lateral vibration (target <= 2 g), planner solve p99, command rate and
@@ -35,6 +37,11 @@ def main() -> int:
     parser.add_argument('--runs', type=int, default=10)
     parser.add_argument('--cpus', default='0', help="CPU list for the graph, e.g. '0' or 'all'")
     parser.add_argument('--busy-loops', type=int, default=0)
+    parser.add_argument(
+        '--same-session',
+        action='store_true',
+        help='busy loops in this session (default: each in its own, like another program)',
+    )
     parser.add_argument('--task', default='o', choices=['o', 'v'])
     parser.add_argument('--seconds', type=float, default=20.0)
     parser.add_argument('--json', type=Path, default=None)
@@ -43,14 +50,22 @@ def main() -> int:
     rows = []
     print(
         f'closed loop, task {args.task}, graph pinned to CPUs {args.cpus}, '
-        f'{args.busy_loops} busy loops, {args.seconds:.0f} s per run'
+        f'{args.busy_loops} busy loops ({"same" if args.same_session else "own"} session), '
+        f'{args.seconds:.0f} s per run'
     )
     header = 'run  rmse_mm  contacts  clear_mm  vib_g  solve_p99_ms  cmd_hz  lat_p50  lat_p99  ok'
     print(header)
     for k in range(args.runs):
         work = Path(tempfile.mkdtemp(prefix='contiro-closed-loop-'))
         try:
-            run = record_run(work, args.task, args.seconds, cpus=cpus, busy_loops=args.busy_loops)
+            run = record_run(
+                work,
+                args.task,
+                args.seconds,
+                cpus=cpus,
+                busy_loops=args.busy_loops,
+                busy_own_session=not args.same_session,
+            )
             _, summary = summarize_run(run, args.task)
             latency = command_latencies_s(run.bag)
             commands = run.counts.get('/servo/command', 0)
@@ -97,6 +112,7 @@ def main() -> int:
                     'task': args.task,
                     'cpus': args.cpus,
                     'busy_loops': args.busy_loops,
+                    'busy_loops_own_session': not args.same_session,
                     'seconds': args.seconds,
                     'runs': rows,
                     'runs_meeting_all_targets': met,

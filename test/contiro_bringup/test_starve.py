@@ -59,3 +59,10 @@ def test_busy_loops_spin_and_are_killed() -> None:
 def test_negative_busy_loops_refused() -> None:
     with pytest.raises(ValueError), starved(busy_loops=-1):
         pass
+
+
+@pytest.mark.parametrize('own_session', [True, False])
+def test_busy_loops_session(own_session: bool) -> None:
+    with starved(busy_loops=1, own_session=own_session) as pids:
+        same = os.getsid(pids[0]) == os.getsid(0)
+    assert same is not own_session

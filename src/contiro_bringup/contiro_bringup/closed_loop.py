@@ -38,10 +38,12 @@ def record_run(
     graph_name: str = 'sim',
     cpus: set[int] | None = None,
     busy_loops: int = 0,
+    busy_own_session: bool = True,
 ) -> RecordedRun:
     """Run ``graph_name`` on task ``task_kind`` for ``duration_s`` [s] after it is up, recorded
     to ``work_dir/bag``; the graph (and this process) pinned to ``cpus`` with ``busy_loops``
-    spinning processes beside it."""
+    spinning processes beside it (each in a session of its own unless ``busy_own_session`` is
+    False; see :func:`contiro_bringup.starve.starved`)."""
     from contiro_bringup.bag import BagRecorder
     from contiro_bringup.demo import RECORDED_TOPICS, port_overrides
     from contiro_bringup.launcher import load_graph
@@ -52,7 +54,7 @@ def record_run(
     overrides.setdefault('replanner', {})['task.kind'] = task_kind
     runner = GraphRunner(graph, work_dir / 'logs', overrides=overrides)
     recorder = None
-    with starved(cpus, busy_loops):
+    with starved(cpus, busy_loops, busy_own_session):
         try:
             runner.start()
             runner.wait_ready(timeout_s=90.0)

@@ -50,10 +50,18 @@ def parse_cpus(text: str) -> set[int]:
 
 
 @contextlib.contextmanager
-def starved(cpus: set[int] | None = None, busy_loops: int = 0) -> Iterator[list[int]]:
+def starved(
+    cpus: set[int] | None = None, busy_loops: int = 0, own_session: bool = True
+) -> Iterator[list[int]]:
     """Pin this process (and so every child it starts) to ``cpus``; run ``busy_loops`` spinning
     processes on the whole machine meanwhile. Yields their pids; restores the affinity and kills
-    the busy loops on exit, also on error."""
+    the busy loops on exit, also on error.
+
+    ``own_session``: each busy loop runs in a session of its own, as a program started from
+    another terminal (a viewer, a recorder) does; where the kernel groups the scheduling of
+    sessions (``/proc/sys/kernel/sched_autogroup_enabled``), the graph then competes with each
+    loop as one group against another. ``False`` puts them in this session: the graph's eight
+    processes then each compete with the loops one for one."""
     if busy_loops < 0:
         raise ValueError(f'busy_loops must be >= 0, got {busy_loops}')
     original = os.sched_getaffinity(0)
@@ -68,6 +76,7 @@ def starved(cpus: set[int] | None = None, busy_loops: int = 0) -> Iterator[list[
                     stdin=subprocess.DEVNULL,
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,
+                    start_new_session=own_session,
                 )
             )
         if cpus is not None:
