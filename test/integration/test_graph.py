@@ -9,7 +9,7 @@ static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutd
   of this 2-core machine, and best-effort streams lose samples when it is starved;
 - the acceptance bounds of issue 12, with the whole graph and the recorder pinned to ONE core
   (a 2x margin for a slower 2-core computer), once more with two busy-loop processes beside
-  it: no contact with either obstacle, tip RMSE against the plan <= 10 mm and peak lateral
+  it (each in a session of its own, like programs started from another terminal): no contact with either obstacle, tip RMSE against the plan <= 10 mm and peak lateral
   vibration <= 2 g. The paper reports 2.35 mm on its rig (the mock has what the paper's
   controller does not model: the MX-64 position loop, cable stretch, the first flexible mode);
 - the sensor-to-command latency (command stamp minus the stamp of the newest /arm/state the
