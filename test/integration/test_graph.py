@@ -5,11 +5,12 @@ static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutd
 22 s per path and checks, from the recorded bag:
 - they come up, publish every topic at a sane rate, publish only finite values, never command
   the arm into its 90 deg stop, all exit 0 on SIGINT and leave no process behind. Rates are
-  checked at >= 60 % of nominal (runs here see 95-99 %): the graph alone uses about 1.5 cores
-  of this 2-core machine, and best-effort streams lose samples when it is starved;
+  checked at >= 60 % of nominal (runs pinned to one core see 80-96 % of the commands), since
+  best-effort streams lose samples when the graph is starved;
 - the acceptance bounds of issue 12, with the whole graph and the recorder pinned to ONE core
   (a 2x margin for a slower 2-core computer), once more with two busy-loop processes beside
-  it (each in a session of its own, like programs started from another terminal): no contact with either obstacle, tip RMSE against the plan <= 10 mm and peak lateral
+  it (each in a session of its own, like programs started from another terminal): no
+  contact with either obstacle, tip RMSE against the plan <= 10 mm and peak lateral
   vibration <= 2 g. The paper reports 2.35 mm on its rig (the mock has what the paper's
   controller does not model: the MX-64 position loop, cable stretch, the first flexible mode);
 - the sensor-to-command latency (command stamp minus the stamp of the newest /arm/state the
