@@ -91,6 +91,32 @@ def test_unplug_hangs_up_client_and_replug_recreates_link(device: PtyDevice) -> 
         assert _read_until(device, 2) == b'ok'
 
 
+def test_a_reader_waiting_on_an_unplugged_port_wakes_on_replug(device: PtyDevice) -> None:
+    """A serving loop blocked in read() while unplugged must not sleep out its whole timeout
+    after a replug: a host (the SDK) may send the moment the port reappears."""
+    import threading
+
+    device.unplug()
+    got: list[bytes] = []
+    woke_at: list[float] = []
+
+    def serve() -> None:
+        got.append(device.read(10.0))
+        woke_at.append(time.monotonic())
+
+    reader = threading.Thread(target=serve)
+    reader.start()
+    time.sleep(0.1)  # the reader is now waiting on the unplugged port
+    device.replug()
+    with serial.Serial(str(device.link_path), 1_000_000, timeout=0) as port:
+        port.write(b'ping')
+        sent_at = time.monotonic()
+        reader.join(10.0)
+    assert not reader.is_alive()
+    assert got and got[0] == b'ping'[: len(got[0])] and got[0], got
+    assert woke_at[0] - sent_at < 5.0, 'the reader slept out its timeout'
+
+
 def test_replug_while_plugged_gives_fresh_pty(device: PtyDevice) -> None:
     first_fd = device.fileno()
     device.replug()

@@ -38,7 +38,6 @@ import os
 import random
 import select
 import threading
-import time
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -129,6 +128,7 @@ class PtyDevice:
         self._lock = threading.RLock()
         self._poller: select.poll | None = None  # for the current master fd
         self._poller_fd = -1
+        self._plugged = threading.Event()  # set while a pty exists: wakes a reader on replug
         self.bytes_in = 0
         self.bytes_out = 0
 
@@ -166,6 +166,7 @@ class PtyDevice:
             self._master = None
             self._slave = None
             self._slave_name = None
+            self._plugged.clear()
 
     def replug(self) -> None:
         """Unplug if plugged, then create a new pty and recreate the symlink."""
@@ -204,6 +205,7 @@ class PtyDevice:
             os.close(slave)
             raise
         self._master, self._slave, self._slave_name = master, slave, slave_name
+        self._plugged.set()
 
     def _link(self, target: str) -> None:
         self.link_path.parent.mkdir(parents=True, exist_ok=True)
@@ -224,13 +226,16 @@ class PtyDevice:
     def read(self, timeout_s: float = 0.0, max_bytes: int = 4096) -> bytes:
         """Bytes sent by the host, waiting at most ``timeout_s`` for the first one.
 
-        Returns b'' when nothing arrived or the device is unplugged (then it just waits out
-        the timeout, so a serving loop keeps its pace)."""
+        Returns b'' when nothing arrived or the device is unplugged (then it waits out the
+        timeout, so a serving loop keeps its pace, but returns as soon as a replug brings the
+        port back: a host may send the moment the port reappears)."""
         fd = self._master  # one attribute read is atomic; the fd is re-checked under the lock
         if fd is None:
-            if timeout_s > 0.0:
-                time.sleep(timeout_s)
-            return b''
+            if timeout_s <= 0.0 or not self._plugged.wait(timeout_s):
+                return b''
+            fd = self._master
+            if fd is None:
+                return b''
         poller = self._poller
         if poller is None or self._poller_fd != fd:
             # one poll object per pty (a replug makes a new fd): no list built per wait
