@@ -11,8 +11,9 @@ static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutd
   (a 2x margin for a slower 2-core computer): no contact with either obstacle, tip RMSE
   against the plan <= 10 mm and peak lateral vibration <= 2 g. With CONTIRO_BUSY_LOOPS_IT=1
   also on the O path beside two busy-loop processes (each in a session of its own, like
-  programs started from another terminal); that run is not yet reliable enough for CI. The paper reports 2.35 mm on its rig (the mock has what the paper's
-  controller does not model: the MX-64 position loop, cable stretch, the first flexible mode);
+  programs started from another terminal); that run is not yet reliable enough for CI. The
+  paper reports 2.35 mm on its rig (the mock has what the paper's controller does not model:
+  the MX-64 position loop, cable stretch, the first flexible mode);
 - the sensor-to-command latency (command stamp minus the stamp of the newest /arm/state the
   recorder had when the command arrived) is measured and printed; its targets live in
   bench/bench_graph.py, not here.
