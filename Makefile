@@ -28,6 +28,7 @@ $(STAMP): requirements.txt $(wildcard src/*/setup.py) $(wildcard src/*/package.x
 
 # `contiro` reserves a free ROS_DOMAIN_ID of its own unless the caller exported one.
 demo: $(STAMP)
+	$(PY) -m contiro_bringup.warmup
 	$(VENV)/bin/contiro demo
 
 test: $(STAMP)

@@ -9,4 +9,6 @@ export PYTHONUNBUFFERED=1
 echo "== ruff check"; ruff check .
 echo "== ruff format --check"; ruff format --check .
 echo "== mypy --strict (ROS-free core)"; mypy
+# A fresh clone has no numba cache: fill it once, so no node test starts by compiling.
+echo "== numba kernels"; python -m contiro_bringup.warmup
 echo "== pytest"; python -m pytest "$@"
