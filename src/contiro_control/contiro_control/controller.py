@@ -42,6 +42,7 @@ __all__ = [
     'check_time',
     'clip_norm',
     'finish_output',
+    'kernel_step_inputs',
     'kernel_vector',
     'output_from_arrays',
     'raise_input_error',
@@ -180,6 +181,31 @@ def finish_output(
 
 
 _INPUT_NAMES = ('t_s', 'dt_s', 'u', 'du', 'u_ref', 'du_ref', 'ddu_ref', 'tip_accel')
+
+
+def kernel_step_inputs(
+    u: ArrayLike,
+    du: ArrayLike,
+    u_ref: ArrayLike,
+    du_ref: ArrayLike,
+    ddu_ref: ArrayLike,
+    tip_accel_m_s2: ArrayLike | None,
+    no_imu: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, bool]:
+    """The measured and reference inputs of a compiled control step, in the kernels' order:
+    ``(u, du, u_ref, du_ref, ddu_ref, imu, has_imu)`` (``no_imu`` (3,) stands in when there is
+    no IMU sample). Shapes checked here; finiteness in the kernel."""
+    has_imu = tip_accel_m_s2 is not None
+    imu = no_imu if tip_accel_m_s2 is None else kernel_vector(tip_accel_m_s2, 'tip_accel', 3)
+    return (
+        kernel_vector(u, 'u'),
+        kernel_vector(du, 'du'),
+        kernel_vector(u_ref, 'u_ref'),
+        kernel_vector(du_ref, 'du_ref'),
+        kernel_vector(ddu_ref, 'ddu_ref'),
+        imu,
+        has_imu,
+    )
 
 
 def kernel_vector(value: ArrayLike, name: str, size: int = 2) -> FloatArray:

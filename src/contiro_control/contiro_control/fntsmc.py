@@ -40,7 +40,7 @@ from contiro_control.controller import (
     check_dt,
     check_time,
     finish_output,
-    kernel_vector,
+    kernel_step_inputs,
     output_from_arrays,
     raise_input_error,
     sig,
@@ -169,24 +169,14 @@ class FntsmcController:
         dt_s: float,
     ) -> None:
         """The compiled step into ``out`` (``kernels.OUT_SIZE``,); input policy of ``step``."""
-        imu = (
-            self._no_imu
-            if tip_accel_m_s2 is None
-            else kernel_vector(tip_accel_m_s2, 'tip_accel', 3)
-        )
+        inputs = kernel_step_inputs(u, du, u_ref, du_ref, ddu_ref, tip_accel_m_s2, self._no_imu)
         fr, ms, par = self._model
         t = float(t_s)
         dt = float(dt_s)
         code = k.fntsmc_step(
             t,
             dt,
-            kernel_vector(u, 'u'),
-            kernel_vector(du, 'du'),
-            kernel_vector(u_ref, 'u_ref'),
-            kernel_vector(du_ref, 'du_ref'),
-            kernel_vector(ddu_ref, 'ddu_ref'),
-            imu,
-            tip_accel_m_s2 is not None,
+            *inputs,
             self._gains_k,
             fr,
             ms,

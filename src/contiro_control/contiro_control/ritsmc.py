@@ -74,7 +74,7 @@ from contiro_control.controller import (
     check_time,
     clip_norm,
     finish_output,
-    kernel_vector,
+    kernel_step_inputs,
     output_from_arrays,
     raise_input_error,
     sig,
@@ -408,24 +408,14 @@ class AdoRitsmcController:
         """The compiled step: ``out`` (``kernels.OUT_SIZE``,) gets torque, tensions, servo
         torques, saturated and fault flags; :attr:`debug_array` the debug values. Same input
         policy as :meth:`step_numpy` (ValueError for NaN/inf, finite values enveloped)."""
-        imu = (
-            self._no_imu
-            if tip_accel_m_s2 is None
-            else kernel_vector(tip_accel_m_s2, 'tip_accel', 3)
-        )
+        inputs = kernel_step_inputs(u, du, u_ref, du_ref, ddu_ref, tip_accel_m_s2, self._no_imu)
         fr, ms, par = self._model
         t = float(t_s)
         dt = float(dt_s)
         code = k.ritsmc_step(
             t,
             dt,
-            kernel_vector(u, 'u'),
-            kernel_vector(du, 'du'),
-            kernel_vector(u_ref, 'u_ref'),
-            kernel_vector(du_ref, 'du_ref'),
-            kernel_vector(ddu_ref, 'ddu_ref'),
-            imu,
-            tip_accel_m_s2 is not None,
+            *inputs,
             self._gains_k,
             self._state_k,
             fr,
