@@ -1,9 +1,17 @@
 """Parameter declaration with descriptors, ranges and validation, shared by every node.
 
 Rig constants (``rig.*``) come from config/rig.yaml and are declared read-only; a node's own
-parameters are described by :class:`ParamSpec`. An invalid value makes ``declare`` raise, which
-``run_node`` turns into exit code 2 with a message naming the parameter and its allowed range.
-Live changes are checked by a side-effect-free on-set callback against the same specs.
+parameters are described by :class:`ParamSpec`. At start-up a value of the wrong type, out of
+range, a required parameter without a value, or a parameter the node does not have (a typo in
+a YAML file) makes the node refuse to start: ``run_node`` turns that into exit code 2 and one
+line naming the parameter.
+
+Live changes (``ros2 param set``, ``set_parameters``): a parameter is either ``live`` -- the
+node applies a new value at once through the ``apply`` callback it passes to
+:func:`declare_node_parameters` -- or read-only, and rclpy refuses the change with the reason.
+No parameter is accepted and then ignored. A live change is first checked against its spec
+and by the node's optional ``check`` (e.g. building the new controller gains), so a value the
+node cannot use is refused, not half-applied.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy import exceptions as rclpy_exceptions
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -37,6 +46,16 @@ class ParamSpec:
     maximum: float | None = None
     read_only: bool = False
     choices: tuple[str, ...] = field(default_factory=tuple)
+    #: The node applies a live change at once (see the module docstring); all other
+    #: parameters are read-only while the node runs.
+    live: bool = False
+    #: No usable default: the value must come from a params file or ``-p``. ``default`` still
+    #: gives the type (and is what the docs suggest).
+    required: bool = False
+
+    def __post_init__(self) -> None:
+        if self.live and self.read_only:
+            raise ValueError(f'parameter {self.name}: live and read_only exclude each other')
 
     def check(self, value: Any) -> str | None:
         """Why ``value`` is not acceptable for this parameter, or None if it is."""
@@ -57,7 +76,7 @@ class ParamSpec:
         text = self.description
         if self.choices:
             text += ' (one of: ' + ', '.join(self.choices) + ')'
-        descriptor = ParameterDescriptor(description=text, read_only=self.read_only)
+        descriptor = ParameterDescriptor(description=text, read_only=not self.live)
         scalar = self.default
         if isinstance(scalar, bool) or self.minimum is None or self.maximum is None:
             return descriptor
@@ -115,6 +134,116 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
         if problem is not None:
             raise StartupError(f'parameter {problem}')
         values[spec.name] = value
+    return values
+
+
+#: Parameters every rclpy node has, which a params file may set.
+_BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+_BUILTIN_PREFIXES = ('qos_overrides.',)
+
+_ROS_TYPE = {
+    bool: Parameter.Type.BOOL,
+    int: Parameter.Type.INTEGER,
+    float: Parameter.Type.DOUBLE,
+    str: Parameter.Type.STRING,
+}
+_ROS_ARRAY_TYPE = {
+    bool: Parameter.Type.BOOL_ARRAY,
+    int: Parameter.Type.INTEGER_ARRAY,
+    float: Parameter.Type.DOUBLE_ARRAY,
+    str: Parameter.Type.STRING_ARRAY,
+}
+
+
+def _ros_type(spec: ParamSpec) -> Parameter.Type:
+    default = spec.default
+    if isinstance(default, list | tuple):
+        if not default:
+            raise ValueError(f'parameter {spec.name}: a required list needs a typed example')
+        return _ROS_ARRAY_TYPE[type(default[0])]
+    return _ROS_TYPE[type(default)]
+
+
+def declare_node_parameters(
+    node: Node,
+    specs: Sequence[ParamSpec],
+    apply: Callable[[dict[str, Any]], None] | None = None,
+    check: Callable[[dict[str, Any]], str | None] | None = None,
+) -> dict[str, Any]:
+    """Declare a node's own parameters, validate them, and wire live changes.
+
+    Returns ``{name: value}`` of ``specs``. Call it after :func:`declare_rig_parameters`: it
+    then also refuses a params-file entry that names no declared parameter. ``apply(changed)``
+    is called after a successful live change with the new values of the live parameters in it;
+    ``check(changed)`` may refuse a change by returning the reason. A node with ``live`` specs
+    must pass ``apply``.
+    """
+    spec_list = list(specs)
+    live = {spec.name for spec in spec_list if spec.live}
+    if live and apply is None:
+        raise TypeError(f'{node.get_name()}: live parameters {sorted(live)} need an apply')
+    values: dict[str, Any] = {}
+    for spec in spec_list:
+        try:
+            if spec.required:
+                parameter = node.declare_parameter(spec.name, _ros_type(spec), spec.descriptor())
+            else:
+                parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        except rclpy_exceptions.InvalidParameterTypeException:
+            raise StartupError(
+                f'parameter {spec.name} has the wrong type: expected {_ros_type(spec).name} '
+                f'like {spec.default!r} (floats need a dot in YAML)'
+            ) from None
+        except rclpy_exceptions.InvalidParameterValueException as error:
+            reason = str(error).split('Reason: ', 1)[-1]
+            raise StartupError(f'parameter {spec.name} is invalid: {reason}') from None
+        value = parameter.value
+        if spec.required and value is None:
+            raise StartupError(
+                f'parameter {spec.name} is required ({spec.description}; e.g. {spec.default!r})'
+            )
+        problem = spec.check(value)
+        if problem is not None:
+            raise StartupError(f'parameter {problem}')
+        values[spec.name] = value
+    unknown = sorted(
+        name
+        for name in node._parameter_overrides  # rclpy has no public accessor
+        if not node.has_parameter(name)
+        and name not in _BUILTIN_PARAMETERS
+        and not name.startswith(_BUILTIN_PREFIXES)
+    )
+    if unknown:
+        raise StartupError(
+            f'unknown parameter {unknown[0]} for node {node.get_name()} (a typo in a params '
+            'file?)' + (f'; also {", ".join(unknown[1:])}' if unknown[1:] else '')
+        )
+    by_name = {spec.name: spec for spec in spec_list}
+
+    def validate(parameters: list[Parameter]) -> SetParametersResult:
+        changed: dict[str, Any] = {}
+        for parameter in parameters:
+            spec = by_name.get(parameter.name)
+            if spec is None:
+                continue
+            problem = spec.check(parameter.value)
+            if problem is not None:
+                return SetParametersResult(successful=False, reason=problem)
+            if spec.live:
+                changed[spec.name] = parameter.value
+        if changed and check is not None:
+            problem = check(changed)
+            if problem is not None:
+                return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
+
+    def post(parameters: list[Parameter]) -> None:
+        changed = {p.name: p.value for p in parameters if p.name in live}
+        if changed and apply is not None:
+            apply(changed)
+
+    node.add_on_set_parameters_callback(validate)
+    node.add_post_set_parameters_callback(post)
     return values
 
 
