@@ -33,6 +33,8 @@
       servo_count: 4
       servo_ids: [1, 2, 3, 4]
       servo_torque_limit_nm: 6.0        # paper/facts: MX-64 stall torque 6.0 N m at 12 V
+      servo_actuation: position         # what /servo/command sets: position (goal angle) | torque
+                                        # (goal effort); the controller and the bridge both use it
       servo_resolution_rad: 0.0015339807878856412   # paper/facts: 0.088 deg = 2 pi / 4096
       servo_response_time_s: 0.01       # paper: <= 10 ms
       servo_max_speed_rad_s: 6.5973445725385655     # facts: 63 rpm no-load at 12 V

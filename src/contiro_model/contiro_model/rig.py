@@ -25,12 +25,13 @@ class FieldSpec:
     """How one rig field is typed, bounded and described (also used to declare ROS params)."""
 
     name: str
-    kind: type  # float, int, or tuple (of float / int)
+    kind: type  # float, int, str, or tuple (of float / int)
     minimum: float
     maximum: float
     description: str
     length: int = 0  # required length for tuple fields (0: any non-empty)
     item_kind: type = float
+    choices: tuple[str, ...] = ()  # the allowed values of a str field
 
 
 _PI = math.pi
@@ -59,6 +60,15 @@ RIG_FIELD_SPECS: tuple[FieldSpec, ...] = (
     FieldSpec('servo_count', int, 4, 4, 'number of servos / cables (the rig has 4)'),
     FieldSpec('servo_ids', tuple, 0, 252, 'Dynamixel IDs of servos 0..3', length=4, item_kind=int),
     FieldSpec('servo_torque_limit_nm', float, 0.01, 20.0, 'servo torque limit [N m] (paper: 6)'),
+    FieldSpec(
+        'servo_actuation',
+        str,
+        0.0,
+        0.0,
+        'what /servo/command sets: position (goal angle, rad) or torque (goal effort, N m); the '
+        'controller and the bridge both read it',
+        choices=('position', 'torque'),
+    ),
     FieldSpec('servo_resolution_rad', float, 1e-6, 0.1, 'servo position step [rad] (0.088 deg)'),
     FieldSpec('servo_response_time_s', float, 1e-4, 1.0, 'servo response time [s] (<= 10 ms)'),
     FieldSpec('servo_max_speed_rad_s', float, 0.1, 100.0, 'servo no-load speed [rad/s]'),
@@ -113,6 +123,7 @@ class RigParameters:
     servo_count: int
     servo_ids: tuple[int, ...]
     servo_torque_limit_nm: float
+    servo_actuation: str
     servo_resolution_rad: float
     servo_response_time_s: float
     servo_max_speed_rad_s: float
@@ -185,6 +196,10 @@ class RigParameters:
 def _check_field(spec: FieldSpec, value: object) -> None:
     key = RIG_PREFIX + spec.name
     values: tuple[object, ...]
+    if spec.kind is str:
+        if not isinstance(value, str) or value not in spec.choices:
+            raise ValueError(f'{key} must be one of {", ".join(spec.choices)}, got {value!r}')
+        return
     if spec.kind is tuple:
         if not isinstance(value, tuple) or not value:
             raise ValueError(f'{key} must be a non-empty list, got {value!r}')

@@ -102,9 +102,10 @@ def _rig_specs(defaults: RigParameters) -> list[ParamSpec]:
                 name=RIG_PREFIX + spec.name,
                 default=default,
                 description=spec.description,
-                minimum=spec.minimum,
-                maximum=spec.maximum,
+                minimum=None if spec.kind is str else spec.minimum,
+                maximum=None if spec.kind is str else spec.maximum,
                 read_only=True,
+                choices=spec.choices,
             )
         )
     return specs
