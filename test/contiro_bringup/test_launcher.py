@@ -166,6 +166,67 @@ def test_run_graph_returns_after_its_duration(tmp_path: Path) -> None:
     assert ticks and ticks[-1] >= 1.0
 
 
+@pytest.mark.ros
+def test_kill_and_restart_one_node(tmp_path: Path) -> None:
+    """A killed node is not reported as died; restarted, it runs the same command again with
+    its first log kept; stop() then returns 0 for it."""
+    graph = load_graph(write_graph(tmp_path, [MOCK]))
+    runner = GraphRunner(graph, tmp_path / 'logs')
+    try:
+        runner.start()
+        runner.wait_ready(timeout_s=60.0)
+        first = runner.processes['mock_hardware']
+        with pytest.raises(RuntimeError, match='still running'):
+            runner.restart('mock_hardware')
+        assert runner.kill('mock_hardware') == -9
+        assert not first.is_running()
+        runner.check_alive()  # killed on purpose: not a death
+        with pytest.raises(RuntimeError, match='not running'):
+            runner.pause('mock_hardware', 0.01)
+        second = runner.restart('mock_hardware')
+        assert second.pid != first.pid and second.command == first.command
+        assert second.log_path.parent.name == 'restart1' and first.log_path.is_file()
+        runner.wait_ready(timeout_s=60.0)
+        runner.check_alive()
+    finally:
+        codes = runner.stop()
+    assert codes == {'mock_hardware': 0}, runner.processes['mock_hardware'].output()
+    with pytest.raises(KeyError):
+        runner.kill('nobody')
+
+
+def _process_state(pid: int) -> str:
+    return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+
+
+@pytest.mark.ros
+def test_pause_stops_a_node_for_the_given_time_then_continues(tmp_path: Path) -> None:
+    import threading
+    import time
+
+    graph = load_graph(write_graph(tmp_path, [MOCK]))
+    runner = GraphRunner(graph, tmp_path / 'logs')
+    states: list[str] = []
+    try:
+        runner.start()
+        runner.wait_ready(timeout_s=60.0)
+        pid = runner.processes['mock_hardware'].pid
+        watcher = threading.Thread(
+            target=lambda: (time.sleep(0.1), states.append(_process_state(pid))), daemon=True
+        )
+        watcher.start()
+        stopped_s = runner.pause('mock_hardware', 0.3)
+        watcher.join()
+        states.append(_process_state(pid))
+        runner.check_alive()
+    finally:
+        codes = runner.stop()
+    assert 0.3 <= stopped_s < 2.0
+    assert states[0] == 'T', states  # stopped while paused
+    assert states[1] != 'T', states  # running again after
+    assert codes == {'mock_hardware': 0}
+
+
 def _fake_launch_modules(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
     """Stand-ins for launch / launch_ros (not installable here) that record what is built."""
     created: list[dict] = []

@@ -209,6 +209,10 @@ class GraphRunner:
         self._overrides = overrides or {}
         self._echo_threads: list[threading.Thread] = []
         self._stopping = threading.Event()
+        self._commands: dict[str, list[str]] = {}
+        #: Nodes stopped on purpose (:meth:`kill`) and not restarted: not counted as died.
+        self.killed: set[str] = set()
+        self._restarts: dict[str, int] = {}
 
     def start(self) -> None:
         config = config_dir()
@@ -233,12 +237,64 @@ class GraphRunner:
                 ),
                 realtime_allowed=realtime,
             )
-            process = NodeProcess(spec.name, command, self.env, self.log_dir)
-            self.processes[spec.name] = process
-            if self._echo is not None:
-                thread = threading.Thread(target=self._follow, args=(process,), daemon=True)
-                thread.start()
-                self._echo_threads.append(thread)
+            self._commands[spec.name] = command
+            self._launch(spec.name, self.log_dir)
+
+    def _launch(self, name: str, log_dir: Path) -> NodeProcess:
+        process = NodeProcess(name, self._commands[name], self.env, log_dir)
+        self.processes[name] = process
+        if self._echo is not None:
+            thread = threading.Thread(target=self._follow, args=(process,), daemon=True)
+            thread.start()
+            self._echo_threads.append(thread)
+        return process
+
+    def _running(self, name: str) -> NodeProcess:
+        if name not in self.processes:
+            raise KeyError(f'no node {name!r} in graph {self.graph.name!r}')
+        process = self.processes[name]
+        if not process.is_running():
+            raise RuntimeError(f'node {name!r} is not running (exit {process.returncode})')
+        return process
+
+    def kill(self, name: str, signum: int = signal.SIGKILL, timeout_s: float = 10.0) -> int:
+        """Kill one node (SIGKILL by default: no shutdown handler runs, as in a crash) and wait
+        for it; it no longer counts as died in :meth:`check_alive`. Returns its exit code."""
+        process = self._running(name)
+        self.killed.add(name)
+        process.signal(signum)
+        code = process.wait(timeout_s)
+        if code is None:
+            raise TimeoutError(f'node {name!r} still running {timeout_s:.0f} s after {signum}')
+        process.stop()  # closes its log (and kills anything left in its process group)
+        return int(code)
+
+    def restart(self, name: str) -> NodeProcess:
+        """Start a killed (or exited) node again with the same command line; its output goes
+        to ``<log_dir>/restart<N>/<name>.log`` so the first run's log is kept."""
+        if name not in self._commands:
+            raise KeyError(f'no node {name!r} in graph {self.graph.name!r}')
+        old = self.processes[name]
+        if old.is_running():
+            raise RuntimeError(f'node {name!r} is still running: kill it first')
+        old.stop()
+        count = self._restarts[name] = self._restarts.get(name, 0) + 1
+        process = self._launch(name, self.log_dir / f'restart{count}')
+        self.killed.discard(name)
+        return process
+
+    def pause(self, name: str, duration_s: float) -> float:
+        """Freeze one node (SIGSTOP to its process group) for ``duration_s`` [s], then SIGCONT.
+        Returns how long it was stopped, measured [s] (a busy machine oversleeps)."""
+        process = self._running(name)
+        process.signal(signal.SIGSTOP)
+        stopped = time.monotonic()
+        try:
+            time.sleep(duration_s)
+        finally:
+            process.signal(signal.SIGCONT)
+            resumed = time.monotonic()
+        return resumed - stopped
 
     def _follow(self, process: NodeProcess) -> None:
         """Echo a node's log lines with a ``[name]`` prefix while the graph runs."""
@@ -261,7 +317,7 @@ class GraphRunner:
 
     def check_alive(self) -> None:
         for name, process in self.processes.items():
-            if not process.is_running():
+            if name not in self.killed and not process.is_running():
                 raise NodeDied(name, process.returncode, process.output()[-3000:])
 
     def wait_ready(self, timeout_s: float = 30.0) -> float:
