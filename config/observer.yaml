@@ -11,7 +11,8 @@ observer:
     stale_timeout_s: 0.5             # inputs stamped older than now - this are rejected
     max_future_s: 0.1                # ... and newer than now + this
     obstacle_timeout_s: 2.0          # WARN on /diagnostics when an obstacle coasts longer
-    obstacles:
+    input_timeout_s: 0.25            # an input silent this long is reported on /diagnostics
+    obstacles:                       # the scene: ids, kinds, radii_m and dynamic are required
       ids: [static_0, slider_0]      # = header.frame_id of /camera/obstacles
       kinds: [cylinder, sphere]
       radii_m: [0.025, 0.025]

@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 from contiro_model import cables
 from contiro_model.rig import RigParameters
 from contiro_perception import kernels
-from contiro_perception.super_twisting import SuperTwistingDifferentiator
+from contiro_perception.super_twisting import SuperTwistingDifferentiator, levant_gains
 
 FloatArray = NDArray[np.float64]
 
@@ -132,7 +132,7 @@ class ArmStateEstimator:
         off = np.asarray(encoder_offsets_rad, dtype=np.float64)
         if off.shape != (4,) or not np.all(np.isfinite(off)):
             raise ValueError(f'encoder_offsets_rad must be finite (4,), got {off!r}')
-        self.encoder_offsets_rad = off
+        self.encoder_offsets_rad = off.copy()  # refilled in place by retune
         rot = np.eye(3) if tip_from_imu is None else np.asarray(tip_from_imu, dtype=np.float64)
         if rot.shape != (3, 3) or not np.all(np.isfinite(rot)):
             raise ValueError('tip_from_imu must be a finite (3, 3) rotation')
@@ -159,6 +159,73 @@ class ArmStateEstimator:
         self._t_servo_s = math.nan
         self._t_encoder_s = math.nan
         self._no_imu = np.zeros(2)
+
+    # ------------------------------------------------------------------ live tuning
+    TUNABLE = (
+        'lipschitz_bound_rad_s2',
+        'imu_weight',
+        'encoder_weight',
+        'encoder_pulley_radius_m',
+        'encoder_offsets_rad',
+        'max_source_age_s',
+        'max_coast_s',
+    )
+
+    def retune(self, **params: object) -> None:
+        """Change tuning while running (names in ``TUNABLE``, same meaning and bounds as the
+        constructor's; ``encoder_pulley_radius_m=None`` is the rig's pulley). The state is
+        kept. Everything is checked before anything is applied (``ValueError`` /
+        ``TypeError``); the arrays the compiled steps read are refilled in place."""
+        unknown = sorted(set(params) - set(self.TUNABLE))
+        if unknown:
+            raise TypeError(f'ArmStateEstimator cannot retune {", ".join(unknown)}')
+        checked: dict[str, object] = {}
+        for name in ('imu_weight', 'encoder_weight'):
+            if name in params:
+                value = float(params[name])  # type: ignore[arg-type]
+                if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+                    raise ValueError(f'{name} must be in [0, 1], got {params[name]!r}')
+                checked[name] = value
+        if 'max_source_age_s' in params:
+            value = float(params['max_source_age_s'])  # type: ignore[arg-type]
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f'max_source_age_s must be finite and > 0, got {value!r}')
+            checked['max_source_age_s'] = value
+        if 'max_coast_s' in params:
+            value = float(params['max_coast_s'])  # type: ignore[arg-type]
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'max_coast_s must be finite and >= 0, got {value!r}')
+            checked['max_coast_s'] = value
+        if 'encoder_pulley_radius_m' in params:
+            raw = params['encoder_pulley_radius_m']
+            r_enc = self.rig.pulley_radius_m if raw is None else float(raw)  # type: ignore[arg-type]
+            if not (math.isfinite(r_enc) and r_enc > 0.0):
+                raise ValueError(f'encoder_pulley_radius_m must be > 0, got {raw!r}')
+            checked['encoder_scale'] = r_enc / self.rig.pulley_radius_m
+        if 'encoder_offsets_rad' in params:
+            off = np.asarray(params['encoder_offsets_rad'], dtype=np.float64)
+            if off.shape != (4,) or not np.all(np.isfinite(off)):
+                raise ValueError(f'encoder_offsets_rad must be finite (4,), got {off!r}')
+            checked['encoder_offsets_rad'] = off
+        if 'lipschitz_bound_rad_s2' in params:
+            bound = np.asarray(params['lipschitz_bound_rad_s2'], dtype=np.float64)
+            if bound.shape not in ((), (2,)):
+                raise ValueError(f'lipschitz_bound_rad_s2 must be a scalar or (2,), got {bound!r}')
+            checked['gains'] = levant_gains(bound)
+        for name, item in checked.items():
+            if name == 'encoder_offsets_rad':
+                self.encoder_offsets_rad[:] = np.asarray(item)
+            elif name == 'gains':
+                gains: tuple[FloatArray, FloatArray] = item  # type: ignore[assignment]
+                self._diff.lambda1[:] = gains[0]
+                self._diff.lambda2[:] = gains[1]
+            else:
+                setattr(self, name, item)
+
+    @property
+    def lipschitz_gains(self) -> tuple[FloatArray, FloatArray]:
+        """The arm STO's gains ``(lambda1, lambda2)`` (2,) in use (copies)."""
+        return self._diff.lambda1.copy(), self._diff.lambda2.copy()
 
     # ------------------------------------------------------------------ inputs
     def update_servo_angles(self, t_s: float, servo_angles_rad: ArrayLike) -> bool:

@@ -29,6 +29,8 @@ from contiro_perception.obstacle_estimator import (
     BaseObstacleEstimator,
     FloatArray,
     ResidualCovariance,
+    checked_positive,
+    retune_residuals,
 )
 
 __all__ = ['FiniteDifferenceObstacleEstimator', 'low_pass_coefficient']
@@ -66,6 +68,22 @@ class FiniteDifferenceObstacleEstimator(BaseObstacleEstimator):
             velocity_std_floor_m_s=velocity_std_floor_m_s,
         )
         self._res_new = np.zeros((4, 3))
+
+    def tunable(self) -> tuple[str, ...]:
+        return (*super().tunable(), 'cutoff_hz', 'residual_tau_s', 'velocity_std_floor_m_s')
+
+    def _check_tuning(self, params: dict[str, Any]) -> dict[str, Any]:
+        out = super()._check_tuning(params)
+        for name in ('cutoff_hz', 'residual_tau_s', 'velocity_std_floor_m_s'):
+            if name in params:
+                out[name] = checked_positive(params[name], name)
+        return out
+
+    def _apply_tuning(self, checked: dict[str, Any]) -> None:
+        super()._apply_tuning(checked)
+        if 'cutoff_hz' in checked:
+            self.cutoff_hz = checked['cutoff_hz']
+        retune_residuals(self._residuals, checked)
 
     def _initialise(
         self, t_s: float, position_m: FloatArray, velocity_m_s: FloatArray, variance_m2: FloatArray

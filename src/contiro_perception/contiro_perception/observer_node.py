@@ -51,6 +51,7 @@ from contiro_perception.obstacle_measurement import (
     project_covariance_onto_line,
     range_is_valid,
 )
+from contiro_perception.sources import FEED, OUT_OF_ORDER, ArmSourceSelector, SourceWatch
 from contiro_ros_common import diagnostics as diag
 from contiro_ros_common.conversions import (
     ARM_JOINTS,
@@ -64,8 +65,7 @@ from contiro_ros_common.conversions import (
 from contiro_ros_common.node_main import StartupError, main_for
 from contiro_ros_common.params import (
     ParamSpec,
-    add_validation,
-    declare_parameters,
+    declare_node_parameters,
     declare_rig_parameters,
 )
 from contiro_ros_common.qos import (
@@ -80,22 +80,68 @@ KINDS = ('super_twisting', 'kalman', 'finite_difference')
 UNKNOWN_ROTATION_VAR = 1.0e6  # Odometry orientation / angular-rate blocks: not estimated
 STATUS_PERIOD_S = 0.5  # per-obstacle status strings for /diagnostics (reported at 1 Hz)
 
+# Live parameters (``live=True``) take effect at once: the estimators, the arm estimator and the
+# stream selector are retuned in place, the timers re-created. The others fix the node's
+# structure (which estimator, which obstacles, which topics) and are read-only while it runs.
 PARAMS = (
     ParamSpec('estimator', 'super_twisting', 'obstacle state estimator', choices=KINDS),
-    ParamSpec('publish_rate_hz', 100.0, '/obstacles/odom rate (and arm coasting) [Hz]', 1.0, 500.0),
-    ParamSpec('markers_rate_hz', 10.0, '/obstacles/markers rate [Hz] (0: off)', 0.0, 100.0),
     ParamSpec(
-        'stale_timeout_s', 0.5, 'inputs stamped older than this are rejected [s]', 1e-3, 60.0
+        'publish_rate_hz',
+        100.0,
+        '/obstacles/odom rate (and arm coasting) [Hz]',
+        1.0,
+        500.0,
+        live=True,
     ),
-    ParamSpec('max_future_s', 0.1, 'inputs stamped further ahead are rejected [s]', 0.0, 10.0),
     ParamSpec(
-        'obstacle_timeout_s', 2.0, 'WARN when an obstacle has no update for [s]', 0.01, 3600.0
+        'markers_rate_hz', 10.0, '/obstacles/markers rate [Hz] (0: off)', 0.0, 100.0, live=True
     ),
-    # obstacles
-    ParamSpec('obstacles.ids', ['static_0', 'slider_0'], 'obstacle ids (= camera frame_id)'),
-    ParamSpec('obstacles.kinds', ['cylinder', 'sphere'], 'cylinder (vertical) | sphere per id'),
-    ParamSpec('obstacles.radii_m', [0.025, 0.025], 'radius per obstacle [m]', 0.0, 10.0),
-    ParamSpec('obstacles.dynamic', [False, True], 'per obstacle: moves on a rail (slider)'),
+    ParamSpec(
+        'stale_timeout_s',
+        0.5,
+        'inputs stamped older than this are rejected [s]',
+        1e-3,
+        60.0,
+        live=True,
+    ),
+    ParamSpec(
+        'max_future_s', 0.1, 'inputs stamped further ahead are rejected [s]', 0.0, 10.0, live=True
+    ),
+    ParamSpec(
+        'obstacle_timeout_s',
+        2.0,
+        'WARN when an obstacle has no update for [s]',
+        0.01,
+        3600.0,
+        live=True,
+    ),
+    ParamSpec(
+        'input_timeout_s',
+        0.25,
+        'an input with no accepted sample for this long is reported silent on /diagnostics [s]',
+        0.01,
+        60.0,
+        live=True,
+    ),
+    # obstacles: the scene, no usable default (a rig user must state it)
+    ParamSpec(
+        'obstacles.ids', ['static_0', 'slider_0'], 'obstacle ids (= camera frame_id)', required=True
+    ),
+    ParamSpec(
+        'obstacles.kinds',
+        ['cylinder', 'sphere'],
+        'cylinder (vertical) | sphere per id',
+        required=True,
+    ),
+    ParamSpec(
+        'obstacles.radii_m', [0.025, 0.025], 'radius per obstacle [m]', 0.0, 10.0, required=True
+    ),
+    ParamSpec(
+        'obstacles.dynamic',
+        [False, True],
+        'per obstacle: moves on a rail (slider)',
+        required=True,
+    ),
     ParamSpec(
         'obstacles.rail_values',
         [0.1, 0.0, 0.55, 0.0, 1.0, 0.0],
@@ -104,11 +150,20 @@ PARAMS = (
     ParamSpec(
         'obstacles.rail_floor_variance_m2', 1.0e-8, 'variance kept off-rail [m^2]', 1e-12, 1.0
     ),
-    ParamSpec('obstacles.cylinder_height_m', 0.6, 'cylinder marker height [m]', 0.0, 10.0),
+    ParamSpec(
+        'obstacles.cylinder_height_m', 0.6, 'cylinder marker height [m]', 0.0, 10.0, live=True
+    ),
     # external source
     ParamSpec('camera.enabled', True, 'use the external obstacle positions'),
     ParamSpec('camera.topic', '/camera/obstacles', 'PointStamped per obstacle (world)'),
-    ParamSpec('camera.noise_m', 0.002, 'camera position noise, 1 sigma per axis [m]', 1e-6, 1.0),
+    ParamSpec(
+        'camera.noise_m',
+        0.002,
+        'camera position noise, 1 sigma per axis [m]',
+        1e-6,
+        1.0,
+        live=True,
+    ),
     # sonar
     ParamSpec('sonar.enabled', True, 'use /tip/range'),
     ParamSpec('sonar.mount_offset_m', [0.0, 0.0, 0.0], 'sonar origin in the tip frame [m]'),
@@ -119,21 +174,82 @@ PARAMS = (
         'squared Mahalanobis gate for associating a sonar centre',
         0.1,
         1.0e6,
+        live=True,
     ),
     # estimator tuning (dynamic obstacles; static_* for the static ones)
-    ParamSpec('gate_chi2', CHI2_3DOF_99_99, 'estimator Mahalanobis gate', 0.1, 1.0e6),
-    ParamSpec('max_consecutive_rejections', 8, 'gate rejections before re-init', 1, 10000),
-    ParamSpec('initial_velocity_std_m_s', 0.1, 'initial velocity sigma [m/s]', 1e-6, 10.0),
-    ParamSpec('max_coast_s', 60.0, 'extrapolation limit without measurements [s]', 0.01, 3600.0),
-    ParamSpec('coast_accel_psd_m2_s3', 1.0e-4, 'STO/FD: coasting covariance PSD', 0.0, 100.0),
-    ParamSpec('residual_tau_s', 0.5, 'STO/FD: residual covariance time constant [s]', 1e-3, 100.0),
-    ParamSpec('velocity_std_floor_m_s', 1.0e-4, 'STO/FD: velocity sigma floor [m/s]', 1e-9, 1.0),
-    ParamSpec('super_twisting.lipschitz_bound_m_s2', 1.0, 'STO L, dynamic [m/s^2]', 1e-6, 1e4),
-    ParamSpec('super_twisting.static_lipschitz_bound_m_s2', 0.02, 'STO L, static', 1e-6, 1e4),
-    ParamSpec('kalman.accel_psd_m2_s3', 3.0e-3, 'KF process noise q, dynamic', 1e-12, 100.0),
-    ParamSpec('kalman.static_accel_psd_m2_s3', 1.0e-6, 'KF process noise q, static', 1e-12, 100.0),
-    ParamSpec('finite_difference.cutoff_hz', 1.0, 'FD low-pass cut-off, dynamic', 1e-4, 100.0),
-    ParamSpec('finite_difference.static_cutoff_hz', 0.1, 'FD cut-off, static', 1e-4, 100.0),
+    ParamSpec('gate_chi2', CHI2_3DOF_99_99, 'estimator Mahalanobis gate', 0.1, 1.0e6, live=True),
+    ParamSpec(
+        'max_consecutive_rejections', 8, 'gate rejections before re-init', 1, 10000, live=True
+    ),
+    ParamSpec(
+        'initial_velocity_std_m_s', 0.1, 'initial velocity sigma [m/s]', 1e-6, 10.0, live=True
+    ),
+    ParamSpec(
+        'max_coast_s',
+        60.0,
+        'extrapolation (and covariance growth) limit without measurements [s]',
+        0.01,
+        3600.0,
+        live=True,
+    ),
+    # > 0: with no acceleration noise the twist covariance would not grow while coasting
+    ParamSpec(
+        'coast_accel_psd_m2_s3',
+        1.0e-4,
+        'STO/FD: coasting covariance PSD',
+        1e-12,
+        100.0,
+        live=True,
+    ),
+    ParamSpec(
+        'residual_tau_s',
+        0.5,
+        'STO/FD: residual covariance time constant [s]',
+        1e-3,
+        100.0,
+        live=True,
+    ),
+    ParamSpec(
+        'velocity_std_floor_m_s',
+        1.0e-4,
+        'STO/FD: velocity sigma floor [m/s]',
+        1e-9,
+        1.0,
+        live=True,
+    ),
+    ParamSpec(
+        'super_twisting.lipschitz_bound_m_s2',
+        1.0,
+        'STO L, dynamic [m/s^2]',
+        1e-6,
+        1e4,
+        live=True,
+    ),
+    ParamSpec(
+        'super_twisting.static_lipschitz_bound_m_s2',
+        0.02,
+        'STO L, static',
+        1e-6,
+        1e4,
+        live=True,
+    ),
+    ParamSpec(
+        'kalman.accel_psd_m2_s3', 3.0e-3, 'KF process noise q, dynamic', 1e-12, 100.0, live=True
+    ),
+    ParamSpec(
+        'kalman.static_accel_psd_m2_s3',
+        1.0e-6,
+        'KF process noise q, static',
+        1e-12,
+        100.0,
+        live=True,
+    ),
+    ParamSpec(
+        'finite_difference.cutoff_hz', 1.0, 'FD low-pass cut-off, dynamic', 1e-4, 100.0, live=True
+    ),
+    ParamSpec(
+        'finite_difference.static_cutoff_hz', 0.1, 'FD cut-off, static', 1e-4, 100.0, live=True
+    ),
     # arm
     ParamSpec(
         'arm.source',
@@ -141,21 +257,68 @@ PARAMS = (
         'primary arm stream; the other is fed only while it is stale (blend: both)',
         choices=('encoders', 'servo', 'blend'),
     ),
-    ParamSpec('arm.encoder_weight', 0.5, 'blend weight of the encoders', 0.0, 1.0),
-    ParamSpec('arm.imu_weight', 0.0, 'IMU attitude blend weight (0: off)', 0.0, 1.0),
-    ParamSpec('arm.lipschitz_bound_rad_s2', 20.0, "arm STO bound on |u''|", 1e-3, 1e5),
-    ParamSpec('arm.encoder_pulley_radius_m', 0.0, 'encoder spool radius (0: rig pulley)', 0.0, 1.0),
-    ParamSpec('arm.encoder_offsets_rad', [0.0, 0.0, 0.0, 0.0], 'encoder zero offsets [rad]'),
-    ParamSpec('arm.max_source_age_s', 0.05, 'sample age for blending [s]', 1e-3, 10.0),
+    ParamSpec('arm.encoder_weight', 0.5, 'blend weight of the encoders', 0.0, 1.0, live=True),
+    ParamSpec('arm.imu_weight', 0.0, 'IMU attitude blend weight (0: off)', 0.0, 1.0, live=True),
+    ParamSpec('arm.lipschitz_bound_rad_s2', 20.0, "arm STO bound on |u''|", 1e-3, 1e5, live=True),
+    ParamSpec(
+        'arm.encoder_pulley_radius_m',
+        0.0,
+        'encoder spool radius (0: rig pulley)',
+        0.0,
+        1.0,
+        live=True,
+    ),
+    ParamSpec(
+        'arm.encoder_offsets_rad',
+        [0.0, 0.0, 0.0, 0.0],
+        'encoder zero offsets [rad]',
+        live=True,
+    ),
+    ParamSpec('arm.max_source_age_s', 0.05, 'sample age for blending [s]', 1e-3, 10.0, live=True),
     ParamSpec(
         'arm.fallback_timeout_s',
         0.3,
         'feed the other stream when the primary one is silent this long [s]',
         0.0,
         3600.0,
+        live=True,
     ),
-    ParamSpec('arm.max_coast_s', 0.5, 'arm extrapolation limit [s]', 0.0, 10.0),
+    ParamSpec('arm.max_coast_s', 0.5, 'arm extrapolation limit [s]', 0.0, 10.0, live=True),
 )
+
+#: Live parameters that tune only one estimator kind (refused, with the reason, for the others).
+KIND_PARAMS = {
+    'coast_accel_psd_m2_s3': ('super_twisting', 'finite_difference'),
+    'residual_tau_s': ('super_twisting', 'finite_difference'),
+    'velocity_std_floor_m_s': ('super_twisting', 'finite_difference'),
+    'super_twisting.lipschitz_bound_m_s2': ('super_twisting',),
+    'super_twisting.static_lipschitz_bound_m_s2': ('super_twisting',),
+    'kalman.accel_psd_m2_s3': ('kalman',),
+    'kalman.static_accel_psd_m2_s3': ('kalman',),
+    'finite_difference.cutoff_hz': ('finite_difference',),
+    'finite_difference.static_cutoff_hz': ('finite_difference',),
+}
+ESTIMATOR_PARAMS = frozenset(
+    {
+        'gate_chi2',
+        'max_consecutive_rejections',
+        'initial_velocity_std_m_s',
+        'max_coast_s',
+        'camera.noise_m',
+        *KIND_PARAMS,
+    }
+)
+ARM_PARAMS = {
+    'arm.lipschitz_bound_rad_s2': 'lipschitz_bound_rad_s2',
+    'arm.imu_weight': 'imu_weight',
+    'arm.encoder_weight': 'encoder_weight',
+    'arm.encoder_pulley_radius_m': 'encoder_pulley_radius_m',
+    'arm.encoder_offsets_rad': 'encoder_offsets_rad',
+    'arm.max_source_age_s': 'max_source_age_s',
+    'arm.max_coast_s': 'max_coast_s',
+}
+#: Inputs watched for silence (the IMU only while it is used).
+SOURCES = ('encoders', 'servo', 'camera', 'sonar', 'imu')
 
 
 class _Track:
@@ -229,12 +392,11 @@ def _finite(*values: float) -> bool:
 
 
 class ObserverNode(Node):
-    def __init__(self) -> None:
-        super().__init__('observer')
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__('observer', **node_options)
         self.rig = declare_rig_parameters(self)
         self._node_clock = self.get_clock()  # looked up once: read on every message
-        p = declare_parameters(self, PARAMS)
-        add_validation(self, PARAMS)
+        p = declare_node_parameters(self, PARAMS, apply=self._apply, check=self._check)
         self.p = p
         self.kind = p['estimator']
         self.diagnostics = diag.DiagnosticsReporter(self, hardware_id='observer')
@@ -242,15 +404,7 @@ class ObserverNode(Node):
         self.diagnostics.set_value('arm_source', p['arm.source'])
         self.tracks = self._make_tracks(p)
         self.by_id = {t.obstacle_id: t for t in self.tracks}
-        self.camera_var_m2 = float(p['camera.noise_m']) ** 2
-        for track in self.tracks:
-            # The camera noise and the rail are fixed: so is a camera sample's variance.
-            cov = self.camera_var_m2 * np.eye(3)
-            if track.rail is not None:
-                cov = project_covariance_onto_line(
-                    cov, track.rail.direction, track.rail.floor_variance_m2
-                )
-            track.camera_var_m2 = np.diag(cov).copy()
+        self._set_camera_variances(float(p['camera.noise_m']))
 
         try:
             self.mount = SonarMount(
@@ -261,29 +415,23 @@ class ObserverNode(Node):
             raise StartupError(f'sonar mount: {error}') from None
 
         source = p['arm.source']
-        weight = {'encoders': 1.0, 'servo': 0.0, 'blend': p['arm.encoder_weight']}[source]
-        r_enc = p['arm.encoder_pulley_radius_m']
-        self.arm = ArmStateEstimator(
-            self.rig,
-            lipschitz_bound_rad_s2=p['arm.lipschitz_bound_rad_s2'],
-            imu_weight=p['arm.imu_weight'],
-            encoder_weight=weight,
-            encoder_pulley_radius_m=r_enc if r_enc > 0.0 else None,
-            encoder_offsets_rad=p['arm.encoder_offsets_rad'],
-            max_source_age_s=p['arm.max_source_age_s'],
-            max_coast_s=p['arm.max_coast_s'],
-        )
+        try:
+            self.arm = ArmStateEstimator(self.rig, **self._arm_tuning(p))
+        except ValueError as error:
+            raise StartupError(f'arm estimator parameters: {error}') from None
         self.arm_source = source
-        self._last_stamp = {'servo': -math.inf, 'encoders': -math.inf}
+        self.selector = ArmSourceSelector(source, p['arm.fallback_timeout_s'])
+        self.watch = SourceWatch(SOURCES, p['input_timeout_s'])
+        self._arm_feeding = ''
         self._last_arm_publish_s = -math.inf
         self._now_checked_s = -math.inf  # node clock read by the last _check_stamp
         self.period_s = 1.0 / p['publish_rate_hz']
-        # Parameters read on every message, looked up once.
+        # Parameters read on every message, looked up once (and refreshed by _apply).
         self._stale_timeout_s = float(p['stale_timeout_s'])
         self._max_future_s = float(p['max_future_s'])
-        self._fallback_timeout_s = float(p['arm.fallback_timeout_s'])
         self._obstacle_timeout_s = float(p['obstacle_timeout_s'])
         self._association_gate = float(p['sonar.association_gate_chi2'])
+        self._cylinder_height_m = float(p['obstacles.cylinder_height_m'])
         self._names = {'servo': list(SERVO_JOINTS), 'encoders': list(ENCODER_JOINTS)}
         self._meters: dict[str, diag.RateMeter] = {}
         self._accepted_keys = {
@@ -321,20 +469,144 @@ class ObserverNode(Node):
             quiet(self._on_encoders),
             qos_for_topic('/encoders/joint_states'),
         )
+        self._imu_subscription: Any = None
         if p['arm.imu_weight'] > 0.0:
-            self.create_subscription(Imu, '/tip/imu', quiet(self._on_imu), SENSOR_QOS)
+            self._subscribe_imu()
         if p['sonar.enabled']:
             self.create_subscription(Range, '/tip/range', quiet(self._on_range), SENSOR_QOS)
         if p['camera.enabled']:
             self.create_subscription(
                 PointStamped, p['camera.topic'], quiet(self._on_camera), STATE_QOS
             )
-        self.create_timer(self.period_s, quiet(self._on_timer))
+        self._timer = self.create_timer(self.period_s, quiet(self._on_timer))
         self.create_timer(STATUS_PERIOD_S, quiet(self._update_status))
-        if p['markers_rate_hz'] > 0.0:
-            self.create_timer(1.0 / p['markers_rate_hz'], quiet(self._publish_markers))
+        self._markers_timer: Any = None
+        self._set_markers_rate(float(p['markers_rate_hz']))
         self.diagnostics.set_status(diag.WARN, 'waiting for input')
         self._warm_up()
+
+    # ------------------------------------------------------------------ live parameters
+    def _estimator_tuning(self, p: dict[str, Any], static: bool) -> dict[str, Any]:
+        """Keyword arguments of the estimator of a static / dynamic obstacle (the tuning part,
+        which ``retune`` accepts too)."""
+        common: dict[str, Any] = {
+            'gate_chi2': p['gate_chi2'],
+            'max_consecutive_rejections': p['max_consecutive_rejections'],
+            'initial_velocity_std_m_s': p['initial_velocity_std_m_s'],
+            'max_coast_s': p['max_coast_s'],
+            'default_variance_m2': float(p['camera.noise_m']) ** 2,
+        }
+        prefix = 'static_' if static else ''
+        if self.kind == 'kalman':
+            common['accel_psd_m2_s3'] = p[f'kalman.{prefix}accel_psd_m2_s3']
+        else:
+            common['accel_psd_m2_s3'] = p['coast_accel_psd_m2_s3']
+            common['residual_tau_s'] = p['residual_tau_s']
+            common['velocity_std_floor_m_s'] = p['velocity_std_floor_m_s']
+            if self.kind == 'super_twisting':
+                common['lipschitz_bound_m_s2'] = p[f'super_twisting.{prefix}lipschitz_bound_m_s2']
+            else:
+                common['cutoff_hz'] = p[f'finite_difference.{prefix}cutoff_hz']
+        return common
+
+    @staticmethod
+    def _arm_tuning(p: dict[str, Any]) -> dict[str, Any]:
+        weight = {'encoders': 1.0, 'servo': 0.0, 'blend': p['arm.encoder_weight']}[p['arm.source']]
+        r_enc = float(p['arm.encoder_pulley_radius_m'])
+        return {
+            'lipschitz_bound_rad_s2': p['arm.lipschitz_bound_rad_s2'],
+            'imu_weight': p['arm.imu_weight'],
+            'encoder_weight': weight,
+            'encoder_pulley_radius_m': r_enc if r_enc > 0.0 else None,
+            'encoder_offsets_rad': list(p['arm.encoder_offsets_rad']),
+            'max_source_age_s': p['arm.max_source_age_s'],
+            'max_coast_s': p['arm.max_coast_s'],
+        }
+
+    def _check(self, changed: dict[str, Any]) -> str | None:
+        """Why a live change cannot be used, or None (nothing is applied here)."""
+        for name in changed:
+            kinds = KIND_PARAMS.get(name)
+            if kinds is not None and self.kind not in kinds:
+                return (
+                    f'{name} tunes the {" / ".join(kinds)} estimator; this observer runs '
+                    f'{self.kind} (estimator is fixed at start)'
+                )
+        if 'arm.encoder_weight' in changed and self.arm_source != 'blend':
+            return (
+                f'arm.encoder_weight is used only with arm.source blend; this observer runs '
+                f'arm.source {self.arm_source} (fixed at start)'
+            )
+        merged = {**self.p, **changed}
+        if 'arm.encoder_offsets_rad' in changed and len(changed['arm.encoder_offsets_rad']) != 4:
+            return 'arm.encoder_offsets_rad needs 4 values (one per encoder)'
+        try:
+            for static in (False, True):  # the same checks the running estimators make
+                make_estimator(self.kind, **self._estimator_tuning(merged, static))
+            ArmStateEstimator(self.rig, **self._arm_tuning(merged))
+        except (ValueError, TypeError) as error:
+            return f'refused: {error}'
+        return None
+
+    def _apply(self, changed: dict[str, Any]) -> None:
+        """Apply checked live values to the running estimators, selector and timers."""
+        self.p.update(changed)
+        p = self.p
+        if ESTIMATOR_PARAMS.intersection(changed):
+            for track in self.tracks:
+                track.estimator.retune(  # type: ignore[attr-defined]
+                    **self._estimator_tuning(p, static=track.rail is None)
+                )
+            if 'camera.noise_m' in changed:
+                self._set_camera_variances(float(p['camera.noise_m']))
+        arm_changes = {ARM_PARAMS[n] for n in changed if n in ARM_PARAMS}
+        if arm_changes:
+            tuning = self._arm_tuning(p)
+            self.arm.retune(**{k: tuning[k] for k in arm_changes})
+        if 'arm.imu_weight' in changed and p['arm.imu_weight'] > 0.0:
+            self._subscribe_imu()
+        if 'arm.fallback_timeout_s' in changed:
+            self.selector.fallback_timeout_s = float(p['arm.fallback_timeout_s'])
+        if 'input_timeout_s' in changed:
+            self.watch.timeout_s = float(p['input_timeout_s'])
+        self._stale_timeout_s = float(p['stale_timeout_s'])
+        self._max_future_s = float(p['max_future_s'])
+        self._obstacle_timeout_s = float(p['obstacle_timeout_s'])
+        self._association_gate = float(p['sonar.association_gate_chi2'])
+        self._cylinder_height_m = float(p['obstacles.cylinder_height_m'])
+        if 'publish_rate_hz' in changed:
+            self.period_s = 1.0 / float(p['publish_rate_hz'])
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(self.period_s, _quiet_on_shutdown(self._on_timer))
+        if 'markers_rate_hz' in changed:
+            self._set_markers_rate(float(p['markers_rate_hz']))
+        self.diagnostics.count('live_parameter_changes')
+
+    def _set_camera_variances(self, noise_m: float) -> None:
+        """A camera sample's per-axis variance per track (constant: the noise and the rail are
+        fixed between parameter changes); refilled in place."""
+        for track in self.tracks:
+            cov = noise_m**2 * np.eye(3)
+            if track.rail is not None:
+                cov = project_covariance_onto_line(
+                    cov, track.rail.direction, track.rail.floor_variance_m2
+                )
+            track.camera_var_m2[:] = np.diag(cov)
+
+    def _set_markers_rate(self, rate_hz: float) -> None:
+        if self._markers_timer is not None:
+            self.destroy_timer(self._markers_timer)
+            self._markers_timer = None
+        if rate_hz > 0.0:
+            self._markers_timer = self.create_timer(
+                1.0 / rate_hz, _quiet_on_shutdown(self._publish_markers)
+            )
+
+    def _subscribe_imu(self) -> None:
+        if self._imu_subscription is None:
+            self._imu_subscription = self.create_subscription(
+                Imu, '/tip/imu', _quiet_on_shutdown(self._on_imu), SENSOR_QOS
+            )
 
     def _warm_up(self) -> None:
         """Compile (first start on a machine, ~3 s) or load from numba's disk cache (~0.4 s)
@@ -429,26 +701,8 @@ class ObserverNode(Node):
         return tracks
 
     def _make_estimator(self, p: dict[str, object], static: bool) -> object:
-        common: dict[str, object] = {
-            'gate_chi2': p['gate_chi2'],
-            'max_consecutive_rejections': p['max_consecutive_rejections'],
-            'initial_velocity_std_m_s': p['initial_velocity_std_m_s'],
-            'max_coast_s': p['max_coast_s'],
-            'default_variance_m2': float(p['camera.noise_m']) ** 2,  # type: ignore[arg-type]
-        }
-        prefix = 'static_' if static else ''
-        if self.kind == 'kalman':
-            common['accel_psd_m2_s3'] = p[f'kalman.{prefix}accel_psd_m2_s3']
-        else:
-            common['accel_psd_m2_s3'] = p['coast_accel_psd_m2_s3']
-            common['residual_tau_s'] = p['residual_tau_s']
-            common['velocity_std_floor_m_s'] = p['velocity_std_floor_m_s']
-            if self.kind == 'super_twisting':
-                common['lipschitz_bound_m_s2'] = p[f'super_twisting.{prefix}lipschitz_bound_m_s2']
-            else:
-                common['cutoff_hz'] = p[f'finite_difference.{prefix}cutoff_hz']
         try:
-            return make_estimator(self.kind, **common)
+            return make_estimator(self.kind, **self._estimator_tuning(p, static))
         except (ValueError, TypeError) as error:
             raise StartupError(f'estimator parameters: {error}') from None
 
@@ -549,16 +803,16 @@ class ObserverNode(Node):
             return
         if not self._check_stamp(source, t):
             return
-        if t <= self._last_stamp[source]:
-            self._reject(source, 'out_of_order')
+        self.watch.seen(source, self._now_checked_s)
+        decision = self.selector.offer(source, t)
+        if decision != FEED:
+            if decision == OUT_OF_ORDER:
+                self._reject(source, 'out_of_order')
+            else:
+                self.diagnostics.count(f'{source}_standby')
             return
-        self._last_stamp[source] = t
-        primary_age_s = t - self._last_stamp.get(self.arm_source, -math.inf)
-        if self.arm_source not in ('blend', source) and (primary_age_s <= self._fallback_timeout_s):
-            # Fallback stream: used only while the primary one has been silent for a while
-            # (servo angles include cable stretch, so switching costs a small jump).
-            self.diagnostics.count(f'{source}_standby')
-            return
+        if self.selector.feeding != self._arm_feeding:
+            self._arm_stream_switched()
         update = (
             self.arm.update_servo_angles if source == 'servo' else self.arm.update_encoder_angles
         )
@@ -569,6 +823,15 @@ class ObserverNode(Node):
             # Same stamp as the partner stream (kept for the blend) or non-finite result.
             self.diagnostics.count(f'{source}_not_fed')
 
+    def _arm_stream_switched(self) -> None:
+        """The arm estimate now comes from another stream: say so on /diagnostics at once."""
+        self._arm_feeding = self.selector.feeding
+        self.diagnostics.set_value('arm_stream', self._arm_feeding)
+        self.diagnostics.set_value('arm_stream_switches', self.selector.switches)
+        if self.selector.switches:
+            self._update_status()
+            self.diagnostics.publish()
+
     def _on_imu(self, message: Imu) -> None:
         t = stamp_to_s(message.header.stamp)
         q = message.orientation
@@ -578,6 +841,7 @@ class ObserverNode(Node):
             return
         if not self._check_stamp('imu', t):
             return
+        self.watch.seen('imu', self._now_checked_s)
         if self.arm.update_imu_orientation(t, quat):
             self._tick('imu_accepted')
         else:
@@ -597,6 +861,7 @@ class ObserverNode(Node):
             return
         if not self._check_stamp('camera', t):
             return
+        self.watch.seen('camera', self._now_checked_s)
         centre = track.camera_z  # the estimators copy what they keep
         centre[0], centre[1], centre[2] = x, y, z
         if track.rail is not None:
@@ -609,6 +874,8 @@ class ObserverNode(Node):
         if math.isnan(r):
             self._reject('sonar', 'nonfinite')
             return
+        # No echo (+inf) or too close (-inf) are readings: the sonar is alive.
+        self.watch.seen('sonar', self._now_s())
         if r == math.inf:
             self._reject('sonar', 'no_return')
             return
@@ -713,6 +980,10 @@ class ObserverNode(Node):
 
     def _on_timer(self) -> None:
         now = self._now_s()
+        if self.watch.check(now):
+            # An input went silent or came back: report it now, not at the next 1 Hz report.
+            self._update_status()
+            self.diagnostics.publish()
         if self.arm.t_s > -math.inf and now - self._last_arm_publish_s > 1.5 * self.period_s:
             self._publish_arm()  # coasting: no arm sample for more than a period
         for track in self.tracks:
@@ -760,11 +1031,24 @@ class ObserverNode(Node):
             )
         self.diagnostics.set_value('arm_accepted', self.arm.accepted)
         self.diagnostics.set_value('arm_rejected', self.arm.rejected)
+        now = self._now_s()
+        silent = self.watch.silent
+        self.diagnostics.set_value('silent_inputs', ','.join(silent) if silent else 'none')
+        for track in self.tracks:
+            if track.estimator.initialised:  # type: ignore[attr-defined]
+                age = max(0.0, now - track.estimator.last_update_s)  # type: ignore[attr-defined]
+                self.diagnostics.set_value(f'coast_s_{track.obstacle_id}', f'{age:.3f}')
+        notes = [f'{name} silent for {self.watch.silent_for_s(name, now):.2f} s' for name in silent]
+        primary = self.arm_source
+        if primary != 'blend' and self.selector.feeding not in ('', primary):
+            notes.append(f'arm state from {self.selector.feeding} ({primary} silent)')
         if len(started) < len(self.tracks):
             missing = [t.obstacle_id for t in self.tracks if t not in started]
-            self.diagnostics.set_status(diag.WARN, 'no measurement yet: ' + ', '.join(missing))
+            notes.append('no measurement yet: ' + ', '.join(missing))
         elif lost:
-            self.diagnostics.set_status(diag.WARN, 'coasting: ' + ', '.join(lost))
+            notes.append('coasting: ' + ', '.join(lost))
+        if notes:
+            self.diagnostics.set_status(diag.WARN, '; '.join(notes))
         else:
             self.diagnostics.set_status(diag.OK, f'tracking {len(self.tracks)} obstacles')
 
@@ -788,7 +1072,7 @@ class ObserverNode(Node):
             body.pose.orientation.w = 1.0
             body.pose.position.x, body.pose.position.y = float(p[0]), float(p[1])
             if track.kind == 'cylinder':
-                h = float(self.p['obstacles.cylinder_height_m'])
+                h = self._cylinder_height_m
                 body.type = Marker.CYLINDER
                 body.pose.position.z = float(p[2]) + 0.5 * h
                 body.scale.x, body.scale.y, body.scale.z = d, d, max(h, 1e-3)

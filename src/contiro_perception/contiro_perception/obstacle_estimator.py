@@ -65,9 +65,11 @@ __all__ = [
     'EstimatorStats',
     'ObstacleEstimator',
     'ResidualCovariance',
+    'checked_positive',
     'constant_velocity_covariance',
     'constant_velocity_transition',
     'make_estimator',
+    'retune_residuals',
     'white_acceleration_noise',
 ]
 
@@ -185,6 +187,22 @@ def _non_negative(value: float, name: str) -> float:
     return v
 
 
+def checked_positive(value: Any, name: str) -> float:
+    """``value`` as a float, ``ValueError`` unless finite and > 0 (for the ``retune`` checks)."""
+    return _positive(value, name)
+
+
+def retune_residuals(residuals: ResidualCovariance, checked: dict[str, Any]) -> None:
+    """Apply the checked ``residual_tau_s`` / ``velocity_std_floor_m_s`` /
+    ``initial_velocity_std_m_s`` of a ``retune`` to an estimator's residual covariance."""
+    if 'residual_tau_s' in checked:
+        residuals.tau_s = checked['residual_tau_s']
+    if 'velocity_std_floor_m_s' in checked:
+        residuals.velocity_std_floor_m_s = checked['velocity_std_floor_m_s']
+    if 'initial_velocity_std_m_s' in checked:
+        residuals.initial_velocity_std_m_s = checked['initial_velocity_std_m_s']
+
+
 def _vector3(value: ArrayLike, name: str) -> FloatArray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (3,):
@@ -256,6 +274,57 @@ class BaseObstacleEstimator(ABC):
         self._scratch_cov = np.zeros((2, 6, 6))
         self._work = np.zeros((3, 10))
         self._default_variance = np.full(3, self.default_variance_m2)
+
+    # ------------------------------------------------------------------ live tuning
+    def tunable(self) -> tuple[str, ...]:
+        """Names :meth:`retune` accepts (the keyword arguments that are tuning, not structure)."""
+        return (
+            'gate_chi2',
+            'max_consecutive_rejections',
+            'initial_velocity_std_m_s',
+            'max_coast_s',
+            'accel_psd_m2_s3',
+            'default_variance_m2',
+        )
+
+    def retune(self, **params: Any) -> None:
+        """Change tuning while the estimator runs; the state, its covariance and the counters
+        are kept, and the next ``update`` / ``state_into`` use the new values.
+
+        All values are checked before any is applied (``ValueError`` for a bad value,
+        ``TypeError`` for a name not in :meth:`tunable`), so a refused change leaves the
+        estimator as it was. Arrays the compiled steps read are refilled in place.
+        """
+        unknown = sorted(set(params) - set(self.tunable()))
+        if unknown:
+            raise TypeError(f'{type(self).__name__} cannot retune {", ".join(unknown)}')
+        self._apply_tuning(self._check_tuning(params))
+
+    def _check_tuning(self, params: dict[str, Any]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name, value in params.items():
+            if name == 'max_consecutive_rejections':
+                if isinstance(value, bool) or int(value) != value or int(value) < 1:
+                    raise ValueError(f'{name} must be an integer >= 1, got {value!r}')
+                out[name] = int(value)
+            elif name == 'accel_psd_m2_s3':
+                out[name] = _non_negative(value, name)
+            elif name in (
+                'gate_chi2',
+                'initial_velocity_std_m_s',
+                'max_coast_s',
+                'default_variance_m2',
+            ):
+                out[name] = _positive(value, name)
+        return out
+
+    def _apply_tuning(self, checked: dict[str, Any]) -> None:
+        for name, value in checked.items():
+            if name == 'default_variance_m2':
+                self.default_variance_m2 = value
+                self._default_variance[:] = value
+            elif name in BaseObstacleEstimator.tunable(self):
+                setattr(self, name, value)
 
     # ------------------------------------------------------------------ public API
     @property

@@ -62,6 +62,8 @@ from contiro_perception.obstacle_estimator import (
     BaseObstacleEstimator,
     FloatArray,
     ResidualCovariance,
+    checked_positive,
+    retune_residuals,
 )
 
 Discretisation = Literal['implicit', 'explicit']
@@ -248,6 +250,34 @@ class SuperTwistingObstacleEstimator(BaseObstacleEstimator):
         self._res_new = np.zeros((4, 3))
         if discretisation != 'implicit':
             self.compiled = False  # only the implicit step has a kernel
+
+    def tunable(self) -> tuple[str, ...]:
+        return (
+            *super().tunable(),
+            'lipschitz_bound_m_s2',
+            'residual_tau_s',
+            'velocity_std_floor_m_s',
+        )
+
+    def _check_tuning(self, params: dict[str, Any]) -> dict[str, Any]:
+        out = super()._check_tuning(params)
+        if 'lipschitz_bound_m_s2' in params:
+            lb = np.asarray(params['lipschitz_bound_m_s2'], dtype=np.float64)
+            if lb.shape not in ((), (3,)):
+                raise ValueError(f'lipschitz_bound_m_s2 must be a scalar or (3,), got {lb.shape}')
+            out['lipschitz_bound_m_s2'] = levant_gains(lb)  # ValueError unless finite, > 0
+        for name in ('residual_tau_s', 'velocity_std_floor_m_s'):
+            if name in params:
+                out[name] = checked_positive(params[name], name)
+        return out
+
+    def _apply_tuning(self, checked: dict[str, Any]) -> None:
+        super()._apply_tuning(checked)
+        if 'lipschitz_bound_m_s2' in checked:
+            l1, l2 = checked['lipschitz_bound_m_s2']
+            self._diff.lambda1[:] = l1  # in place: the compiled step reads these arrays
+            self._diff.lambda2[:] = l2
+        retune_residuals(self._residuals, checked)
 
     @property
     def differentiator(self) -> SuperTwistingDifferentiator:
