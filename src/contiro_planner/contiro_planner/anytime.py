@@ -120,6 +120,16 @@ class AnytimeBudget:
         else:
             self._headroom = 0
 
+    def reconfigure(self, config: AnytimeConfig) -> None:
+        """Use new limits from the next solve on (a live parameter change); the current budget
+        is kept, clamped into the new limits."""
+        self.config = config
+        self._samples = self._quantise(self._samples)  # clamped into [min, nominal]
+        self._iterations = min(
+            config.nominal_iterations, max(config.min_iterations, self._iterations)
+        )
+        self._headroom = 0
+
     def reset(self) -> None:
         """Back to the nominal budget."""
         self._samples = self.config.nominal_samples

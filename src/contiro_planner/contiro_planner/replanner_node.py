@@ -54,8 +54,7 @@ from contiro_ros_common.conversions import (
 from contiro_ros_common.node_main import StartupError, main_for
 from contiro_ros_common.params import (
     ParamSpec,
-    add_validation,
-    declare_parameters,
+    declare_node_parameters,
     declare_rig_parameters,
 )
 from contiro_ros_common.qos import COMMAND_QOS, DEFAULT_QOS, STATE_QOS
@@ -86,61 +85,54 @@ _TASK_DESCRIPTIONS = {
     'task.v_leg_duration_s': 'V path: duration of each leg [s]',
 }
 
+# Live parameters (``live=True``) take effect from the next cycle: the timer is re-created, the
+# anytime budget reconfigured, STO-MPC retuned in place (StoMpc.retune). The others fix the
+# node's structure (planner, buffers sized by samples and horizon, task, obstacle list) and are
+# read-only while it runs. ``planner`` and ``task.kind`` have no usable default: a rig user
+# must state them (config/replanner.yaml does).
 PARAMS = (
-    ParamSpec('planner', 'sto_mpc', 'planning method', read_only=True, choices=PLANNER_KINDS),
+    ParamSpec('planner', 'sto_mpc', 'planning method', choices=PLANNER_KINDS, required=True),
     ParamSpec(
-        'replan_rate_hz', 20.0, 'replanning rate [Hz] (paper: 10-100)', 10.0, 100.0, read_only=True
+        'replan_rate_hz', 20.0, 'replanning rate [Hz] (paper: 10-100)', 10.0, 100.0, live=True
+    ),
+    ParamSpec('blend_s', 3.0, 'smooth approach from the start pose to the task [s]', 0.5, 30.0),
+    ParamSpec('start_delay_s', 1.0, 'wait after the first state before moving [s]', 0.0, 60.0),
+    ParamSpec('path_topic', '', 'nav_msgs/Path task reference topic ("" = use task.*)'),
+    ParamSpec(
+        'state_timeout_s', 0.2, '/arm/state older than this: no plan [s]', 0.01, 5.0, live=True
     ),
     ParamSpec(
-        'blend_s',
-        3.0,
-        'smooth approach from the start pose to the task [s]',
-        0.5,
-        30.0,
-        read_only=True,
+        'obstacle_timeout_s',
+        5.0,
+        'forget an obstacle not seen for this long [s]',
+        0.1,
+        600.0,
+        live=True,
     ),
-    ParamSpec(
-        'start_delay_s',
-        1.0,
-        'wait after the first state before moving [s]',
-        0.0,
-        60.0,
-        read_only=True,
-    ),
-    ParamSpec(
-        'path_topic', '', 'nav_msgs/Path task reference topic ("" = use task.*)', read_only=True
-    ),
-    ParamSpec('state_timeout_s', 0.2, '/arm/state older than this: no plan [s]', 0.01, 5.0),
-    ParamSpec(
-        'obstacle_timeout_s', 5.0, 'forget an obstacle not seen for this long [s]', 0.1, 600.0
-    ),
-    ParamSpec('obstacles.ids', ['static_0', 'slider_0'], 'known obstacle ids', read_only=True),
-    ParamSpec(
-        'obstacles.radii_m',
-        [0.025, 0.025],
-        'radius per known obstacle id [m]',
-        0.001,
-        1.0,
-        read_only=True,
-    ),
+    ParamSpec('obstacles.ids', ['static_0', 'slider_0'], 'known obstacle ids'),
+    ParamSpec('obstacles.radii_m', [0.025, 0.025], 'radius per known obstacle id [m]', 0.001, 1.0),
     ParamSpec(
         'obstacles.kinds',
         ['cylinder', 'sphere'],
         'per known id: cylinder (vertical, from the base plane; /obstacles/odom gives its axis '
         'foot) or sphere',
-        read_only=True,
     ),
     ParamSpec(
-        'obstacles.cylinder_height_m', 0.6, 'height of the vertical cylinders [m]', 0.0, 10.0
+        'obstacles.cylinder_height_m',
+        0.6,
+        'height of the vertical cylinders [m]',
+        0.0,
+        10.0,
+        live=True,
     ),
-    ParamSpec('samples', 1024, 'STO-MPC: sampled control sequences K', 8, 65536, read_only=True),
+    ParamSpec('samples', 1024, 'STO-MPC: sampled control sequences K', 8, 65536),
     ParamSpec(
         'min_samples',
         128,
         'STO-MPC: fewest samples the anytime budget may use when solves run long (<= samples)',
         8,
         65536,
-        read_only=True,
+        live=True,
     ),
     ParamSpec(
         'solve_budget_fraction',
@@ -148,27 +140,27 @@ PARAMS = (
         'STO-MPC: the anytime budget keeps solves within this fraction of the replanning period',
         0.1,
         1.0,
-        read_only=True,
+        live=True,
     ),
-    ParamSpec('horizon_steps', 0, 'horizon N (0 = rig.mpc_horizon_steps)', 0, 500, read_only=True),
-    ParamSpec('step_s', 0.0, 'horizon step dt [s] (0 = rig.mpc_step_s)', 0.0, 1.0, read_only=True),
-    ParamSpec('confidence', 0.95, 'chance-constraint confidence level', 0.5, 0.999, read_only=True),
+    ParamSpec('horizon_steps', 0, 'horizon N (0 = rig.mpc_horizon_steps)', 0, 500),
+    ParamSpec('step_s', 0.0, 'horizon step dt [s] (0 = rig.mpc_step_s)', 0.0, 1.0),
+    ParamSpec('confidence', 0.95, 'chance-constraint confidence level', 0.5, 0.999, live=True),
     ParamSpec(
         'safety_distance_m',
         0.01,
         'required surface clearance before uncertainty [m]',
         0.0,
         0.2,
-        read_only=True,
+        live=True,
     ),
-    ParamSpec('seed', 0, 'sampling seed (same seed, same plans)', 0, 2**31 - 1, read_only=True),
+    ParamSpec('seed', 0, 'sampling seed (same seed, same plans)', 0, 2**31 - 1),
     ParamSpec(
         'joint_speed_limit_rad_s',
         0.0,
         'bending-rate limit |du| of the plans [rad/s] (0 = from the servo speed)',
         0.0,
         20.0,
-        read_only=True,
+        live=True,
     ),
     ParamSpec(
         'noise_std_rad_s2',
@@ -176,7 +168,7 @@ PARAMS = (
         'STO-MPC: std of the sampled bending accelerations [rad/s^2]',
         0.01,
         100.0,
-        read_only=True,
+        live=True,
     ),
     ParamSpec(
         'tip_accel_limit_m_s2',
@@ -184,7 +176,7 @@ PARAMS = (
         'tip-acceleration limit of the plans (residual vibration) [m/s^2]',
         0.01,
         100.0,
-        read_only=True,
+        live=True,
     ),
     ParamSpec(
         'anchor_tolerance_rad',
@@ -193,27 +185,36 @@ PARAMS = (
         'within this of it, else from the measured state [rad] (0 = always measured)',
         0.0,
         0.5,
-        read_only=True,
+        live=True,
     ),
     *(
         ParamSpec(
             name,
             default,
             _TASK_DESCRIPTIONS[name],
-            read_only=True,
             choices=('o', 'v') if name == 'task.kind' else (),
+            required=name == 'task.kind',
         )
         for name, default in TASK_DEFAULTS.items()
     ),
 )
 
+#: Live parameters that retune the planner itself (StoMpc.TUNABLE; node name = config field).
+PLANNER_TUNING = (
+    'confidence',
+    'safety_distance_m',
+    'tip_accel_limit_m_s2',
+    'joint_speed_limit_rad_s',
+    'noise_std_rad_s2',
+)
+BUDGET_PARAMS = ('min_samples', 'solve_budget_fraction', 'replan_rate_hz')
+
 
 class ReplannerNode(Node):
-    def __init__(self) -> None:
-        super().__init__('replanner')
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__('replanner', **node_options)
         self.rig = declare_rig_parameters(self)
-        p = declare_parameters(self, PARAMS)
-        add_validation(self, PARAMS)
+        p = declare_node_parameters(self, PARAMS, apply=self._apply, check=self._check)
         self.p = p
         if len(p['obstacles.ids']) != len(p['obstacles.radii_m']):
             raise StartupError('parameter obstacles.radii_m needs one radius per obstacles.ids')
@@ -253,18 +254,8 @@ class ReplannerNode(Node):
             raise StartupError(f'planner parameters refused: {error}') from None
         self.budget: AnytimeBudget | None = None
         if isinstance(self.planner, StoMpc):
-            fraction = float(p['solve_budget_fraction'])
             try:
-                self.budget = AnytimeBudget(
-                    AnytimeConfig(
-                        period_s=1.0 / p['replan_rate_hz'],
-                        nominal_samples=int(p['samples']),
-                        min_samples=int(p['min_samples']),
-                        nominal_iterations=self.planner.config.iterations,
-                        target_fraction=fraction,
-                        grow_fraction=0.6 * fraction,
-                    )
-                )
+                self.budget = AnytimeBudget(self._budget_config(p))
             except ValueError as error:
                 raise StartupError(f'anytime budget refused: {error}') from None
             # compile / load the kernels now, not in the first solve (a cold compile is ~10 s)
@@ -297,8 +288,62 @@ class ReplannerNode(Node):
         self._init_reference_message(self.planner.horizon_steps + 1)
         self._last_published_s = -math.inf
         self._solve_times: list[float] = []
-        self.create_timer(1.0 / p['replan_rate_hz'], self._tick)
+        # Held by a solve and by a live change of the planner or its budget (a change waits
+        # for the running solve, at most one period).
+        self._planner_lock = threading.Lock()
+        self._timer = self.create_timer(1.0 / p['replan_rate_hz'], self._tick)
         self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
+
+    # ------------------------------------------------------------------ live parameters
+    def _budget_config(self, p: dict[str, Any]) -> AnytimeConfig:
+        fraction = float(p['solve_budget_fraction'])
+        assert isinstance(self.planner, StoMpc)
+        return AnytimeConfig(
+            period_s=1.0 / p['replan_rate_hz'],
+            nominal_samples=int(p['samples']),
+            min_samples=int(p['min_samples']),
+            nominal_iterations=self.planner.config.iterations,
+            target_fraction=fraction,
+            grow_fraction=0.6 * fraction,
+        )
+
+    @staticmethod
+    def _planner_changes(changed: dict[str, Any]) -> dict[str, Any]:
+        out = {name: changed[name] for name in PLANNER_TUNING if name in changed}
+        if out.get('joint_speed_limit_rad_s') == 0.0:
+            out['joint_speed_limit_rad_s'] = None  # 0: from the servo speed
+        return out
+
+    def _check(self, changed: dict[str, Any]) -> str | None:
+        """Why a live change cannot be used, or None (nothing is applied here)."""
+        merged = {**self.p, **changed}
+        sto_only = [n for n in changed if n in PLANNER_TUNING or n in BUDGET_PARAMS[:2]]
+        if sto_only and not isinstance(self.planner, StoMpc):
+            return (
+                f'{sto_only[0]} is retuned live only by sto_mpc; this replanner runs '
+                f'{self.p["planner"]} (restart it with the new value)'
+            )
+        if isinstance(self.planner, StoMpc):
+            try:
+                self.planner.tuned(**self._planner_changes(changed))
+                self._budget_config(merged)
+            except (ValueError, TypeError) as error:
+                return f'refused: {error}'
+        return None
+
+    def _apply(self, changed: dict[str, Any]) -> None:
+        """Apply checked live values to the running planner, budget and timer."""
+        self.p.update(changed)
+        planner_changes = self._planner_changes(changed)
+        with self._planner_lock:
+            if planner_changes and isinstance(self.planner, StoMpc):
+                self.planner.retune(**planner_changes)
+            if self.budget is not None and any(n in changed for n in BUDGET_PARAMS):
+                self.budget.reconfigure(self._budget_config(self.p))
+        if 'replan_rate_hz' in changed:
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(1.0 / self.p['replan_rate_hz'], self._tick)
+        self.diagnostics.count('live_parameter_changes')
 
     # ------------------------------------------------------------------ inputs
     def _now_s(self) -> float:
@@ -425,18 +470,19 @@ class ReplannerNode(Node):
             return
         u0, du0 = self._plan_start(now, _stamp, u, du)
         obstacles = self._planner_obstacles(list(fresh.values()), u0)
-        if self.budget is not None and isinstance(self.planner, StoMpc):
-            self.planner.set_budget(self.budget.samples, self.budget.iterations)
-        started = time.perf_counter()
-        try:
-            plan = self.planner.plan(now, u0, du0, reference, obstacles)
-        except ValueError as error:
-            self.diagnostics.count('plan_errors')
-            self.diagnostics.error(f'plan: {error}')
-            return
-        solve_s = time.perf_counter() - started
-        if self.budget is not None:
-            self.budget.record(solve_s)
+        with self._planner_lock:
+            if self.budget is not None and isinstance(self.planner, StoMpc):
+                self.planner.set_budget(self.budget.samples, self.budget.iterations)
+            started = time.perf_counter()
+            try:
+                plan = self.planner.plan(now, u0, du0, reference, obstacles)
+            except ValueError as error:
+                self.diagnostics.count('plan_errors')
+                self.diagnostics.error(f'plan: {error}')
+                return
+            solve_s = time.perf_counter() - started
+            if self.budget is not None:
+                self.budget.record(solve_s)
         self._last_plan = plan
         # Published from the publish time on: the controller then never receives a reference
         # older than one already sent (an overrun cycle may have sent a shifted plan meanwhile).

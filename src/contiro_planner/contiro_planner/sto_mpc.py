@@ -41,7 +41,7 @@ import functools
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -298,6 +298,41 @@ class StoMpc:
             )
         self._samples = samples
         self._iterations = iterations
+
+    # ---------------------------------------------------------------- live tuning
+    #: Config fields :meth:`retune` may change while running: none of them sizes a buffer.
+    TUNABLE = (
+        'confidence',
+        'safety_distance_m',
+        'tip_accel_limit_m_s2',
+        'joint_speed_limit_rad_s',
+        'noise_std_rad_s2',
+    )
+
+    def tuned(self, **changes: Any) -> tuple[StoMpcConfig, TrajectoryEvaluator]:
+        """The config and evaluator :meth:`retune` would use; ``ValueError`` for a value the
+        planner cannot use, ``TypeError`` for a field not in ``TUNABLE``. Changes nothing."""
+        unknown = sorted(set(changes) - set(self.TUNABLE))
+        if unknown:
+            raise TypeError(f'StoMpc cannot retune {", ".join(unknown)} while running')
+        config = replace(self.config, **changes)  # __post_init__ checks the values
+        evaluator = TrajectoryEvaluator(config, self.rig)
+        return config, evaluator
+
+    def retune(self, **changes: Any) -> None:
+        """Apply tuning changes (``TUNABLE``; ``joint_speed_limit_rad_s=None``: from the servo
+        speed) from the next ``plan`` on. The kernels' parameter vector and the noise arrays
+        are refilled in place, so the preallocated sample buffers stay as they are; the warm
+        start is kept. Nothing changes when a value is refused (``ValueError``)."""
+        config, evaluator = self.tuned(**changes)
+        self.config = config
+        self.evaluator = evaluator
+        self._kparams[:] = evaluator.kernel_params()
+        sigma = config.noise_std_rad_s2
+        self._clip = chance_quantile(0.5 + 0.5 * config.noise_clip_confidence) * sigma
+        np.multiply(self._filter, sigma, out=self._filter64)
+        self._filter32[:] = self._filter64
+        self._control_gain = config.control_cost_gamma / sigma**2
 
     # ---------------------------------------------------------------- protocol
     @property
