@@ -2,9 +2,11 @@
 # See docs/control.md (Sec. 11: actuation and tuning on the mock). Floats carry a dot.
 controller:
   ros__parameters:
-    controller: ado_ritsmc         # ado_ritsmc | fntsmc (baseline, same actuation path)
-    actuation: position            # position: MX-64 position loop, tension through cable stretch
-                                   # torque: goal torques T_i * r_p (limit-cycles less robustly)
+    # Live parameters (ros2 param set) take effect on the next cycle; the others (controller,
+    # rate_hz, trigger, cables_preloaded) are fixed at start. docs/control.md, parameters.
+    controller: ado_ritsmc         # REQUIRED: ado_ritsmc | fntsmc (baseline, same actuation path)
+    # What /servo/command carries (position | torque) is rig.servo_actuation in rig.yaml, the
+    # one value the controller and the bridge share.
     spring_anchor: measured        # measured | reference (cable spring toward u_ref, see docs)
     rate_hz: 100.0                 # paper: servo commands at 100 Hz
     trigger: state                 # state: run on each fresh /arm/state (least latency); timer
@@ -12,7 +14,11 @@ controller:
     state_age_soft_periods: 2.0    # state age (now - sample stamp) up to this many periods: full law
     state_age_hard_s: 0.05         # ... blended linearly to the safe-hold command up to this age;
                                    # at or above it the state is not acted on (safe hold)
-    reference_timeout_s: 0.0       # > 0: a /planner/reference older than this -> safe hold
+    reference_timeout_s: 0.5       # last /planner/reference older than this -> safe hold: 10
+                                   # missed 20 Hz replans, while the 1 s plan still has 0.5 s
+                                   # left (replanner horizon_steps 20 x 0.05 s); 0 = never
+    input_loss_stop_s: 0.5         # held this long for stale /arm/state or /planner/reference:
+                                   # stop /servo/command (the bridge's command timeout takes over)
     imu_timeout_s: 0.05            # older tip IMU samples are not fed to the vibration term
     use_imu: true
     latency_compensation: true     # predict /arm/state to now: u + age * du (age from the stamp)

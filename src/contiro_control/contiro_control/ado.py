@@ -109,6 +109,16 @@ class MomentumDisturbanceObserver:
     def gain_per_s(self) -> float:
         return self._gain
 
+    def set_gain(self, gain_per_s: float) -> None:
+        """Change ``G`` [1/s] keeping the current estimate ``d^`` (the auxiliary state is
+        shifted so that ``d^ = z + G p`` is continuous: no step in the command)."""
+        g = float(gain_per_s)
+        if not math.isfinite(g) or g < 0.0:
+            raise ValueError(f'gain_per_s must be finite and >= 0, got {gain_per_s!r}')
+        self._gain = g
+        if self._initialised:
+            self._z = self._estimate - g * self._p
+
     @property
     def estimate(self) -> FloatArray:
         """Current disturbance estimate ``d^`` (2,) [N m] (zero before the first reset)."""
@@ -197,6 +207,22 @@ class AdaptiveSwitchingGain:
     def value(self) -> float:
         """Current ``phi^`` [rad/s^2]."""
         return self._phi
+
+    def retune(self, step_delta: float, leakage_per_s: float, phi_max: float) -> None:
+        """New ``delta``, ``sigma`` and ``phi_max`` keeping ``phi^`` (projected on the new
+        bound). ValueError for a negative or non-finite value (nothing changed then)."""
+        for name, value in (
+            ('step_delta', step_delta),
+            ('leakage_per_s', leakage_per_s),
+            ('phi_max', phi_max),
+        ):
+            if not math.isfinite(float(value)) or float(value) < 0.0:
+                raise ValueError(f'{name} must be finite and >= 0, got {value!r}')
+        self.step_delta = float(step_delta)
+        self.leakage_per_s = float(leakage_per_s)
+        self.phi_max = float(phi_max)
+        self._phi0 = min(self._phi0, self.phi_max)
+        self._phi = min(self._phi, self.phi_max)
 
     def reset(self, phi: float | None = None) -> None:
         value = self._phi0 if phi is None else float(phi)

@@ -573,9 +573,14 @@ class StateFilter:
             self._biquad = None
         else:
             raise ValueError(f'filter kind must be lowpass, notch or none, got {kind!r}')
+        self.kind = kind
+        self.frequency_hz = float(frequency_hz)
+        self.q = float(q)
+        self.lead = bool(lead)
         self._delay = 0.0
         self._x = np.zeros(4)
         self._y = np.zeros(4)
+        self._seen = False  # apply_into has filtered a sample since the last reset
         if self._biquad is not None and lead:
             f_probe = 1e-4 * float(sample_rate_hz)
             phase = math.atan2(
@@ -589,8 +594,30 @@ class StateFilter:
         """Low-frequency group delay compensated on ``u`` [s] (0 without lead or filter)."""
         return self._delay
 
+    def retuned(
+        self, kind: str, frequency_hz: float, q: float, sample_rate_hz: float, lead: bool = True
+    ) -> StateFilter:
+        """A filter with new settings that continues from this one's output (a live change).
+
+        The new filter starts in steady state at this filter's last output before the lead
+        (``u_f, du_f``; the last input for ``kind = 'none'``), so the conditioned state does not
+        step except by the change of the lead ``(tau_g,new - tau_g,old) du_f``. ValueError for
+        settings the constructor refuses (this filter is then unchanged)."""
+        new = StateFilter(kind, frequency_hz, q, sample_rate_hz, lead)
+        if self._seen and new._biquad is not None:
+            source = self._y if self._biquad is not None else self._x
+            new._biquad.reset(source)
+            new._x[:] = self._x
+            new._y[:] = source
+            new._seen = True
+        elif self._seen:
+            new._x[:] = self._x
+            new._seen = True
+        return new
+
     def reset(self, u: ArrayLike, du: ArrayLike) -> None:
         """Start in steady state at ``(u, du)``."""
+        self._seen = False
         if self._biquad is not None:
             self._biquad.reset(np.concatenate([as_vector(u, 'u'), as_vector(du, 'du')]))
 
@@ -628,6 +655,7 @@ class StateFilter:
                 )
             out_u[:] = x[:2]
             out_du[:] = x[2:]
+            self._seen = True
             return
         y = self._y
         try:
@@ -635,6 +663,7 @@ class StateFilter:
         except ValueError:
             name = 'u' if not np.isfinite(x[:2]).all() else 'du'
             raise ValueError(f'{name} contains NaN or inf: {x}') from None
+        self._seen = True
         out_u[0] = y[0] + self._delay * y[2]
         out_u[1] = y[1] + self._delay * y[3]
         out_du[0] = y[2]

@@ -8,8 +8,9 @@ Thin ROS wrapper around the ROS-free core (``ritsmc``, ``fntsmc``, ``allocation`
 2. sample /planner/reference (``trajectory_msgs/JointTrajectory``; times = header stamp, or the
    receive time if the stamp is zero, + ``time_from_start``) at the current time;
 3. run ADO-RITSMC or FNTSMC (``controller``) with the tip IMU's specific force (/tip/imu);
-4. publish /servo/command (``servo_0..3``: ``position`` [rad] with ``actuation = position``,
-   ``effort`` [N m] with ``actuation = torque``) and /controller/debug.
+4. publish /servo/command (``servo_0..3``: ``position`` [rad] with ``rig.servo_actuation =
+   position``, ``effort`` [N m] with ``torque``; config/rig.yaml, the value the bridge reads
+   too) and /controller/debug.
 
 Supervision:
 
@@ -27,6 +28,12 @@ Supervision:
   out with age; at or above it the state is not acted on: safe hold (reason ``state_age``) on
   the hold command of the last pose acted on, left on the next sample younger than the hard
   bound, the law continuing without a restart;
+* inputs lost (``supervision.InputLossSupervisor``): after ``input_loss_stop_s`` in safe hold
+  for a stale /arm/state (``stale_state``, ``state_age``) or /planner/reference
+  (``stale_reference``), /servo/command stops (the bridge's command timeout takes the servos
+  to its safe state), /diagnostics reports ERROR "inputs lost: commands stopped (<topics>)",
+  /controller/debug mode 4; fresh inputs restart the law at the measured state with the
+  bumpless blend below. A reference that never arrived is not lost (the start pose is held);
 * /estop (``std_msgs/Bool``, transient local): ``true`` latches the emergency stop
   (``estop_action``: ``zero_effort`` = all servo torques 0, or ``hold`` = the safe-hold
   command) until ``false`` is received;
@@ -37,7 +44,8 @@ Supervision:
 
 /controller/debug (``std_msgs/Float64MultiArray``), layout ``DEBUG_FIELDS`` (also in
 ``layout.dim[0].label``): time, sliding variable (2), disturbance estimate (2) [N m], phi_hat,
-saturated (0/1), step time [us], mode (0 waiting, 1 active, 2 safe hold, 3 estop), tracking
+saturated (0/1), step time [us], mode (0 waiting, 1 active, 2 safe hold, 3 estop, 4 commands
+stopped for lost inputs), tracking
 error (2) [rad], effective reference (2) [rad], generalized torque (2) [N m], filtered measured
 bending (2) [rad], state age [s], state weight (1 normal, 0 hold). NaN where a field has no
 value (e.g. in safe hold). The 100 Hz path reuses preallocated messages and arrays, and the
@@ -49,6 +57,7 @@ from __future__ import annotations
 import array
 import math
 import time
+from typing import Any
 
 import numpy as np
 from rclpy.node import Node
@@ -66,6 +75,7 @@ from contiro_control.controller import (
 )
 from contiro_control.fntsmc import FntsmcController, FntsmcGains
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
+from contiro_control.supervision import InputLossSupervisor
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.references import min_jerk
 from contiro_ros_common import diagnostics as diag
@@ -79,8 +89,7 @@ from contiro_ros_common.conversions import (
 from contiro_ros_common.node_main import StartupError, main_for
 from contiro_ros_common.params import (
     ParamSpec,
-    add_validation,
-    declare_parameters,
+    declare_node_parameters,
     declare_rig_parameters,
 )
 from contiro_ros_common.qos import LATCHED_QOS, SENSOR_QOS, qos_for_topic
@@ -107,45 +116,70 @@ DEBUG_FIELDS = (
     'state_weight',
 )
 MODE_WAITING, MODE_ACTIVE, MODE_HOLD, MODE_ESTOP = 0.0, 1.0, 2.0, 3.0
+#: safe hold for lost inputs held longer than input_loss_stop_s: no /servo/command
+MODE_STOPPED = 4.0
 _D = {name: i for i, name in enumerate(DEBUG_FIELDS)}
 
 _RG = RitsmcGains.conservative()
 _FG = FntsmcGains()
+
+
+def _gain(name: str, default: float, description: str, minimum: float, maximum: float) -> ParamSpec:
+    """A gain: live (a retune takes effect on the next cycle; the controller's state carries
+    on), checked by the gain class of its law (``ControllerNode._check``)."""
+    return ParamSpec(name, default, description, minimum, maximum, live=True)
+
+
+#: Parameters. ``live``: applied from the next control cycle (``ControllerNode._apply``);
+#: the others fix the node's structure at start and are read-only.
 PARAMS = (
     ParamSpec(
-        'controller', 'ado_ritsmc', 'control law', read_only=True, choices=('ado_ritsmc', 'fntsmc')
-    ),
-    ParamSpec(
-        'actuation',
-        'position',
-        'servo mode: position (MX-64 position loop) or torque',
-        read_only=True,
-        choices=('position', 'torque'),
+        'controller',
+        'ado_ritsmc',
+        'control law (required: a run comparing methods must say which one it is)',
+        choices=('ado_ritsmc', 'fntsmc'),
+        required=True,
     ),
     ParamSpec(
         'spring_anchor',
         'measured',
         'position actuation: servo angles at the measured pose (tension exact at the sample) or '
         'at the reference pose (the cables add a passive spring toward the reference)',
-        read_only=True,
         choices=('measured', 'reference'),
+        live=True,
     ),
-    ParamSpec('rate_hz', 100.0, 'control rate [Hz]', 10.0, 1000.0, read_only=True),
+    ParamSpec('rate_hz', 100.0, 'control rate [Hz]', 10.0, 1000.0),
     ParamSpec(
         'trigger',
         'state',
         'state: compute on each fresh /arm/state (at most rate_hz; least latency), the timer '
         'only watches for stale input; timer: compute on the rate_hz timer',
-        read_only=True,
         choices=('state', 'timer'),
     ),
-    ParamSpec('stale_timeout_s', 0.2, '/arm/state older than this -> safe hold [s]', 0.005, 10.0),
+    ParamSpec(
+        'stale_timeout_s',
+        0.2,
+        '/arm/state older than this -> safe hold [s]',
+        0.005,
+        10.0,
+        live=True,
+    ),
     ParamSpec(
         'reference_timeout_s',
         0.0,
         'last /planner/reference older than this -> safe hold [s] (0 = never stale)',
         0.0,
         3600.0,
+        live=True,
+    ),
+    ParamSpec(
+        'input_loss_stop_s',
+        0.5,
+        'after this long in safe hold for a lost /arm/state or /planner/reference, stop '
+        'publishing /servo/command (the bridge command timeout takes over) [s]',
+        0.0,
+        3600.0,
+        live=True,
     ),
     ParamSpec(
         'state_age_soft_periods',
@@ -153,7 +187,7 @@ PARAMS = (
         'state age (now - /arm/state stamp) up to this many control periods: normal control',
         0.0,
         100.0,
-        read_only=True,
+        live=True,
     ),
     ParamSpec(
         'state_age_hard_s',
@@ -162,15 +196,23 @@ PARAMS = (
         'this the command is blended linearly towards it [s]',
         0.001,
         10.0,
-        read_only=True,
+        live=True,
     ),
-    ParamSpec('imu_timeout_s', 0.05, 'tip IMU sample older than this is not used [s]', 0.0, 10.0),
-    ParamSpec('use_imu', True, 'feed the tip IMU to the vibration term'),
+    ParamSpec(
+        'imu_timeout_s',
+        0.05,
+        'tip IMU sample older than this is not used [s]',
+        0.0,
+        10.0,
+        live=True,
+    ),
+    ParamSpec('use_imu', True, 'feed the tip IMU to the vibration term', live=True),
     ParamSpec(
         'latency_compensation',
         True,
         'predict /arm/state to now with its velocity (age = now - header stamp, clipped to '
         '[0, latency_compensation_max_s])',
+        live=True,
     ),
     ParamSpec(
         'latency_compensation_max_s',
@@ -180,87 +222,96 @@ PARAMS = (
         'positive rate feedback',
         0.0,
         1.0,
+        live=True,
     ),
     ParamSpec(
-        'blend_s', 0.5, 'bumpless blend of the reference from the measured pose [s]', 0.0, 10.0
+        'blend_s',
+        0.5,
+        'bumpless blend of the reference from the measured pose [s]',
+        0.0,
+        10.0,
+        live=True,
     ),
     ParamSpec(
         'estop_action',
         'zero_effort',
         'what /estop does',
         choices=('zero_effort', 'hold'),
+        live=True,
     ),
     ParamSpec(
         'cables_preloaded',
         True,
         'cables carry rig.cable_pretension_n at the contract servo angle (the mock does)',
-        read_only=True,
     ),
     ParamSpec(
         'measurement_filter',
         'lowpass',
         'conditioning of the measured state before the control law',
-        read_only=True,
         choices=('lowpass', 'notch', 'none'),
+        live=True,
     ),
-    ParamSpec('filter_frequency_hz', 15.0, 'low-pass cutoff / notch centre [Hz]', 0.1, 499.0),
-    ParamSpec('filter_q', 0.7071067811865476, 'filter quality factor', 0.05, 50.0),
+    ParamSpec(
+        'filter_frequency_hz',
+        15.0,
+        'low-pass cutoff / notch centre [Hz] (below rate_hz / 2)',
+        0.1,
+        499.0,
+        live=True,
+    ),
+    ParamSpec('filter_q', 0.7071067811865476, 'filter quality factor', 0.05, 50.0, live=True),
     ParamSpec(
         'filter_lead',
         True,
         'advance the filtered u by the filter group delay with the filtered rate',
-        read_only=True,
+        live=True,
     ),
     # ADO-RITSMC (defaults: RitsmcGains.conservative(), tuned on the mock, docs/control.md)
-    ParamSpec('gains.ado_ritsmc.c1', _RG.c1, 'surface linear e gain [1/s^2]', 0.0, 1.0e5),
-    ParamSpec('gains.ado_ritsmc.c2', _RG.c2, 'surface linear e_dot gain [1/s]', 0.0, 1.0e4),
-    ParamSpec('gains.ado_ritsmc.k1', _RG.k1, 'surface terminal e gain', 0.0, 1.0e5),
-    ParamSpec('gains.ado_ritsmc.k2', _RG.k2, 'surface terminal e_dot gain', 0.0, 1.0e4),
-    ParamSpec('gains.ado_ritsmc.terminal_ratio', _RG.terminal_ratio, 'p/q', 1.001, 1.999),
-    ParamSpec(
-        'gains.ado_ritsmc.reaching_linear_gain', _RG.reaching_linear_gain, 'K1 [1/s]', 0.0, 1e4
-    ),
-    ParamSpec(
+    _gain('gains.ado_ritsmc.c1', _RG.c1, 'surface linear e gain [1/s^2]', 0.0, 1.0e5),
+    _gain('gains.ado_ritsmc.c2', _RG.c2, 'surface linear e_dot gain [1/s]', 0.0, 1.0e4),
+    _gain('gains.ado_ritsmc.k1', _RG.k1, 'surface terminal e gain', 0.0, 1.0e5),
+    _gain('gains.ado_ritsmc.k2', _RG.k2, 'surface terminal e_dot gain', 0.0, 1.0e4),
+    _gain('gains.ado_ritsmc.terminal_ratio', _RG.terminal_ratio, 'p/q', 1.001, 1.999),
+    _gain('gains.ado_ritsmc.reaching_linear_gain', _RG.reaching_linear_gain, 'K1 [1/s]', 0.0, 1e4),
+    _gain(
         'gains.ado_ritsmc.sliding_gain',
         -1.0,
         'K2 [rad/s^2] (< 0: rig.ritsmc_sliding_gain)',
         -1.0,
         1e4,
     ),
-    ParamSpec(
+    _gain(
         'gains.ado_ritsmc.observer_gain', -1.0, 'G [1/s] (< 0: rig.ado_observer_gain)', -1.0, 1e4
     ),
-    ParamSpec('gains.ado_ritsmc.adapt_step', _RG.adapt_step, 'delta [1/s^2]', 0.0, 1e4),
-    ParamSpec('gains.ado_ritsmc.adapt_leakage_per_s', _RG.adapt_leakage_per_s, 'sigma', 0.0, 1e3),
-    ParamSpec('gains.ado_ritsmc.phi_max', _RG.phi_max, 'phi_max [rad/s^2]', 0.0, 1e5),
-    ParamSpec('gains.ado_ritsmc.lambda_a', _RG.lambda_a, 'observer compensation', 0.001, 1.0),
-    ParamSpec(
+    _gain('gains.ado_ritsmc.adapt_step', _RG.adapt_step, 'delta [1/s^2]', 0.0, 1e4),
+    _gain('gains.ado_ritsmc.adapt_leakage_per_s', _RG.adapt_leakage_per_s, 'sigma', 0.0, 1e3),
+    _gain('gains.ado_ritsmc.phi_max', _RG.phi_max, 'phi_max [rad/s^2]', 0.0, 1e5),
+    _gain('gains.ado_ritsmc.lambda_a', _RG.lambda_a, 'observer compensation', 0.001, 1.0),
+    _gain(
         'gains.ado_ritsmc.reaching_horizon_s',
         float(_RG.reaching_horizon_s or -1.0),
         'T_r [s] (< 0: two control periods)',
         -1.0,
         10.0,
     ),
-    ParamSpec(
+    _gain(
         'gains.ado_ritsmc.vibration_damping_n_s_per_m',
         _RG.vibration_damping_n_s_per_m,
         'c_v [N s/m]',
         0.0,
         1e3,
     ),
-    ParamSpec(
-        'gains.ado_ritsmc.vibration_highpass_hz', _RG.vibration_highpass_hz, '[Hz]', 0.01, 50.0
-    ),
-    ParamSpec(
+    _gain('gains.ado_ritsmc.vibration_highpass_hz', _RG.vibration_highpass_hz, '[Hz]', 0.01, 50.0),
+    _gain(
         'gains.ado_ritsmc.vibration_integrator_hz', _RG.vibration_integrator_hz, '[Hz]', 0.01, 50.0
     ),
     # FNTSMC baseline
-    ParamSpec('gains.fntsmc.k1', _FG.k1, 'surface k1', 0.0, 1e4),
-    ParamSpec('gains.fntsmc.k2', _FG.k2, 'surface k2 (> 0)', 1e-6, 1e4),
-    ParamSpec('gains.fntsmc.g1', _FG.g1, 'exponent g1 (> g2)', 1.0, 10.0),
-    ParamSpec('gains.fntsmc.g2', _FG.g2, 'exponent g2 in (1, 2)', 1.001, 1.999),
-    ParamSpec('gains.fntsmc.eta1', _FG.eta1, 'linear reaching gain', 0.0, 1e4),
-    ParamSpec('gains.fntsmc.eta2', _FG.eta2, 'switching gain [rad/s^2]', 0.0, 1e4),
+    _gain('gains.fntsmc.k1', _FG.k1, 'surface k1', 0.0, 1e4),
+    _gain('gains.fntsmc.k2', _FG.k2, 'surface k2 (> 0)', 1e-6, 1e4),
+    _gain('gains.fntsmc.g1', _FG.g1, 'exponent g1 (> g2)', 1.0, 10.0),
+    _gain('gains.fntsmc.g2', _FG.g2, 'exponent g2 in (1, 2)', 1.001, 1.999),
+    _gain('gains.fntsmc.eta1', _FG.eta1, 'linear reaching gain', 0.0, 1e4),
+    _gain('gains.fntsmc.eta2', _FG.eta2, 'switching gain [rad/s^2]', 0.0, 1e4),
 )
 
 
@@ -297,29 +348,42 @@ def _fntsmc_gains(p: dict[str, object]) -> FntsmcGains:
     )
 
 
+_FILTER_PARAMETERS = ('measurement_filter', 'filter_frequency_hz', 'filter_q', 'filter_lead')
+
+
+def _filter_settings(p: dict[str, Any]) -> tuple[str, float, float, float]:
+    """``(kind, frequency_hz, q, sample_rate_hz)`` of the measurement filter."""
+    return (
+        str(p['measurement_filter']),
+        float(p['filter_frequency_hz']),
+        float(p['filter_q']),
+        float(p['rate_hz']),
+    )
+
+
 class ControllerNode(Node):
-    def __init__(self) -> None:
-        super().__init__('controller')
+    def __init__(self, **node_options: Any) -> None:
+        """``node_options`` go to rclpy's Node (a test passes its own ``context``)."""
+        super().__init__('controller', **node_options)
         self.rig = declare_rig_parameters(self)
-        p = declare_parameters(self, PARAMS)
-        add_validation(self, PARAMS)
+        p = declare_node_parameters(self, PARAMS, apply=self._apply, check=self._check)
         self.params = p
         rig = self.rig
         self.dt_s = 1.0 / float(p['rate_hz'])
-        try:
-            if p['controller'] == 'ado_ritsmc':
-                self.law: AdoRitsmcController | FntsmcController = AdoRitsmcController(
-                    rig, _ritsmc_gains(p)
-                )
-            else:
-                self.law = FntsmcController(rig, _fntsmc_gains(p))
-            self.filter = self._make_filter()
-            self.age_policy = StateAgePolicy.for_period(
-                self.dt_s, float(p['state_age_hard_s']), float(p['state_age_soft_periods'])
+        problem = self._check(p)  # both laws' gains, the filter, the state-age bounds
+        if problem is not None:
+            raise StartupError(f'controller parameters: {problem}')
+        if p['controller'] == 'ado_ritsmc':
+            self.law: AdoRitsmcController | FntsmcController = AdoRitsmcController(
+                rig, _ritsmc_gains(p)
             )
-        except ValueError as error:
-            raise StartupError(f'controller parameters: {error}') from None
-        self.actuation = str(p['actuation'])
+        else:
+            self.law = FntsmcController(rig, _fntsmc_gains(p))
+        self.filter = self._make_filter()
+        # the one source of truth shared with the bridge: config/rig.yaml rig.servo_actuation
+        self.actuation = rig.servo_actuation
+        self.loss = InputLossSupervisor(float(p['input_loss_stop_s']), self._now_s)
+        self._take_live_values(p)
         self.installed_n = rig.cable_pretension_n if p['cables_preloaded'] else 0.0
         self.dynamics = NominalDynamics(rig)
         self.allocator = TensionAllocator(rig)
@@ -360,6 +424,7 @@ class ControllerNode(Node):
         self.hold_angles = np.zeros(4)
         self.hold_efforts = np.zeros(4)
         self.resume_without_reset = False
+        self.mode_stopped_reported = 0  # InputLossSupervisor.stops already logged
 
         # preallocated per-cycle buffers (the 100 Hz path allocates nothing of its own)
         self.alloc_k = allocation_array(rig)
@@ -436,14 +501,75 @@ class ControllerNode(Node):
         self.create_timer(self.dt_s, self._on_timer)
 
     # ------------------------------------------------------------------ helpers
-    def _make_filter(self) -> StateFilter:
-        return StateFilter(
-            str(self.params['measurement_filter']),
-            float(self.params['filter_frequency_hz']),
-            float(self.params['filter_q']),
-            float(self.params['rate_hz']),
-            lead=bool(self.params['filter_lead']),
+    def _make_filter(self, p: dict[str, Any] | None = None) -> StateFilter:
+        v = self.params if p is None else p
+        return StateFilter(*_filter_settings(v), lead=bool(v['filter_lead']))
+
+    # ------------------------------------------------------------------ live parameters
+    def _check(self, changed: dict[str, Any]) -> str | None:
+        """Why the values ``changed`` (merged over the current ones) cannot be used, or None.
+
+        Builds what the core would build from them, so a value its constructors refuse (gains,
+        filter, state-age bounds) is refused here with their reason and nothing is applied.
+        A live change of the other law's gains is refused: it would be accepted and ignored.
+        """
+        v = {**self.params, **changed}
+        inactive = 'gains.fntsmc.' if v['controller'] == 'ado_ritsmc' else 'gains.ado_ritsmc.'
+        if changed is not self.params:
+            unused = sorted(name for name in changed if name.startswith(inactive))
+            if unused:
+                return (
+                    f'{unused[0]} is not used: this controller runs {v["controller"]} '
+                    '(controller is fixed at start)'
+                )
+        try:
+            _ritsmc_gains(v)
+            _fntsmc_gains(v)
+            StateFilter(*_filter_settings(v), lead=bool(v['filter_lead']))
+            StateAgePolicy.for_period(
+                self.dt_s, float(v['state_age_hard_s']), float(v['state_age_soft_periods'])
+            )
+        except ValueError as error:
+            return str(error)
+        return None
+
+    def _apply(self, changed: dict[str, Any]) -> None:
+        """A live change (already checked): from the next cycle on the loop uses it."""
+        old = dict(self.params)
+        self.params.update(changed)
+        v = self.params
+        if any(name.startswith('gains.') for name in changed):
+            if isinstance(self.law, AdoRitsmcController):
+                self.law.set_gains(_ritsmc_gains(v))
+            else:
+                self.law.set_gains(_fntsmc_gains(v))
+        if any(name in changed for name in _FILTER_PARAMETERS):
+            self.filter = self.filter.retuned(*_filter_settings(v), lead=bool(v['filter_lead']))
+        if 'blend_s' in changed and self.blending and float(old['blend_s']) > 0.0:
+            # keep the blend's progress: the reference does not step
+            tau = (self._now_s() - self.blend_t0) / float(old['blend_s'])
+            self.blend_t0 = self._now_s() - tau * float(v['blend_s'])
+        self.loss.stop_after_s = float(v['input_loss_stop_s'])
+        self._take_live_values(v)
+        self.get_logger().info(
+            'parameters changed: ' + ', '.join(f'{k} = {changed[k]!r}' for k in sorted(changed))
         )
+        self.diagnostics.count('parameter_changes')
+
+    def _take_live_values(self, v: dict[str, Any]) -> None:
+        """The live values the 100 Hz path reads, as plain attributes (no dict look-ups)."""
+        self.age_policy = StateAgePolicy.for_period(
+            self.dt_s, float(v['state_age_hard_s']), float(v['state_age_soft_periods'])
+        )
+        self.stale_timeout_s = float(v['stale_timeout_s'])
+        self.reference_timeout_s = float(v['reference_timeout_s'])
+        self.imu_timeout_s = float(v['imu_timeout_s'])
+        self.use_imu = bool(v['use_imu'])
+        self.latency_compensation = bool(v['latency_compensation'])
+        self.latency_compensation_max_s = float(v['latency_compensation_max_s'])
+        self.blend_s = float(v['blend_s'])
+        self.estop_hold = v['estop_action'] == 'hold'
+        self.anchor_reference = v['spring_anchor'] == 'reference'
 
     def _now_s(self) -> float:
         return float(self.get_clock().now().nanoseconds) * 1e-9
@@ -690,8 +816,18 @@ class ControllerNode(Node):
             self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
             return
         reason = self._hold_reason(now)
+        decision = self.loss.update(reason)
+        if decision.restart:
+            # commands were stopped: the servos were the bridge's meanwhile, so neither the
+            # latched hold nor the law's state is valid; start over at the measured state
+            self.get_logger().info('inputs back: commanding again from the measured pose')
+            self.mode = MODE_WAITING
+            self.resume_without_reset = False
         if reason:
             self._enter_hold(reason, now)
+            if not decision.publish:
+                self._inputs_lost_cycle(now)
+                return
             assert self.hold_command is not None
             self._publish_command(self.hold_command, 'position')
             self._publish_debug_mode(now, MODE_HOLD)
@@ -706,6 +842,21 @@ class ControllerNode(Node):
             self._start(now)
         self._active_cycle(now)
 
+    def _inputs_lost_cycle(self, now: float) -> None:
+        """Held too long for lost inputs (``InputLossSupervisor``): no /servo/command."""
+        if self.mode_stopped_reported != self.loss.stops:
+            self.mode_stopped_reported = self.loss.stops
+            self.get_logger().error(
+                f'inputs lost ({self.loss.lost_inputs}): /servo/command stopped after '
+                f'{self.loss.held_s():.2f} s in safe hold'
+            )
+            self.diagnostics.count('input_loss_stops')
+        self.diagnostics.set_status(
+            diag.ERROR, f'inputs lost: commands stopped ({self.loss.lost_inputs})'
+        )
+        self.diagnostics.set_value('inputs_lost', self.loss.lost_inputs)
+        self._publish_debug_mode(now, MODE_STOPPED)
+
     def _hold_reason(self, now: float) -> str:
         """Why the controller must (stay in) safe hold now, '' if it may run."""
         if self.mode == MODE_HOLD:
@@ -717,13 +868,13 @@ class ControllerNode(Node):
                 and self.reference_seq == self.hold_reference_seq
             ):
                 return self.hold_reason
-        if now - self.state_rx_s > float(self.params['stale_timeout_s']):
+        if now - self.state_rx_s > self.stale_timeout_s:
             return 'stale_state'
         if self.age_policy.weight(now - self.state_stamp_s) == 0.0:
             return 'state_age'  # never act on a state this old (StateAgePolicy)
         if self.reference_problem:
             return 'invalid_reference'
-        timeout = float(self.params['reference_timeout_s'])
+        timeout = self.reference_timeout_s
         if self.reference is not None and timeout > 0.0 and now - self.reference_rx_s > timeout:
             return 'stale_reference'
         return ''
@@ -735,7 +886,7 @@ class ControllerNode(Node):
             self.hold_command = None if pose is None else self._hold_command_for(pose)
         self.mode = MODE_ESTOP
         self.diagnostics.set_status(diag.ERROR, 'emergency stop (latched until /estop false)')
-        if self.params['estop_action'] == 'hold' and self.hold_command is not None:
+        if self.estop_hold and self.hold_command is not None:
             self._publish_command(self.hold_command, 'position')
         else:
             self._publish_command(np.zeros(4), 'torque')
@@ -754,6 +905,7 @@ class ControllerNode(Node):
         self.mode = MODE_ACTIVE
         self.hold_reason = ''
         self.diagnostics.set_value('safe_hold_reason', '')
+        self.diagnostics.set_value('inputs_lost', '')
         self.diagnostics.set_status(diag.OK, 'active')
         self.get_logger().info(f'control active at u = {np.round(u, 4).tolist()} rad')
 
@@ -777,7 +929,7 @@ class ControllerNode(Node):
                 # first reference while holding: blend from the reference held so far
                 self.had_reference = True
                 self._begin_blend(self.last_ref - ur, now)
-        blend = float(self.params['blend_s'])
+        blend = self.blend_s
         if blend > 0.0 and self.blending:
             tau = (now - self.blend_t0) / blend
             if tau >= 1.0:
@@ -799,11 +951,11 @@ class ControllerNode(Node):
         age_s = now - self.state_stamp_s
         weight = self.age_policy.weight(age_s)
         up = self.u_pred
-        if self.params['latency_compensation']:
+        if self.latency_compensation:
             age = min(
                 max(age_s, 0.0),
-                float(self.params['stale_timeout_s']),
-                float(self.params['latency_compensation_max_s']),
+                self.stale_timeout_s,
+                self.latency_compensation_max_s,
             )
             up[0] = u[0] + age * du[0]
             up[1] = u[1] + age * du[1]
@@ -812,11 +964,7 @@ class ControllerNode(Node):
         uf, duf = self.u_filt, self.du_filt
         ur, dur, ddur = self._reference_at(now)
         imu = None
-        if (
-            self.params['use_imu']
-            and self.imu is not None
-            and now - self.imu_rx_s <= float(self.params['imu_timeout_s'])
-        ):
+        if self.use_imu and self.imu is not None and now - self.imu_rx_s <= self.imu_timeout_s:
             imu = self.imu
         out = self.law_out
         torque_mode = self.actuation == 'torque'
@@ -827,7 +975,7 @@ class ControllerNode(Node):
             if torque_mode:
                 command[:] = self.law_servo
             else:
-                anchor = ur if self.params['spring_anchor'] == 'reference' else uf
+                anchor = ur if self.anchor_reference else uf
                 kernels.servo_positions_into(
                     float(anchor[0]),
                     float(anchor[1]),

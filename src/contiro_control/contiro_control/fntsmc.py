@@ -103,17 +103,23 @@ class FntsmcController:
         self.compiled = bool(compiled)
         self._model = self._dyn.kernel_model()
         self._alloc_k = allocation_array(rig)
-        g = self.gains
-        gk = np.zeros(k.FG_SIZE)
+        self._gains_k = np.zeros(k.FG_SIZE)
+        self.set_gains(self.gains)
+        self._out_k = np.zeros(k.OUT_SIZE)
+        self.debug_array = np.zeros(k.DBG_SIZE)  # observer and adaptive entries stay 0
+        self._no_imu = np.zeros(3)
+
+    def set_gains(self, gains: FntsmcGains) -> None:
+        """Use ``gains`` from the next step on (the law has no state to carry); the kernel's
+        gain array is rewritten in place."""
+        g = gains
+        gk = self._gains_k
         gk[k.FG_K1], gk[k.FG_K2], gk[k.FG_G1], gk[k.FG_G2] = g.k1, g.k2, g.g1, g.g2
         gk[k.FG_ETA1], gk[k.FG_ETA2] = g.eta1, g.eta2
         gk[k.FG_MAX_BEND] = self._env.max_bending_rad
         gk[k.FG_MAX_RATE] = self._env.max_rate_rad_s
         gk[k.FG_MAX_ACCEL] = self._env.max_accel_rad_s2
-        self._gains_k = gk
-        self._out_k = np.zeros(k.OUT_SIZE)
-        self.debug_array = np.zeros(k.DBG_SIZE)  # observer and adaptive entries stay 0
-        self._no_imu = np.zeros(3)
+        self.gains = g
 
     @property
     def rig(self) -> RigParameters:

@@ -218,6 +218,11 @@ class IntegralTerminalSurface:
     def exponents(self) -> tuple[float, float]:
         return self._a1, self._a2
 
+    def set_gains(self, gains: RitsmcGains) -> None:
+        """New coefficients and exponents; ``e_dot(t0)`` and the integral carry on."""
+        self._a1, self._a2 = terminal_exponents(gains.terminal_ratio)
+        self._g = gains
+
     @property
     def integral(self) -> FloatArray:
         return self._integral.copy()
@@ -254,6 +259,11 @@ class VibrationDamper:
         self._lp = np.zeros(2)
         self._vel = np.zeros(2)
         self._primed = False
+
+    def set_corners(self, highpass_hz: float, integrator_hz: float) -> None:
+        """New band-pass corners; the filter states carry on."""
+        self._wh = 2.0 * math.pi * float(highpass_hz)
+        self._wl = 2.0 * math.pi * float(integrator_hz)
 
     @property
     def velocity_m_s(self) -> FloatArray:
@@ -322,8 +332,22 @@ class AdoRitsmcController:
         self.compiled = bool(compiled)
         self._model = self._dyn.kernel_model()
         self._alloc_k = allocation_array(rig)
-        a1, a2 = terminal_exponents(g.terminal_ratio)
         gk = np.zeros(k.RG_SIZE)
+        self._fill_gains(gk)
+        gk[k.RG_PHI0] = self.adaptive.value
+        self._gains_k = gk
+        self._state_k = np.zeros(k.RS_SIZE)
+        self._state_k[k.RS_PHI] = self.adaptive.value
+        self._state_k[k.RS_SURFACE_RESET] = 1.0
+        self._state_k[k.RS_DT_PREV] = rig.control_period_s
+        self._out_k = np.zeros(k.OUT_SIZE)
+        self.debug_array = np.zeros(k.DBG_SIZE)
+        self._no_imu = np.zeros(3)
+
+    def _fill_gains(self, gk: FloatArray) -> None:
+        """The kernel's gain array (``kernels.RG_*``, all but ``RG_PHI0``) from :attr:`gains`."""
+        g = self.gains
+        a1, a2 = terminal_exponents(g.terminal_ratio)
         gk[k.RG_C1], gk[k.RG_C2], gk[k.RG_K1], gk[k.RG_K2] = g.c1, g.c2, g.k1, g.k2
         gk[k.RG_A1], gk[k.RG_A2] = a1, a2
         gk[k.RG_REACH_K1] = g.reaching_linear_gain
@@ -341,15 +365,31 @@ class AdoRitsmcController:
         gk[k.RG_MAX_BEND] = self._env.max_bending_rad
         gk[k.RG_MAX_RATE] = self._env.max_rate_rad_s
         gk[k.RG_MAX_ACCEL] = self._env.max_accel_rad_s2
-        gk[k.RG_PHI0] = self.adaptive.value
-        self._gains_k = gk
-        self._state_k = np.zeros(k.RS_SIZE)
-        self._state_k[k.RS_PHI] = self.adaptive.value
-        self._state_k[k.RS_SURFACE_RESET] = 1.0
-        self._state_k[k.RS_DT_PREV] = rig.control_period_s
-        self._out_k = np.zeros(k.OUT_SIZE)
-        self.debug_array = np.zeros(k.DBG_SIZE)
-        self._no_imu = np.zeros(3)
+
+    def set_gains(self, gains: RitsmcGains) -> None:
+        """Use ``gains`` from the next step on, keeping the controller's state (a live retune):
+        the disturbance estimate ``d^`` stays continuous (the observer's auxiliary state is
+        shifted for the new ``G``), ``phi^`` is projected on the new ``phi_max``, the surface
+        integral and the vibration filter states carry on. Both paths (compiled and numpy)
+        change; the kernel's gain array is rewritten in place (no new arrays per step)."""
+        g = gains
+        k2 = self._rig.ritsmc_sliding_gain if g.sliding_gain is None else float(g.sliding_gain)
+        observer_gain = (
+            self._rig.ado_observer_gain if g.observer_gain is None else float(g.observer_gain)
+        )
+        self.adaptive.retune(g.adapt_step, g.adapt_leakage_per_s, g.phi_max)
+        self.observer.set_gain(observer_gain)
+        self.surface.set_gains(g)
+        self.vibration.set_corners(g.vibration_highpass_hz, g.vibration_integrator_hz)
+        self.gains = g
+        self._k2 = k2
+        self._fill_gains(self._gains_k)
+        self._gains_k[k.RG_PHI0] = min(self._gains_k[k.RG_PHI0], g.phi_max)
+        st = self._state_k
+        if st[k.RS_OBS_INIT] != 0.0:
+            for i in range(2):
+                st[k.RS_Z + i] = st[k.RS_EST + i] - observer_gain * st[k.RS_P + i]
+        st[k.RS_PHI] = min(st[k.RS_PHI], g.phi_max)
 
     @property
     def rig(self) -> RigParameters:
