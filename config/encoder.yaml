@@ -1,9 +1,13 @@
 # Encoder board driver (contiro_drivers/encoder_node). Load after config/rig.yaml:
-#   encoder_node --ros-args --params-file config/rig.yaml --params-file config/encoder.yaml
+#   encoder_node --ros-args --params-file config/rig.yaml --params-file config/encoder.yaml \
+#     -p port:=/dev/ttyACM1
+# `port` is required and not set here (a guessed serial device may be another device): the
+# graphs (config/graphs/*.yaml) give it; the mock: <device_dir>/encoders.
+# Live (ros2 param set, acts at once): read_rate_hz, reconnect_*_backoff_s, stale_timeout_s;
+# all others read-only.
 # angle_k = directions[k] * (unwrapped count - offset_counts[k]) * 2 pi / 4096  [rad]
 encoder:
   ros__parameters:
-    port: /dev/ttyACM1                # the mock: /tmp/contiro/encoders
     baud_rate: 115200                 # nominal on USB-CDC
     period_ms: 10                     # SET_PERIOD sent on every connect (100 Hz)
     offset_counts: [0, 0, 0, 0]       # raw count meaning 0 rad, enc_0..enc_3 (0..4095)

@@ -1,9 +1,13 @@
 # GY-95T IMU driver (contiro_drivers/gy95t_node). Load after config/rig.yaml:
-#   gy95t_node --ros-args --params-file config/rig.yaml --params-file config/gy95t.yaml
+#   gy95t_node --ros-args --params-file config/rig.yaml --params-file config/gy95t.yaml \
+#     -p port:=/dev/ttyUSB1
+# `port` is required and not set here (a guessed serial device may be another device): the
+# graphs (config/graphs/*.yaml) give it; the mock: <device_dir>/gy95t.
+# Live (ros2 param set, acts at once): read_rate_hz, reconnect_*_backoff_s, stale_timeout_s,
+# config_timeout_s, quaternion_tolerance, orientation_stddev_rad; all others read-only.
 # Output rate (reg 0x02) = rig.imu_rate_hz; covariances from rig.imu_*_accuracy_* (REP 145).
 gy95t:
   ros__parameters:
-    port: /dev/ttyUSB1                # the mock: /tmp/contiro/gy95t
     baud_rate: 115200                 # module default (from code; no datasheet)
     accel_range_idx: 1                # reg 0x07 bits 3:2: +-4 g (0.0012 m/s^2 per LSB)
     gyro_range_idx: 1                 # reg 0x07 bits 1:0: +-500 deg/s (2.7e-4 rad/s per LSB)

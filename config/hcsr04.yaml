@@ -1,9 +1,13 @@
 # HC-SR04 sonar board driver (contiro_drivers/hcsr04_node). Load after config/rig.yaml:
-#   hcsr04_node --ros-args --params-file config/rig.yaml --params-file config/hcsr04.yaml
+#   hcsr04_node --ros-args --params-file config/rig.yaml --params-file config/hcsr04.yaml \
+#     -p port:=/dev/ttyACM0
+# `port` is required and not set here (a guessed serial device may be another device): the
+# graphs (config/graphs/*.yaml) give it; the mock: <device_dir>/sonar.
+# Live (ros2 param set, acts at once): read_rate_hz, reconnect_*_backoff_s, stale_timeout_s;
+# all others read-only.
 # Range limits, field of view and variance come from rig.sonar_* (rig.yaml), not from here.
 hcsr04:
   ros__parameters:
-    port: /dev/ttyACM0                # sonar board (USB-CDC); the mock: /tmp/contiro/sonar
     baud_rate: 115200                 # nominal on USB-CDC
     period_ms: 60                     # SET_PERIOD sent on every connect (= rig.sonar_cycle_s; min 60)
     temperature_compensation: true    # speed of sound from the board thermometer, else 343.0 m/s

@@ -1,6 +1,7 @@
 """The bridge's topic callbacks never wait for the bus: they run to the end while another
 thread holds the bus lock (as the bus thread does for a whole cycle), and an /estop still
-turns the torque off, through the bus thread, as soon as the bus is free.
+turns the torque off, through the bus thread, as soon as the bus is free; its release does not
+re-arm (only ~/enable_torque does).
 
 The node runs in this process (its own rclpy context, no executor: the callbacks are called
 directly) against the bus emulator on a pty. "Runs to the end while the lock is held" is
@@ -23,6 +24,7 @@ pytest.importorskip('rclpy')
 import rclpy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
+from std_srvs.srv import SetBool
 
 from contiro_mock_hardware.dynamixel_bus import DynamixelBus, DynamixelBusEmulator
 from contiro_mock_hardware.pty_device import PtyDevice
@@ -102,7 +104,7 @@ def test_estop_returns_at_once_and_the_bus_thread_turns_torque_off(
 
     assert stream_until(torque_on), node.diag.values
     assert _finishes_while_bus_locked(node, lambda: node._on_estop(Bool(data=True)))
-    assert node._estop
+    assert node.output.estop and not node.output.enabled
     # the flag is all the callback did: the bus thread turns the torque off once it may
     assert wait_until(torque_off, timeout_s=10.0)
     assert node.diag.values['output'] == 'off (estop)'
@@ -110,5 +112,12 @@ def test_estop_returns_at_once_and_the_bus_thread_turns_torque_off(
     cycles = node.diag.counters['cycles']
     assert stream_until(lambda: node.diag.counters['cycles'] >= cycles + 20)
     assert torque_off()
+    # the release does not re-arm: 20 more cycles of commands, torque still off
     node._on_estop(Bool(data=False))
+    cycles = node.diag.counters['cycles']
+    assert stream_until(lambda: node.diag.counters['cycles'] >= cycles + 20)
+    assert torque_off()
+    assert node.diag.values['output'] == 'off (disabled)'
+    reply = node._on_enable_torque(SetBool.Request(data=True), SetBool.Response())
+    assert reply.success, reply.message
     assert stream_until(torque_on), node.diag.values

@@ -584,8 +584,12 @@ def test_config_yaml_sets_every_parameter_with_its_type(name: str) -> None:
     document = yaml.safe_load((CONFIG / f'{name}.yaml').read_text())
     assert list(document) == [name]  # node-name scoped
     params = document[name]['ros__parameters']
-    assert set(params) == {spec.name for spec in specs}
+    # every parameter but the required ones (port: given per graph / launch, never guessed)
+    assert set(params) == {spec.name for spec in specs if not spec.required}
+    assert {spec.name for spec in specs if spec.required} == {'port'}
     for spec in specs:
+        if spec.required:
+            continue
         value = params[spec.name]
         assert type(value) is type(spec.default), (spec.name, value)  # floats carry a dot
         assert spec.check(value) is None, spec.check(value)

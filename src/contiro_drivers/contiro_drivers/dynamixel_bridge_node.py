@@ -6,15 +6,22 @@ cycle it makes one Sync Write of the goals (only while the output is active) and
 present values (2.0 Sync Read / 1.0 Bulk Read), and publishes /servo/joint_states (shaft rad,
 rad/s, N*m; SENSOR_QOS) only from a read that succeeded: never stale or partial data.
 
-Output rules (evaluated every cycle, in this order):
+What /servo/command carries (goal angle or effort) is ``rig.servo_actuation`` (rig.yaml),
+the value the controller reads too; the bridge has no mode parameter of its own.
 
-1. /estop true, ~/enable_torque false, or a latched hardware fault: torque off (at once, also
-   from the /estop and service callbacks).
-2. No valid command received since the last safety event, or the newest is older than
-   ``command_timeout_s``: the safe state. ``torque_off``: torque off. ``hold``: servos that
-   are on hold the present shaft angle (position control; in torque mode the servos are switched
-   to position mode and back when commands resume); servos that are off stay off.
-3. Otherwise: write the goal (torque mode: effort N*m -> goal current / goal torque through the
+Output rules (:mod:`contiro_drivers.bridge_output`, evaluated every cycle, in this order):
+
+1. Bus disconnected: nothing is written.
+2. A latched hardware fault, /estop true, or not enabled: torque off on every servo. /estop
+   true also disarms, and the callback turns the torque off itself when the bus is free (else
+   the bus thread does, woken at once). /estop false does NOT re-arm: the output stays off
+   until ``~/enable_torque true`` (refused while the e-stop is engaged or a fault latched).
+3. No valid command received after the last enable / reconnect / fault reset / reboot, or
+   the newest is older than ``command_timeout_s``: the safe state. ``torque_off``: torque
+   off. ``hold``: servos that are on hold the present shaft angle (position control; in
+   torque mode the servos are switched to position mode and back when commands resume);
+   servos that are off stay off.
+4. Otherwise: write the goal (torque mode: effort N*m -> goal current / goal torque through the
    torque constant; position mode: rad -> goal position), then torque on if it was off.
 
 Commands (/servo/command, sensor_msgs/JointState servo_0..3) with unknown or missing joints,
@@ -22,7 +29,10 @@ non-finite values, no effort (torque mode) / position (position mode), |effort| 
 ``rig.servo_torque_limit_nm`` or a position outside the encoder range are rejected, counted
 (``commands_rejected``) and never written. A hardware alarm (overload, overheating, input
 voltage, ...) turns torque off and latches a fault (ERROR on /diagnostics) until ~/reset_fault
-(which reboots 2.0 servos with an alarm / restores the 1.0 Torque Limit, then checks). Bus read
+(which reboots 2.0 servos with an alarm / restores the 1.0 Torque Limit, then checks; it is
+refused while the alarm persists, and an overheated servo is not rebooted while its Present
+Temperature is at or above its Temperature Limit). The torque-off Sync Write follows in the
+cycle whose status carried the alarm. Bus read
 failures are tolerated for ``bus_error_tolerance_s`` (nothing is published meanwhile; single-servo
 set-up and torque transactions are retried twice on a timeout); then the
 port is closed and reopened every ``reconnect_period_s`` until the servos answer again (no
@@ -34,13 +44,21 @@ Services: ~/enable_torque (std_srvs/SetBool), ~/reboot (std_srvs/Trigger, all se
 REBOOT, 1.0 Torque Limit recovery), ~/reset_fault (std_srvs/Trigger).
 /diagnostics (1 Hz, and at once on a status change): cycle rate, read/write errors, rejected
 commands, latency timer, return delay times, hardware error bits, latched fault, reconnects,
-last error.
+last error, and the measured safety figures: ``estop_latency_ms`` (e-stop receipt -> torque-off
+Sync Write sent), ``estop_confirmed_ms`` (-> every servo confirmed off), ``fault_latency_ms``
+(the status carrying an alarm -> torque-off Sync Write), ``timeout_latency_ms`` (the newest
+command -> the safe state's write after a timeout).
+
+Parameters: ``port`` is required (no guessed default); ``command_timeout_s``, ``safe_state``,
+``bus_error_tolerance_s`` and ``reconnect_period_s`` are live (they act from the next cycle);
+all others are read-only while the node runs.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -50,6 +68,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
 from contiro_drivers import dynamixel_units as du
+from contiro_drivers.bridge_output import SAFE_STATES, Action, BridgeOutput
 from contiro_drivers.dynamixel_bus_client import (
     BusError,
     BusSetupError,
@@ -63,37 +82,39 @@ from contiro_drivers.ros_serial_driver import set_stamp
 from contiro_ros_common.conversions import SERVO_JOINTS, MessageError, joint_state, read_joint_state
 from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter, RateMeter
 from contiro_ros_common.node_main import StartupError, main_for
-from contiro_ros_common.params import (
-    ParamSpec,
-    add_validation,
-    declare_parameters,
-    declare_rig_parameters,
-)
+from contiro_ros_common.params import ParamSpec, declare_node_parameters, declare_rig_parameters
 from contiro_ros_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
 
 PARAMS = (
-    ParamSpec('port', '/dev/ttyUSB0', 'serial device of the servo bus', read_only=True),
-    ParamSpec('baud', 1000000, 'bus baud rate (a dynamixel_sdk rate)', 9600, 4000000, True),
+    ParamSpec(
+        'port',
+        '/dev/ttyUSB0',
+        'serial device of the servo bus (no default: a wrong guess talks to another device)',
+        required=True,
+    ),
+    ParamSpec('baud', 1000000, 'bus baud rate (a dynamixel_sdk rate)', 9600, 4000000),
     ParamSpec(
         'protocol',
         2,
         '1 = MX-64 Protocol 1.0 firmware (model 310), 2 = 2.0 firmware (model 311)',
         1,
         2,
-        read_only=True,
     ),
+    ParamSpec('cycle_rate_hz', 200.0, 'bus cycle rate [Hz]', 100.0, 500.0),
     ParamSpec(
-        'mode', 'torque', 'what /servo/command sets', read_only=True, choices=('torque', 'position')
-    ),
-    ParamSpec('cycle_rate_hz', 200.0, 'bus cycle rate [Hz]', 100.0, 500.0, read_only=True),
-    ParamSpec(
-        'command_timeout_s', 0.1, 'no valid command for this long -> safe state [s]', 0.005, 10.0
+        'command_timeout_s',
+        0.1,
+        'no valid command for this long -> safe state [s]',
+        0.005,
+        10.0,
+        live=True,
     ),
     ParamSpec(
         'safe_state',
         'torque_off',
         'safe state on command timeout and shutdown',
-        choices=('torque_off', 'hold'),
+        choices=SAFE_STATES,
+        live=True,
     ),
     ParamSpec(
         'bus_error_tolerance_s',
@@ -101,8 +122,16 @@ PARAMS = (
         'read failures tolerated this long, then reconnect [s]',
         0.0,
         10.0,
+        live=True,
     ),
-    ParamSpec('reconnect_period_s', 0.25, 'reopen attempts while disconnected [s]', 0.02, 10.0),
+    ParamSpec(
+        'reconnect_period_s',
+        0.25,
+        'reopen attempts while disconnected [s]',
+        0.02,
+        10.0,
+        live=True,
+    ),
     ParamSpec('enable_on_start', True, 'operator enable at start (torque waits for a command)'),
     ParamSpec(
         'torque_constant_nm_per_a',
@@ -110,7 +139,6 @@ PARAMS = (
         'output torque per motor current [N m/A] (derived 6.0 N m / 4.1 A)',
         0.1,
         10.0,
-        read_only=True,
     ),
     ParamSpec(
         'latency_timer_ms',
@@ -118,7 +146,6 @@ PARAMS = (
         'packet-timeout latency [ms]; < 0: the ttyUSB latency_timer, else the SDK 16 ms',
         -1.0,
         255.0,
-        read_only=True,
     ),
 )
 _COUNTERS = (
@@ -144,13 +171,10 @@ class DynamixelBridgeNode(Node):
     def __init__(self) -> None:
         super().__init__('dynamixel_bridge')
         self.rig = declare_rig_parameters(self)
-        p = declare_parameters(self, PARAMS)
-        add_validation(self, PARAMS)
-        self.add_post_set_parameters_callback(self._on_params_set)
-        self.mode = ControlMode(p['mode'])
+        p = declare_node_parameters(self, PARAMS, apply=self._apply_parameters)
+        # rig.servo_actuation: the one value the controller and the bridge must agree on.
+        self.mode = ControlMode(self.rig.servo_actuation)
         self.period_s = 1.0 / float(p['cycle_rate_hz'])
-        self.command_timeout_s = float(p['command_timeout_s'])
-        self.safe_state = str(p['safe_state'])
         self.reconnect_period_s = float(p['reconnect_period_s'])
         self.torque_limit_nm = float(self.rig.servo_torque_limit_nm)
         ids = tuple(int(i) for i in self.rig.servo_ids)
@@ -167,6 +191,11 @@ class DynamixelBridgeNode(Node):
             latency_timer_ms=None if latency < 0.0 else latency,
         )
         self.budget = ErrorBudget(float(p['bus_error_tolerance_s']))
+        self.output = BridgeOutput(
+            command_timeout_s=float(p['command_timeout_s']),
+            safe_state=str(p['safe_state']),
+            enabled=bool(p['enable_on_start']),
+        )
         self._lock = threading.RLock()  # the bus and the output state
         # The newest command: handed over under a lock of its own that is never held over bus
         # I/O, so the /servo/command callback never waits for a bus cycle on the executor.
@@ -177,15 +206,22 @@ class DynamixelBridgeNode(Node):
         self._next_reconnect_s = 0.0
         self._torque_on: bool | None = None  # None: unknown (a torque-off write failed)
         self._holding = False
-        self._enabled = bool(p['enable_on_start'])
-        self._estop = False
         self._fault: dict[int, int] = {}
-        self._fresh_after_s = time.monotonic()
         self._command: np.ndarray | None = None
-        self._command_time_s = -1.0
+        self._command_time_s: float | None = None
         self._last_reading: ServoReading | None = None
         self._slow_return_delay: dict[int, int] = {}
         self._status_key: tuple[object, ...] = ()
+        self._active = False  # the last cycle wrote a goal (for the timeout figure)
+        # Measured safety figures [s] (also on /diagnostics): the e-stop's receipt -> the
+        # torque-off Sync Write; the status carrying an alarm -> that write; the newest
+        # command -> the safe state after a timeout.
+        self._estop_received_s: float | None = None
+        self.estop_latency_s: float | None = None
+        self.estop_confirmed_s: float | None = None
+        self.fault_latency_s: float | None = None
+        self.timeout_latency_s: float | None = None
+        self._timeout_command_s: float | None = None  # set on a timeout, until its write
 
         self.diag = DiagnosticsReporter(self, hardware_id=f'dynamixel bus at {p["port"]}')
         for key in _COUNTERS:
@@ -197,7 +233,8 @@ class DynamixelBridgeNode(Node):
             ('protocol', p['protocol']),
             ('mode', self.mode.value),
             ('cycle_rate_target_hz', p['cycle_rate_hz']),
-            ('safe_state', self.safe_state),
+            ('safe_state', self.output.safe_state),
+            ('command_timeout_s', self.output.command_timeout_s),
             ('connection', 'connecting'),
             ('output', 'off'),
             ('torque', 'unknown'),
@@ -206,7 +243,7 @@ class DynamixelBridgeNode(Node):
             ('models', 'not checked'),
             ('fault_latched', 'false'),
             ('estop', 'false'),
-            ('enabled', str(self._enabled).lower()),
+            ('enabled', str(self.output.enabled).lower()),
         ):
             self.diag.set_value(key, value)
         for dxl_id in ids:
@@ -237,17 +274,23 @@ class DynamixelBridgeNode(Node):
         self._thread.start()
 
     # ------------------------------------------------------------------ parameters
-    def _on_params_set(self, parameters: list) -> None:  # type: ignore[type-arg]
-        for parameter in parameters:
-            if parameter.name == 'command_timeout_s':
-                self.command_timeout_s = float(parameter.value)
-            elif parameter.name == 'safe_state':
-                self.safe_state = str(parameter.value)
-                self.diag.set_value('safe_state', self.safe_state)
-            elif parameter.name == 'bus_error_tolerance_s':
-                self.budget.tolerance_s = float(parameter.value)
-            elif parameter.name == 'reconnect_period_s':
-                self.reconnect_period_s = float(parameter.value)
+    def _apply_parameters(self, changed: dict[str, Any]) -> None:
+        """Live changes (checked against PARAMS already); each acts from the next cycle."""
+        if 'command_timeout_s' in changed:
+            self.output.command_timeout_s = float(changed['command_timeout_s'])
+            self.diag.set_value('command_timeout_s', self.output.command_timeout_s)
+        if 'safe_state' in changed:
+            self.output.safe_state = str(changed['safe_state'])
+            self.diag.set_value('safe_state', self.output.safe_state)
+        if 'bus_error_tolerance_s' in changed:
+            self.budget.tolerance_s = float(changed['bus_error_tolerance_s'])
+        if 'reconnect_period_s' in changed:
+            self.reconnect_period_s = float(changed['reconnect_period_s'])
+            # a pending attempt is not left waiting out the old (maybe long) period
+            self._next_reconnect_s = min(
+                self._next_reconnect_s, time.monotonic() + self.reconnect_period_s
+            )
+        self._wake.set()
 
     # ------------------------------------------------------------------ connection
     def _connect(self) -> None:
@@ -264,7 +307,7 @@ class DynamixelBridgeNode(Node):
         self._connected = True
         self._torque_on = False
         self._holding = False
-        self._fresh_after_s = time.monotonic()
+        self.output.set_connected(True)  # only commands received from now on count
         self.budget.success()
         self.diag.set_value('models', ', '.join(f'{i}:{m}' for i, m in models.items()))
         self.diag.set_value('latency_timer', client.latency.summary)
@@ -282,7 +325,7 @@ class DynamixelBridgeNode(Node):
                 f'{client.latency.device} latency_timer = {client.latency.value_ms} ms; '
                 'set it to 1 ms (udev rule) for fast bus cycles'
             )
-        self._note_hardware_errors(errors)
+        self._note_hardware_errors(errors, time.monotonic())
         self.get_logger().info(
             f'connected to {client.port_path} (protocol {client.protocol}.0, models {models}, '
             f'mode {self.mode.value}, latency timer {client.latency.summary})'
@@ -294,13 +337,16 @@ class DynamixelBridgeNode(Node):
             self.get_logger().error(f'servo bus lost: {reason}; reconnecting')
         self.client.close()
         self._connected = False
+        self.output.set_connected(False)
         self._torque_on = None
         self._holding = False
+        self._active = False
         self._last_reading = None
         self._next_reconnect_s = time.monotonic() + self.reconnect_period_s
         self.diag.error(reason)
         self.diag.set_value('connection', 'disconnected')
         self.diag.set_value('torque', 'unknown')
+        self.diag.set_value('output', 'off (disconnected)')
 
     def _try_reconnect(self, now: float) -> None:
         if now < self._next_reconnect_s:
@@ -348,11 +394,12 @@ class DynamixelBridgeNode(Node):
         if not self._connected:
             return
         result = self.client.read_present()
+        received = time.monotonic()
         self.diag.counters['read_errors'] = self.client.read_errors
         self.diag.counters['write_errors'] = self.client.write_errors
         self.diag.counters['retries'] = self.client.retried
         if result.hardware_errors:
-            self._note_hardware_errors(result.hardware_errors)
+            self._note_hardware_errors(result.hardware_errors, received)
         if result.reading is None:
             self.budget.failure(now)
             self.diag.error(f'read: {result.error}')
@@ -367,26 +414,39 @@ class DynamixelBridgeNode(Node):
         self._publish(result.reading)
 
     def _apply_output(self, now: float) -> None:
-        client = self.client
-        blocked = self._blocked_reason()
-        if blocked:
-            self._set_output_off(blocked)
-            return
         with self._command_lock:
             command, command_time_s = self._command, self._command_time_s
-        fresh = (
-            command is not None
-            and command_time_s >= self._fresh_after_s
-            and now - command_time_s <= self.command_timeout_s
+        decision = self.output.decide(
+            command_time_s if command is not None else None,
+            torque_on=self._torque_on is True,
+            now_s=now,
         )
-        if not fresh:
-            reason = 'no command' if command_time_s < self._fresh_after_s else 'timeout'
-            if self.safe_state == 'hold' and self._torque_on:
-                self._enter_hold()
-                self.diag.set_value('output', f'hold ({reason})')
-            else:
-                self._set_output_off(f'safe ({reason})')
+        action, reason = decision.action, decision.reason
+        if action is Action.IDLE:
             return
+        if action is not Action.WRITE and self._active and reason == 'timeout':
+            self._active = False
+            self._note_timeout(command_time_s)
+        if action is Action.TORQUE_OFF:
+            self._active = False
+            if reason in ('no command', 'timeout'):
+                reason = f'safe ({reason})'
+            self._set_output_off(reason)
+            return
+        if action is Action.HOLD:
+            self._enter_hold()
+            self.diag.set_value('output', f'hold ({reason})')
+            return
+        self._write_goal(command)
+
+    def _note_timeout(self, command_time_s: float | None) -> None:
+        """Record newest command -> safe state: set when the safe-state write has left."""
+        if command_time_s is None:
+            return
+        self._timeout_command_s = command_time_s
+
+    def _write_goal(self, command: np.ndarray | None) -> None:
+        client = self.client
         if self._holding:
             self._leave_hold()
         assert command is not None
@@ -406,29 +466,25 @@ class DynamixelBridgeNode(Node):
                 self.diag.error(str(failure))
                 self._torque_off('torque on failed')
                 return
+        self._active = True
         if self.diag.values.get('output') != 'active':
             self.diag.set_value('output', 'active')
-
-    def _blocked_reason(self) -> str:
-        if self._fault:
-            return 'fault latched'
-        if self._estop:
-            return 'estop'
-        if not self._enabled:
-            return 'disabled'
-        return ''
 
     def _set_output_off(self, why: str) -> None:
         if self._torque_on is not False or self._holding:
             self._torque_off(why)
+        else:
+            self._estop_received_s = None  # already off: nothing to measure
         self.diag.set_value('output', f'off ({why})')
 
     def _torque_off(self, why: str) -> None:
         """Torque off now (sync write + confirmed writes). Called with the lock held."""
         self._holding = False
+        self._active = False
         if not self._connected:
             return
         problem = self.client.torque_off_now()
+        self._record_torque_off()
         if problem:
             self._torque_on = None
             self.diag.error(f'torque off ({why}): {problem}')
@@ -437,6 +493,26 @@ class DynamixelBridgeNode(Node):
             return
         self._torque_on = False
         self.diag.set_value('torque', 'off')
+        received = self._estop_received_s
+        if received is not None and self.output.estop:
+            self._estop_received_s = None
+            self.estop_confirmed_s = time.monotonic() - received
+            self.diag.set_value('estop_confirmed_ms', f'{1e3 * self.estop_confirmed_s:.2f}')
+
+    def _record_torque_off(self) -> None:
+        """Turn the torque-off Sync Write's send time into the measured safety figures."""
+        sent = self.client.last_torque_off_sent_s
+        if sent is None:
+            return
+        received = self._estop_received_s
+        if received is not None and self.output.estop and self.estop_latency_s != sent:
+            self.estop_latency_s = sent - received
+            self.diag.set_value('estop_latency_ms', f'{1e3 * self.estop_latency_s:.2f}')
+        command_s = self._timeout_command_s
+        if command_s is not None:
+            self._timeout_command_s = None
+            self.timeout_latency_s = sent - command_s
+            self.diag.set_value('timeout_latency_ms', f'{1e3 * self.timeout_latency_s:.1f}')
 
     def _enter_hold(self) -> None:
         if self._holding or self._last_reading is None:
@@ -454,6 +530,11 @@ class DynamixelBridgeNode(Node):
             self.client.set_torque(True)
             self._torque_on = True
             self._holding = True
+            command_s = self._timeout_command_s
+            if command_s is not None:
+                self._timeout_command_s = None
+                self.timeout_latency_s = time.monotonic() - command_s
+                self.diag.set_value('timeout_latency_ms', f'{1e3 * self.timeout_latency_s:.1f}')
         except BusError as failure:
             self.diag.error(f'hold: {failure}')
             self._torque_off('hold failed')
@@ -468,13 +549,21 @@ class DynamixelBridgeNode(Node):
                 self._torque_on = None
         self._holding = False
 
-    def _note_hardware_errors(self, errors: dict[int, int]) -> None:
+    def _note_hardware_errors(self, errors: dict[int, int], received_s: float) -> None:
+        """An alarm in a status (received at ``received_s``): torque off on every servo in
+        this same cycle, fault latched."""
         new = {i: b for i, b in errors.items() if b and self._fault.get(i) != b}
         for dxl_id, bits in errors.items():
             self.diag.set_value(f'hardware_error_{dxl_id}', f'0x{bits:02x}')
         if not new:
             return
         self._fault.update(new)
+        self.output.set_fault()
+        self._torque_off('hardware error')
+        sent = self.client.last_torque_off_sent_s
+        if sent is not None and sent >= received_s:
+            self.fault_latency_s = sent - received_s
+            self.diag.set_value('fault_latency_ms', f'{1e3 * self.fault_latency_s:.2f}')
         self.diag.count('hardware_faults')
         text = '; '.join(
             f'servo {i}: '
@@ -483,8 +572,8 @@ class DynamixelBridgeNode(Node):
         )
         self.diag.error(f'hardware error: {text}')
         self.diag.set_value('fault_latched', 'true')
+        self.diag.set_value('output', 'off (fault latched)')
         self.get_logger().error(f'hardware error, torque off, fault latched: {text}')
-        self._torque_off('hardware error')
 
     def _publish(self, reading: ServoReading) -> None:
         message = self._state_message
@@ -506,8 +595,10 @@ class DynamixelBridgeNode(Node):
             level, message = ERROR, f'servo bus disconnected: {self.diag.last_error}'
         elif self.budget.consecutive_failures:
             level, message = WARN, 'bus read errors (within tolerance)'
-        elif self._estop:
+        elif self.output.estop:
             level, message = WARN, 'e-stop: torque off'
+        elif not self.output.enabled:
+            level, message = WARN, 'torque disabled: call ~/enable_torque'
         elif self.client.latency.value_ms is not None and self.client.latency.value_ms > 1:
             level, message = WARN, f'latency timer {self.client.latency.value_ms} ms (want 1)'
         elif self._slow_return_delay:
@@ -558,17 +649,24 @@ class DynamixelBridgeNode(Node):
         return position
 
     def _on_estop(self, message: Bool) -> None:
-        """Flags only: the bus thread, woken at once, turns the torque off (at most the rest
-        of a running cycle later, as when this callback waited for the bus lock), so the
-        executor never waits for the bus."""
+        """/estop true: disarm and turn the torque off here if the bus is free, else the bus
+        thread does it, woken at once, after the transaction it is in (the callback never
+        waits for the bus). /estop false only clears the e-stop: ~/enable_torque re-arms."""
         engaged = bool(message.data)
         if engaged:
-            self._estop = True
-            self.diag.count('estops')
-        elif self._estop:
-            self._fresh_after_s = time.monotonic()  # only commands after the release
-            self._estop = False
+            if not self.output.estop:
+                self._estop_received_s = time.monotonic()
+                self.diag.count('estops')
+            self.output.set_estop(True)
+            if self._lock.acquire(blocking=False):
+                try:
+                    self._set_output_off('estop')
+                finally:
+                    self._lock.release()
+        else:
+            self.output.set_estop(False)
         self.diag.set_value('estop', str(engaged).lower())
+        self.diag.set_value('enabled', str(self.output.enabled).lower())
         self._wake.set()
 
     def _on_enable_torque(
@@ -576,20 +674,18 @@ class DynamixelBridgeNode(Node):
     ) -> SetBool.Response:
         with self._lock:
             if request.data:
-                self._enabled = True
-                self._fresh_after_s = time.monotonic()
-                response.success = not self._fault and not self._estop
+                problem = self.output.set_enabled(True)
+                response.success = not problem
                 response.message = (
-                    'enabled: torque on with the next command'
-                    if response.success
-                    else 'enabled, but blocked: ' + self._blocked_reason()
+                    problem or 'enabled: torque on with the next command received from now on'
                 )
             else:
-                self._enabled = False
+                self.output.set_enabled(False)
                 self._torque_off('disabled')
+                self.diag.set_value('output', 'off (disabled)')
                 response.success = self._torque_on is False or not self._connected
                 response.message = 'torque off' if response.success else self.diag.last_error
-            self.diag.set_value('enabled', str(self._enabled).lower())
+            self.diag.set_value('enabled', str(self.output.enabled).lower())
         self._update_status()
         return response
 
@@ -608,7 +704,7 @@ class DynamixelBridgeNode(Node):
                 response.success, response.message = False, str(error)
                 return response
             self._torque_on = False
-            self._fresh_after_s = time.monotonic()
+            self.output.refresh()
             for dxl_id, bits in errors.items():
                 self.diag.set_value(f'hardware_error_{dxl_id}', f'0x{bits:02x}')
             response.success = True
@@ -629,6 +725,20 @@ class DynamixelBridgeNode(Node):
                 response.success, response.message = False, 'bus not connected'
                 return response
             try:
+                # An overheated servo is not rebooted while it is still hot: the alarm's
+                # cause persists (a 2.0 reboot would clear the bits until the next check).
+                hot = {
+                    i: (t, limit)
+                    for i, (t, limit) in self.client.read_temperatures().items()
+                    if t >= limit
+                }
+                if hot:
+                    text = ', '.join(
+                        f'servo {i} at {t} degC (limit {lim})' for i, (t, lim) in hot.items()
+                    )
+                    response.success = False
+                    response.message = f'overheating persists: {text}; fault stays latched'
+                    return response
                 errors = self.client.read_hardware_errors()
                 alarmed = [i for i, b in errors.items() if b] or list(self._fault)
                 if alarmed:
@@ -646,10 +756,10 @@ class DynamixelBridgeNode(Node):
             still = {i: b for i, b in errors.items() if b}
             if still:
                 response.success = False
-                response.message = f'hardware error persists: {still}'
+                response.message = f'hardware error persists: {still}; fault stays latched'
                 return response
             self._fault.clear()
-            self._fresh_after_s = time.monotonic()
+            self.output.clear_fault()  # only commands received from now on count
             self.diag.set_value('fault_latched', 'false')
             response.success = True
             response.message = 'fault cleared' + (
@@ -667,7 +777,7 @@ class DynamixelBridgeNode(Node):
         self._thread.join(timeout=2.0)
         with self._lock:
             if self._connected:
-                if self.safe_state == 'hold' and self._torque_on:
+                if self.output.safe_state == 'hold' and self._torque_on:
                     if not self._holding:
                         self._enter_hold()
                     outcome = 'holding' if self._holding else f'hold failed: {self.diag.last_error}'

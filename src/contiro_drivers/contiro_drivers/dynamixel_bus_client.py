@@ -422,6 +422,8 @@ class DynamixelBusClient:
         self.goal_current_limit_raw = du.P2_CURRENT_LIMIT_MAX_RAW
         self.read_errors = 0
         self.write_errors = 0
+        #: When the last torque-off Sync Write left (``clock``), None before the first.
+        self.last_torque_off_sent_s: float | None = None
         self._sync_read: Any = None
         self._bulk_read: Any = None
         self._write_groups: dict[tuple[int, int], Any] = {}  # (address, length) -> group
@@ -654,6 +656,7 @@ class DynamixelBusClient:
         out, port_error = self._sdk(lambda _port: group.txPacket())
         if port_error:
             return port_error
+        self.last_torque_off_sent_s = self._clock()
         if out != sdk.COMM_SUCCESS:
             problems.append(f'sync write: {self._result_text(out)}')
         try:
@@ -911,6 +914,17 @@ class DynamixelBusClient:
             else:
                 _, error = self.read_register(dxl_id, du.ControlTableP1.ADDR_TORQUE_ENABLE, 1)
                 out[dxl_id] = error & sum(P1_HARDWARE_ERROR_BITS)
+        return out
+
+    def read_temperatures(self) -> dict[int, tuple[int, int]]:
+        """ID -> (Present Temperature, Temperature Limit) [degC]: an overheating alarm whose
+        cause persists (present >= limit) must not be reset."""
+        t = self.table
+        out: dict[int, tuple[int, int]] = {}
+        for dxl_id in self.ids:
+            present, _ = self.read_register(dxl_id, t.ADDR_PRESENT_TEMPERATURE, 1)
+            limit, _ = self.read_register(dxl_id, t.ADDR_TEMPERATURE_LIMIT, 1)
+            out[dxl_id] = (present, limit)
         return out
 
     def reboot(self, ids: Iterable[int] | None = None, timeout_s: float = 2.0) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
@@ -59,18 +60,15 @@ def parameter_specs() -> list[ParamSpec]:
         *port_parameter_specs(
             '/dev/ttyACM1', 'encoder board', 'line speed (nominal on USB-CDC)', 4_000_000
         ),
-        ParamSpec(
-            'period_ms', 10, 'frame period sent to the board with SET_PERIOD [ms]', 1, 1000, True
-        ),
+        ParamSpec('period_ms', 10, 'frame period sent to the board with SET_PERIOD [ms]', 1, 1000),
         ParamSpec(
             'offset_counts',
             [0] * N_CHANNELS,
             'raw count that means 0 rad, per channel enc_0..enc_3',
             0,
             COUNTS_PER_REV - 1,
-            True,
         ),
-        ParamSpec('directions', [1] * N_CHANNELS, '+1 or -1 per channel enc_0..enc_3', -1, 1, True),
+        ParamSpec('directions', [1] * N_CHANNELS, '+1 or -1 per channel enc_0..enc_3', -1, 1),
         *link_parameter_specs(stale_timeout_s=0.2),
     ]
 
@@ -90,8 +88,6 @@ class EncoderNode(SerialDriverNode):
             raise StartupError(f'directions must be +1 or -1, got {directions}')
         self._unwrapper = EncoderUnwrapper(N_CHANNELS, offsets, directions)
         self._period_ms = int(p['period_ms'])
-        if p['stale_timeout_s'] <= 2e-3 * self._period_ms:
-            raise StartupError('stale_timeout_s must exceed two measurement periods (period_ms)')
         self._decoder = BoardFrameDecoder()
         self._host_seq = 0
         self._fault_text = ''
@@ -108,6 +104,11 @@ class EncoderNode(SerialDriverNode):
             frame_period_ns=self._period_ms * 1_000_000,
             values={'period_ms': self._period_ms},
         )
+
+    def check_parameters(self, values: Mapping[str, Any]) -> str | None:
+        if values['stale_timeout_s'] <= 2e-3 * values['period_ms']:
+            return 'stale_timeout_s must exceed two measurement periods (period_ms)'
+        return super().check_parameters(values)
 
     # ------------------------------------------------------------------ link events
     def on_connected(self) -> None:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from sensor_msgs.msg import Imu
@@ -65,34 +66,34 @@ def parameter_specs() -> list[ParamSpec]:
         *port_parameter_specs(
             '/dev/ttyUSB1', 'GY-95T', 'UART speed (module default 115200)', 921600
         ),
-        ParamSpec('accel_range_idx', 1, 'accelerometer range index: +-2^(idx+1) g', 0, 3, True),
-        ParamSpec('gyro_range_idx', 1, 'gyro range index: +-250*2^idx deg/s', 0, 3, True),
-        ParamSpec('mag_range_idx', 0, 'magnetometer range index (reg 0x07 bits 5:4)', 0, 3, True),
-        ParamSpec('horizontal_mount', True, 'reg 0x07 bit 7 (horizontal mounting)', read_only=True),
+        ParamSpec('accel_range_idx', 1, 'accelerometer range index: +-2^(idx+1) g', 0, 3),
+        ParamSpec('gyro_range_idx', 1, 'gyro range index: +-250*2^idx deg/s', 0, 3),
+        ParamSpec('mag_range_idx', 0, 'magnetometer range index (reg 0x07 bits 5:4)', 0, 3),
+        ParamSpec('horizontal_mount', True, 'reg 0x07 bit 7 (horizontal mounting)'),
         ParamSpec(
             'calibrate_on_start',
             False,
             'run the accel/gyro calibration (05 57) after every connect; keep the arm still',
-            read_only=True,
         ),
+        ParamSpec('calibration_duration_s', 7.0, 'no output while calibrating [s]', 0.0, 60.0),
+        ParamSpec('save_settings', False, 'send save (05 55) after configuring'),
         ParamSpec(
-            'calibration_duration_s', 7.0, 'no output while calibrating [s]', 0.0, 60.0, True
-        ),
-        ParamSpec('save_settings', False, 'send save (05 55) after configuring', read_only=True),
-        ParamSpec(
-            'config_timeout_s', 0.5, 're-send unacknowledged commands after [s]', 0.05, 10.0, True
+            'config_timeout_s',
+            0.5,
+            're-send unacknowledged commands after [s]',
+            0.05,
+            10.0,
+            live=True,
         ),
         ParamSpec(
             'require_config_echo',
             True,
             'publish only after the module echoed the range command',
-            read_only=True,
         ),
         ParamSpec(
             'orientation_source',
             'quaternion',
             'orientation field: module quaternion, or none (covariance[0] = -1)',
-            read_only=True,
             choices=('quaternion', 'none'),
         ),
         ParamSpec(
@@ -101,10 +102,12 @@ def parameter_specs() -> list[ParamSpec]:
             'orientation 1-sigma per axis [rad]; 0 = unknown (zero covariance)',
             0.0,
             math.pi,
-            True,
+            live=True,
         ),
-        ParamSpec('quaternion_tolerance', 0.05, 'accept | |q| - 1 | up to this', 0.0, 0.5, True),
-        ParamSpec('frame_id', 'tip_imu', 'frame_id of the Imu messages', read_only=True),
+        ParamSpec(
+            'quaternion_tolerance', 0.05, 'accept | |q| - 1 | up to this', 0.0, 0.5, live=True
+        ),
+        ParamSpec('frame_id', 'tip_imu', 'frame_id of the Imu messages'),
         *link_parameter_specs(stale_timeout_s=0.2),
     ]
 
@@ -175,6 +178,18 @@ class Gy95tNode(SerialDriverNode):
             frame_period_ns=round(1e9 / rate_hz),
             values={'mode_register': f'0x{self._mode.to_byte():02X}', 'rate_hz': rate_hz},
         )
+
+    def apply_parameters(self, changed: Mapping[str, Any]) -> None:
+        super().apply_parameters(changed)
+        if 'config_timeout_s' in changed:
+            self._config_timeout_s = float(changed['config_timeout_s'])
+        if 'quaternion_tolerance' in changed:
+            self._q_tolerance = float(changed['quaternion_tolerance'])
+        if 'orientation_stddev_rad' in changed:
+            # a new array: a message being filled keeps the one it references
+            self._orientation_cov = np.array(
+                _diagonal(float(changed['orientation_stddev_rad']) ** 2), dtype=np.float64
+            )
 
     # ------------------------------------------------------------------ configuration
     def on_connected(self) -> None:

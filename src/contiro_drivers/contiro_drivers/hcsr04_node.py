@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
 from sensor_msgs.msg import Range
 
@@ -46,7 +47,7 @@ from contiro_drivers.ros_serial_driver import (
     port_parameter_specs,
     set_stamp,
 )
-from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.node_main import main_for
 from contiro_ros_common.params import ParamSpec
 from contiro_ros_common.qos import SENSOR_QOS
 
@@ -63,15 +64,13 @@ def parameter_specs(default_period_ms: int) -> list[ParamSpec]:
             'measurement period sent to the board with SET_PERIOD [ms] (default rig.sonar_cycle_s)',
             SONAR_MIN_PERIOD_MS,
             65535,
-            True,
         ),
         ParamSpec(
             'temperature_compensation',
             True,
             "use the board's air temperature for the speed of sound (else 343.0 m/s)",
-            read_only=True,
         ),
-        ParamSpec('frame_id', 'tip_sonar', 'frame_id of the Range messages', read_only=True),
+        ParamSpec('frame_id', 'tip_sonar', 'frame_id of the Range messages'),
         *link_parameter_specs(stale_timeout_s=0.5),
     ]
 
@@ -83,8 +82,6 @@ class Hcsr04Node(SerialDriverNode):
         super().__init__('hcsr04')
         p = self.declare_driver_parameters(parameter_specs(round(self.rig.sonar_cycle_s * 1000.0)))
         self._period_ms = int(p['period_ms'])
-        if p['stale_timeout_s'] <= 2e-3 * self._period_ms:
-            raise StartupError('stale_timeout_s must exceed two measurement periods (period_ms)')
         self._compensate = bool(p['temperature_compensation'])
         self._frame_id = str(p['frame_id'])
         self._variance = self.rig.sonar_accuracy_m**2
@@ -109,6 +106,11 @@ class Hcsr04Node(SerialDriverNode):
             frame_period_ns=self._period_ms * 1_000_000,
             values={'period_ms': self._period_ms},
         )
+
+    def check_parameters(self, values: Mapping[str, Any]) -> str | None:
+        if values['stale_timeout_s'] <= 2e-3 * values['period_ms']:
+            return 'stale_timeout_s must exceed two measurement periods (period_ms)'
+        return super().check_parameters(values)
 
     # ------------------------------------------------------------------ link events
     def on_connected(self) -> None:

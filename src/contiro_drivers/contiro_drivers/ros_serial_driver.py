@@ -36,12 +36,7 @@ from rclpy.node import Node
 from contiro_drivers.serial_link import LinkHealth, PortWatcher, SerialLink, receipt_stamps_ns
 from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from contiro_ros_common.node_main import StartupError
-from contiro_ros_common.params import (
-    ParamSpec,
-    add_validation,
-    declare_parameters,
-    declare_rig_parameters,
-)
+from contiro_ros_common.params import ParamSpec, declare_node_parameters, declare_rig_parameters
 
 LEVELS = {'OK': OK, 'WARN': WARN, 'ERROR': ERROR}
 #: Read-timer rate while the port watcher reads the frames [Hz]: reconnect attempts (the
@@ -52,15 +47,19 @@ HOUSEKEEPING_RATE_HZ = 25.0
 def port_parameter_specs(
     default_port: str, device: str, baud_description: str, max_baud: int
 ) -> tuple[ParamSpec, ...]:
-    """``port`` and ``baud_rate`` (115200 default), the first parameters of every driver."""
+    """``port`` (required: a guessed device may be another one) and ``baud_rate`` (115200
+    default), the first parameters of every driver; both read-only."""
     return (
-        ParamSpec('port', default_port, f'serial device of the {device}', read_only=True),
-        ParamSpec('baud_rate', 115200, baud_description, 1200, max_baud, True),
+        ParamSpec('port', default_port, f'serial device of the {device}', required=True),
+        ParamSpec('baud_rate', 115200, baud_description, 1200, max_baud),
     )
 
 
 def link_parameter_specs(stale_timeout_s: float) -> tuple[ParamSpec, ...]:
-    """Polling, reconnect backoff, staleness and /diagnostics period, the last parameters."""
+    """Polling, reconnect backoff, staleness and /diagnostics period, the last parameters.
+
+    Live: ``read_rate_hz`` (the timer's period), the reconnect backoff (from the next retry)
+    and ``stale_timeout_s`` (from the next status check)."""
     return (
         ParamSpec(
             'read_rate_hz',
@@ -69,27 +68,28 @@ def link_parameter_specs(stale_timeout_s: float) -> tuple[ParamSpec, ...]:
             f'staleness, at min(read_rate_hz, {HOUSEKEEPING_RATE_HZ:.0f} Hz)',
             20.0,
             2000.0,
-            True,
+            live=True,
         ),
         ParamSpec(
             'read_on_data',
             True,
             'also read as soon as bytes arrive (a thread waits on the port), not only on the timer',
-            read_only=True,
         ),
-        ParamSpec('reconnect_min_backoff_s', 0.05, 'first reconnect delay [s]', 0.001, 10.0, True),
-        ParamSpec('reconnect_max_backoff_s', 0.5, 'reconnect delay cap [s]', 0.001, 60.0, True),
+        ParamSpec(
+            'reconnect_min_backoff_s', 0.05, 'first reconnect delay [s]', 0.001, 10.0, live=True
+        ),
+        ParamSpec(
+            'reconnect_max_backoff_s', 0.5, 'reconnect delay cap [s]', 0.001, 60.0, live=True
+        ),
         ParamSpec(
             'stale_timeout_s',
             stale_timeout_s,
             'no valid frame for this long -> WARN [s]',
             0.01,
             60.0,
-            True,
+            live=True,
         ),
-        ParamSpec(
-            'diagnostics_period_s', 1.0, '/diagnostics publishing period [s]', 0.1, 60.0, True
-        ),
+        ParamSpec('diagnostics_period_s', 1.0, '/diagnostics publishing period [s]', 0.1, 60.0),
     )
 
 
@@ -110,12 +110,46 @@ class SerialDriverNode(Node):
 
     # ------------------------------------------------------------------ set-up
     def declare_driver_parameters(self, specs: Sequence[ParamSpec]) -> dict[str, Any]:
-        """Declare and validate ``specs`` (live changes too); return ``{name: value}``."""
-        p = declare_parameters(self, specs)
-        add_validation(self, specs)
-        if p['reconnect_min_backoff_s'] > p['reconnect_max_backoff_s']:
-            raise StartupError('reconnect_min_backoff_s must be <= reconnect_max_backoff_s')
+        """Declare and validate ``specs``; return ``{name: value}``. Live changes are checked
+        by :meth:`check_parameters` and applied by :meth:`apply_parameters`."""
+        p = declare_node_parameters(self, specs, apply=self._apply_live, check=self._check_live)
+        self._live_values: dict[str, Any] = dict(p)
+        problem = self.check_parameters(p)
+        if problem:
+            raise StartupError(problem)
         return p
+
+    def check_parameters(self, values: Mapping[str, Any]) -> str | None:
+        """Why the combination ``values`` (all parameters) is not usable, or None. Drivers
+        extend it (and call this one)."""
+        if values['reconnect_min_backoff_s'] > values['reconnect_max_backoff_s']:
+            return 'reconnect_min_backoff_s must be <= reconnect_max_backoff_s'
+        return None
+
+    def apply_parameters(self, changed: Mapping[str, Any]) -> None:
+        """Apply live changes of the base parameters; drivers extend it (and call this)."""
+        if 'read_rate_hz' in changed:
+            self._read_timer.timer_period_ns = round(1e9 / self._timer_rate_hz())
+        if 'reconnect_min_backoff_s' in changed:
+            self._link.reconnect_min_s = float(changed['reconnect_min_backoff_s'])
+        if 'reconnect_max_backoff_s' in changed:
+            self._link.reconnect_max_s = float(changed['reconnect_max_backoff_s'])
+        if 'stale_timeout_s' in changed:
+            self._health.stale_timeout_s = float(changed['stale_timeout_s'])
+
+    def _check_live(self, changed: dict[str, Any]) -> str | None:
+        return self.check_parameters({**self._live_values, **changed})
+
+    def _apply_live(self, changed: dict[str, Any]) -> None:
+        self._live_values.update(changed)
+        with self._read_lock:
+            self.apply_parameters(changed)
+
+    def _timer_rate_hz(self) -> float:
+        rate_hz = float(self._live_values['read_rate_hz'])
+        if self._live_values['read_on_data']:
+            rate_hz = min(rate_hz, HOUSEKEEPING_RATE_HZ)
+        return rate_hz
 
     def start_driver(
         self,
@@ -163,10 +197,7 @@ class SerialDriverNode(Node):
         # the timer keeps polling for reconnects and staleness. That needs no 250 Hz: at
         # 250 Hz the idle timer alone cost about 2 % of a core per driver (docs/status.md).
         self._watcher: PortWatcher | None = None
-        rate_hz = float(p['read_rate_hz'])
-        if p['read_on_data']:
-            rate_hz = min(rate_hz, HOUSEKEEPING_RATE_HZ)
-        self.create_timer(1.0 / rate_hz, self._on_read_timer)
+        self._read_timer = self.create_timer(1.0 / self._timer_rate_hz(), self._on_read_timer)
         if p['read_on_data']:
             self._watcher = PortWatcher(self._link.fileno, self._read_on_data).start()
 
