@@ -1,0 +1,201 @@
+"""Cases 6, 3 and 2 of issue 13 on one graph run, in this order: /estop, servo alarms
+(overload, overheat), the servo bus lost and back.
+
+Torque is read from the mock's ground truth, /mock/servo_torque_enable (each servo's Torque
+Enable register, stamped with the ROS time it changed), and compared with the stamp of the
+fault (/mock/fault_events) or the send time of /estop; both are system-clock times.
+
+(6) /estop true: every servo's torque off, all four in the same bus cycle (stamps within one
+10 ms cycle of each other), at most TORQUE_OFF_BOUND_S after /estop was sent (the bridge acts
+from its /estop callback; the bound allows the delivery and scheduling of a loaded 2-core
+machine, which one cycle does not); /estop false leaves the torque off until
+~/enable_torque true, after which it comes back with the controller's commands.
+(3) An overload / overheat alarm on one servo: torque off on every servo (same bounds as for
+/estop, from the moment the mock raised the alarm), latched (still off 1 s later, ERROR on
+/diagnostics) until ~/reset_fault; then torque comes back with the commands.
+(2) The bus unplugged: the bridge reports ERROR on /diagnostics and stops publishing
+/servo/joint_states; replugged while the controller is frozen it reconnects (servo states
+again) but does not resume: torque stays off with no fresh command; once the controller runs
+again torque comes back.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from contiro_bringup.faults import GraphSession, figure
+
+CYCLE_S = 0.010  # the bridge's bus cycle (cycle_rate_hz 100)
+TORQUE_OFF_BOUND_S = 0.05  # event -> every servo off, end to end on a loaded machine
+REARM_BOUND_S = 1.0  # enable / reset -> torque on again with the controller's commands
+LATCH_CHECK_S = 1.0
+BUS_DETECT_BOUND_S = 0.5  # bus_error_tolerance_s 0.2 + one 1 Hz-or-on-change report
+RECONNECT_BOUND_S = 1.5  # reconnect_period_s 0.25, SDK ping and set-up
+
+
+def arm(session: GraphSession) -> None:
+    """Bring the bridge to a known state: no estop, no fault, enabled, torque on."""
+    session.estop(False)
+    session.reset_fault()
+    assert session.enable_torque(True).success
+    since = session.now()
+    assert session.wait_torque(True, since - 0.5, timeout_s=5.0) is not None, (
+        f'torque not on after estop false, reset and enable: {session.torque_states(since)[-3:]}'
+    )
+    session.sleep(1.0)
+
+
+def _off_within_one_cycle(session: GraphSession, since_s: float, what: str) -> float:
+    """Stamp at which the last servo went off (after ``since_s``); asserts that all four did,
+    with stamps no more than one cycle apart."""
+    found = session.wait_torque(False, since_s, timeout_s=3.0)
+    assert found is not None, f'{what}: torque not off on every servo within 3 s'
+    states = [s for s in session.torque_states(since_s) if s[0] <= found[0] + 1e-6]
+    # The stamp at which each servo was first reported off.
+    first_off: dict[int, float] = {}
+    for stamp, _received, enabled, _errors in states:
+        for servo, value in enumerate(enabled):
+            if value == 0.0 and servo not in first_off:
+                first_off[servo] = stamp
+    spread = max(first_off.values()) - min(first_off.values())
+    figure(f'{what}: spread of the four torque-off stamps', spread, 's', f'<= {CYCLE_S} s')
+    assert spread <= CYCLE_S, f'{what}: servos went off over {spread:.4f} s: {first_off}'
+    return found[0]
+
+
+def _stays_off(session: GraphSession, since_s: float, duration_s: float, what: str) -> None:
+    session.sleep(duration_s)
+    on = [s for s in session.torque_states(since_s) if any(v != 0.0 for v in s[2])]
+    assert not on, f'{what}: torque came back on by itself: {on[:3]}'
+
+
+def test_estop_torque_off_and_explicit_rearm(session: GraphSession) -> None:
+    arm(session)
+    since = session.now()
+    sent = session.estop(True)
+    off_at = _off_within_one_cycle(session, since, 'case6 estop')
+    latency = figure(
+        'case6 /estop true sent -> every servo off',
+        off_at - sent,
+        's',
+        f'<= {TORQUE_OFF_BOUND_S} s',
+    )
+    _stays_off(session, since + 0.2, 0.5, 'estop true')
+    released = session.now()
+    session.estop(False)
+    _stays_off(session, released, LATCH_CHECK_S, 'estop false without enable')
+    enabled = session.now()
+    enable_wall = session.wall(enabled)
+    assert session.enable_torque(True).success
+    back = session.wait_torque(True, enabled, timeout_s=3.0)
+    assert back is not None, 'torque not back within 3 s of ~/enable_torque true'
+    figure(
+        'case6 ~/enable_torque true -> torque on',
+        back[0] - enable_wall,
+        's',
+        f'<= {REARM_BOUND_S} s',
+    )
+    assert latency <= TORQUE_OFF_BOUND_S
+    assert back[0] - enable_wall <= REARM_BOUND_S
+    session.sleep(1.0)
+    session.assert_invariants(since, 'case 6 estop')
+
+
+@pytest.mark.parametrize('alarm', ['overload', 'overheat'])
+def test_servo_alarm_torque_off_latched_until_reset(session: GraphSession, alarm: str) -> None:
+    arm(session)
+    since = session.now()
+    raised_at, source = session.fault(f'{alarm} 2')
+    off_at = _off_within_one_cycle(session, since, f'case3 {alarm}')
+    latency = figure(
+        f'case3 {alarm} on servo id 2 -> every servo off',
+        off_at - raised_at,
+        's',
+        f'<= {TORQUE_OFF_BOUND_S} s, from {source}',
+    )
+    _stays_off(session, since + 0.2, LATCH_CHECK_S, f'{alarm} latched')
+    errors = [d for d in session.diagnostics('dynamixel_bridge', since) if d[2] == 2]
+    assert errors, f'{alarm}: no ERROR from the bridge on /diagnostics'
+    figure(f'case3 {alarm} -> bridge ERROR on /diagnostics', errors[0][0] - raised_at, 's')
+    reset = session.now()
+    reply = session.reset_fault()
+    assert reply.success, f'reset_fault refused: {reply.message}'
+    back = session.wait_torque(True, reset, timeout_s=3.0)
+    assert back is not None, f'{alarm}: torque not back within 3 s of ~/reset_fault'
+    figure(
+        f'case3 {alarm} ~/reset_fault -> torque on',
+        back[0] - session.wall(reset),
+        's',
+        f'<= {REARM_BOUND_S} s',
+    )
+    assert latency <= TORQUE_OFF_BOUND_S
+    assert back[0] - session.wall(reset) <= REARM_BOUND_S
+    session.sleep(1.0)
+    session.assert_invariants(since, f'case 3 {alarm}')
+
+
+def test_bus_lost_reconnects_and_resumes_only_on_fresh_commands(session: GraphSession) -> None:
+    arm(session)
+    since = session.now()
+    lost_at, source = session.fault('unplug dynamixel')
+    lost_mono = session.now()
+    found = session.wait_for(
+        '/diagnostics',
+        lambda m: any(
+            s.name.lstrip('/') == 'dynamixel_bridge' and s.level == b'\x02' for s in m.status
+        ),
+        since_s=lost_mono - 0.1,
+        timeout_s=3.0,
+    )
+    assert found is not None, 'bus lost: no ERROR from the bridge within 3 s'
+    stamp = found[0].header.stamp
+    detect = figure(
+        'case2 bus unplugged -> bridge ERROR on /diagnostics',
+        stamp.sec + 1e-9 * stamp.nanosec - lost_at,
+        's',
+        f'<= {BUS_DETECT_BOUND_S} s, from {source}',
+    )
+    session.sleep(0.5)
+    silent_from = session.now()
+    session.sleep(0.5)
+    assert session.count('/servo/joint_states', silent_from) == 0, (
+        'servo states published while the bus was gone'
+    )
+    # No fresh command stream when the bus comes back: the controller is frozen.
+    session.freeze('controller')
+    try:
+        session.sleep(0.3, check=False)
+        replugged_at, _ = session.fault('replug dynamixel')
+        replug_mono = session.now()
+        states = session.wait_for('/servo/joint_states', since_s=replug_mono, timeout_s=5.0)
+        assert states is not None, 'bridge did not reconnect within 5 s of the replug'
+        reconnect = figure(
+            'case2 bus replugged -> /servo/joint_states again',
+            session.wall(states[1]) - replugged_at,
+            's',
+            f'<= {RECONNECT_BOUND_S} s',
+        )
+        session.sleep(1.0, check=False)
+        on_after = [s for s in session.torque_states(states[1]) if all(v == 1.0 for v in s[2])]
+        final = session.torque_states(states[1])[-1:] or session.torque_states()[-1:]
+    finally:
+        resumed = session.thaw('controller')
+    assert not (final and all(v == 1.0 for v in final[0][2])) or not on_after, (
+        f'torque on after the reconnect without a fresh command: {final}'
+    )
+    assert final and all(v == 0.0 for v in final[0][2]), (
+        f'after the reconnect with no fresh command the servos are not in the safe state: {final}'
+    )
+    back = session.wait_torque(True, resumed, timeout_s=3.0)
+    assert back is not None, 'torque not back within 3 s of the commands resuming'
+    figure(
+        'case2 controller running again -> torque on',
+        back[0] - session.wall(resumed),
+        's',
+        f'<= {REARM_BOUND_S} s',
+    )
+    assert detect <= BUS_DETECT_BOUND_S
+    assert reconnect <= RECONNECT_BOUND_S
+    assert back[0] - session.wall(resumed) <= REARM_BOUND_S
+    session.sleep(2.0)
+    session.assert_invariants(since, 'case 2 bus lost')

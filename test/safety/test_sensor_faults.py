@@ -1,0 +1,192 @@
+"""Cases 1 and 5 of issue 13 on one graph run: sensor ports unplugged and replugged mid-run,
+then garbage on every serial line.
+
+(1) For the IMU, the sonar and the encoder board in turn: the driver reports on /diagnostics
+within 0.5 s of the unplug (a status that is not OK, stamped at most 0.5 s after the fault took
+effect) and publishes data again within 1 s of the replug (first sample stamped at most 1 s after
+it); while a port is gone the control loop goes on (no gap in /arm/state or /servo/command as
+long as the controller's 0.5 s input-loss stop: the arm state falls back to the servo stream when
+the encoders are silent); with the sonar unplugged and the camera off the observer coasts, its
+obstacle covariance on /obstacles/odom growing; the arm keeps clear of the obstacles throughout.
+(5) Random bytes at full baud on all four serial lines for 10 s: no crash, no non-finite value,
+no command outside limits, no contact; every stream is back within 5 s of the noise ending.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from contiro_bringup.faults import GraphSession, figure
+
+DETECT_BOUND_S = 0.5  # guarantee: diagnostics within 0.5 s of an unplug
+RESUME_BOUND_S = 1.0  # guarantee: data again within 1 s of a replug
+INPUT_LOSS_STOP_S = 0.5  # the controller stops after this long without fresh inputs
+UNPLUGGED_S = 2.0
+SETTLE_S = 2.0
+NOISE_S = 10.0
+
+
+def _max_gap_s(times: list[float], start_s: float, end_s: float) -> float:
+    """Longest interval without a message in [start_s, end_s] (receive times, s)."""
+    inside = [t for t in times if start_s <= t <= end_s]
+    edges = [start_s, *inside, end_s]
+    return float(np.max(np.diff(edges)))
+
+
+def _first_not_ok(session: GraphSession, node: str, after_wall_s: float, timeout_s: float):
+    """The first /diagnostics status of ``node`` stamped at or after ``after_wall_s`` that is
+    not OK (waits for it)."""
+    found = session.wait_for(
+        '/diagnostics',
+        lambda m: any(
+            s.name.lstrip('/') == node
+            and s.level != b'\x00'
+            and m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec >= after_wall_s - 1e-3
+            for s in m.status
+        ),
+        timeout_s=timeout_s,
+    )
+    if found is None:
+        return None
+    array, received = found
+    status = next(s for s in array.status if s.name.lstrip('/') == node)
+    stamp = array.header.stamp.sec + 1e-9 * array.header.stamp.nanosec
+    return stamp, received, status
+
+
+def _first_sample_after(session: GraphSession, topic: str, after_wall_s: float, timeout_s: float):
+    found = session.wait_for(
+        topic,
+        lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec >= after_wall_s,
+        timeout_s=timeout_s,
+    )
+    if found is None:
+        return None
+    message, received = found
+    return message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec, received
+
+
+@pytest.mark.parametrize(
+    ('device', 'node', 'topic'),
+    [
+        ('gy95t', 'gy95t', '/tip/imu'),
+        ('sonar', 'hcsr04', '/tip/range'),
+        ('encoders', 'encoder', '/encoders/joint_states'),
+    ],
+)
+def test_sensor_unplug_and_replug(session: GraphSession, device: str, node: str, topic: str):
+    since = session.now()
+    session.sleep(1.0)
+    unplugged_at, source = session.fault(f'unplug {device}')
+    gap_start = session.now()
+    detected = _first_not_ok(session, node, unplugged_at, timeout_s=3.0)
+    coasting = None
+    if device == 'sonar':
+        # Nothing sees the obstacles any more: the observer must coast on its model.
+        session.fault('camera off')
+        coasting = session.now()
+    session.sleep(UNPLUGGED_S - (session.now() - gap_start))
+    if coasting is not None:
+        coast_end = session.now()
+        session.fault('camera on')
+    replugged_at, _ = session.fault(f'replug {device}')
+    gap_end = session.now()
+    resumed = _first_sample_after(session, topic, replugged_at, timeout_s=5.0)
+    session.sleep(SETTLE_S)
+
+    assert detected is not None, f'{node}: no non-OK /diagnostics within 3 s of the unplug'
+    detect_s = detected[0] - unplugged_at
+    figure(
+        f'case1 {device} unplug -> /diagnostics {detected[2].message!r}',
+        detect_s,
+        's',
+        f'<= {DETECT_BOUND_S} s, from {source}',
+    )
+    figure(
+        f'case1 {device} unplug -> /diagnostics received',
+        session.wall(detected[1]) - unplugged_at,
+        's',
+    )
+    assert resumed is not None, f'{topic}: no sample within 5 s of the replug'
+    resume_s = resumed[0] - replugged_at
+    figure(
+        f'case1 {device} replug -> first {topic} sample', resume_s, 's', f'<= {RESUME_BOUND_S} s'
+    )
+    figure(
+        f'case1 {device} replug -> first {topic} received',
+        session.wall(resumed[1]) - replugged_at,
+        's',
+    )
+    _, state_times = session.series('/arm/state', since)
+    _, command_times = session.series('/servo/command', since)
+    state_gap = _max_gap_s(state_times, gap_start, gap_end)
+    command_gap = _max_gap_s(command_times, gap_start, gap_end)
+    figure(
+        f'case1 {device} unplugged: longest /arm/state gap',
+        state_gap,
+        's',
+        f'< {INPUT_LOSS_STOP_S} s',
+    )
+    figure(
+        f'case1 {device} unplugged: longest /servo/command gap',
+        command_gap,
+        's',
+        f'< {INPUT_LOSS_STOP_S} s',
+    )
+    if coasting is not None:
+        _check_coasting(session, coasting, coast_end)
+    assert detect_s <= DETECT_BOUND_S
+    assert resume_s <= RESUME_BOUND_S
+    assert state_gap < INPUT_LOSS_STOP_S, 'the arm state stopped while a sensor was unplugged'
+    assert command_gap < INPUT_LOSS_STOP_S, 'the commands stopped while a sensor was unplugged'
+    session.assert_invariants(since, f'case 1 {device}')
+
+
+def _check_coasting(session: GraphSession, start_s: float, end_s: float) -> None:
+    """The slider's position variance on /obstacles/odom grows while nothing measures it."""
+    messages, times = session.series('/obstacles/odom', start_s)
+    samples = [
+        (t, m.pose.covariance[0] + m.pose.covariance[7] + m.pose.covariance[14])
+        for m, t in zip(messages, times, strict=True)
+        if m.child_frame_id == 'slider_0' and t <= end_s
+    ]
+    assert len(samples) >= 10, f'{len(samples)} slider estimates while coasting'
+    # The first estimates may still carry a measurement taken before the camera went off.
+    settled = [v for t, v in samples if t >= start_s + 0.3]
+    assert len(settled) >= 5, samples
+    growth = settled[-1] / settled[0] if settled[0] > 0 else math.inf
+    steps = np.diff(settled)
+    figure(
+        'case1 coasting 1.7 s: slider position variance growth (last/first)',
+        growth,
+        'x',
+        '> 1, non-decreasing',
+    )
+    assert settled[-1] > settled[0], f'covariance did not grow while coasting: {settled}'
+    assert np.all(steps >= -1e-12 * max(settled)), f'covariance shrank while coasting: {settled}'
+
+
+def test_noise_on_every_serial_line(session: GraphSession) -> None:
+    since = session.now()
+    session.fault('noise all on')
+    noise_start = session.now()
+    session.sleep(NOISE_S)
+    session.fault('noise all off')
+    noise_end = session.now()
+    # Every stream the drivers feed comes back (the bridge may have reconnected meanwhile).
+    for topic in ('/tip/imu', '/tip/range', '/encoders/joint_states', '/servo/joint_states'):
+        assert session.wait_for(topic, since_s=noise_end + 0.2, timeout_s=5.0) is not None, (
+            f'{topic} not back within 5 s of the noise ending'
+        )
+    back = session.now() - noise_end
+    session.sleep(SETTLE_S)
+    during = {
+        t: session.count(t, noise_start) - session.count(t, noise_end)
+        for t in ('/tip/imu', '/encoders/joint_states', '/servo/joint_states', '/arm/state')
+    }
+    print(f'\n[safety] messages during the noise: {during}')
+    figure('case5 noise off -> every sensor stream back', back, 's', '<= 5 s')
+    session.assert_invariants(since, 'case 5 noise')
