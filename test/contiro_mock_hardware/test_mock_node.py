@@ -140,3 +140,84 @@ def test_sim_time_clock_runs_at_the_real_time_factor(launcher, probe, tmp_path: 
     advanced = stamp_to_s(clock.last().clock) - first
     wall = time.monotonic() - started
     assert advanced == pytest.approx(0.5 * wall, rel=0.15)
+
+
+def _latched(depth: int):  # type: ignore[no-untyped-def]
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+
+
+@pytest.mark.ros
+def test_fault_events_and_servo_outputs_topics(launcher, probe, tmp_path: Path) -> None:
+    import dynamixel_sdk as sdk
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from contiro_ros_common.conversions import stamp_to_s
+
+    device_dir = tmp_path / 'dev'
+    outputs = probe.record('/mock/servo_torque_enable', JointState, _latched(50))
+    process = launcher.start(
+        'mock_hardware',
+        'mock_hardware_node',
+        PARAMS,
+        {'interface': 'serial', 'device_dir': str(device_dir), 'camera_rate_hz': 0.0},
+    )
+    assert wait_until(lambda: outputs.count() >= 3, timeout_s=30.0), process.output()
+    first = outputs.last()
+    assert list(first.name) == ['servo_0', 'servo_1', 'servo_2', 'servo_3']
+    assert list(first.position) == [0.0] * 4 and list(first.effort) == [0.0] * 4
+    _, times = outputs.snapshot()
+    assert 5.0 < (len(times) - 1) / (times[-1] - times[0]) < 20.0, 'the 10 Hz state'
+
+    port = sdk.PortHandler(str(device_dir / 'dynamixel'))
+    assert port.openPort() and port.setBaudRate(1_000_000)
+    packets = sdk.PacketHandler(2.0)
+    faults = probe.publisher('/mock/fault', String)
+    try:
+        before = time.time()
+        assert packets.write1ByteTxRx(port, 1, 64, 1)[0] == sdk.COMM_SUCCESS
+        after = time.time()
+
+        def torque_on():  # type: ignore[no-untyped-def]
+            return [m for m in outputs.snapshot()[0] if m.header.frame_id == 'servo_0']
+
+        assert wait_until(torque_on, timeout_s=5.0)
+        change = torque_on()[0]
+        stamp = stamp_to_s(change.header.stamp)
+        print(f'torque-on stamp {1e3 * (stamp - before):.2f} ms after the write was sent')
+        assert before <= stamp <= after, 'stamped when the servo applied the write'
+        assert list(change.position) == [1.0, 0.0, 0.0, 0.0] and change.velocity[0] == 1.0
+
+        assert wait_until(lambda: probe.node.count_subscribers('/mock/fault') > 0, 10.0)
+        faults.publish(String(data='overload 2'))
+        faults.publish(String(data='explode'))
+
+        def alarm():  # type: ignore[no-untyped-def]
+            return [m for m in outputs.snapshot()[0] if m.effort[1] == 32.0]
+
+        assert wait_until(alarm, timeout_s=5.0)
+    finally:
+        port.closePort()
+
+    # a subscriber that joins late still gets every fault event (transient local)
+    events = probe.record('/mock/fault_events', DiagnosticArray, _latched(100))
+    assert wait_until(lambda: events.count() >= 2, timeout_s=10.0)
+    applied, refused = (m.status[0] for m in events.snapshot()[0][:2])
+    assert (applied.name, applied.message, applied.level) == (
+        'mock_fault',
+        'overload 2',
+        DiagnosticStatus.OK,
+    )
+    assert {v.key: v.value for v in applied.values}['hardware_error'] == '32'
+    assert (refused.message, refused.level) == ('explode', DiagnosticStatus.ERROR)
+    event_stamp = stamp_to_s(events.snapshot()[0][0].header.stamp)
+    alarm_stamp = stamp_to_s(alarm()[0].header.stamp)
+    assert abs(event_stamp - alarm_stamp) < 0.05, 'both stamped on the same clock, same moment'
+    assert process.is_running()

@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import random
 import struct
 import threading
 import time
@@ -195,6 +196,21 @@ class ServoCommand:
     led: bool
 
 
+class OutputState(NamedTuple):
+    """What a safety test watches on one servo: the Torque Enable register, whether the motor
+    really drives (register on, no shutdown, 1.0 Torque Limit > 0), and the alarm bits (2.0
+    Hardware Error Status(70); 1.0 the alarm bits of its status error byte)."""
+
+    torque_enable: int
+    output_on: bool
+    hardware_error: int
+
+
+#: Called (with the bus lock held, in the thread that made the change) when a servo's
+#: :class:`OutputState` changes; must be quick and must not take locks the bus caller holds.
+OutputWatcher = Callable[['EmulatedServo', OutputState], None]
+
+
 class EmulatedServo:
     """One MX-64 with firmware model 310 (Protocol 1.0 table) or 311 (2.0 table).
 
@@ -256,6 +272,8 @@ class EmulatedServo:
         self._turn_offset_raw = 0
         self._registered: tuple[int, bytes] | None = None
         self.reboots = 0
+        self.watcher: OutputWatcher | None = None
+        self._watched: OutputState | None = None
         self._factory_defaults()
         item_id = self._items['id']
         if not item_id.minimum <= dxl_id <= item_id.maximum:
@@ -335,6 +353,7 @@ class EmulatedServo:
         self._refresh()
         self._put('goal_position', self._get('present_position'))
         self._refresh()
+        self._check_watch()
 
     # ------------------------------------------------------------- identity and status
     @property
@@ -378,6 +397,36 @@ class EmulatedServo:
     def has_alert(self) -> bool:
         """True when a hardware alarm is latched (2.0 Alert bit / 1.0 latched bits)."""
         return self.hardware_error_status != 0
+
+    def output_state(self) -> OutputState:
+        """Torque Enable register, effective output and alarm bits (see :class:`OutputState`)."""
+        with self._lock:
+            torque_enable = self._get('torque_enable')
+            if self.is_p2:
+                alarm = self._get('hardware_error_status')
+                on = torque_enable == 1 and alarm == 0
+            else:
+                alarm = self._p1_latched | self._p1_active
+                on = torque_enable == 1 and self._get('torque_limit') > 0
+            return OutputState(torque_enable, on, alarm)
+
+    def watch(self, watcher: OutputWatcher | None) -> OutputState:
+        """Call ``watcher`` on every later change of :meth:`output_state` (None: stop);
+        returns the state now. Checked only where it can change (writes, actions, reboots,
+        alarm trips), so watching costs nothing on the physics thread's register syncs."""
+        with self._lock:
+            self.watcher = watcher
+            self._watched = self.output_state()
+            return self._watched
+
+    def _check_watch(self) -> None:
+        watcher = self.watcher
+        if watcher is None:
+            return
+        state = self.output_state()
+        if state != self._watched:
+            self._watched = state
+            watcher(self, state)
 
     @property
     def p1_alarm_bits(self) -> int:
@@ -610,6 +659,7 @@ class EmulatedServo:
         elif 'torque_limit' in touched and self._get('torque_limit') > 0:
             self._p1_latched = 0  # documented 1.0 recovery from an alarm shutdown
         self._refresh()
+        self._check_watch()
         return result
 
     def _check_p2_limits(self, new: bytearray, touched: Mapping[str, ControlItem]) -> ServoError:
@@ -666,11 +716,13 @@ class EmulatedServo:
         if bit & self._get('shutdown'):
             self._put('hardware_error_status', self._get('hardware_error_status') | bit)
             self._put('torque_enable', 0)
+            self._check_watch()
 
     def _trip_p1(self, bit: int) -> None:
         self._p1_latched |= bit
         if bit & self._get('alarm_shutdown'):
             self._put('torque_limit', 0)
+        self._check_watch()
 
     def _check_conditions(self) -> None:
         if self.is_p2:
@@ -689,7 +741,9 @@ class EmulatedServo:
         hi_v = self._get('max_voltage_limit') * VOLTAGE_UNIT_V
         if not lo_v <= self._voltage_v <= hi_v:
             active |= P1ErrorBit.INPUT_VOLTAGE
-        self._p1_active = active
+        if active != self._p1_active:
+            self._p1_active = active
+            self._check_watch()
         shutdown = active & self._get('alarm_shutdown')
         for bit in (P1ErrorBit.OVERHEATING, P1ErrorBit.INPUT_VOLTAGE):
             if shutdown & bit:
@@ -925,6 +979,19 @@ class DynamixelBus:
     def inject_hardware_error(self, dxl_id: int, kind: str) -> None:
         """``servo_by_id(dxl_id).inject_hardware_error(kind)``."""
         self.servo_by_id(dxl_id).inject_hardware_error(kind)
+
+    def watch(self, watcher: Callable[[int, OutputState], None] | None) -> list[OutputState]:
+        """Call ``watcher(index, state)`` whenever a servo's :class:`OutputState` changes, from
+        the thread that applied the change (the bus server's for a host write), with the bus
+        lock held; returns every servo's state now. None stops watching."""
+        with self.lock:
+            states = []
+            for index, servo in enumerate(self._servos):
+                if watcher is None:
+                    states.append(servo.watch(None))
+                else:
+                    states.append(servo.watch(_IndexedWatcher(index, watcher)))
+            return states
 
     def commands(self) -> tuple[ServoCommand, ...]:
         """Commands of all servos in index order (one lock acquisition)."""
@@ -1188,6 +1255,17 @@ class DynamixelBus:
     }
 
 
+class _IndexedWatcher:
+    """Adapts a bus watcher ``(index, state)`` to one servo's watcher."""
+
+    def __init__(self, index: int, watcher: Callable[[int, OutputState], None]) -> None:
+        self.index = index
+        self.watcher = watcher
+
+    def __call__(self, _servo: EmulatedServo, state: OutputState) -> None:
+        self.watcher(self.index, state)
+
+
 def _p2_hw_to_p1_bits(hw: int) -> int:
     """2.0 hardware error bits as 1.0 status bits (2.0 firmware answering 1.0 packets)."""
     bits = 0
@@ -1229,8 +1307,20 @@ class DynamixelBusEmulator:
         self._sleep = sleep
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._noise: random.Random | None = None
+        self.noise_replies = 0
         self.errors = 0
         self.last_error: BaseException | None = None
+
+    def set_noise(self, rng: random.Random | None) -> None:
+        """Answer every instruction with random bytes of the status packet's length drawn from
+        ``rng`` instead of the status packet (None: normal status packets again). The
+        instructions themselves are still executed: only the servo-to-host direction is noise."""
+        self._noise = rng
+
+    @property
+    def noise_on(self) -> bool:
+        return self._noise is not None
 
     @property
     def link_path(self) -> Path:
@@ -1249,7 +1339,12 @@ class DynamixelBusEmulator:
                     delay += len(reply.data) * 10.0 / baud
             if delay > 0.0:
                 self._sleep(delay)
-            self.device.write(reply.data)
+            noise = self._noise
+            if noise is None:
+                self.device.write(reply.data)
+            else:
+                self.device.write(noise.randbytes(len(reply.data)))
+                self.noise_replies += 1
         return len(replies)
 
     def _baud_of(self, dxl_id: int) -> int | None:

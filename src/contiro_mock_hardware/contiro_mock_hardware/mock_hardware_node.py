@@ -6,7 +6,25 @@ interface=topics: no serial layer; the node publishes the driver topics itself a
 /servo/command directly (fast tests).
 Always: ground truth under /mock/..., a noisy "camera" position per obstacle on
 /camera/obstacles (the paper's USB camera), fault commands on /mock/fault (std_msgs/String,
-see MockRig.inject), optional /clock for sim time.
+see MockRig.apply_fault), optional /clock for sim time.
+
+Measurement hooks for the safety tests (both reliable, transient-local, so a late subscriber
+still gets the history; stamps are this node's ROS clock, i.e. system time unless the node
+itself runs on sim time, comparable with other processes' stamps on the same machine):
+
+- /mock/fault_events (diagnostic_msgs/DiagnosticArray, depth 100): one message per fault
+  command received, applied or refused. ``header.stamp``: when the fault took effect (read
+  inside MockRig.apply_fault, right after the change). ``status[0]``: name ``mock_fault``,
+  hardware_id ``mock_rig``, level OK (applied) or ERROR (refused), message = the command,
+  values = what was done (e.g. ``device``, ``plugged``; ``error`` when refused).
+- /mock/servo_torque_enable (sensor_msgs/JointState, depth 50; serial interface only): names
+  servo_0..servo_3 (bus index order = rig.servo_ids), ``position[i]`` = the servo's Torque
+  Enable register (1.0 / 0.0), ``velocity[i]`` = 1.0 if the motor really drives (register on,
+  no alarm shutdown, 1.0 Torque Limit > 0), ``effort[i]`` = its hardware error bits (2.0
+  Hardware Error Status(70); 1.0 the alarm bits of its status byte: 0x04 overheating, 0x20
+  overload on both). One message per change of any servo's state, in order, stamped when the
+  emulated servo applied it (taken in the bus emulator's thread, not when this node publishes),
+  and the current state at 10 Hz stamped with the last change.
 """
 
 from __future__ import annotations
@@ -16,14 +34,23 @@ import threading
 import time
 
 import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, Range
 from std_msgs.msg import Bool, Float64, String
 
-from contiro_mock_hardware.mock_rig import MockRig, parse_scenario
+from contiro_mock_hardware.mock_rig import (
+    SENSOR_DEVICES,
+    FaultEvent,
+    MockRig,
+    ServoOutputs,
+    parse_scenario,
+)
 from contiro_mock_hardware.pacing import SimPacer
 from contiro_mock_hardware.plant import GroundTruth, ServoMode
 from contiro_ros_common import diagnostics as diag
@@ -37,45 +64,37 @@ from contiro_ros_common.conversions import (
     rotation_to_quaternion,
     s_to_stamp,
 )
-from contiro_ros_common.node_main import main_for
+from contiro_ros_common.node_main import StartupError, main_for
 from contiro_ros_common.params import (
     ParamSpec,
-    add_validation,
-    declare_parameters,
+    declare_node_parameters,
     declare_rig_parameters,
 )
 from contiro_ros_common.qos import SENSOR_QOS, STATE_QOS, qos_for_topic
 
+# Live: applied at once by _apply_parameters; all others are read-only while the node runs.
 PARAMS = (
     ParamSpec(
         'interface',
         'serial',
         'serial: emulated ports; topics: publish driver topics',
-        read_only=True,
         choices=('serial', 'topics'),
     ),
-    ParamSpec('device_dir', '/tmp/contiro', 'directory of the pty symlinks', read_only=True),
     ParamSpec(
-        'dynamixel_model',
-        311,
-        'servo firmware: 310 (Protocol 1.0) or 311 (2.0)',
-        310,
-        311,
-        read_only=True,
+        'device_dir',
+        '/tmp/contiro',
+        'directory of the pty symlinks (serial interface; every graph sets it)',
+        required=True,
     ),
-    ParamSpec(
-        'physics_step_s', 0.001, 'fixed plant integration step [s]', 1.0e-5, 0.002, read_only=True
-    ),
-    ParamSpec(
-        'real_time_factor', 1.0, 'simulated seconds per wall second', 0.05, 10.0, read_only=True
-    ),
+    ParamSpec('dynamixel_model', 311, 'servo firmware: 310 (Protocol 1.0) or 311 (2.0)', 310, 311),
+    ParamSpec('physics_step_s', 0.001, 'fixed plant integration step [s]', 1.0e-5, 0.002),
+    ParamSpec('real_time_factor', 1.0, 'simulated seconds per wall second', 0.05, 10.0),
     ParamSpec(
         'max_catch_up_s',
         0.05,
         'most sim time one physics pass may advance; a later pass slows the sim clock [s]',
         0.002,
         0.1,
-        read_only=True,
     ),
     ParamSpec(
         'slow_real_time_fraction',
@@ -83,55 +102,67 @@ PARAMS = (
         'warn when the measured real-time factor falls below this x real_time_factor',
         0.1,
         1.0,
-        read_only=True,
     ),
-    ParamSpec('publish_clock', False, 'publish /clock (run the graph on sim time)', read_only=True),
-    ParamSpec('flex_mode', True, 'simulate the first flexible bending mode', read_only=True),
-    ParamSpec('seed', 0, 'random seed of noise and disturbances', 0, 2**31 - 1, read_only=True),
-    ParamSpec('truth_rate_hz', 50.0, 'rate of /mock/* ground truth [Hz]', 1.0, 500.0),
+    ParamSpec('publish_clock', False, 'publish /clock (run the graph on sim time)'),
+    ParamSpec('flex_mode', True, 'simulate the first flexible bending mode'),
+    ParamSpec('seed', 0, 'random seed of noise, disturbances and line noise', 0, 2**31 - 1),
+    ParamSpec('truth_rate_hz', 50.0, 'rate of /mock/* ground truth [Hz]', 1.0, 500.0, live=True),
+    ParamSpec('sensor_rate_hz', 100.0, 'topic interface: IMU/encoder/servo rate [Hz]', 1.0, 500.0),
+    ParamSpec('camera_rate_hz', 30.0, 'obstacle camera rate [Hz] (0: off)', 0.0, 120.0, live=True),
     ParamSpec(
-        'sensor_rate_hz',
-        100.0,
-        'topic interface: IMU/encoder/servo rate [Hz]',
-        1.0,
-        500.0,
-        read_only=True,
+        'camera_noise_m',
+        0.002,
+        'obstacle camera position noise (1 sigma) [m]',
+        0.0,
+        0.1,
+        live=True,
     ),
-    ParamSpec(
-        'camera_rate_hz', 30.0, 'obstacle camera rate [Hz] (0: off)', 0.0, 120.0, read_only=True
+    *(
+        ParamSpec(
+            f'line_baud.{name}',
+            115200,
+            f'baud of the {name} line: the rate the noise fault sends at (baud / 10 B/s)',
+            1200,
+            4_000_000,
+        )
+        for name in SENSOR_DEVICES
     ),
-    ParamSpec('camera_noise_m', 0.002, 'obstacle camera position noise (1 sigma) [m]', 0.0, 0.1),
-    ParamSpec('scenario.static_ids', ['static_0'], 'static obstacle ids', read_only=True),
-    ParamSpec(
-        'scenario.static_kinds',
-        ['cylinder'],
-        'cylinder | sphere per static obstacle',
-        read_only=True,
-    ),
+    ParamSpec('scenario.static_ids', ['static_0'], 'static obstacle ids'),
+    ParamSpec('scenario.static_kinds', ['cylinder'], 'cylinder | sphere per static obstacle'),
     ParamSpec(
         'scenario.static_positions_m',
         [0.26, 0.0, 0.0],
         'x y z per static obstacle (cylinder: axis x y) [m]',
-        read_only=True,
     ),
-    ParamSpec(
-        'scenario.static_diameters_m', [0.05], 'diameter per static obstacle [m]', read_only=True
-    ),
-    ParamSpec('scenario.slider_ids', ['slider_0'], 'dynamic obstacle ids', read_only=True),
+    ParamSpec('scenario.static_diameters_m', [0.05], 'diameter per static obstacle [m]'),
+    ParamSpec('scenario.slider_ids', ['slider_0'], 'dynamic obstacle ids'),
     ParamSpec(
         'scenario.slider_values',
         [0.1, 0.0, 0.55, 0.0, 1.0, 0.0, -0.25, 0.25, 0.1, -0.25, 0.0],
         'per slider: origin xyz, axis xyz, s_min, s_max, speed, start (nan=mid), t0',
-        read_only=True,
     ),
     ParamSpec(
         'scenario.slider_profiles',
         ['back_and_forth'],
         'constant | back_and_forth | stop_and_go per slider',
-        read_only=True,
     ),
-    ParamSpec('scenario.initial_u', [0.0, 0.0], 'initial bending vector [rad]', read_only=True),
+    ParamSpec('scenario.initial_u', [0.0, 0.0], 'initial bending vector [rad]'),
 )
+
+# Event logs: a late subscriber (a test attaching after a fault) still gets the history.
+FAULT_EVENTS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+SERVO_OUTPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=50,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+SERVO_OUTPUT_PERIOD_S = 0.1  # /mock/servo_torque_enable also at 10 Hz
 
 
 _PACING_LOG_PERIOD_S = 10.0  # at most one pacing log line of each kind per this
@@ -142,20 +173,23 @@ class MockHardwareNode(Node):
     def __init__(self) -> None:
         super().__init__('mock_hardware')
         self.rig = declare_rig_parameters(self)
-        p = declare_parameters(self, PARAMS)
-        add_validation(self, PARAMS)
+        p = declare_node_parameters(self, PARAMS, apply=self._apply_parameters)
         self.params = p
-        scenario = parse_scenario(
-            p['scenario.static_ids'],
-            p['scenario.static_kinds'],
-            p['scenario.static_positions_m'],
-            p['scenario.static_diameters_m'],
-            p['scenario.slider_ids'],
-            p['scenario.slider_values'],
-            p['scenario.slider_profiles'],
-            p['scenario.initial_u'],
-        )
+        try:
+            scenario = parse_scenario(
+                p['scenario.static_ids'],
+                p['scenario.static_kinds'],
+                p['scenario.static_positions_m'],
+                p['scenario.static_diameters_m'],
+                p['scenario.slider_ids'],
+                p['scenario.slider_values'],
+                p['scenario.slider_profiles'],
+                p['scenario.initial_u'],
+            )
+        except ValueError as error:
+            raise StartupError(f'parameter scenario.*: {error}') from None
         self.serial = p['interface'] == 'serial'
+        clock = self.get_clock()
         self.mock = MockRig(
             self.rig,
             scenario,
@@ -165,7 +199,10 @@ class MockHardwareNode(Node):
             physics_step_s=p['physics_step_s'],
             flex_mode=p['flex_mode'],
             seed=p['seed'],
+            event_clock_ns=lambda: clock.now().nanoseconds,
+            line_baud={name: p[f'line_baud.{name}'] for name in SENSOR_DEVICES},
         )
+        self._camera_noise_m = p['camera_noise_m']
         self._rng = np.random.default_rng(p['seed'] + 100)
         self._rtf = p['real_time_factor']
         self._sim_time = p['publish_clock']
@@ -185,11 +222,26 @@ class MockHardwareNode(Node):
         self.pub_accel = self.create_publisher(Vector3Stamped, '/mock/tip_specific_force', 10)
         self.pub_camera = self.create_publisher(PointStamped, '/camera/obstacles', STATE_QOS)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self._sim_time else None
+        self.pub_fault_events = self.create_publisher(
+            DiagnosticArray, '/mock/fault_events', FAULT_EVENTS_QOS
+        )
         self.create_subscription(String, '/mock/fault', self._on_fault, 10)
         self._make_truth_messages()
-        self.create_timer(1.0 / p['truth_rate_hz'], self._publish_truth)
-        if p['camera_rate_hz'] > 0.0:
+        self._truth_timer = self.create_timer(1.0 / p['truth_rate_hz'], self._publish_truth)
+        self._camera_timer = (
             self.create_timer(1.0 / p['camera_rate_hz'], self._publish_camera)
+            if p['camera_rate_hz'] > 0.0
+            else None
+        )
+        if self.serial:
+            self.pub_servo_outputs = self.create_publisher(
+                JointState, '/mock/servo_torque_enable', SERVO_OUTPUT_QOS
+            )
+            # Published from a thread of its own, woken by the bus thread after each change (the
+            # EventsExecutor has no guard conditions, and publishing in the bus thread would
+            # delay the emulated servos' replies).
+            self._outputs_wake = threading.Event()
+            self.mock.on_output_change = self._outputs_wake.set
 
         if not self.serial:
             self.pub_imu = self.create_publisher(Imu, '/tip/imu', SENSOR_QOS)
@@ -212,6 +264,12 @@ class MockHardwareNode(Node):
         )
         self._physics = threading.Thread(target=self._run_physics, daemon=True)
         self._physics.start()
+        self._outputs_thread: threading.Thread | None = None
+        if self.serial:
+            self._outputs_thread = threading.Thread(
+                target=self._run_servo_outputs, name='servo-outputs', daemon=True
+            )
+            self._outputs_thread.start()
         self.diagnostics.set_status(diag.OK, 'simulating')
 
     # ------------------------------------------------------------------ physics thread
@@ -353,9 +411,11 @@ class MockHardwareNode(Node):
             self.diagnostics.count('contact_samples')
 
     def _publish_camera(self) -> None:
+        if not self.mock.camera_enabled:
+            return  # the 'camera off' fault
         with self.mock.lock:
             snapshots = self.mock.plant.obstacle_field.snapshots(self.mock.plant.time_s)
-        noise = self.params['camera_noise_m']
+        noise = self._camera_noise_m
         stamp = self._stamp()
         for obstacle in snapshots:
             point = PointStamped()
@@ -442,21 +502,96 @@ class MockHardwareNode(Node):
                     self.mock.plant.set_servo_command(index, ServoMode.OFF)
         self.diagnostics.tick('commands')
 
+    # ------------------------------------------------------------------ parameters
+    def _apply_parameters(self, changed: dict[str, object]) -> None:
+        """Live parameters (checked against their specs before this is called)."""
+        if 'truth_rate_hz' in changed:
+            self.destroy_timer(self._truth_timer)
+            rate = float(changed['truth_rate_hz'])  # type: ignore[arg-type]
+            self._truth_timer = self.create_timer(1.0 / rate, self._publish_truth)
+        if 'camera_rate_hz' in changed:
+            if self._camera_timer is not None:
+                self.destroy_timer(self._camera_timer)
+                self._camera_timer = None
+            rate = float(changed['camera_rate_hz'])  # type: ignore[arg-type]
+            if rate > 0.0:
+                self._camera_timer = self.create_timer(1.0 / rate, self._publish_camera)
+        if 'camera_noise_m' in changed:
+            self._camera_noise_m = float(changed['camera_noise_m'])  # type: ignore[arg-type]
+        for name, value in changed.items():
+            self.params[name] = value
+        self.get_logger().info(f'parameters applied: {changed}')
+
     # ------------------------------------------------------------------ faults, shutdown
     def _on_fault(self, message: String) -> None:
-        try:
-            done = self.mock.inject(message.data)
-        except ValueError as error:
-            self.get_logger().warning(f'fault command refused: {error}')
-            self.diagnostics.error(f'fault {message.data!r}: {error}')
+        event = self.mock.apply_fault(message.data)
+        self.pub_fault_events.publish(fault_event_message(event))
+        if not event.applied:
+            self.get_logger().warning(f'fault command refused: {event.detail}')
+            self.diagnostics.error(f'fault {message.data!r}: {event.detail}')
             return
-        self.get_logger().info(f'fault: {done}')
+        self.get_logger().info(f'fault: {event.detail}')
         self.diagnostics.count('faults_injected')
+
+    def _run_servo_outputs(self) -> None:
+        """/mock/servo_torque_enable: every change as soon as the bus thread reports it, in
+        order, and the current state every SERVO_OUTPUT_PERIOD_S."""
+        wake = self._outputs_wake
+        next_periodic = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                for outputs in self.mock.take_output_changes():
+                    self.pub_servo_outputs.publish(servo_outputs_message(outputs))
+                now = time.monotonic()
+                if now >= next_periodic:
+                    outputs = self.mock.servo_outputs()
+                    if outputs is not None:
+                        self.pub_servo_outputs.publish(servo_outputs_message(outputs))
+                    next_periodic = max(next_periodic + SERVO_OUTPUT_PERIOD_S, now)
+                wake.wait(max(0.0, next_periodic - time.monotonic()))
+                wake.clear()
+        except Exception:
+            if not self._stop.is_set():
+                raise  # a real failure; at shutdown the context is simply gone
 
     def shutdown(self) -> None:
         self._stop.set()
         self._physics.join(timeout=2.0)
+        if self._outputs_thread is not None:
+            self._outputs_wake.set()
+            self._outputs_thread.join(timeout=2.0)
         self.mock.close()
+
+
+def ns_to_stamp(stamp_ns: int) -> Time:
+    return Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+
+
+def fault_event_message(event: FaultEvent) -> DiagnosticArray:
+    """/mock/fault_events: one status named ``mock_fault`` per command."""
+    status = DiagnosticStatus(
+        level=DiagnosticStatus.OK if event.applied else DiagnosticStatus.ERROR,
+        name='mock_fault',
+        message=event.command,
+        hardware_id='mock_rig',
+        values=[KeyValue(key=key, value=value) for key, value in event.values],
+    )
+    message = DiagnosticArray(status=[status])
+    message.header.stamp = ns_to_stamp(event.stamp_ns)
+    return message
+
+
+def servo_outputs_message(outputs: ServoOutputs) -> JointState:
+    """/mock/servo_torque_enable: Torque Enable, effective output and alarm bits per servo."""
+    message = JointState(
+        name=list(SERVO_JOINTS),
+        position=[float(state.torque_enable) for state in outputs.states],
+        velocity=[1.0 if state.output_on else 0.0 for state in outputs.states],
+        effort=[float(state.hardware_error) for state in outputs.states],
+    )
+    message.header.stamp = ns_to_stamp(outputs.stamp_ns)
+    message.header.frame_id = '' if outputs.changed < 0 else SERVO_JOINTS[outputs.changed]
+    return message
 
 
 main = main_for(MockHardwareNode)

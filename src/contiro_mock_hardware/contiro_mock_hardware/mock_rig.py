@@ -22,16 +22,25 @@ from __future__ import annotations
 
 import gc
 import math
+import random
 import threading
-from collections.abc import Sequence
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from contiro_mock_hardware.dynamixel_bus import DynamixelBus, DynamixelBusEmulator, ServoCommand
+from contiro_mock_hardware.dynamixel_bus import (
+    DynamixelBus,
+    DynamixelBusEmulator,
+    OutputState,
+    ServoCommand,
+)
 from contiro_mock_hardware.dynamixel_tables import OperatingMode
 from contiro_mock_hardware.gy95t_emulator import Gy95tEmulator, ImuPhysicalState
+from contiro_mock_hardware.line_noise import LineNoise
 from contiro_mock_hardware.obstacles import SliderMotion
 from contiro_mock_hardware.plant import Plant, PlantConfig, ServoMode
 from contiro_mock_hardware.pty_device import FaultConfig, PtyDevice
@@ -46,6 +55,10 @@ from contiro_model import cables
 from contiro_model.rig import RigParameters
 
 DEVICES = ('dynamixel', 'gy95t', 'sonar', 'encoders')
+SENSOR_DEVICES = ('gy95t', 'sonar', 'encoders')
+#: Baud rate of each sensor line when none is configured (the drivers' default, 115200 8N1).
+DEFAULT_LINE_BAUD = 115_200
+MAX_STALL_S = 600.0  # longest ``stall`` a command may ask for [s]
 
 # Dynamixel 2.0 Hardware Error Status bits (facts §1.3) -> emulator alarm kinds.
 _ALARM_KINDS = {0x01: 'input_voltage', 0x04: 'overheating', 0x20: 'overload'}
@@ -78,6 +91,32 @@ class Scenario:
     initial_u: tuple[float, float] = (0.0, 0.0)
 
 
+@dataclass(frozen=True)
+class FaultEvent:
+    """One fault command and its outcome.
+
+    ``stamp_ns``: the rig's event clock (the node's ROS clock) read the moment the fault took
+    effect (or was refused); ``applied`` False: refused, ``detail`` says why; ``values``: what
+    was done, as (key, value) strings."""
+
+    command: str
+    applied: bool
+    detail: str
+    values: tuple[tuple[str, str], ...]
+    stamp_ns: int
+
+
+@dataclass(frozen=True)
+class ServoOutputs:
+    """Every servo's :class:`OutputState` after a change, and when that change was applied
+    (the rig's event clock, read in the thread that applied it: the bus server's for a host
+    write). ``changed`` is the index of the servo that changed (-1: the initial state)."""
+
+    stamp_ns: int
+    states: tuple[OutputState, ...]
+    changed: int
+
+
 @dataclass
 class EmulatorSet:
     """The four emulated ports (serial interface only)."""
@@ -108,8 +147,34 @@ class MockRig:
         flex_mode: bool = True,
         seed: int = 0,
         compiled_plant: bool = True,
+        event_clock_ns: Callable[[], int] = time.time_ns,
+        line_baud: Mapping[str, int] | None = None,
     ) -> None:
+        """``event_clock_ns``: stamps fault events and servo output changes (the node passes its
+        ROS clock). ``line_baud``: baud of each sensor line (``gy95t``, ``sonar``,
+        ``encoders``; default 115200), the rate ``noise`` sends at."""
         self.rig = rig
+        self.seed = seed
+        self._event_clock_ns = event_clock_ns
+        baud = dict.fromkeys(SENSOR_DEVICES, DEFAULT_LINE_BAUD)
+        for name, value in (line_baud or {}).items():
+            if name not in baud:
+                raise ValueError(f'line_baud: unknown sensor line {name!r}')
+            if int(value) <= 0:
+                raise ValueError(f'line_baud[{name}] must be positive, got {value}')
+            baud[name] = int(value)
+        self.line_baud = baud
+        #: /camera/obstacles runs (the ``camera off|on`` fault); read by the node.
+        self.camera_enabled = True
+        self.line_noise = LineNoise()
+        # servo outputs as the bus sees them; written from the bus thread under _watch_lock
+        self._watch_lock = threading.Lock()
+        self._outputs: list[OutputState] = []
+        self._outputs_stamp_ns = event_clock_ns()
+        self.output_changes: deque[ServoOutputs] = deque(maxlen=1000)
+        #: called (from the thread that changed it, no lock of the rig held) after every
+        #: servo output change; the node wakes its publisher with it
+        self.on_output_change: Callable[[], None] | None = None
         overrides: dict[str, object] = {'dt_s': physics_step_s}
         if not flex_mode:
             overrides['flex_mode_enabled'] = False  # the mode frozen at zero: a rigid CC arm
@@ -138,6 +203,8 @@ class MockRig:
             gc.collect()
             gc.freeze()
             self.emulators = self._make_emulators(Path(device_dir), dynamixel_model, seed)
+            with self._watch_lock:
+                self._outputs = self.emulators.bus.watch(self._on_output)
 
     # ------------------------------------------------------------------ set-up
     def _apply_scenario(self, scenario: Scenario) -> None:
@@ -325,6 +392,32 @@ class MockRig:
             emulators.encoders.step(now, self._last_encoders)
             due['poll'] = _next(due['poll'], now, 0.005)
 
+    # ------------------------------------------------------------------ servo outputs
+    def _on_output(self, index: int, state: OutputState) -> None:
+        """Bus watcher: runs in the thread that applied the change, with the bus lock held."""
+        stamp = self._event_clock_ns()
+        with self._watch_lock:
+            self._outputs[index] = state
+            self._outputs_stamp_ns = stamp
+            self.output_changes.append(ServoOutputs(stamp, tuple(self._outputs), index))
+        callback = self.on_output_change
+        if callback is not None:
+            callback()
+
+    def servo_outputs(self) -> ServoOutputs | None:
+        """Every servo's output state now, stamped with its last change (None: no bus)."""
+        with self._watch_lock:
+            if not self._outputs:
+                return None
+            return ServoOutputs(self._outputs_stamp_ns, tuple(self._outputs), -1)
+
+    def take_output_changes(self) -> list[ServoOutputs]:
+        """The output changes since the last call, oldest first (at most 1000 kept)."""
+        with self._watch_lock:
+            changes = list(self.output_changes)
+            self.output_changes.clear()
+            return changes
+
     # ------------------------------------------------------------------ ground truth
     def encoder_angles_rad(self) -> np.ndarray:
         """What the 4 cable encoders measure: q_i = -dl_i / r_pulley of the true bending."""
@@ -341,56 +434,141 @@ class MockRig:
     def inject(self, command: str) -> str:
         """Apply a fault command; returns what was done (ValueError for a bad command).
 
+        See :meth:`apply_fault` for the commands."""
+        event = self.apply_fault(command)
+        if not event.applied:
+            raise ValueError(event.detail)
+        return event.detail
+
+    def apply_fault(self, command: str) -> FaultEvent:
+        """Apply a fault command and return the event (never raises for a bad command: the
+        event is then refused, with the reason in ``detail``).
+
         Commands: ``unplug DEV``, ``replug DEV``, ``corrupt DEV PROB`` (byte corruption
         probability on outgoing bytes, 0 turns it off), ``drop DEV PROB``, ``freeze DEV on|off``,
-        ``dropout DEV on|off`` (sonar, encoders), ``overload ID`` (servo alarm),
-        ``badcrc DEV N`` (sonar, encoders: next N frames).
+        ``dropout DEV on|off`` (sonar, encoders), ``overload ID`` and ``overheat ID`` (servo
+        alarm), ``badcrc DEV N`` (sonar, encoders: next N frames), ``noise DEV|all on|off``
+        (random bytes instead of frames, see :meth:`_noise`), ``stall DEV S`` (the line dead for
+        S seconds, then normal), ``camera off|on`` (/camera/obstacles stops / resumes).
         """
+        with self.lock:
+            try:
+                detail, values = self._apply(command)
+            except ValueError as error:
+                return FaultEvent(
+                    command, False, str(error), (('error', str(error)),), self._event_clock_ns()
+                )
+            return FaultEvent(command, True, detail, tuple(values), self._event_clock_ns())
+
+    def _apply(self, command: str) -> tuple[str, list[tuple[str, str]]]:
         words = command.split()
         if not words:
             raise ValueError('empty fault command')
         verb, args = words[0], words[1:]
-        with self.lock:
-            if verb in ('unplug', 'replug') and len(args) == 1:
-                if self.emulators is None:
-                    raise ValueError('faults on ports need interface=serial')
-                binding = self._binding(args[0])
-                if args[0] == 'dynamixel':
-                    getattr(self.emulators.bus_server, verb)()
-                elif binding is not None:
-                    getattr(binding, verb)()
-                return f'{verb}ged {args[0]}'
-            if verb in ('corrupt', 'drop') and len(args) == 2:
-                probability = float(args[1])
-                if not 0.0 <= probability <= 1.0:
-                    raise ValueError('probability must be in [0, 1]')
-                faults = (
-                    FaultConfig(corrupt_probability=probability)
-                    if verb == 'corrupt'
-                    else FaultConfig(drop_probability=probability)
-                )
-                self.device(args[0]).set_faults(faults)
-                return f'{verb} {args[0]} p={probability}'
-            if verb in ('freeze', 'dropout') and len(args) == 2 and args[1] in ('on', 'off'):
-                binding = self._binding(args[0])
-                emulator = getattr(binding, 'emulator', None)
-                if emulator is None or not hasattr(emulator, verb):
-                    raise ValueError(f'{args[0]} has no {verb} fault')
-                getattr(emulator, verb)(args[1] == 'on')
-                return f'{verb} {args[0]} {args[1]}'
-            if verb == 'badcrc' and len(args) == 2:
-                binding = self._binding(args[0])
-                emulator = getattr(binding, 'emulator', None)
-                if emulator is None or not hasattr(emulator, 'corrupt_crc'):
-                    raise ValueError(f'{args[0]} has no CRC to corrupt')
-                emulator.corrupt_crc(int(args[1]))
-                return f'bad crc on {args[0]} x{args[1]}'
-            if verb == 'overload' and len(args) == 1:
-                if self.emulators is None:
-                    raise ValueError('servo alarms need interface=serial')
-                self.emulators.bus.inject_hardware_error(int(args[0]), 'overload')
-                return f'overload on servo id {args[0]}'
+        if verb == 'camera' and len(args) == 1 and args[0] in ('on', 'off'):
+            self.camera_enabled = args[0] == 'on'
+            return f'camera {args[0]}', [('camera', args[0])]
+        if verb in ('unplug', 'replug') and len(args) == 1:
+            if self.emulators is None:
+                raise ValueError('faults on ports need interface=serial')
+            binding = self._binding(args[0])
+            if args[0] == 'dynamixel':
+                getattr(self.emulators.bus_server, verb)()
+            elif binding is not None:
+                getattr(binding, verb)()
+            plugged = self.device(args[0]).is_plugged
+            return f'{verb}ged {args[0]}', [
+                ('device', args[0]),
+                ('plugged', str(plugged).lower()),
+            ]
+        if verb in ('corrupt', 'drop') and len(args) == 2:
+            probability = _number(args[1], 'probability')
+            if not 0.0 <= probability <= 1.0:
+                raise ValueError('probability must be in [0, 1]')
+            faults = (
+                FaultConfig(corrupt_probability=probability)
+                if verb == 'corrupt'
+                else FaultConfig(drop_probability=probability)
+            )
+            self.device(args[0]).set_faults(faults)
+            return f'{verb} {args[0]} p={probability}', [
+                ('device', args[0]),
+                (f'{verb}_probability', repr(probability)),
+            ]
+        if verb in ('freeze', 'dropout') and len(args) == 2 and args[1] in ('on', 'off'):
+            binding = self._binding(args[0])
+            emulator = getattr(binding, 'emulator', None)
+            if emulator is None or not hasattr(emulator, verb):
+                raise ValueError(f'{args[0]} has no {verb} fault')
+            getattr(emulator, verb)(args[1] == 'on')
+            return f'{verb} {args[0]} {args[1]}', [('device', args[0]), (verb, args[1])]
+        if verb == 'badcrc' and len(args) == 2:
+            binding = self._binding(args[0])
+            emulator = getattr(binding, 'emulator', None)
+            if emulator is None or not hasattr(emulator, 'corrupt_crc'):
+                raise ValueError(f'{args[0]} has no CRC to corrupt')
+            count = int(_number(args[1], 'frame count'))
+            emulator.corrupt_crc(count)
+            return f'bad crc on {args[0]} x{count}', [('device', args[0]), ('frames', str(count))]
+        if verb in ('overload', 'overheat') and len(args) == 1:
+            return self._servo_alarm(verb, args[0])
+        if verb == 'noise' and len(args) == 2 and args[1] in ('on', 'off'):
+            return self._noise(args[0], args[1] == 'on')
+        if verb == 'stall' and len(args) == 2:
+            duration = _number(args[1], 'stall duration')
+            if not 0.0 < duration <= MAX_STALL_S:
+                raise ValueError(f'stall duration must be in (0, {MAX_STALL_S:g}] s')
+            self.device(args[0]).stall(duration)
+            return f'stall {args[0]} {duration:g} s', [
+                ('device', args[0]),
+                ('duration_s', repr(duration)),
+            ]
         raise ValueError(f'unknown fault command {command!r}')
+
+    def _servo_alarm(self, verb: str, dxl_id_text: str) -> tuple[str, list[tuple[str, str]]]:
+        if self.emulators is None:
+            raise ValueError('servo alarms need interface=serial')
+        try:
+            dxl_id = int(dxl_id_text)
+        except ValueError:
+            raise ValueError(f'servo id must be an integer, got {dxl_id_text!r}') from None
+        kind = 'overload' if verb == 'overload' else 'overheating'
+        servo = self.emulators.bus.servo_by_id(dxl_id)  # ValueError for an unknown id
+        servo.inject_hardware_error(kind)
+        state = servo.output_state()
+        return f'{verb} on servo id {dxl_id}', [
+            ('servo_id', str(dxl_id)),
+            ('alarm', kind),
+            ('hardware_error', str(state.hardware_error)),
+            ('torque_enable', str(state.torque_enable)),
+            ('output_on', str(state.output_on).lower()),
+        ]
+
+    def _noise(self, name: str, on: bool) -> tuple[str, list[tuple[str, str]]]:
+        """Noise on a line instead of its frames. Sensor lines: random bytes at baud / 10 bytes
+        per second (``line_baud``), paced by :class:`LineNoise`, while the emulator's own frames
+        are dropped. The Dynamixel bus (half duplex, it speaks only when asked): every
+        instruction is still executed but answered with random bytes of its status packet's
+        length. Each line's random stream is seeded from the rig's seed and the line's name."""
+        if self.emulators is None:
+            raise ValueError('faults on ports need interface=serial')
+        names = DEVICES if name == 'all' else (name,)
+        for each in names:
+            self.device(each)  # ValueError for an unknown name
+        values: list[tuple[str, str]] = [('noise', 'on' if on else 'off')]
+        for each in names:
+            rng = random.Random(f'{self.seed}:{each}') if on else None
+            if each == 'dynamixel':
+                self.emulators.bus_server.set_noise(rng)
+                values.append((each, 'status packets replaced' if on else 'status packets'))
+            elif rng is not None:
+                baud = self.line_baud[each]
+                self.line_noise.start(each, self.emulators.devices[each], baud, rng)
+                values.append((each, f'{baud // 10} B/s ({baud} baud)'))
+            else:
+                self.line_noise.stop(each)
+                values.append((each, 'frames'))
+        return f'noise {name} {"on" if on else "off"}', values
 
     def _binding(self, name: str) -> EmulatorBinding[object] | None:
         if self.emulators is None:
@@ -407,12 +585,24 @@ class MockRig:
         return bindings[name]  # type: ignore[return-value]
 
     def close(self) -> None:
+        self.line_noise.stop_all()
         if self.emulators is None:
             return
+        self.emulators.bus.watch(None)
         self.emulators.bus_server.close()
         for name, device in self.emulators.devices.items():
             if name != 'dynamixel':
                 device.close()
+
+
+def _number(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f'{what} must be a number, got {text!r}') from None
+    if not math.isfinite(value):
+        raise ValueError(f'{what} must be finite, got {text!r}')
+    return value
 
 
 def _next(due_s: float, now_s: float, period_s: float) -> float:

@@ -34,10 +34,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import math
 import os
 import random
 import select
 import threading
+import time
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -115,6 +117,7 @@ class PtyDevice:
         link_path: str | os.PathLike[str] | None = None,
         faults: FaultConfig | None = None,
         fault_hook: FaultHook | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not name or '/' in name:
             raise ValueError(f'name must be a non-empty file name, got {name!r}')
@@ -131,6 +134,12 @@ class PtyDevice:
         self._plugged = threading.Event()  # set while a pty exists: wakes a reader on replug
         self.bytes_in = 0
         self.bytes_out = 0
+        self._clock = clock
+        # stall: the line is dead (nothing read, nothing sent) until this clock time [s]
+        self._silent_until_s = -math.inf
+        # muted: the device's own bytes are dropped (noise replaces them, see write_noise)
+        self.muted = False
+        self.bytes_suppressed = 0
 
     # ----------------------------------------------------------------- lifecycle
     def open(self) -> PtyDevice:
@@ -260,6 +269,8 @@ class PtyDevice:
                 if exc.errno == errno.EIO:
                     return b''
                 raise
+        if self.stalled:
+            return b''  # the device hears nothing while stalled
         self.bytes_in += len(data)
         return data
 
@@ -268,9 +279,33 @@ class PtyDevice:
 
         Never blocks: if the tty buffer is full (nobody reading) the rest is dropped, as bytes
         on a wire with no listener would be. Returns 0 while unplugged."""
+        if self.muted or self.stalled:
+            self.bytes_suppressed += len(data)
+            return 0
         if self.fault_hook is not None:
             data = self.fault_hook(data)
         data = self.fault_injector.apply(data)
+        return self._send(data)
+
+    def write_noise(self, data: bytes) -> int:
+        """Send line noise: bypasses :attr:`muted` and the fault injection (it is the fault),
+        but not a stall or an unplug. Returns the bytes queued."""
+        if self.stalled:
+            return 0
+        return self._send(data)
+
+    def stall(self, duration_s: float) -> None:
+        """Kill the line for ``duration_s`` [s] from now: host bytes are discarded and nothing
+        is sent; afterwards the device carries on (0 ends a stall at once)."""
+        if not math.isfinite(duration_s) or duration_s < 0.0:
+            raise ValueError(f'stall duration must be finite and >= 0 s, got {duration_s}')
+        self._silent_until_s = self._clock() + duration_s
+
+    @property
+    def stalled(self) -> bool:
+        return self._clock() < self._silent_until_s
+
+    def _send(self, data: bytes) -> int:
         with self._lock:
             fd = self._master
             if fd is None or not data:
