@@ -382,7 +382,9 @@ class ControllerNode(Node):
         self.filter = self._make_filter()
         # the one source of truth shared with the bridge: config/rig.yaml rig.servo_actuation
         self.actuation = rig.servo_actuation
-        self.loss = InputLossSupervisor(float(p['input_loss_stop_s']), self._now_s)
+        # the clock looked up on each call: the node's time source is the one _now_s gives
+        clock = lambda: self._now_s()  # noqa: E731, PLW0108
+        self.loss = InputLossSupervisor(float(p['input_loss_stop_s']), clock)
         self._take_live_values(p)
         self.installed_n = rig.cable_pretension_n if p['cables_preloaded'] else 0.0
         self.dynamics = NominalDynamics(rig)

@@ -1,0 +1,499 @@
+"""controller_node in-process: live parameters, input loss and bumpless (re)starts.
+
+The node runs in a private rclpy context and is not spun: the test calls its callbacks
+(``_on_state``, ``_on_reference``, ``_on_imu``, ``_on_estop``, ``_on_timer``) with messages it
+builds, on a fake clock (``_now_s``), and reads what the control step used and what it
+published (the publishers are replaced by recorders). Deterministic: no processes, no DDS
+traffic, no wall-clock timing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip('rclpy')
+
+import rclpy
+from builtin_interfaces.msg import Duration
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Bool
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from contiro_control import kernels
+from contiro_control.allocation import TensionAllocator, position_commands
+from contiro_control.controller_node import (
+    DEBUG_FIELDS,
+    MODE_ACTIVE,
+    MODE_ESTOP,
+    MODE_HOLD,
+    MODE_STOPPED,
+    PARAMS,
+    ControllerNode,
+)
+from contiro_model.dynamics import NominalDynamics
+from contiro_model.rig import load_rig
+
+CONFIG = Path(__file__).resolve().parents[2] / 'config'
+RIG = load_rig()
+MODE = DEBUG_FIELDS.index('mode')
+DT = 0.01
+TWO_PI = 2.0 * math.pi
+
+
+def hold_command(u: np.ndarray) -> np.ndarray:
+    """The hold command for the pose ``u``, computed independently of the node (static nominal
+    load balanced by the cables, the mock's preloaded cables)."""
+    dyn = NominalDynamics(RIG)
+    static = dyn.gravity_vector(u) + dyn.elastic_force(u, np.zeros(2))
+    tensions = TensionAllocator(RIG).allocate(static).tensions_n
+    return position_commands(u, RIG, tensions, installed_tension_n=RIG.cable_pretension_n)
+
+
+class Harness:
+    """A ControllerNode driven by hand on a fake clock."""
+
+    def __init__(self, node: ControllerNode) -> None:
+        self.node = node
+        self.t = 1000.0
+        node._now_s = lambda: self.t  # type: ignore[method-assign]
+        self.commands: list[tuple[float, str, np.ndarray]] = []
+        self.debug: list[np.ndarray] = []
+        node.pub_command.publish = self._command  # type: ignore[method-assign]
+        node.pub_debug.publish = lambda m: self.debug.append(np.array(m.data))  # type: ignore[method-assign]
+        self.step_inputs: list[dict[str, Any]] = []
+        law_step = node.law.step_into
+
+        def spy(*args: Any) -> None:
+            out, t, u, du, ur, dur, ddur, imu, dt = args
+            self.step_inputs.append({'u': np.array(u), 'ur': np.array(ur), 'imu': imu})
+            law_step(out, t, u, du, ur, dur, ddur, imu, dt)
+
+        node.law.step_into = spy  # type: ignore[method-assign]
+
+    def _command(self, message: JointState) -> None:
+        if len(message.position) == 4:
+            self.commands.append((self.t, 'position', np.array(message.position)))
+        else:
+            self.commands.append((self.t, 'effort', np.array(message.effort)))
+
+    # ---------------------------------------------------------------- inputs
+    def state(self, u: Any, du: Any = (0.0, 0.0), age_s: float = 0.0) -> None:
+        message = JointState()
+        message.name = ['bend_x', 'bend_y']
+        message.position = [float(x) for x in u]
+        message.velocity = [float(x) for x in du]
+        ns = round((self.t - age_s) * 1e9)
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        self.node._on_state(message)
+
+    def reference(self, u: Any) -> None:
+        """A constant plan at ``u`` spanning 1 s from now (receive-time stamped)."""
+        message = JointTrajectory()
+        message.joint_names = ['bend_x', 'bend_y']
+        for k in range(21):
+            point = JointTrajectoryPoint()
+            point.positions = [float(x) for x in u]
+            point.velocities = [0.0, 0.0]
+            point.time_from_start = Duration(sec=0, nanosec=round(k * 0.05e9) % 1_000_000_000)
+            point.time_from_start.sec = (k * 50) // 1000
+            message.points.append(point)
+        self.node._on_reference(message)
+
+    def imu(self) -> None:
+        message = Imu()
+        message.linear_acceleration.z = 9.81
+        self.node._on_imu(message)
+
+    def estop(self, on: bool) -> None:
+        self.node._on_estop(Bool(data=on))
+
+    # ---------------------------------------------------------------- time
+    def run(self, seconds: float, u: Any = None, du: Any = (0.0, 0.0), **inputs: Any) -> None:
+        """``seconds`` of 10 ms periods: a state sample at ``u`` each (the state-triggered
+        cycle), or, with ``u = None``, only the watchdog timer (no fresh state)."""
+        for _ in range(round(seconds / DT)):
+            self.t += DT
+            if inputs.get('reference') is not None:
+                self.reference(inputs['reference'])
+            if inputs.get('imu'):
+                self.imu()
+            if u is None:
+                self.node._on_timer()
+            else:
+                self.state(u, du)
+
+    def set(self, name: str, value: Any) -> Any:
+        return self.node.set_parameters([Parameter(name, value=value)])[0]
+
+    def mode(self) -> float:
+        return float(self.debug[-1][MODE])
+
+
+@pytest.fixture
+def controller(tmp_path: Path) -> Iterator[Callable[..., Harness]]:
+    made: list[tuple[Any, ControllerNode]] = []
+
+    def make(**overrides: Any) -> Harness:
+        context = rclpy.Context()
+        args = ['--ros-args']
+        for name in ('rig.yaml', 'controller.yaml'):
+            args += ['--params-file', str(CONFIG / name)]
+        if overrides:  # node-specific, so they win over config/controller.yaml
+            path = tmp_path / f'overrides_{len(made)}.yaml'
+            path.write_text(yaml.safe_dump({'controller': {'ros__parameters': overrides}}))
+            args += ['--params-file', str(path)]
+        rclpy.init(args=args, context=context)
+        node = ControllerNode(context=context)
+        made.append((context, node))
+        return Harness(node)
+
+    yield make
+    for context, node in made:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+# ------------------------------------------------------------------ every live parameter
+def _gain(index: int, scale: float = 1.0) -> Callable[[ControllerNode], float]:
+    return lambda node: float(node.law._gains_k[index]) * scale
+
+
+R = 'gains.ado_ritsmc.'
+F = 'gains.fntsmc.'
+#: live parameter -> (a new valid value, what the loop uses, read from where the step reads it)
+LIVE: dict[str, tuple[Any, Callable[[ControllerNode], Any]]] = {
+    'spring_anchor': ('reference', lambda n: 'reference' if n.anchor_reference else 'measured'),
+    'stale_timeout_s': (0.1, lambda n: n.stale_timeout_s),
+    'reference_timeout_s': (1.0, lambda n: n.reference_timeout_s),
+    'input_loss_stop_s': (1.5, lambda n: n.loss.stop_after_s),
+    'state_age_soft_periods': (1.0, lambda n: n.age_policy.soft_age_s / n.dt_s),
+    'state_age_hard_s': (0.08, lambda n: n.age_policy.hard_age_s),
+    'imu_timeout_s': (0.02, lambda n: n.imu_timeout_s),
+    'use_imu': (False, lambda n: n.use_imu),
+    'latency_compensation': (False, lambda n: n.latency_compensation),
+    'latency_compensation_max_s': (0.01, lambda n: n.latency_compensation_max_s),
+    'blend_s': (1.0, lambda n: n.blend_s),
+    'estop_action': ('hold', lambda n: 'hold' if n.estop_hold else 'zero_effort'),
+    'measurement_filter': ('notch', lambda n: n.filter.kind),
+    'filter_frequency_hz': (10.0, lambda n: n.filter.frequency_hz),
+    'filter_q': (1.0, lambda n: n.filter.q),
+    'filter_lead': (False, lambda n: n.filter.delay_s > 0.0),
+    R + 'c1': (300.0, _gain(kernels.RG_C1)),
+    R + 'c2': (20.0, _gain(kernels.RG_C2)),
+    R + 'k1': (5.0, _gain(kernels.RG_K1)),
+    R + 'k2': (2.0, _gain(kernels.RG_K2)),
+    R + 'terminal_ratio': (1.5, lambda n: 1.0 / float(n.law._gains_k[kernels.RG_A2])),
+    R + 'reaching_linear_gain': (5.0, _gain(kernels.RG_REACH_K1)),
+    R + 'sliding_gain': (2.0, _gain(kernels.RG_SLIDING)),
+    R + 'observer_gain': (4.0, _gain(kernels.RG_OBSERVER)),
+    R + 'adapt_step': (10.0, _gain(kernels.RG_DELTA)),
+    R + 'adapt_leakage_per_s': (1.0, _gain(kernels.RG_SIGMA)),
+    R + 'phi_max': (100.0, _gain(kernels.RG_PHI_MAX)),
+    R + 'lambda_a': (0.5, _gain(kernels.RG_LAMBDA)),
+    R + 'reaching_horizon_s': (0.2, _gain(kernels.RG_HORIZON)),
+    R + 'vibration_damping_n_s_per_m': (1.0, _gain(kernels.RG_CV)),
+    R + 'vibration_highpass_hz': (2.0, _gain(kernels.RG_WH, 1.0 / TWO_PI)),
+    R + 'vibration_integrator_hz': (2.5, _gain(kernels.RG_WL, 1.0 / TWO_PI)),
+}
+LIVE_FNTSMC: dict[str, tuple[Any, Callable[[ControllerNode], Any]]] = {
+    F + 'k1': (2.0, _gain(kernels.FG_K1)),
+    F + 'k2': (0.1, _gain(kernels.FG_K2)),
+    F + 'g1': (2.5, _gain(kernels.FG_G1)),
+    F + 'g2': (1.5, _gain(kernels.FG_G2)),
+    F + 'eta1': (10.0, _gain(kernels.FG_ETA1)),
+    F + 'eta2': (20.0, _gain(kernels.FG_ETA2)),
+}
+EXPECTED = {'filter_lead': False}
+BUILTIN = {'use_sim_time', 'start_type_description_service'}
+
+
+def test_the_tables_cover_every_live_parameter() -> None:
+    live = {spec.name for spec in PARAMS if spec.live}
+    assert live == set(LIVE) | set(LIVE_FNTSMC)
+
+
+@pytest.mark.parametrize('name', sorted(LIVE) + sorted(LIVE_FNTSMC))
+def test_a_live_change_changes_what_the_loop_uses(
+    controller: Callable[..., Harness], name: str
+) -> None:
+    fntsmc = name in LIVE_FNTSMC
+    h = controller(controller='fntsmc') if fntsmc else controller()
+    value, used = (LIVE_FNTSMC if fntsmc else LIVE)[name]
+    h.run(0.2, u=(0.1, 0.05))  # running: the change lands between cycles
+    before = used(h.node)
+    result = h.set(name, value)
+    assert result.successful, result.reason
+    after = used(h.node)
+    expected = EXPECTED.get(name, value)
+    assert after != before, f'{name}: the loop still uses {before!r}'
+    assert after == pytest.approx(expected) if isinstance(expected, float) else after == expected
+    h.run(0.1, u=(0.1, 0.05))  # and the loop runs on with it
+    assert h.mode() == MODE_ACTIVE
+
+
+def test_every_other_parameter_is_refused_with_the_reason(
+    controller: Callable[..., Harness],
+) -> None:
+    h = controller()
+    fixed = [
+        name
+        for name in h.node._parameters
+        if name not in LIVE and name not in LIVE_FNTSMC and name not in BUILTIN
+    ]
+    assert {'controller', 'rate_hz', 'trigger', 'cables_preloaded'} <= set(fixed)
+    assert any(name.startswith('rig.') for name in fixed)
+    for name in fixed:
+        current = h.node.get_parameter(name).value
+        result = h.set(name, current)
+        assert not result.successful, name
+        assert 'read-only' in result.reason and name in result.reason, result.reason
+
+
+@pytest.mark.parametrize(
+    ('name', 'value', 'why'),
+    [
+        ('stale_timeout_s', 20.0, 'out of range'),
+        ('blend_s', -1.0, 'out of range'),
+        ('estop_action', 'brake', 'not one of'),
+        ('filter_frequency_hz', 60.0, 'filter frequency must be in (0, 50.0) Hz'),
+        ('state_age_hard_s', 0.01, 'soft < hard'),
+        ('gains.fntsmc.k1', 2.0, 'not used: this controller runs ado_ritsmc'),
+        ('stale_timeout_s', 'soon', 'type'),
+    ],
+)
+def test_an_invalid_value_is_refused_with_its_reason(
+    controller: Callable[..., Harness], name: str, value: Any, why: str
+) -> None:
+    h = controller()
+    h.run(0.1, u=(0.0, 0.0))
+    snapshot = (h.node.filter, h.node.age_policy, h.node.stale_timeout_s, h.node.blend_s)
+    result = h.set(name, value)
+    assert not result.successful
+    assert why in result.reason, result.reason
+    assert (h.node.filter, h.node.age_policy, h.node.stale_timeout_s, h.node.blend_s) == snapshot
+
+
+def test_gains_the_law_rejects_are_refused_with_the_constructors_reason(
+    controller: Callable[..., Harness],
+) -> None:
+    h = controller(controller='fntsmc')
+    gains = h.node.law._gains_k.copy()
+    result = h.set('gains.fntsmc.g1', 1.2)  # inside the range, but g1 must exceed g2 = 5/3
+    assert not result.successful and 'g1 must exceed g2' in result.reason, result.reason
+    np.testing.assert_array_equal(h.node.law._gains_k, gains)
+    # two values that are only valid together go in one call
+    both = h.node.set_parameters_atomically(
+        [Parameter(F + 'g2', value=1.1), Parameter(F + 'g1', value=1.2)]
+    )
+    assert both.successful, both.reason
+    assert h.node.law._gains_k[kernels.FG_G1] == 1.2
+
+
+# ------------------------------------------------------------------ live changes, behaviour
+def test_live_timeouts_and_input_loss_stop(controller: Callable[..., Harness]) -> None:
+    h = controller(state_age_hard_s=1.0)  # only the receive time decides here
+    h.run(0.5, u=(0.1, 0.0), reference=(0.1, 0.0))
+    assert h.mode() == MODE_ACTIVE
+    # no fresh state for 150 ms: still active under the default 0.2 s ...
+    h.run(0.15)
+    assert h.mode() == MODE_ACTIVE
+    assert h.set('stale_timeout_s', 0.1).successful
+    h.run(0.01)  # ... safe hold on the next cycle under 0.1 s
+    assert h.mode() == MODE_HOLD and h.node.hold_reason == 'stale_state'
+    h.run(0.3)
+    assert h.commands[-1][0] == pytest.approx(h.t), 'holding: still commanding at 0.3 s'
+    assert h.set('input_loss_stop_s', 0.2).successful
+    n = len(h.commands)
+    h.run(0.5)
+    assert len(h.commands) == n and h.mode() == MODE_STOPPED, 'commands stop at once'
+    status = h.node.diagnostics.status()
+    assert status.level == b'\x02' and status.message == (
+        'inputs lost: commands stopped (/arm/state)'
+    ), status.message
+
+    # reference timeout: a plan older than it holds, on the next cycle after a live change
+    h2 = controller()
+    h2.run(0.3, u=(0.0, 0.0), reference=(0.0, 0.0))
+    h2.run(0.3, u=(0.0, 0.0))  # the planner went quiet 0.3 s ago: fine under 0.5 s
+    assert h2.mode() == MODE_ACTIVE
+    assert h2.set('reference_timeout_s', 0.2).successful
+    h2.run(0.01, u=(0.0, 0.0))
+    assert h2.mode() == MODE_HOLD and h2.node.hold_reason == 'stale_reference'
+
+
+def test_live_estop_action_switches_the_latched_command(
+    controller: Callable[..., Harness],
+) -> None:
+    h = controller()
+    u = np.array([0.15, -0.05])
+    h.run(0.3, u=u)
+    h.estop(True)
+    h.run(0.1, u=u)
+    assert h.mode() == MODE_ESTOP
+    assert h.commands[-1][1] == 'effort' and not h.commands[-1][2].any()
+    assert h.set('estop_action', 'hold').successful
+    h.run(0.02, u=u)
+    kind, values = h.commands[-1][1:]
+    assert kind == 'position'
+    np.testing.assert_allclose(values, hold_command(u), atol=1e-9)
+
+
+def test_live_imu_and_latency_settings_reach_the_step(controller: Callable[..., Harness]) -> None:
+    h = controller()
+    h.run(0.3, u=(0.1, 0.0), imu=True)
+    assert h.step_inputs[-1]['imu'] is not None
+    assert h.set('use_imu', False).successful
+    h.run(0.02, u=(0.1, 0.0), imu=True)
+    assert h.step_inputs[-1]['imu'] is None
+    assert h.set('use_imu', True).successful
+    h.imu()
+    h.t += 0.03  # the IMU sample is 30 ms old at the next cycle
+    h.state((0.1, 0.0))
+    assert h.step_inputs[-1]['imu'] is not None  # imu_timeout_s 0.05
+    assert h.set('imu_timeout_s', 0.02).successful
+    h.t += 0.01
+    h.state((0.1, 0.0))
+    assert h.step_inputs[-1]['imu'] is None
+
+    # latency compensation: a sample 20 ms old moving at 1 rad/s is predicted 20 mrad on
+    assert h.set('measurement_filter', 'none').successful  # u_filt is then u_pred exactly
+    h.t += 0.01
+    h.state((0.1, 0.0), du=(1.0, 0.0), age_s=0.02)
+    assert h.step_inputs[-1]['u'][0] == pytest.approx(0.12)
+    assert h.set('latency_compensation_max_s', 0.005).successful
+    h.t += 0.01
+    h.state((0.1, 0.0), du=(1.0, 0.0), age_s=0.02)
+    assert h.step_inputs[-1]['u'][0] == pytest.approx(0.105)
+    assert h.set('latency_compensation', False).successful
+    h.t += 0.01
+    h.state((0.1, 0.0), du=(1.0, 0.0), age_s=0.02)
+    assert h.step_inputs[-1]['u'][0] == pytest.approx(0.1)
+
+
+def test_live_filter_and_spring_anchor_change_the_command(
+    controller: Callable[..., Harness],
+) -> None:
+    h = controller()
+    u, target = np.array([0.1, 0.0]), np.array([0.2, 0.05])
+    h.run(1.0, u=u, reference=target)  # the blend is over: reference = target
+    node = h.node
+
+    def expected(anchor: np.ndarray) -> np.ndarray:
+        out = np.zeros(4)
+        kernels.servo_positions_into(
+            float(anchor[0]), float(anchor[1]), node.law_tensions, node.alloc_k,
+            RIG.max_bending_rad, RIG.cable_stiffness_n_per_m, node.installed_n, out,
+        )  # fmt: skip
+        return out
+
+    np.testing.assert_allclose(h.commands[-1][2], expected(node.u_filt), atol=1e-12)
+    assert h.set('spring_anchor', 'reference').successful
+    h.run(0.01, u=u, reference=target)
+    np.testing.assert_allclose(h.commands[-1][2], expected(target), atol=1e-12)
+    assert np.max(np.abs(expected(target) - expected(node.u_filt))) > 0.01
+
+    # a new cutoff: the filter is rebuilt, its output continues (constant input: no step)
+    before = node.u_filt.copy()
+    assert h.set('filter_frequency_hz', 5.0).successful
+    h.run(0.01, u=u, reference=target)
+    np.testing.assert_allclose(node.u_filt, before, atol=1e-9)
+    h.run(0.01, u=u + np.array([0.05, 0.0]), reference=target)
+    step_5hz = node.u_filt[0] - before[0]
+    assert 0.0 < step_5hz < 0.05 * 0.1, step_5hz  # 5 Hz low-pass: a small first response
+
+
+# ------------------------------------------------------------------ input loss and restart
+def _first_commands(h: Harness, since: int, count: int) -> list[np.ndarray]:
+    values = [c[2] for c in h.commands[since:] if c[1] == 'position']
+    assert len(values) >= count
+    return values[:count]
+
+
+#: the first command after a (re)start equals the hold command at the measured pose up to the
+#: law's dynamic terms (Q (ddu_ref - nu) at e = 0, the envelope): within 10 mrad of servo angle
+FIRST_BOUND_RAD = 0.01
+#: the next 50 ms follow the min-jerk blend (blend_s 0.5: the offset to the plan has moved by
+#: s(0.1) = 0.9 %, its acceleration ramps up from 0): for an offset of up to 0.25 rad the
+#: command stays within this of the hold at the measured pose (measured 0.022 rad for 0.25 rad,
+#: the commands fed no plant motion back). Without the blend the first command alone steps by
+#: 0.09-0.15 rad.
+EARLY_BOUND_RAD = 0.03
+EARLY_COMMANDS = 5
+
+
+def test_inputs_lost_stop_then_resume_bumplessly_at_the_measured_pose(
+    controller: Callable[..., Harness],
+) -> None:
+    h = controller()
+    u0, target = np.array([0.0, 0.0]), np.array([0.25, -0.1])
+    h.run(1.0, u=u0, reference=target)
+    # the observer dies: hold after stale_timeout_s, commands stop input_loss_stop_s later
+    lost_at = h.t
+    h.run(1.0)
+    last_command_t = h.commands[-1][0]
+    stop_after = last_command_t - lost_at
+    # the state's stamp age reaches state_age_hard_s (50 ms) first: safe hold, then 0.5 s;
+    # the watchdog timer runs the cycles without fresh state every second period
+    print(f'last /arm/state -> last /servo/command: {stop_after:.3f} s (0.05 + 0.5 s)')
+    assert 0.5 <= stop_after <= 0.05 + 0.5 + 0.03
+    assert h.mode() == MODE_STOPPED
+    held = h.commands[-1][2]
+    # the bridge's safe state meanwhile: the arm sags to another pose
+    u1 = np.array([0.08, -0.12])
+    # state back, plan still stale: still stopped (one input back is not enough)
+    n = len(h.commands)
+    h.run(0.1, u=u1)
+    assert len(h.commands) == n and h.node.diagnostics.message.endswith(
+        '(/arm/state, /planner/reference)'
+    ), h.node.diagnostics.message
+    # the planner is back too: commands resume from the measured pose, not the latched one
+    h.run(0.2, u=u1, reference=target)
+    first = _first_commands(h, n, EARLY_COMMANDS)
+    hold = hold_command(u1)
+    jumps = [float(np.max(np.abs(c - hold))) for c in first]
+    latched = float(np.max(np.abs(held - hold)))
+    print(
+        f'resume: first command {jumps[0]:.4f} rad, first 5 max {max(jumps):.4f} rad from the '
+        f'hold at the measured pose; the latched hold is {latched:.4f} rad from it'
+    )
+    assert jumps[0] < FIRST_BOUND_RAD and max(jumps) < EARLY_BOUND_RAD, jumps
+    assert latched > 5 * EARLY_BOUND_RAD  # resuming the latched hold would jump
+    assert h.mode() == MODE_ACTIVE and h.node.diagnostics.level == b'\x00'
+
+
+def test_a_restarted_controller_starts_bumplessly(controller: Callable[..., Harness]) -> None:
+    """A controller process killed (SIGKILL) and started again begins like this: no state of
+    its own, the arm wherever the last commands (or the bridge) left it, the planner's plan
+    arriving before or after the first state sample."""
+    u, target = np.array([0.12, 0.09]), np.array([-0.1, 0.2])
+    hold = hold_command(u)
+    for plan_first in (False, True):
+        h = controller()
+        if plan_first:
+            h.reference(target)
+        else:  # held at the start pose until the plan comes, then blended to it
+            h.run(0.1, u=u)
+            assert all(np.max(np.abs(c[2] - hold)) < FIRST_BOUND_RAD for c in h.commands)
+        n = len(h.commands)
+        h.run(0.3, u=u, reference=target)
+        first = _first_commands(h, n, EARLY_COMMANDS)
+        jumps = [float(np.max(np.abs(c - hold))) for c in first]
+        print(f'restart (plan first: {plan_first}): first {jumps[0]:.4f} rad, '
+              f'first 5 max {max(jumps):.4f} rad')  # fmt: skip
+        assert jumps[0] < FIRST_BOUND_RAD and max(jumps) < EARLY_BOUND_RAD, jumps
+    # without the blend (blend_s 0, a live value) the same start steps towards the plan
+    h = controller()
+    assert h.set('blend_s', 0.0).successful
+    h.reference(target)
+    h.run(0.05, u=u, reference=target)
+    jump = float(np.max(np.abs(_first_commands(h, 0, 1)[0] - hold)))
+    print(f'restart without blend: first command {jump:.4f} rad from the hold')
+    assert jump > EARLY_BOUND_RAD
