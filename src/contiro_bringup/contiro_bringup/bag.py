@@ -4,11 +4,33 @@ There is no ``ros2 bag`` on these machines; these tools write the same format it
 MCAP file plus ``metadata.yaml`` (rosbag2 version 9), ``pkg/msg/Type`` names, message
 definitions from the Jazzy type store, and ``offered_qos_profiles`` on every topic so that
 ``ros2 bag play`` and Foxglove reproduce the original QoS (a latched /estop stays latched).
+
+Stopping the recorder
+---------------------
+SIGTERM or SIGINT to ``contiro bag record`` (or ``BagRecorder.close()``): the recorder stops
+taking messages, writes every message it took, closes the MCAP file (summary, footer) and
+writes ``metadata.yaml``; the process exits 0 and the bag is complete. The counts it prints
+are the counts in the bag.
+
+SIGKILL (or a crash): nothing runs at the end, so the MCAP file has no summary and no footer
+and there is no ``metadata.yaml``. ``rosbags``' MCAP writer keeps the open chunk in memory
+until it reaches 1 MiB (about 2.5 s of the full graph's topics, minutes for a few slow ones),
+so the recorder closes the chunk and hands it to the operating system every
+``flush_interval_s`` (default :data:`DEFAULT_FLUSH_INTERVAL_S` = 1 s; ``--flush-interval`` on
+the command line). The page cache keeps written data when the process dies, so after a kill
+the file holds every message up to the last flush, as complete chunks, followed by at most
+one cut chunk. ``contiro bag reindex BAG`` (:mod:`contiro_bringup.bag_recover`) reads the
+records in order, stops at the first cut or corrupt one, and rewrites the bag (MCAP with
+summary + ``metadata.yaml``) from the complete chunks; the killed file is kept beside it as
+``*.mcap.unterminated``. Worst case lost: the messages received during the last
+``flush_interval_s`` (plus any still queued in the middleware). A power cut or kernel crash
+is not covered (no fsync). Tests: ``test/contiro_bringup/test_bag_signals.py``.
 """
 
 from __future__ import annotations
 
 import importlib
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -27,6 +49,8 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 
@@ -80,12 +104,20 @@ def from_bag_qos(records: Iterable[Qos], topic: str) -> QoSProfile:
     return qos_for_topic(topic)
 
 
+#: How often the recorder hands what it received to the operating system [s]: the most a
+#: SIGKILL of the recorder loses (module docstring).
+DEFAULT_FLUSH_INTERVAL_S = 1.0
+
+
 class BagRecorder:
     """Records topics of a live graph, as serialized CDR with receive stamps, into one bag.
 
     ``topics`` may name topics that do not exist yet: they are subscribed when they appear.
     Pass ``None`` to record every topic. Each message is written from its callback, so what
-    was received before ``close()`` is in the bag.
+    was received before ``close()`` is in the bag. Every ``flush_interval_s`` (``None`` or 0:
+    only at close) the open chunk is closed and written out, so a killed recorder leaves a
+    file that ``contiro bag reindex`` recovers up to that flush; ``on_flush`` is then called
+    with the per-topic counts written so far.
     """
 
     def __init__(
@@ -94,7 +126,11 @@ class BagRecorder:
         topics: Iterable[str] | None = None,
         storage: str = 'mcap',
         node_name: str = 'contiro_bag_recorder',
+        flush_interval_s: float | None = DEFAULT_FLUSH_INTERVAL_S,
+        on_flush: Callable[[dict[str, int]], None] | None = None,
     ) -> None:
+        if flush_interval_s is not None and not 0.0 <= flush_interval_s < math.inf:
+            raise ValueError(f'flush_interval_s must be finite and >= 0 s, got {flush_interval_s}')
         plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
         self.path = Path(output)
         self._writer = Writer(self.path, version=9, storage_plugin=plugin)
@@ -103,6 +139,10 @@ class BagRecorder:
         self._lock = threading.Lock()
         self._connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
+        #: per-topic counts as of the last flush: what a SIGKILL from now on cannot lose
+        self.flushed: dict[str, int] = {}
+        self.flushes = 0
+        self._on_flush = on_flush
         self._closed = False
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -113,12 +153,45 @@ class BagRecorder:
         self.node.create_timer(0.2, self._discover)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
+        self._stop_flushing = threading.Event()
+        self._flusher: threading.Thread | None = None
+        if flush_interval_s:
+            # Its own thread, not an executor timer: a flood of callbacks does not delay it.
+            self._flusher = threading.Thread(
+                target=self._flush_every, args=(flush_interval_s,), daemon=True
+            )
+            self._flusher.start()
 
     def _spin(self) -> None:
         try:
             spin_until_shutdown(self._executor, self.context)
         except Exception:  # context shut down while closing
             pass
+
+    def _flush_every(self, interval_s: float) -> None:
+        while not self._stop_flushing.wait(interval_s):
+            self.flush()
+
+    def flush(self) -> dict[str, int]:
+        """Write out everything received so far (closes the open MCAP chunk); returns counts."""
+        with self._lock:
+            if self._closed:
+                return dict(self.flushed)
+            storage = self._writer.storage
+            if isinstance(storage, McapWriter):
+                # rosbags 0.11 keeps the open chunk in a BytesIO until 1 MiB; a chunk without
+                # messages (only schema/channel records) waits for the first message.
+                if storage.chunk.msgs:
+                    storage.close_chunk()
+                storage.bio.flush()
+            elif isinstance(storage, Sqlite3Writer):
+                storage.conn.commit()
+            self.flushed = dict(self.counts)
+            self.flushes += 1
+            flushed = dict(self.flushed)
+        if self._on_flush is not None:
+            self._on_flush(flushed)
+        return flushed
 
     def _discover(self) -> None:
         for topic, types in self.node.get_topic_names_and_types():
@@ -161,11 +234,15 @@ class BagRecorder:
 
     def close(self) -> dict[str, int]:
         """Stop receiving, then finish the bag (metadata.yaml written); returns counts."""
+        self._stop_flushing.set()
+        if self._flusher is not None and self._flusher is not threading.current_thread():
+            self._flusher.join(timeout=5.0)
         with self._lock:
             if self._closed:
                 return dict(self.counts)
             self._closed = True
             self._writer.close()
+            self.flushed = dict(self.counts)
         # The context first: that ends the spin loop; then the executor and the node.
         rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=2.0)

@@ -2,7 +2,9 @@
 
 contiro up GRAPH [--duration S]       start a graph (config/graphs/GRAPH.yaml)
 contiro graph GRAPH                   print what a graph starts
-contiro bag record OUT [TOPIC ...]    record topics (all when none) until Ctrl-C
+contiro bag record OUT [TOPIC ...]    record topics (all when none) until SIGINT/SIGTERM
+                 [--flush-interval S] [--verbose]
+contiro bag reindex BAG               recover a bag whose recorder was killed
 contiro bag play BAG [--rate R] [--topics ...] [--remap a:=b] [--loop] [--clock]
 contiro bag info BAG
 contiro demo                          the main job: full graph on the mock, then a report
@@ -11,6 +13,7 @@ contiro demo                          the main job: full graph on the mock, then
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -19,6 +22,9 @@ from datetime import datetime
 from pathlib import Path
 
 from contiro_ros_common.process import reserve_domain_id
+
+#: same value as contiro_bringup.bag.DEFAULT_FLUSH_INTERVAL_S, which imports rclpy (slow for --help)
+DEFAULT_FLUSH_INTERVAL_S = 1.0
 
 
 def _up(args: argparse.Namespace) -> int:
@@ -48,15 +54,53 @@ def _bag_record(args: argparse.Namespace) -> int:
     from contiro_bringup.bag import BagRecorder
 
     stop = _wait_for_signal()
-    recorder = BagRecorder(args.output, topics=args.topics or None, storage=args.storage)
-    print(f'recording to {args.output} (Ctrl-C to stop)', flush=True)
+
+    def report_flush(counts: dict[str, int]) -> None:
+        # One line per flush: what a SIGKILL from now on cannot lose.
+        listed = ' '.join(f'{topic}={count}' for topic, count in sorted(counts.items()))
+        print(f'flushed {sum(counts.values())} messages: {listed}', flush=True)
+
+    recorder = BagRecorder(
+        args.output,
+        topics=args.topics or None,
+        storage=args.storage,
+        flush_interval_s=args.flush_interval,
+        on_flush=report_flush if args.verbose else None,
+    )
+    print(f'recording to {args.output} (SIGINT or SIGTERM to stop)', flush=True)
     started = time.monotonic()
     while not stop.is_set():
         if args.duration is not None and time.monotonic() - started >= args.duration:
             break
-        time.sleep(0.1)
+        stop.wait(0.1)
     counts = recorder.close()
+    for topic, count in sorted(counts.items()):
+        print(f'  {topic:32s} {count:8d}')
     print(f'wrote {sum(counts.values())} messages on {len(counts)} topics to {args.output}')
+    return 0
+
+
+def _bag_reindex(args: argparse.Namespace) -> int:
+    from contiro_bringup.bag_recover import reindex_bag
+
+    try:
+        result = reindex_bag(args.bag, force=args.force)
+    except (OSError, ValueError) as error:
+        print(f'contiro bag reindex: {error}', file=sys.stderr)
+        return 1
+    if not result.rewritten:
+        print(f'{args.bag}: complete already ({result.message_count} messages), left as it is')
+        return 0
+    for scan in result.scans:
+        state = 'complete' if scan.terminated else 'unterminated'
+        print(
+            f'{scan.path.name}: {state}, {scan.messages} messages in {scan.chunks} chunks, '
+            f'{scan.good_bytes} of {scan.size_bytes} bytes used; stopped at: {scan.stop_reason}'
+        )
+    for topic, count in sorted(result.counts.items()):
+        print(f'  {topic:32s} {count:8d}')
+    kept = ', '.join(p.name for p in result.kept)
+    print(f'rewrote {args.bag} with {result.message_count} messages (old files kept: {kept})')
     return 0
 
 
@@ -101,6 +145,13 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo(duration_s=args.duration, output_root=Path(args.output))
 
 
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not (value >= 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text}')
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='contiro', description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -125,7 +176,19 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument('topics', nargs='*')
     record.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     record.add_argument('--duration', type=float, default=None)
+    record.add_argument(
+        '--flush-interval',
+        type=_non_negative,
+        default=DEFAULT_FLUSH_INTERVAL_S,
+        help='write out what was received every S seconds, the most a SIGKILL loses '
+        '(default %(default)s; 0: only at the end)',
+    )
+    record.add_argument('--verbose', action='store_true', help='print a line per flush')
     record.set_defaults(func=_bag_record)
+    reindex = verbs.add_parser('reindex', help='recover a bag whose recorder was killed')
+    reindex.add_argument('bag')
+    reindex.add_argument('--force', action='store_true', help='rewrite a complete bag too')
+    reindex.set_defaults(func=_bag_reindex)
     play = verbs.add_parser('play')
     play.add_argument('bag')
     play.add_argument('--rate', type=float, default=1.0)
