@@ -2,7 +2,7 @@
 mock_hardware:
   ros__parameters:
     interface: serial            # serial: emulated ports under device_dir; topics: no serial layer
-    device_dir: /tmp/contiro     # pty symlinks: dynamixel, gy95t, sonar, encoders
+    device_dir: /tmp/contiro     # required: pty symlinks dynamixel, gy95t, sonar, encoders
     dynamixel_model: 311         # 310 = Protocol 1.0 firmware, 311 = 2.0 firmware
     physics_step_s: 0.001        # 1 kHz fixed-step plant
     real_time_factor: 1.0
@@ -16,6 +16,10 @@ mock_hardware:
     sensor_rate_hz: 100.0        # topic interface only
     camera_rate_hz: 30.0         # noisy obstacle positions on /camera/obstacles
     camera_noise_m: 0.002
+    line_baud:                   # sensor line rates: the `noise` fault sends baud / 10 B/s
+      gy95t: 115200              # match the drivers' baud_rate (config/gy95t.yaml, ...)
+      sonar: 115200
+      encoders: 115200
     scenario:
       # The paper's O-path set-up: a 50 mm static post just outside the 0.2 m tip circle and a
       # 50 mm ball on a slider crossing the circle at tip height (x = 0.1 m, clear of the straight arm).

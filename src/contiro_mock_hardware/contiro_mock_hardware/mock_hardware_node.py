@@ -170,8 +170,8 @@ _MAX_SLEEP_S = 0.02  # longest physics-thread sleep (stop latency) [s]
 
 
 class MockHardwareNode(Node):
-    def __init__(self) -> None:
-        super().__init__('mock_hardware')
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__('mock_hardware', **kwargs)  # kwargs: in-process tests (context, args)
         self.rig = declare_rig_parameters(self)
         p = declare_node_parameters(self, PARAMS, apply=self._apply_parameters)
         self.params = p
