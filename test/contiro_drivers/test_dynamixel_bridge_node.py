@@ -1,8 +1,9 @@
 """dynamixel_bridge against mock_hardware_node (serial interface), both as real processes, for
 the 2.0 (311) and 1.0 (310) firmware: joint states vs the mock's truth, torque commands moving
-the simulated arm, rejected commands, command timeout, /estop, a latched overload cleared by
-~/reset_fault, unplug/replug without a restart, and torque off on SIGINT (read back from the
-emulated servos with the SDK after the bridge exited).
+the simulated arm, rejected commands, command timeout, /estop (its release does not re-arm:
+~/enable_torque does), a latched overload cleared by ~/reset_fault, unplug/replug without a
+restart, and torque off on SIGINT (read back from the emulated servos with the SDK after the
+bridge exited).
 
 Everything waits on conditions with timeouts. The only time bounds are the driver contract's
 (fault on /diagnostics within 0.5 s of the unplug, data again within 1 s of the replug) and a
@@ -152,7 +153,9 @@ def start(launcher: Any, tmp_path: Path, model: int) -> tuple[Any, Any, Path]:
         {
             'port': str(port),
             'protocol': 2 if model == 311 else 1,
-            'mode': 'torque',  # this scenario commands efforts (config default: position)
+            # this scenario commands efforts (rig.yaml: position); the one value the
+            # controller reads too, so the bridge has no mode of its own
+            'rig.servo_actuation': 'torque',
             'cycle_rate_hz': CYCLE_RATE_HZ,
             # the probe streams at 50 Hz from a loaded test machine: some slack over 0.1 s
             'command_timeout_s': COMMAND_TIMEOUT_S,
@@ -254,7 +257,15 @@ def _scenario(graph: Graph, launcher: Any, tmp_path: Path, model: int) -> None:
     assert graph.value('estop') == 'true'
     assert wait_until(lambda: graph.bend() < 0.02, 20.0), 'e-stop: the arm goes limp'
     graph.estop.publish(Bool(data=False))
-    assert wait_until(lambda: graph.bend_x() > 0.05, 20.0), 'released: commands act again'
+    # the release does not re-arm: commands keep streaming, the output stays off
+    assert wait_until(lambda: graph.value('estop') == 'false', 5.0)
+    time.sleep(0.3)
+    assert graph.value('output') == 'off (disabled)', graph.bridge_status()
+    assert graph.value('torque') == 'off'
+    assert graph.bend() < 0.05, 'no command acted after the release'
+    reply = graph.call(SetBool, '/dynamixel_bridge/enable_torque', SetBool.Request(data=True))
+    assert reply.success, reply.message
+    assert wait_until(lambda: graph.bend_x() > 0.05, 20.0), 'enabled: commands act again'
 
     # --- overload on servo 1 -> torque off, latched fault until ~/reset_fault ----------------
     assert wait_until(lambda: probe_subscribed(graph, '/mock/fault'), 10.0)
@@ -389,7 +400,7 @@ def test_hold_safe_state_keeps_the_pose(launcher: Any, probe: Any, tmp_path: Pat
             BRIDGE_PARAMS,
             {
                 'port': str(port),
-                'mode': 'torque',
+                'rig.servo_actuation': 'torque',
                 'safe_state': 'hold',
                 'command_timeout_s': COMMAND_TIMEOUT_S,
             },
