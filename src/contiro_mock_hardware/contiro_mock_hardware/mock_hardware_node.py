@@ -24,7 +24,11 @@ itself runs on sim time, comparable with other processes' stamps on the same mac
   Hardware Error Status(70); 1.0 the alarm bits of its status byte: 0x04 overheating, 0x20
   overload on both). One message per change of any servo's state, in order, stamped when the
   emulated servo applied it (taken in the bus emulator's thread, not when this node publishes),
-  and the current state at 10 Hz stamped with the last change.
+  ``header.frame_id`` = the servo that changed; and the current state at 10 Hz, stamped with
+  the last change, ``frame_id`` empty.
+
+Parameters: truth_rate_hz, camera_rate_hz and camera_noise_m are live; all others read-only;
+device_dir is required (see docs/mock_hardware.md section 6).
 """
 
 from __future__ import annotations

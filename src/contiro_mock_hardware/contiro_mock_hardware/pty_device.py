@@ -278,7 +278,8 @@ class PtyDevice:
         """Send bytes to the host after fault injection; returns the bytes actually queued.
 
         Never blocks: if the tty buffer is full (nobody reading) the rest is dropped, as bytes
-        on a wire with no listener would be. Returns 0 while unplugged."""
+        on a wire with no listener would be. Returns 0 while unplugged, stalled or muted (the
+        dropped bytes are counted in ``bytes_suppressed``)."""
         if self.muted or self.stalled:
             self.bytes_suppressed += len(data)
             return 0
