@@ -36,9 +36,12 @@ def nodes() -> Iterator[dict[str, Any]]:
     from rclpy.parameter import Parameter
 
     from contiro_perception.observer_node import ObserverNode
+    from contiro_ros_common.process import reserve_domain_id
 
+    # A domain of their own: the process-level tests below start a node of the same name.
+    domain = reserve_domain_id()
     context = rclpy.Context()
-    rclpy.init(context=context, args=[])
+    rclpy.init(context=context, args=[], domain_id=domain.domain_id)
     made: dict[str, Any] = {}
     base = ['--ros-args', '--params-file', str(RIG), '--params-file', str(OBSERVER)]
     for key, name, value in (
@@ -57,6 +60,7 @@ def nodes() -> Iterator[dict[str, Any]]:
     for node in made.values():
         node.destroy_node()
     rclpy.try_shutdown(context=context)
+    domain.release()
 
 
 def _static(node: Any) -> Any:
