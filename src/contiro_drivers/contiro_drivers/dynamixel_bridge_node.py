@@ -380,9 +380,24 @@ class DynamixelBridgeNode(Node):
             if next_s < now:
                 self.diag.count('overruns')
                 next_s = now
-            early = self._wake.wait(max(next_s - now, 0.0))
+            wait_s = max(next_s - now, 0.0)
+            expiry_s = self._timeout_expiry_s(now)
+            at_expiry = expiry_s is not None and expiry_s < wait_s
+            early = self._wake.wait(expiry_s if at_expiry and expiry_s is not None else wait_s)
             if early:
                 self._wake.clear()
+            early = early or at_expiry
+
+    def _timeout_expiry_s(self, now: float) -> float | None:
+        """Seconds until the newest command times out while the output is active, so the
+        cycle that enters the safe state runs at the timeout, not up to a period after it."""
+        if not self._active:
+            return None
+        with self._command_lock:
+            command_s = self._command_time_s
+        if command_s is None:
+            return None
+        return max(command_s + self.output.command_timeout_s + 1e-4 - now, 0.0)
 
     def _cycle(self) -> None:
         now = time.monotonic()
@@ -527,14 +542,14 @@ class DynamixelBridgeNode(Node):
             error = self.client.write_goal_position(np.clip(hold, -np.pi, np.pi - 2e-3))
             if error:
                 raise BusError(error)
-            self.client.set_torque(True)
-            self._torque_on = True
-            self._holding = True
             command_s = self._timeout_command_s
-            if command_s is not None:
+            if command_s is not None:  # the hold goal has left: the safe state is commanded
                 self._timeout_command_s = None
                 self.timeout_latency_s = time.monotonic() - command_s
                 self.diag.set_value('timeout_latency_ms', f'{1e3 * self.timeout_latency_s:.1f}')
+            self.client.set_torque(True)
+            self._torque_on = True
+            self._holding = True
         except BusError as failure:
             self.diag.error(f'hold: {failure}')
             self._torque_off('hold failed')
