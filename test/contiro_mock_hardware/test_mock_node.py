@@ -198,6 +198,8 @@ def test_fault_events_and_servo_outputs_topics(launcher, probe, tmp_path: Path) 
         assert wait_until(lambda: probe.node.count_subscribers('/mock/fault') > 0, 10.0)
         faults.publish(String(data='overload 2'))
         faults.publish(String(data='explode'))
+        faults.publish(String(data='noise all on'))
+        faults.publish(String(data='noise all off'))
 
         def alarm():  # type: ignore[no-untyped-def]
             return [m for m in outputs.snapshot()[0] if m.effort[1] == 32.0]
@@ -208,8 +210,12 @@ def test_fault_events_and_servo_outputs_topics(launcher, probe, tmp_path: Path) 
 
     # a subscriber that joins late still gets every fault event (transient local)
     events = probe.record('/mock/fault_events', DiagnosticArray, _latched(100))
-    assert wait_until(lambda: events.count() >= 2, timeout_s=10.0)
-    applied, refused = (m.status[0] for m in events.snapshot()[0][:2])
+    assert wait_until(lambda: events.count() >= 4, timeout_s=10.0)
+    applied, refused, noise_on, noise_off = (m.status[0] for m in events.snapshot()[0][:4])
+    noise = {v.key: v.value for v in noise_on.values}
+    assert noise['sonar'] == '11520 B/s (115200 baud)', 'line_baud.sonar from the YAML'
+    assert noise['dynamixel'] == 'status packets replaced'
+    assert (noise_off.message, noise_off.level) == ('noise all off', DiagnosticStatus.OK)
     assert (applied.name, applied.message, applied.level) == (
         'mock_fault',
         'overload 2',
