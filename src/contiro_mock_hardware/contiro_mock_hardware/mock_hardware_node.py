@@ -17,7 +17,7 @@ itself runs on sim time, comparable with other processes' stamps on the same mac
   inside MockRig.apply_fault, right after the change). ``status[0]``: name ``mock_fault``,
   hardware_id ``mock_rig``, level OK (applied) or ERROR (refused), message = the command,
   values = what was done (e.g. ``device``, ``plugged``; ``error`` when refused).
-- /mock/servo_torque_enable (sensor_msgs/JointState, depth 50; serial interface only): names
+- /mock/servo_torque_enable (sensor_msgs/JointState, depth 100; serial interface only): names
   servo_0..servo_3 (bus index order = rig.servo_ids), ``position[i]`` = the servo's Torque
   Enable register (1.0 / 0.0), ``velocity[i]`` = 1.0 if the motor really drives (register on,
   no alarm shutdown, 1.0 Torque Limit > 0), ``effort[i]`` = its hardware error bits (2.0
@@ -43,7 +43,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, Range
 from std_msgs.msg import Bool, Float64, String
@@ -154,18 +153,6 @@ PARAMS = (
 )
 
 # Event logs: a late subscriber (a test attaching after a fault) still gets the history.
-FAULT_EVENTS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-SERVO_OUTPUT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=50,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
 SERVO_OUTPUT_PERIOD_S = 0.1  # /mock/servo_torque_enable also at 10 Hz
 
 
@@ -227,7 +214,7 @@ class MockHardwareNode(Node):
         self.pub_camera = self.create_publisher(PointStamped, '/camera/obstacles', STATE_QOS)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self._sim_time else None
         self.pub_fault_events = self.create_publisher(
-            DiagnosticArray, '/mock/fault_events', FAULT_EVENTS_QOS
+            DiagnosticArray, '/mock/fault_events', qos_for_topic('/mock/fault_events')
         )
         self.create_subscription(String, '/mock/fault', self._on_fault, 10)
         self._make_truth_messages()
@@ -239,7 +226,7 @@ class MockHardwareNode(Node):
         )
         if self.serial:
             self.pub_servo_outputs = self.create_publisher(
-                JointState, '/mock/servo_torque_enable', SERVO_OUTPUT_QOS
+                JointState, '/mock/servo_torque_enable', qos_for_topic('/mock/servo_torque_enable')
             )
             # Published from a thread of its own, woken by the bus thread after each change (the
             # EventsExecutor has no guard conditions, and publishing in the bus thread would

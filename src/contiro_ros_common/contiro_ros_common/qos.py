@@ -37,6 +37,14 @@ LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+# Event logs a test or viewer reads after the fact (the mock's fault events and servo output
+# changes): every event kept, late joiners get the recent history.
+EVENT_LOG_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 # Viewers, diagnostics: the ROS default.
 DEFAULT_QOS = QoSProfile(depth=10)
 
@@ -59,6 +67,8 @@ TOPIC_QOS: dict[str, QoSProfile] = {
     '/controller/debug': DEFAULT_QOS,
     '/estop': LATCHED_QOS,
     '/diagnostics': DEFAULT_QOS,
+    '/mock/fault_events': EVENT_LOG_QOS,
+    '/mock/servo_torque_enable': EVENT_LOG_QOS,
 }
 
 
