@@ -212,21 +212,24 @@ def test_a_stopped_recorder_leaves_a_complete_bag(launcher, tmp_path: Path, sign
         f'{printed}; newest message {max(tails.values()):.3f} s before the signal; '
         f'independent reader: {"mcap" if independent is not None else "not installed"}'
     )
-    # Everything up to the stop is written, not just up to a flush: well under an interval.
-    assert max(tails.values()) <= 2 * LAG_ALLOWANCE_S, tails
+    # The recording runs up to the signal (the counts above show that all of it is written).
+    assert max(tails.values()) <= LAG_ALLOWANCE_S, tails
 
 
 @pytest.mark.ros
-def test_a_killed_recorder_loses_at_most_the_last_flush_interval(launcher, tmp_path: Path) -> None:
+@pytest.mark.parametrize('kill_after', [0.5, 0.9], ids=['mid-interval', 'just-before-a-flush'])
+def test_a_killed_recorder_loses_at_most_the_last_flush_interval(
+    launcher, tmp_path: Path, kill_after: float
+) -> None:
     from contiro_bringup.bag import bag_info
     from contiro_bringup.bag_recover import is_terminated, needs_reindex
 
     bag = tmp_path / 'killed'
     _talker_process, recorder = _start(launcher, bag)
-    # Kill half an interval after a flush line, so there is unflushed data to lose.
+    # Kill a while after a flush line, so there is unflushed data to lose (0.9: the worst case).
     seen = len(_flush_lines(recorder.output()))
     assert wait_until(lambda: len(_flush_lines(recorder.output())) > seen, timeout_s=10.0)
-    time.sleep(0.5 * FLUSH_INTERVAL_S)
+    time.sleep(kill_after * FLUSH_INTERVAL_S)
     killed_at = time.time()
     recorder.signal(signal.SIGKILL)
     assert recorder.wait(timeout_s=10.0) == -signal.SIGKILL
@@ -261,7 +264,8 @@ def test_a_killed_recorder_loses_at_most_the_last_flush_interval(launcher, tmp_p
     losses_s = {t: killed_at - _stamp_s(items[-1][1]) for t, items in messages.items()}
     lost = {t: round(losses_s[t] * RATES_HZ[t]) for t in RATES_HZ}
     print(
-        f'SIGKILL {0.5 * FLUSH_INTERVAL_S:.1f} s after a flush (interval {FLUSH_INTERVAL_S} s): '
+        f'SIGKILL {kill_after * FLUSH_INTERVAL_S:.1f} s after a flush line '
+        f'(interval {FLUSH_INTERVAL_S} s): '
         f'recovered {recovered}, last flush line {last_flush}; newest recovered message '
         + ', '.join(f'{t} {losses_s[t]:.3f} s (~{lost[t]} msgs)' for t in RATES_HZ)
         + ' older than the kill'

@@ -24,7 +24,14 @@ records in order, stops at the first cut or corrupt one, and rewrites the bag (M
 summary + ``metadata.yaml``) from the complete chunks; the killed file is kept beside it as
 ``*.mcap.unterminated``. Worst case lost: the messages received during the last
 ``flush_interval_s`` (plus any still queued in the middleware). A power cut or kernel crash
-is not covered (no fsync). Tests: ``test/contiro_bringup/test_bag_signals.py``.
+is not covered (no fsync).
+
+Measured (``test/contiro_bringup/test_bag_signals.py``, 100 Hz + 20 Hz talker, 1 s interval,
+busy 2-core machine): after SIGKILL the recovered bag held every message the last flush counted,
+without gaps, and its newest message was 0.51-0.59 s older than a kill 0.5 s after a flush,
+0.91-0.94 s for a kill 0.9 s after one. A flush costs ~0.7 ms (median) per second of the full
+graph's traffic; the recorder's CPU at the graph's rates was 7.0 % of a core with the 1 s
+flush and 6.7 % without (within the run-to-run spread, load ~5.5).
 """
 
 from __future__ import annotations
