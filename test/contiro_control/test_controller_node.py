@@ -3,7 +3,7 @@
 The test relays the mock's ground truth /mock/arm_state to /arm/state (standing in for the
 observer), publishes /planner/reference and watches /servo/command, /controller/debug,
 /diagnostics and the truth. Mode codes on /controller/debug: 0 waiting, 1 active, 2 safe hold,
-3 estop.
+3 estop, 4 commands stopped (inputs lost).
 """
 
 from __future__ import annotations
@@ -115,7 +115,13 @@ def start_graph(launcher, tmp_path: Path, **controller_params: object) -> None: 
             'truth_rate_hz': 100.0,
         },
     )
-    launcher.start('controller', 'controller_node', CONTROLLER_PARAMS, controller_params or None)
+    launcher.start(
+        'controller', 'controller_node', CONTROLLER_PARAMS, {**SINGLE_PLAN, **controller_params}
+    )
+
+
+#: These tests publish one long plan and no replanner runs: a plan is not stale by its age.
+SINGLE_PLAN = {'reference_timeout_s': 0.0}
 
 
 def min_jerk_reference(u0: np.ndarray, u1: np.ndarray, duration_s: float, hold_s: float):  # type: ignore[no-untyped-def]
@@ -250,7 +256,7 @@ def test_tracks_a_move_estop_and_bumpless_restart(launcher, probe, tmp_path: Pat
     last_old = np.asarray(commands.last().position)
     n_before, d_before = commands.count(), debug.count()
     restart_s = probe.node.get_clock().now().nanoseconds * 1e-9
-    launcher.start('controller', 'controller_node', CONTROLLER_PARAMS)
+    launcher.start('controller', 'controller_node', CONTROLLER_PARAMS, SINGLE_PLAN)
     assert wait_until(lambda: commands.count() > n_before + 5, 30.0)
     # Only what the new process sent: on a loaded machine a last sample of the old one can
     # still be on its way when the count is taken.
@@ -309,22 +315,38 @@ def test_bad_reference_and_stale_state_hold_then_recover(launcher, probe, tmp_pa
         reference.publish(good)
         assert wait_until(lambda: last_mode(debug) == 1.0, 5.0), f'{kind}: recovers'
 
-    # Stale state: the relay stops -> safe hold; it resumes -> active again.
+    # Stale state: the relay stops -> safe hold; after input_loss_stop_s the commands stop
+    # (mode 4, ERROR naming /arm/state); it resumes -> active again, bumpless.
     assert wait_until(lambda: np.linalg.norm(relay.u() - np.array([0.2, 0.1])) < 0.02, 8.0)
     relay.enable(False)
+    off_s = time.monotonic()
     assert wait_until(lambda: last_mode(debug) == 2.0, 3.0)
     pose_at_hold = relay.u()
-    time.sleep(1.0)
-    assert last_mode(debug) == 2.0
+    assert wait_until(lambda: last_mode(debug) == 4.0, 3.0), 'commands must stop'
+    n_stopped = commands.count()
+    last_command_s = commands.snapshot()[1][-1]
+    print(f'relay off -> last /servo/command {last_command_s - off_s:.3f} s (guarantee 0.55 s)')
+    # 0.05 s (state age) + 0.5 s (input_loss_stop_s); the bound adds the relay's and DDS's
+    # latency on a loaded machine and fails for a controller that keeps holding
+    assert last_command_s - off_s < 1.0
+    time.sleep(0.5)
+    assert commands.count() == n_stopped, 'no /servo/command while the state is lost'
     drift = float(np.linalg.norm(relay.u() - pose_at_hold))
-    # the hold winds the cables for the static load at the latched pose: the arm stays put
-    assert drift < 0.02, f'arm drifted {drift:.4f} rad in safe hold'
+    # the mock keeps the last command (the real bridge's timeout would take over): the hold
+    # wound the cables for the static load at the latched pose, the arm stays put
+    assert drift < 0.02, f'arm drifted {drift:.4f} rad after the commands stopped'
     assert wait_until(
-        lambda: int(controller_diagnostics(diagnostics).get('safe_hold_stale_state', 0)) >= 1,
+        lambda: (
+            int(controller_diagnostics(diagnostics).get('input_loss_stops', 0)) >= 1
+            and controller_diagnostics(diagnostics).get('inputs_lost') == '/arm/state'
+        ),
         3.0,
-    )
+    ), controller_diagnostics(diagnostics)
     relay.enable(True)
+    d_back = debug.count()
     assert wait_until(lambda: last_mode(debug) == 1.0, 3.0)
+    resumed = [m for m in commands.snapshot()[0][n_stopped:] if len(m.position) == 4]
+    check_bumpless(resumed, debug.snapshot()[0][d_back:])
     assert wait_until(lambda: np.linalg.norm(relay.u() - np.array([0.2, 0.1])) < 0.01, 5.0)
 
 
@@ -384,8 +406,9 @@ def test_state_age_blends_then_holds_then_resumes(launcher, probe, tmp_path: Pat
     commands = probe.record('/servo/command', JointState)
     debug = probe.record('/controller/debug', Float64MultiArray)
     diagnostics = probe.record('/diagnostics', DiagnosticArray)
-    # a generous stale timeout: only the stamp age may decide here
-    start_graph(launcher, tmp_path, stale_timeout_s=1.0)
+    # a generous stale timeout: only the stamp age may decide here; and a hold this test
+    # watches for a second must not end in stopped commands
+    start_graph(launcher, tmp_path, stale_timeout_s=1.0, input_loss_stop_s=30.0)
     assert wait_until(lambda: last_mode(debug) == 1.0 and commands.count() > 50, 40.0)
     fresh = [m.data[weight_i] for m in debug.snapshot()[0][-30:]]
     assert np.median(fresh) == 1.0, fresh
