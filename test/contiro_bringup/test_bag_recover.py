@@ -312,3 +312,33 @@ def test_the_reindex_command_reports_what_it_recovered(
     assert 'unterminated' in out
     args = cli.build_parser().parse_args(['bag', 'reindex', str(tmp_path / 'nothing')])
     assert args.func(args) == 1
+
+
+def test_info_on_a_killed_bag_says_to_reindex_and_record_never_overwrites(
+    flushed_bag,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from contiro_bringup import cli
+
+    # `bag record` installs SIGINT/SIGTERM handlers: not in the pytest process
+    monkeypatch.setattr(cli.signal, 'signal', lambda *_: None)
+
+    source_bag, flushes, _ = flushed_bag
+    bag = tmp_path / 'killed'
+    bag.mkdir()
+    source = (source_bag / f'{source_bag.name}.mcap').read_bytes()
+    (bag / 'killed.mcap').write_bytes(source[: flushes[2][0]])
+    info = cli.build_parser().parse_args(['bag', 'info', str(bag)])
+    assert info.func(info) == 1
+    assert f'contiro bag reindex {bag}' in capsys.readouterr().err
+    reindex_bag(bag)
+    assert info.func(info) == 0
+    assert f'messages:  {flushes[2][1]}' in capsys.readouterr().out
+
+    before = sorted(p.name for p in bag.iterdir())
+    record = cli.build_parser().parse_args(['bag', 'record', str(bag)])
+    assert record.func(record) == 2
+    assert 'exists already' in capsys.readouterr().err
+    assert sorted(p.name for p in bag.iterdir()) == before

@@ -60,13 +60,19 @@ def _bag_record(args: argparse.Namespace) -> int:
         listed = ' '.join(f'{topic}={count}' for topic, count in sorted(counts.items()))
         print(f'flushed {sum(counts.values())} messages: {listed}', flush=True)
 
-    recorder = BagRecorder(
-        args.output,
-        topics=args.topics or None,
-        storage=args.storage,
-        flush_interval_s=args.flush_interval,
-        on_flush=report_flush if args.verbose else None,
-    )
+    from rosbags.rosbag2 import WriterError
+
+    try:
+        recorder = BagRecorder(
+            args.output,
+            topics=args.topics or None,
+            storage=args.storage,
+            flush_interval_s=args.flush_interval,
+            on_flush=report_flush if args.verbose else None,
+        )
+    except WriterError as error:  # the output exists: a bag is never overwritten
+        print(f'contiro bag record: {error}', file=sys.stderr)
+        return 2
     print(f'recording to {args.output} (SIGINT or SIGTERM to stop)', flush=True)
     started = time.monotonic()
     while not stop.is_set():
@@ -127,7 +133,19 @@ def _bag_play(args: argparse.Namespace) -> int:
 
 def _bag_info(args: argparse.Namespace) -> int:
     from contiro_bringup.bag import bag_info
+    from contiro_bringup.bag_recover import needs_reindex
 
+    try:
+        unfinished = needs_reindex(args.bag)
+    except (OSError, ValueError):
+        unfinished = False  # not MCAP (sqlite3) or not a bag: the reader says what is wrong
+    if unfinished:
+        print(
+            f'{args.bag}: not closed (recorder killed?): recover it with '
+            f'`contiro bag reindex {args.bag}`',
+            file=sys.stderr,
+        )
+        return 1
     info = bag_info(args.bag)
     print(f'bag:       {info["path"]}')
     print(f'duration:  {info["duration_s"]:.3f} s')
