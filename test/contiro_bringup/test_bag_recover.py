@@ -280,6 +280,25 @@ def test_an_interrupted_reindex_leaves_the_bag_as_it_was(
     assert reindex_bag(bag).message_count == flushes[4][1]
 
 
+def test_a_reindex_interrupted_after_setting_the_old_file_aside_starts_again(
+    flushed_bag, tmp_path: Path
+) -> None:
+    source_bag, flushes, written = flushed_bag
+    source = (source_bag / f'{source_bag.name}.mcap').read_bytes()
+    bag = tmp_path / 'killed'
+    bag.mkdir()
+    (bag / 'killed.mcap.unterminated').write_bytes(source[: flushes[3][0] + 9])
+    assert needs_reindex(bag)
+    result = reindex_bag(bag)
+    assert result.message_count == flushes[3][1]
+    assert sorted(p.name for p in bag.iterdir()) == [
+        'killed.mcap',
+        'killed.mcap.unterminated',
+        'metadata.yaml',
+    ]
+    assert _read(bag) == written[: flushes[3][1]]
+
+
 def test_the_command_line_default_flush_interval_is_the_recorders() -> None:
     import argparse
 

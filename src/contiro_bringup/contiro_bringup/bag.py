@@ -177,7 +177,10 @@ class BagRecorder:
 
     def _flush_every(self, interval_s: float) -> None:
         while not self._stop_flushing.wait(interval_s):
-            self.flush()
+            try:
+                self.flush()
+            except OSError as error:  # e.g. disk full: keep recording, try again next time
+                self.node.get_logger().error(f'bag flush failed: {error}')
 
     def flush(self) -> dict[str, int]:
         """Write out everything received so far (closes the open MCAP chunk); returns counts."""

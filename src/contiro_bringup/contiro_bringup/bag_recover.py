@@ -308,7 +308,8 @@ def _bag_files(bag: Path) -> list[Path]:
         listed = [bag / name for name in info.get('relative_file_paths', [])]
         if listed and all(p.exists() for p in listed):
             return listed
-    files = sorted(bag.glob('*.mcap'))
+    # A reindex interrupted after it set the old files aside: start again from those.
+    files = sorted(bag.glob('*.mcap')) or sorted(bag.glob('*.mcap.unterminated'))
     if not files:
         if list(bag.glob('*.db3')):
             raise ValueError(f'{bag}: only MCAP bags can be reindexed here (this one is sqlite3)')
@@ -408,6 +409,9 @@ def reindex_bag(bag: str | Path, force: bool = False) -> ReindexResult:
 
     kept: list[Path] = []
     for path in files:
+        if path.name.endswith('.unterminated'):  # set aside by an interrupted reindex
+            kept.append(path)
+            continue
         target = path.with_name(path.name + '.unterminated')
         number = 1
         while target.exists():
