@@ -6,7 +6,10 @@ servo-torque pattern (|u| ~ 0.25 rad, |du| <~ 0.5 rad/s). Compared with the mock
 at the observer's stamps (both stamp with the system clock). On a loaded 2-core machine the
 mock's timers and physics thread stall by tens of ms (seen: 0.1 s gaps in /mock/arm_state with a
 0.03 rad jump of the plant), so positions are compared with the truth over a +-30 ms tube
-(``_tube_error``) and the bounds are on percentiles and RMS, with loose maxima as gross checks:
+(``_tube_error``) and the bounds are on percentiles and RMS, with loose maxima as gross checks.
+Stalls (gaps > 0.1 s in the truth or the output) are masked out precisely and the drive goes on
+(up to 45 s) until enough unstalled data is in; if it never is, the test FAILS with the gaps it
+saw (case 11 of issue 13: a stalled live stream is a failure, not a skip).
 
 * /arm/state: p99 < 0.02 rad, RMS < 0.01 rad, max < 0.1 rad. The encoders measure the true
   bending quantised to 2 pi / 4096 = 1.5 mrad (pulley radius = cable-hole radius, so 1.5 mrad of
@@ -65,7 +68,7 @@ STALL_RECOVER_S = 0.5
 MIN_SAMPLES = 400
 REVERSAL_SETTLE_S = 1.5
 DRIVE_S = 8.0
-MAX_DRIVE_S = 16.0
+MAX_DRIVE_S = 45.0  # keep driving until enough unstalled data (a loaded machine stalls)
 
 
 def _stamp_s(message: object) -> float:
@@ -166,6 +169,21 @@ def test_observer_tracks_mock_ground_truth(launcher, probe, tmp_path: Path, kind
             next_check = time.monotonic() + 1.0
             if _settled_after_reversal(truth_obs) and _enough_data(arm, odom, truth_arm, truth_obs):
                 break
+    if not (_settled_after_reversal(truth_obs) and _enough_data(arm, odom, truth_arm, truth_obs)):
+        stamps = {
+            name: np.array([_stamp_s(m) for m in rec.snapshot()[0]])
+            for name, rec in (
+                ('/mock/arm_state', truth_arm),
+                ('/arm/state', arm),
+                ('/mock/obstacles', truth_obs),
+                ('/obstacles/odom', odom),
+            )
+        }
+        pytest.fail(
+            f'{MAX_DRIVE_S} s of driving did not give {MIN_SAMPLES} unstalled samples per stream '
+            'and a settled slider reversal: the live streams stalled (not skipped: a stall is a '
+            'failure); ' + _stall_report(stamps)
+        )
     r = _arm_errors(arm, truth_arm)
     r.update(_obstacle_errors(odom, truth_obs))
     report = f'{kind} ({time.monotonic() - start:.1f} s): ' + ', '.join(
@@ -246,7 +264,10 @@ def _arm_errors(arm, truth_arm) -> dict[str, float]:  # type: ignore[no-untyped-
     out_fraction = float(healthy[inside].mean())
     inside &= healthy
     if inside.sum() < 100:
-        pytest.skip('machine too loaded: the arm streams stalled most of the run')
+        pytest.fail(
+            'the live arm streams stalled most of the run (not skipped: a stall is a failure); '
+            + _stall_report({'truth': t_truth, 'arm/state': t})
+        )
     dref = np.stack([np.interp(t[inside], t_truth, du_truth[:, i]) for i in range(2)], axis=1)
     err = _tube_error(t[inside], u[inside], t_truth, u_truth)
     derr = np.linalg.norm(du[inside] - dref, axis=1)
@@ -257,6 +278,19 @@ def _arm_errors(arm, truth_arm) -> dict[str, float]:  # type: ignore[no-untyped-
         'arm_rms_rad': math.sqrt(float(np.mean(err**2))),
         'arm_vel_rms_rad_s': math.sqrt(float(np.mean(derr**2))),
     }
+
+
+def _stall_report(streams: dict[str, np.ndarray]) -> str:
+    """Gaps > STALL_S per stream: how many, the longest, and the time they cover."""
+    parts = []
+    for name, stamps in streams.items():
+        gaps = np.diff(np.sort(stamps))
+        long = gaps[gaps > STALL_S]
+        parts.append(
+            f'{name}: {stamps.size} samples, {long.size} gaps > {STALL_S} s '
+            f'(longest {gaps.max() if gaps.size else math.nan:.2f} s, {long.sum():.2f} s in all)'
+        )
+    return '; '.join(parts)
 
 
 def _unstalled(t: np.ndarray, streams: list[np.ndarray], recover_s: float) -> np.ndarray:
@@ -338,7 +372,10 @@ def _obstacle_errors(odom, truth_obs) -> dict[str, float]:  # type: ignore[no-un
             settled &= ~((t[inside] >= flip - 0.05) & (t[inside] < flip + REVERSAL_SETTLE_S))
         verr = np.linalg.norm(v[inside] - ref_v, axis=1)[settled]
         if settled.sum() < 100:
-            pytest.skip(f'machine too loaded: {obstacle_id} streams stalled most of the run')
+            pytest.fail(
+                f'the live {obstacle_id} streams stalled most of the run (not skipped: a stall '
+                'is a failure); ' + _stall_report({'truth': tt, 'odom': t})
+            )
         out[obstacle_id + '_pos_max_all_m'] = float(perr.max())
         perr = perr[settled]
         if obstacle_id == 'slider_0':
