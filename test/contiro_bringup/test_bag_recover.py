@@ -82,11 +82,9 @@ def _read(bag: Path) -> list[tuple[str, int, bytes]]:
         return [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
 
 
-def _read_independently(mcap_file: Path) -> list[tuple[str, int, bytes]] | None:
-    try:
-        from mcap.reader import make_reader
-    except ImportError:
-        return None
+def _read_independently(mcap_file: Path) -> list[tuple[str, int, bytes]]:
+    from mcap.reader import make_reader  # the reference MCAP library (requirements.txt)
+
     with mcap_file.open('rb') as stream:
         return [
             (channel.topic, message.log_time, bytes(message.data))
@@ -179,8 +177,7 @@ def test_reindex_rewrites_a_cut_bag_that_both_readers_open(
     assert is_terminated(bag / 'killed.mcap')
     assert _read(bag) == expected
     independent = _read_independently(bag / 'killed.mcap')
-    if independent is not None:
-        assert independent == expected
+    assert independent == expected
     if expected:
         with Reader(bag) as reader:
             by_topic = {c.topic: c for c in reader.connections}

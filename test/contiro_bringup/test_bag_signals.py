@@ -148,12 +148,10 @@ def _check_sequences(messages: dict[str, list[tuple[int, object]]]) -> None:
         assert sent == sorted(sent), f'{topic}: publication stamps out of order'
 
 
-def _independent_counts(mcap_file: Path) -> dict[str, int] | None:
-    """Per-topic counts by the ``mcap`` package's reader (None when it is not installed)."""
-    try:
-        from mcap.reader import make_reader
-    except ImportError:
-        return None
+def _independent_counts(mcap_file: Path) -> dict[str, int]:
+    """Per-topic counts by the ``mcap`` package's reader."""
+    from mcap.reader import make_reader  # the reference MCAP library (requirements.txt)
+
     counts: dict[str, int] = {}
     with mcap_file.open('rb') as stream:
         reader = make_reader(stream)
@@ -200,8 +198,7 @@ def test_a_stopped_recorder_leaves_a_complete_bag(launcher, tmp_path: Path, sign
     info = bag_info(bag)
     assert {t: topic.count for t, topic in info['topics'].items()} == printed
     independent = _independent_counts(mcap_file)
-    if independent is not None:
-        assert independent == printed
+    assert independent == printed
 
     messages = _by_topic(bag)
     assert {t: len(items) for t, items in messages.items()} == printed
@@ -210,7 +207,7 @@ def test_a_stopped_recorder_leaves_a_complete_bag(launcher, tmp_path: Path, sign
     print(
         f'\n{signal.Signals(signum).name}: exit {code}, {sum(printed.values())} messages '
         f'{printed}; newest message {max(tails.values()):.3f} s before the signal; '
-        f'independent reader: {"mcap" if independent is not None else "not installed"}'
+        'the mcap reader agrees'
     )
     # The recording runs up to the signal (the counts above show that all of it is written).
     assert max(tails.values()) <= LAG_ALLOWANCE_S, tails
@@ -255,8 +252,7 @@ def test_a_killed_recorder_loses_at_most_the_last_flush_interval(
         # the line is printed after the flush)
         assert recovered.get(topic, 0) >= last_flush[topic], (topic, recovered, last_flush)
     independent = _independent_counts(next(bag.glob('*.mcap')))
-    if independent is not None:
-        assert independent == recovered
+    assert independent == recovered
     messages = _by_topic(bag)
     assert {t: len(items) for t, items in messages.items()} == recovered
     _check_sequences(messages)
