@@ -88,6 +88,7 @@ class Emulators:
             self.devices[name] = device
             self.bindings[name] = EmulatorBinding(device, emulator)
             self.states[name] = state
+        self.paused: set[str] = set()  # devices whose emulator is not stepped
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='emulators', daemon=True)
         self._thread.start()
@@ -100,7 +101,8 @@ class Emulators:
             with self._lock:
                 now = time.monotonic()
                 for name, binding in self.bindings.items():
-                    binding.step(now, self.states[name])
+                    if name not in self.paused:
+                        binding.step(now, self.states[name])
             self._stop.wait(0.001)
 
     def set_state(self, name: str, state: Any) -> None:
@@ -111,6 +113,15 @@ class Emulators:
         """Run ``action`` between two emulator steps."""
         with self._lock:
             action()
+
+    def pause(self, name: str, paused: bool) -> None:
+        """Stop (or resume) the device's emulator: the line carries only what the test
+        writes."""
+        with self._lock:
+            if paused:
+                self.paused.add(name)
+            else:
+                self.paused.discard(name)
 
     def unplug(self, name: str) -> None:
         self.call(self.bindings[name].unplug)
@@ -595,3 +606,123 @@ def test_config_yaml_sets_every_parameter_with_its_type(name: str) -> None:
         assert spec.check(value) is None, spec.check(value)
         if isinstance(spec.default, list):
             assert all(type(v) is type(spec.default[0]) for v in value), spec.name
+
+
+# ------------------------------------------------------------------------------- case 1 and 5
+UNPLUG_TRIALS = 3
+GARBAGE_S = 3.0
+LINE_RATE_B_S = 115200 // 10  # 8N1: 10 bits a byte
+
+
+@pytest.mark.parametrize('name', ['hcsr04', 'gy95t', 'encoder'])
+def test_unplug_is_reported_at_once_and_data_is_back_within_1_s(
+    name: str, emulators: Emulators, launcher, probe
+) -> None:
+    """Unplug: ERROR on /diagnostics within 0.5 s, published on the status change (the periodic
+    report is set to 30 s, so none falls inside the test); replug: data within 1 s, and the
+    OK status published at once too. Three trials each, figures printed."""
+    driver = DRIVERS[name]
+    data = probe.record(driver.topic, driver.message_type)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    extra = ENCODER_PARAMS if name == 'encoder' else {}
+    process = start(launcher, driver, emulators, diagnostics_period_s=30.0, **extra)
+    fresh(data, 0.0, 10, timeout_s=20.0, skip=0)
+    pid = process.pid
+    reported, back, ok_again = [], [], []
+    for _ in range(UNPLUG_TRIALS):
+        fresh(data, time.monotonic(), 5, timeout_s=5.0, skip=0)
+        t_unplug = time.monotonic()
+        emulators.unplug(driver.device)
+        t_error, error = wait_status(
+            diagnostics,
+            name,
+            t_unplug,
+            lambda s: s.level == DiagnosticStatus.ERROR,
+            5.0,
+            'ERROR after unplug',
+        )
+        assert 'disconnected' in error.message
+        reported.append(t_error - t_unplug)
+        time.sleep(0.3)
+        assert after(data, t_error + 0.1) == [], 'published while unplugged'
+        t_replug = time.monotonic()
+        emulators.replug(driver.device)
+        wait_for(lambda t=t_replug: len(after(data, t)) >= 1, 5.0, 'data after replug')
+        back.append(after(data, t_replug)[0][0] - t_replug)
+        t_ok, _ok = wait_status(
+            diagnostics,
+            name,
+            t_replug,
+            lambda s: s.level == DiagnosticStatus.OK,
+            5.0,
+            'OK after replug',
+        )
+        ok_again.append(t_ok - t_replug)
+    print(
+        f'\n[{name}] unplug -> ERROR on /diagnostics: '
+        f'{", ".join(f"{v:.3f}" for v in reported)} s; replug -> data: '
+        f'{", ".join(f"{v:.3f}" for v in back)} s; replug -> OK: '
+        f'{", ".join(f"{v:.3f}" for v in ok_again)} s'
+    )
+    assert max(reported) <= 0.5, f'fault reported {max(reported):.3f} s after unplug'
+    assert max(back) <= 1.0, f'data back {max(back):.3f} s after replug'
+    assert max(ok_again) <= 1.0
+    assert process.is_running() and process.pid == pid
+    check_truth(driver, fresh(data, time.monotonic(), 5, timeout_s=5.0), n_sigma=6.0)
+    assert_never_nan(data)
+
+
+@pytest.mark.parametrize('name', ['hcsr04', 'gy95t', 'encoder'])
+def test_random_bytes_at_line_rate_then_clean_recovery(
+    name: str, emulators: Emulators, launcher, probe
+) -> None:
+    """Case 5 at driver level: the device's emulator stops and the line carries only random
+    bytes at the full 115200 baud for a few seconds. The driver keeps running, publishes no
+    non-finite value (Range: only the REP 117 infinities), and once the device talks again
+    publishes right values within 1 s."""
+    driver = DRIVERS[name]
+    data = probe.record(driver.topic, driver.message_type)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    extra = ENCODER_PARAMS if name == 'encoder' else {}
+    process = start(launcher, driver, emulators, **extra)
+    fresh(data, 0.0, 10, timeout_s=20.0, skip=0)
+    pid = process.pid
+    device = emulators.devices[driver.device]
+    rng = np.random.default_rng(13)
+    emulators.pause(driver.device, True)
+    t0 = time.monotonic()
+    sent = 0
+    while (elapsed := time.monotonic() - t0) < GARBAGE_S:
+        due = int(elapsed * LINE_RATE_B_S) - sent
+        if due > 0:
+            sent += device.write(rng.integers(0, 256, due, dtype=np.uint8).tobytes())
+        time.sleep(0.005)
+    rate = sent / (time.monotonic() - t0)
+    assert process.is_running() and process.pid == pid, 'the driver died on garbage'
+    _t, stale = wait_status(
+        diagnostics, name, t0, lambda s: s.level != DiagnosticStatus.OK, 5.0, 'not OK'
+    )
+    t_resume = time.monotonic()
+    emulators.pause(driver.device, False)
+    wait_for(lambda: len(after(data, t_resume)) >= 1, 5.0, 'data after the garbage')
+    first = after(data, t_resume)[0][0] - t_resume
+    check_truth(driver, fresh(data, t_resume, 5, timeout_s=5.0, skip=2), n_sigma=6.0)
+    _t, report = wait_status(
+        diagnostics,
+        name,
+        t_resume,
+        lambda s: s.level == DiagnosticStatus.OK and int(values(s).get('bytes_discarded', '0')) > 0,
+        5.0,
+        'OK with discarded bytes counted',
+    )
+    published_during = len([1 for t, _m in after(data, t0) if t < t_resume])
+    print(
+        f'\n[{name}] {sent} random bytes in {GARBAGE_S:.0f} s ({rate:.0f} B/s): '
+        f'{published_during} messages published meanwhile (all finite), status '
+        f'"{stale.message}", bytes_discarded {values(report)["bytes_discarded"]}; '
+        f'data {first:.3f} s after the device talked again'
+    )
+    assert first <= 1.0
+    assert rate > 0.9 * LINE_RATE_B_S
+    assert process.is_running() and process.pid == pid
+    assert_never_nan(data)
