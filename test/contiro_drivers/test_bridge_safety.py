@@ -21,6 +21,7 @@ bounds. On a loaded machine the figures are pessimistic.
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -28,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
@@ -365,3 +367,72 @@ def test_command_timeout_reaches_the_safe_state_within_timeout_plus_one_cycle(
         )
         assert max(figures) <= TIMEOUT_S + PERIOD_S
         assert min(figures) > TIMEOUT_S
+
+
+# ------------------------------------------------------------------------------- garbage
+GARBAGE_S = 3.0
+BUS_RATE_B_S = 1_000_000 // 10  # 1 Mbps, 10 bits a byte
+
+
+@pytest.mark.parametrize('model', PROTOCOLS)
+def test_a_bus_answering_garbage_is_survived_and_left_cleanly(tmp_path: Path, model: int) -> None:
+    """The servos stop answering and the wire carries random bytes at 1 Mbps (answers to every
+    request included) for a few seconds: the bus thread keeps running, nothing non-finite is
+    published, the bus is reported lost; once the servos answer again the bridge reconnects
+    and moves again only on a fresh command."""
+    with start_bridge(tmp_path, model) as rig:
+        node = rig.node
+        published: list[list[float]] = []
+        original = node.pub_states.publish
+
+        def record(message: JointState) -> None:
+            published.append([*message.position, *message.velocity, *message.effort])
+            original(message)
+
+        node.pub_states.publish = record
+        crashes: list[str] = []
+        report = node.diag.error
+
+        def watch(message: str) -> None:
+            if message.startswith('cycle:'):
+                crashes.append(message)
+            report(message)
+
+        node.diag.error = watch
+        _streaming_with_torque_on(rig)
+        rig.emulator.stop()  # the servos fall silent; the pty stays plugged
+        device = rig.emulator.device
+        rng = np.random.default_rng(21)
+        before = len(published)
+        t0 = time.monotonic()
+        sent = 0
+        while (elapsed := time.monotonic() - t0) < GARBAGE_S:
+            device.read(0.0)  # requests are answered with noise only
+            due = int(elapsed * BUS_RATE_B_S) - sent
+            if due > 0:
+                sent += device.write(rng.integers(0, 256, due, dtype=np.uint8).tobytes())
+            time.sleep(0.002)
+        rate = sent / (time.monotonic() - t0)
+        during = len(published) - before
+        assert node._thread.is_alive(), 'the bus thread died'
+        assert crashes == [], crashes
+        lost = not node.output.connected or node.diag.counters['disconnects'] > 0
+        assert lost, node.diag.values
+        rig.streamer.stop()
+        rig.emulator.start()
+        assert wait_until(lambda: node.output.connected, 10.0), node.diag.values
+        if node._fault:  # a random 1.0 status (8-bit checksum) may carry alarm bits
+            assert rig.reset_fault().success
+        rig.wait_cycles(10)
+        assert rig.all_off(), 'a command from before the garbage acted after the reconnect'
+        _streaming_with_torque_on(rig)
+        finite = all(math.isfinite(v) for row in published for v in row)
+        print(
+            f'\n[garbage bus, protocol {node.client.protocol}.0] {sent} random bytes in '
+            f'{GARBAGE_S:.0f} s ({rate / 1e3:.0f} kB/s): bus thread alive, '
+            f'{node.diag.counters["disconnects"]} disconnect(s), '
+            f'{node.diag.counters["reconnects"]} reconnect(s), {during} joint states '
+            f'published during the garbage, {len(published)} in all, all finite: {finite}'
+        )
+        assert finite
+        assert rate > 0.5 * BUS_RATE_B_S
