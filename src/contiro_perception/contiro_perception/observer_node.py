@@ -20,6 +20,13 @@ Thin ROS wrapper around the ROS-free estimators (docs/perception.md):
 Bad input (NaN/inf, REP 117 +-inf ranges, stamps older than ``stale_timeout_s`` or in the future,
 out of order, outside the gate, unknown ids) is rejected and counted per source and reason on
 /diagnostics; estimates then coast with growing covariance. Nothing non-finite is published.
+An input with no valid sample for ``input_timeout_s`` is listed in ``silent_inputs`` (status
+WARN) and a switch of the arm stream (``arm_stream``) is reported, both on /diagnostics at once
+(contiro_perception.sources).
+
+Parameters: ``declare_node_parameters``; the ``live`` ones retune the running estimators, the
+arm estimator, the stream selector and the timers in place (``_check`` refuses what they cannot
+use, with the reason), the others are read-only (docs/perception.md, "Live parameters").
 Output stamps come from the node clock; the estimates are extrapolated to that time.
 
 Per-message cost: the estimators run their compiled steps (contiro_perception.kernels); the

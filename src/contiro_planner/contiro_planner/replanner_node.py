@@ -11,6 +11,10 @@ previous plan is shifted to the current time and republished, and the overrun is
 STO-MPC runs on an anytime budget (contiro_planner.anytime): its sample count and iterations
 shrink when solves take more than ``solve_budget_fraction`` of the period, never below
 ``min_samples``, and grow back with headroom; /planner/stats carries the budget of each solve.
+
+Parameters: ``declare_node_parameters``; the ``live`` ones (rate, timeouts, budget, STO-MPC
+tuning) apply from the next cycle (``StoMpc.retune``, ``AnytimeBudget.reconfigure``, a new
+timer), the others are read-only (docs/planner.md, "Live parameters").
 """
 
 from __future__ import annotations
