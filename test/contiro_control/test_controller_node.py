@@ -9,6 +9,7 @@ observer), publishes /planner/reference and watches /servo/command, /controller/
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -164,6 +165,7 @@ def check_bumpless(commands: list, debugs: list) -> np.ndarray:  # type: ignore[
     measured = np.array([first_active.data[MEAS_X], first_active.data[MEAS_X + 1]])
     first = np.asarray(next(m for m in commands if len(m.position) == 4).position)
     jump = float(np.max(np.abs(first - hold_command(measured))))
+    print(f'bumpless: first active command {jump:.4f} rad from the hold at the measured pose')
     # identical up to Q (ddu_ref - nu) at e = 0, the vibration term and the envelope: < 10 mrad
     assert jump < 0.01, f'first command {first} is {jump:.4f} rad from the hold command'
     return first
@@ -244,14 +246,17 @@ def test_tracks_a_move_estop_and_bumpless_restart(launcher, probe, tmp_path: Pat
     # ... and the blend brings the arm back to the reference target
     assert wait_until(lambda: np.linalg.norm(relay.u() - target) < 0.01, 10.0)
 
-    # Bumpless restart: a new controller process continues from the measured state. Stop the old
+    # Bumpless restart: a new controller process continues from the measured state. Kill the old
     # one at rest (a loaded machine can leave it in a transient), the servos keep its command.
     def settled() -> bool:
         d = debug.last().data
         return d[MODE] == 1.0 and math.hypot(d[1], d[2]) < 0.1 and math.hypot(d[9], d[10]) < 5e-3
 
     assert wait_until(settled, 10.0), list(debug.last().data)
-    launcher.processes[-1].stop()
+    # SIGKILL, as a crash: no shutdown code runs (the servos keep the last command)
+    old = launcher.processes[-1]
+    old.signal(signal.SIGKILL)
+    assert old.wait(10.0) == -signal.SIGKILL
     time.sleep(0.3)
     last_old = np.asarray(commands.last().position)
     n_before, d_before = commands.count(), debug.count()
@@ -266,6 +271,7 @@ def test_tracks_a_move_estop_and_bumpless_restart(launcher, probe, tmp_path: Pat
     new_debug = [m for m in debug.snapshot()[0][d_before:] if m.data[0] >= restart_s]
     first_new = check_bumpless(new_commands, new_debug)
     jump = float(np.max(np.abs(first_new - last_old)))
+    print(f"restart after SIGKILL: first command {jump:.4f} rad from the killed one's last")
     # the old command also carried the ADO estimate of the unmodelled static load (cable
     # friction, hardening backbone): 0.03 rad of shaft = 0.36 mm of cable = 7 N of tension
     assert jump < 0.03, (

@@ -42,6 +42,12 @@ Supervision:
   the hold command up to the dynamic terms; the same blend is used when the first reference
   arrives while holding.
 
+Parameters (``PARAMS``, docs/control.md): ``controller`` is required; ``controller``,
+``rate_hz``, ``trigger`` and ``cables_preloaded`` are fixed at start (read-only); all others are
+live: ``_check`` refuses a value the core's constructors refuse (with their reason) and a change
+of the gains of the law that does not run, ``_apply`` puts an accepted value into what the next
+cycle uses (attributes, the kernel's gain array in place, a retuned filter).
+
 /controller/debug (``std_msgs/Float64MultiArray``), layout ``DEBUG_FIELDS`` (also in
 ``layout.dim[0].label``): time, sliding variable (2), disturbance estimate (2) [N m], phi_hat,
 saturated (0/1), step time [us], mode (0 waiting, 1 active, 2 safe hold, 3 estop, 4 commands
@@ -166,7 +172,7 @@ PARAMS = (
     ),
     ParamSpec(
         'reference_timeout_s',
-        0.0,
+        0.5,
         'last /planner/reference older than this -> safe hold [s] (0 = never stale)',
         0.0,
         3600.0,
@@ -427,6 +433,8 @@ class ControllerNode(Node):
         self.hold_efforts = np.zeros(4)
         self.resume_without_reset = False
         self.mode_stopped_reported = 0  # InputLossSupervisor.stops already logged
+        self.lost_reported = ''
+        self.lost_message = ''
 
         # preallocated per-cycle buffers (the 100 Hz path allocates nothing of its own)
         self.alloc_k = allocation_array(rig)
@@ -853,10 +861,12 @@ class ControllerNode(Node):
                 f'{self.loss.held_s():.2f} s in safe hold'
             )
             self.diagnostics.count('input_loss_stops')
-        self.diagnostics.set_status(
-            diag.ERROR, f'inputs lost: commands stopped ({self.loss.lost_inputs})'
-        )
-        self.diagnostics.set_value('inputs_lost', self.loss.lost_inputs)
+        lost = self.loss.lost_inputs
+        if lost != self.lost_reported:  # the message is built when it changes, not per cycle
+            self.lost_reported = lost
+            self.lost_message = f'inputs lost: commands stopped ({lost})'
+            self.diagnostics.set_value('inputs_lost', lost)
+        self.diagnostics.set_status(diag.ERROR, self.lost_message)
         self._publish_debug_mode(now, MODE_STOPPED)
 
     def _hold_reason(self, now: float) -> str:
@@ -908,6 +918,7 @@ class ControllerNode(Node):
         self.hold_reason = ''
         self.diagnostics.set_value('safe_hold_reason', '')
         self.diagnostics.set_value('inputs_lost', '')
+        self.lost_reported = ''
         self.diagnostics.set_status(diag.OK, 'active')
         self.get_logger().info(f'control active at u = {np.round(u, 4).tolist()} rad')
 

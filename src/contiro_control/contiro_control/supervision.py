@@ -62,6 +62,7 @@ class InputLossSupervisor:
         self._stop_after_s = self._checked(stop_after_s)
         self._since_s: float | None = None
         self._lost: list[str] = []
+        self._lost_text = ''  # ', '.join(self._lost), built when it changes (not per cycle)
         self._stopped = False
         self.stops = 0  # episodes that ended in stopped commands
 
@@ -90,7 +91,7 @@ class InputLossSupervisor:
     @property
     def lost_inputs(self) -> str:
         """The topics lost in the current episode, comma separated ('' when none)."""
-        return ', '.join(self._lost)
+        return self._lost_text
 
     def held_s(self) -> float:
         """How long the current input-loss hold has lasted [s] (0 when there is none)."""
@@ -102,7 +103,9 @@ class InputLossSupervisor:
         if topic is None:
             restart = self._stopped
             self._since_s = None
-            self._lost = []
+            if self._lost:
+                self._lost = []
+                self._lost_text = ''
             self._stopped = False
             return _RESUME if restart else _PUBLISH
         now = self._clock()
@@ -110,6 +113,7 @@ class InputLossSupervisor:
             self._since_s = now
         if topic not in self._lost:
             self._lost.append(topic)
+            self._lost_text = ', '.join(self._lost)
         if not self._stopped and now - self._since_s >= self._stop_after_s:
             self._stopped = True
             self.stops += 1
