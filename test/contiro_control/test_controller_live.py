@@ -281,6 +281,20 @@ def test_an_invalid_value_is_refused_with_its_reason(
     assert (h.node.filter, h.node.age_policy, h.node.stale_timeout_s, h.node.blend_s) == snapshot
 
 
+def test_actuation_comes_from_the_rig(controller: Callable[..., Harness]) -> None:
+    """rig.servo_actuation (config/rig.yaml, shared with the bridge) decides what is sent; in
+    torque actuation no servo angles are computed, so spring_anchor could never apply."""
+    h = controller()
+    h.run(0.1, u=(0.1, 0.0))
+    assert {kind for _, kind, _ in h.commands} == {'position'}
+    h = controller(**{'rig.servo_actuation': 'torque'})
+    h.run(0.1, u=(0.1, 0.0))
+    assert {kind for _, kind, _ in h.commands} == {'effort'}
+    result = h.set('spring_anchor', 'reference')
+    assert not result.successful and 'rig.servo_actuation is torque' in result.reason
+    assert not h.node.anchor_reference
+
+
 def test_gains_the_law_rejects_are_refused_with_the_constructors_reason(
     controller: Callable[..., Harness],
 ) -> None:

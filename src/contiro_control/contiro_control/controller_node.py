@@ -526,12 +526,16 @@ class ControllerNode(Node):
         v = {**self.params, **changed}
         inactive = 'gains.fntsmc.' if v['controller'] == 'ado_ritsmc' else 'gains.ado_ritsmc.'
         if changed is not self.params:
+            # refused: what can never take effect in this process (values that a live switch
+            # can bring into use later, e.g. filter_q under measurement_filter none, are kept)
             unused = sorted(name for name in changed if name.startswith(inactive))
             if unused:
                 return (
                     f'{unused[0]} is not used: this controller runs {v["controller"]} '
                     '(controller is fixed at start)'
                 )
+            if 'spring_anchor' in changed and self.rig.servo_actuation == 'torque':
+                return 'spring_anchor is not used: rig.servo_actuation is torque'
         try:
             _ritsmc_gains(v)
             _fntsmc_gains(v)
