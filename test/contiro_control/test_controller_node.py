@@ -239,6 +239,13 @@ def test_tracks_a_move_estop_and_bumpless_restart(launcher, probe, tmp_path: Pat
     assert list(last.effort) == [0.0, 0.0, 0.0, 0.0] and len(last.position) == 0
     time.sleep(1.0)
     assert last_mode(debug) == 3.0, 'estop stays latched'
+
+    # Release at rest: the bumpless bound is the static one (a moving arm adds the law's
+    # velocity terms; once measured 10.4 mrad for a release under load, 4 mrad at rest).
+    def at_rest() -> bool:
+        return float(np.linalg.norm(relay.truth.last().velocity)) < 0.02
+
+    assert wait_until(at_rest, 5.0), list(relay.truth.last().velocity)
     n_before, d_before = commands.count(), debug.count()
     estop.publish(Bool(data=False))
     assert wait_until(lambda: last_mode(debug) == 1.0, 5.0)
