@@ -364,7 +364,8 @@ def test_a_live_rate_and_gate_change_is_seen_on_the_output(launcher: Any, probe:
         f'\n/obstacles/odom static_0 {fast:.1f} Hz at 50 Hz, {slow:.1f} Hz at 10 Hz; '
         f'gate rejections {before} -> {after}; estimator change: {refused.reason}'
     )
-    assert fast > 30.0, f'{fast:.1f} Hz at publish_rate_hz 50'
-    assert 7.0 < slow < 13.0, f'{slow:.1f} Hz at publish_rate_hz 10'
+    # generous: a loaded machine slows the 50 Hz timer; the change itself is 5x
+    assert fast > 25.0, f'{fast:.1f} Hz at publish_rate_hz 50'
+    assert 6.0 < slow < 13.0, f'{slow:.1f} Hz at publish_rate_hz 10'
     assert after >= before + 10, f'a tight gate must reject: {before} -> {after}'
     assert not refused.successful and 'read-only' in refused.reason

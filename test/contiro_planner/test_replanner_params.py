@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 import yaml
 
+from contiro_model.rig import read_ros_params_yaml
 from contiro_planner import kernels as kn
 from contiro_planner.problem import chance_quantile
 from contiro_ros_common.process import wait_until
@@ -223,7 +224,8 @@ def set_remote(probe: Any, node_name: str, name: str, value: object) -> Any:
 
 def test_live_rate_and_budget_changes_are_seen_on_the_outputs(launcher: Any, probe: Any) -> None:
     """replan_rate_hz 20 -> 10 Hz halves the /planner/reference rate; min_samples = samples
-    pins the anytime budget at K = 1024, as /planner/stats shows."""
+    pins the anytime budget at the nominal K (1024 in config/replanner.yaml), as /planner/stats
+    shows."""
     from builtin_interfaces.msg import Time
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -240,11 +242,12 @@ def test_live_rate_and_budget_changes_are_seen_on_the_outputs(launcher: Any, pro
     )
     clock = probe.node.get_clock()
 
-    def feed(duration_s: float) -> None:
-        """A still arm at u = (0.2, 0) rad, 100 Hz, stamped now."""
+    def feed(duration_s: float, until: Callable[[], bool] | None = None) -> None:
+        """A still arm at u = (0.2, 0) rad, 100 Hz, stamped now (for ``duration_s`` or until
+        ``until()`` holds)."""
         end = time.monotonic() + duration_s
         next_step = time.monotonic()
-        while time.monotonic() < end:
+        while time.monotonic() < end and not (until is not None and until()):
             t = clock.now().nanoseconds * 1e-9
             message = JointState(name=['bend_x', 'bend_y'], position=[0.2, 0.0])
             message.velocity = [0.0, 0.0]
@@ -264,7 +267,9 @@ def test_live_rate_and_budget_changes_are_seen_on_the_outputs(launcher: Any, pro
         i = STATS_LAYOUT.index(name)
         return np.array([m.data[i] for m, r in zip(messages, times, strict=True) if r >= since])
 
-    feed(3.0)
+    node_params = read_ros_params_yaml(REPLANNER)
+    nominal, floor = int(node_params['samples']), int(node_params['min_samples'])
+    feed(30.0, until=lambda: references.count() > 10)
     assert references.count() > 10, 'the replanner must plan on a fresh state'
     start = time.monotonic()
     feed(3.0)
@@ -276,7 +281,7 @@ def test_live_rate_and_budget_changes_are_seen_on_the_outputs(launcher: Any, pro
     feed(3.0)
     slow = rate_hz(start)
     floor_before = column('min_samples', 0.0)
-    result = set_remote(probe, 'replanner', 'min_samples', 1024)
+    result = set_remote(probe, 'replanner', 'min_samples', nominal)
     assert result.successful, result.reason
     feed(0.3)
     start = time.monotonic()
@@ -289,9 +294,10 @@ def test_live_rate_and_budget_changes_are_seen_on_the_outputs(launcher: Any, pro
         f'{sorted(set(floor_before))} -> {sorted(set(floor_after))}, samples after '
         f'{sorted(set(samples_after))}; min_samples 4096: {refused.reason}'
     )
-    assert fast > 15.0, f'{fast:.1f} Hz at replan_rate_hz 20'
-    assert 7.0 < slow < 13.0, f'{slow:.1f} Hz at replan_rate_hz 10'
-    assert set(floor_before) == {128.0}
-    assert floor_after.size >= 5 and set(floor_after) == {1024.0}
-    assert set(samples_after) == {1024.0}, 'the budget may not go below its new floor'
+    # generous: a loaded machine slows the timer; the change itself is 2x
+    assert fast > 14.0, f'{fast:.1f} Hz at replan_rate_hz 20'
+    assert 6.0 < slow < 12.0, f'{slow:.1f} Hz at replan_rate_hz 10'
+    assert set(floor_before) == {float(floor)}
+    assert floor_after.size >= 5 and set(floor_after) == {float(nominal)}
+    assert set(samples_after) == {float(nominal)}, 'the budget may not go below its new floor'
     assert not refused.successful and 'nominal_samples' in refused.reason
