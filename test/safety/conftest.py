@@ -33,31 +33,35 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
 
 
 def start_session(
-    tmp_path_factory: pytest.TempPathFactory, name: str, overrides: dict[str, dict[str, Any]]
+    tmp_path_factory: pytest.TempPathFactory,
+    name: str,
+    overrides: dict[str, dict[str, Any]],
+    topics: tuple[str, ...] | None = None,
 ) -> GraphSession:
     merged = {k: dict(v) for k, v in MOVING_FOREVER.items()}
     for node, values in overrides.items():
         merged.setdefault(node, {}).update(values)
-    session = GraphSession(tmp_path_factory.mktemp(name), overrides=merged)
+    if topics is None:
+        session = GraphSession(tmp_path_factory.mktemp(name), overrides=merged)
+    else:
+        session = GraphSession(tmp_path_factory.mktemp(name), overrides=merged, topics=topics)
     try:
         startup_s = session.start()
         # The arm is moving once the planner has blended onto the path (start delay 1 s +
         # blend 3 s); every stream the cases watch must be live before the first fault.
-        session.wait_streaming(
-            [
-                '/arm/state',
-                '/servo/command',
-                '/planner/reference',
-                '/tip/imu',
-                '/tip/range',
-                '/encoders/joint_states',
-                '/servo/joint_states',
-                '/obstacles/odom',
-                '/mock/arm_state',
-                '/controller/debug',
-            ],
-            timeout_s=60.0,
-        )
+        streams = [
+            '/arm/state',
+            '/servo/command',
+            '/planner/reference',
+            '/tip/imu',
+            '/tip/range',
+            '/encoders/joint_states',
+            '/servo/joint_states',
+            '/obstacles/odom',
+            '/mock/arm_state',
+            '/controller/debug',
+        ]
+        session.wait_streaming([t for t in streams if t in session.recordings], timeout_s=60.0)
         session.sleep(4.0)
     except BaseException:
         codes = session.stop()
@@ -71,10 +75,12 @@ def start_session(
 def session(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[GraphSession]:
-    """The module's graph run; overrides from the module's ``GRAPH_OVERRIDES``."""
+    """The module's graph run; overrides from the module's ``GRAPH_OVERRIDES``, the topics
+    recorded from its ``RECORDED_TOPICS`` (default: all of them)."""
     overrides = getattr(request.module, 'GRAPH_OVERRIDES', {})
+    topics = getattr(request.module, 'RECORDED_TOPICS', None)
     name = request.module.__name__.rsplit('.', 1)[-1]
-    running = start_session(tmp_path_factory, name, overrides)
+    running = start_session(tmp_path_factory, name, overrides, topics)
     try:
         yield running
     finally:

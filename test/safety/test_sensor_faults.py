@@ -25,6 +25,7 @@ DETECT_BOUND_S = 0.5  # guarantee: diagnostics within 0.5 s of an unplug
 RESUME_BOUND_S = 1.0  # guarantee: data again within 1 s of a replug
 INPUT_LOSS_STOP_S = 0.5  # the controller stops after this long without fresh inputs
 UNPLUGGED_S = 2.0
+COAST_S = 1.7
 SETTLE_S = 2.0
 NOISE_S = 10.0
 
@@ -88,10 +89,11 @@ def test_sensor_unplug_and_replug(session: GraphSession, device: str, node: str,
         # Nothing sees the obstacles any more: the observer must coast on its model.
         session.fault('camera off')
         coasting = session.now()
-    session.sleep(UNPLUGGED_S - (session.now() - gap_start))
-    if coasting is not None:
+        session.sleep(COAST_S)
         coast_end = session.now()
         session.fault('camera on')
+    else:
+        session.sleep(UNPLUGGED_S - (session.now() - gap_start))
     replugged_at, _ = session.fault(f'replug {device}')
     gap_end = session.now()
     resumed = _first_sample_after(session, topic, replugged_at, timeout_s=5.0)
@@ -100,7 +102,7 @@ def test_sensor_unplug_and_replug(session: GraphSession, device: str, node: str,
     assert detected is not None, f'{node}: no non-OK /diagnostics within 3 s of the unplug'
     detect_s = detected[0] - unplugged_at
     figure(
-        f'case1 {device} unplug -> /diagnostics {detected[2].message!r}',
+        f'case1 {device} unplug -> /diagnostics {detected[2].message[:24]!r}...',
         detect_s,
         's',
         f'<= {DETECT_BOUND_S} s, from {source}',
@@ -160,7 +162,7 @@ def _check_coasting(session: GraphSession, start_s: float, end_s: float) -> None
     growth = settled[-1] / settled[0] if settled[0] > 0 else math.inf
     steps = np.diff(settled)
     figure(
-        'case1 coasting 1.7 s: slider position variance growth (last/first)',
+        f'case1 coasting {COAST_S} s: slider position variance growth (last/first)',
         growth,
         'x',
         '> 1, non-decreasing',

@@ -118,6 +118,7 @@ def recording_qos(topic: str) -> Any:
     reliable = topic in (
         '/mock/fault_events',
         '/mock/servo_torque_enable',
+        '/controller/debug',
         '/diagnostics',
         '/mock/contact',
     )
@@ -403,11 +404,16 @@ class GraphSession:
             time.sleep(0.02)
         sent = time.monotonic()
         publisher.publish(String(data=command))
-        event = self.wait_for(
-            '/mock/fault_events',
-            lambda m: bool(m.status) and m.status[0].message.strip() == command.strip(),
-            since_s=sent,
-            timeout_s=ack_timeout_s,
+        reported = self.probe.publisher_count('/mock/fault_events') > 0
+        event = (
+            None
+            if not reported
+            else self.wait_for(
+                '/mock/fault_events',
+                lambda m: bool(m.status) and m.status[0].message.strip() == command.strip(),
+                since_s=sent,
+                timeout_s=ack_timeout_s,
+            )
         )
         if event is None:
             self.echo(f'[safety] no /mock/fault_events for {command!r}: timing from its send time')
@@ -569,55 +575,83 @@ class GraphSession:
 
 
 class Flooder:
-    """A process that republishes every input topic at ``factor`` x its live rate.
+    """Processes that republish every input topic at ``rate_factor`` x its live rate.
 
     Content: copies of the newest LIVE message of each stream (per obstacle for the obstacle
-    topics), header stamps unchanged. Each live message is published ``factor`` more times,
-    spread evenly over the interval it took the stream to deliver it, and then no more: the
-    flood carries no invented data (the arm's state, the plan and the commands stay true), it
-    never keeps a dead stream alive (a killed controller's last command is not repeated past one
-    period), and a node judging age by the stamp sees the copies as old as the original.
+    topics), header stamps unchanged. Each live message is published ``rate_factor - 1`` more
+    times, spread evenly over the interval it took the stream to deliver it, and then no more:
+    the flood carries no invented data (the arm's state, the plan and the commands stay true),
+    it never keeps a dead stream alive (a killed controller's last command is not repeated past
+    one period), and a node judging age by the stamp sees the copies as old as the original.
+    The topics are shared out over ``processes`` processes (one Python thread publishes a few
+    thousand messages a second at most).
     """
 
     def __init__(
         self,
         env: Mapping[str, str],
         duration_s: float,
-        factor: int = 10,
+        rate_factor: int = 10,
         topics: Sequence[str] = FLOOD_TOPICS,
-        log_path: Path | None = None,
+        log_dir: Path | None = None,
+        processes: int = 2,
     ) -> None:
-        command = [
-            sys.executable,
-            '-m',
-            'contiro_bringup.faults',
-            'flood',
-            '--duration',
-            str(duration_s),
-            '--factor',
-            str(factor),
-            *topics,
-        ]
-        self._log = open(log_path, 'wb') if log_path is not None else subprocess.DEVNULL  # noqa: SIM115
-        self.process = subprocess.Popen(
-            command, env=dict(env), stdout=subprocess.PIPE, stderr=self._log, start_new_session=True
-        )
+        self.processes: list[subprocess.Popen[bytes]] = []
+        self._logs: list[Any] = []
+        for index in range(processes):
+            share = list(topics[index::processes])
+            if not share:
+                continue
+            command = [
+                sys.executable,
+                '-m',
+                'contiro_bringup.faults',
+                'flood',
+                '--duration',
+                str(duration_s),
+                '--copies',
+                str(rate_factor - 1),
+                *share,
+            ]
+            log: Any = subprocess.DEVNULL
+            if log_dir is not None:
+                log = open(Path(log_dir) / f'flooder{index}.log', 'wb')  # noqa: SIM115
+                self._logs.append(log)
+            self.processes.append(
+                subprocess.Popen(
+                    command,
+                    env=dict(env),
+                    stdout=subprocess.PIPE,
+                    stderr=log,
+                    start_new_session=True,
+                )
+            )
+
+    def running(self) -> bool:
+        return any(p.poll() is None for p in self.processes)
 
     def result(self, timeout_s: float) -> dict[str, Any]:
-        """Wait for the flood to end; its report (per topic: live and published counts)."""
+        """Wait for the flood to end; the merged report (per topic: live and sent counts)."""
+        merged: dict[str, Any] = {'topics': {}, 'duration_s': 0.0}
+        deadline = time.monotonic() + timeout_s
         try:
-            out, _ = self.process.communicate(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.process.pid, signal.SIGKILL)
-            self.process.wait()
-            raise
+            for process in self.processes:
+                try:
+                    out, _ = process.communicate(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    os.killpg(process.pid, signal.SIGKILL)
+                    process.wait()
+                    raise
+                if process.returncode != 0:
+                    raise RuntimeError(f'flooder exited {process.returncode}')
+                lines = [line for line in out.decode().splitlines() if line.startswith('{')]
+                report = json.loads(lines[-1])
+                merged['topics'].update(report['topics'])
+                merged['duration_s'] = max(merged['duration_s'], report['duration_s'])
         finally:
-            if hasattr(self._log, 'close'):
-                self._log.close()
-        if self.process.returncode != 0:
-            raise RuntimeError(f'flooder exited {self.process.returncode}')
-        lines = [line for line in out.decode().splitlines() if line.startswith('{')]
-        return dict(json.loads(lines[-1]))
+            for log in self._logs:
+                log.close()
+        return merged
 
 
 def _frame_key(message: Any) -> str:
@@ -628,11 +662,14 @@ def _frame_key(message: Any) -> str:
     return str(header.frame_id) if header is not None else ''
 
 
-def flood(topics: Sequence[str], duration_s: float, factor: int) -> dict[str, Any]:
+def flood(topics: Sequence[str], duration_s: float, copies: int) -> dict[str, Any]:
     """Run the flood in this process (the ``flood`` command); returns the per-topic report."""
-    import rclpy
+    from collections import deque
 
-    from contiro_ros_common.node_main import make_executor
+    import rclpy
+    from rclpy.serialization import deserialize_message
+
+    from contiro_ros_common.node_main import make_executor, spin_until_shutdown
     from contiro_ros_common.qos import qos_for_topic
 
     types = message_types()
@@ -643,38 +680,54 @@ def flood(topics: Sequence[str], duration_s: float, factor: int) -> dict[str, An
     # (topic, frame) -> [message, copies left, next due (monotonic), spacing]
     pending: dict[tuple[str, str], list[Any]] = {}
     last_live: dict[tuple[str, str], float] = {}
-    last_stamp: dict[tuple[str, str], tuple[int, int]] = {}
     live = dict.fromkeys(topics, 0)
     sent = dict.fromkeys(topics, 0)
     publishers = {}
     stop = threading.Event()
     flooding = threading.Event()
 
+    # Messages are taken and sent serialized (raw): a copy costs no (de)serialization, so one
+    # process keeps up with thousands of copies a second. Our own copies come back to our
+    # subscriptions byte for byte: a message equal to a recent one is not live.
+    recent: dict[str, deque[bytes]] = {t: deque(maxlen=16) for t in topics}
+    keyed = {'/obstacles/odom', '/camera/obstacles'}  # one stream per obstacle
+
     def subscribe(topic: str) -> None:
-        def on_message(message: Any) -> None:
+        def on_message(raw: bytes) -> None:
             now = time.monotonic()
-            key = (topic, _frame_key(message))
-            stamp = (message.header.stamp.sec, message.header.stamp.nanosec)
             with lock:
-                # Our own copies (and any other duplicate) come back with the live stamp.
-                if last_stamp.get(key) == stamp:
+                if raw in recent[topic]:
                     return
-                last_stamp[key] = stamp
+                recent[topic].append(raw)
                 if flooding.is_set():
                     live[topic] += 1
+            frame = _frame_key(deserialize_message(raw, types[topic])) if topic in keyed else ''
+            key = (topic, frame)
+            with lock:
                 previous = last_live.get(key)
                 last_live[key] = now
                 interval = min(max(now - previous, 1e-3), 1.0) if previous is not None else 0.01
-                pending[key] = [message, factor, now + interval / factor, interval / factor]
+                # Copies a starved flooder has not sent yet are not dropped: they go out as
+                # copies of the newer message (at most one interval's worth is carried over).
+                left = min(pending[key][1], copies) if key in pending else 0
+                spacing = interval / (copies + left + 1)
+                pending[key] = [raw, copies + left, now + spacing, spacing]
 
-        node.create_subscription(types[topic], topic, on_message, qos_for_topic(topic))
+        node.create_subscription(types[topic], topic, on_message, qos_for_topic(topic), raw=True)
         publishers[topic] = node.create_publisher(types[topic], topic, qos_for_topic(topic))
 
     for topic in topics:
         subscribe(topic)
     executor = make_executor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+
+    def spin() -> None:
+        try:
+            spin_until_shutdown(executor, context, wake_s=0.05)
+        except Exception:  # the context was shut down under us: the flood is over
+            pass
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     time.sleep(1.0)  # discovery, and one interval per stream measured before the flood
     flooding.set()
@@ -701,9 +754,11 @@ def flood(topics: Sequence[str], duration_s: float, factor: int) -> dict[str, An
     flooding.clear()
     rclpy.try_shutdown(context=context)
     spinner.join(timeout=2.0)
+    executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
     return {
         'duration_s': elapsed,
-        'factor': factor,
+        'copies': copies,
         'topics': {t: {'live': live[t], 'sent': sent[t]} for t in topics},
     }
 
@@ -711,17 +766,17 @@ def flood(topics: Sequence[str], duration_s: float, factor: int) -> dict[str, An
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m contiro_bringup.faults')
     commands = parser.add_subparsers(dest='command', required=True)
-    flood_parser = commands.add_parser('flood', help='republish input topics at N x their rate')
+    flood_parser = commands.add_parser('flood', help='republish input topics, N copies each')
     flood_parser.add_argument('--duration', type=float, default=10.0, help='flood length [s]')
-    flood_parser.add_argument('--factor', type=int, default=10, help='copies per live message')
+    flood_parser.add_argument('--copies', type=int, default=9, help='copies per live message')
     flood_parser.add_argument('topics', nargs='*', default=list(FLOOD_TOPICS))
     args = parser.parse_args(argv)
-    if args.duration <= 0 or args.factor < 1:
-        parser.error('--duration must be > 0 and --factor >= 1')
+    if args.duration <= 0 or args.copies < 1:
+        parser.error('--duration must be > 0 and --copies >= 1')
     unknown = sorted(set(args.topics) - set(message_types()))
     if unknown:
         parser.error(f'unknown topic(s) {unknown}')
-    report = flood(args.topics, args.duration, args.factor)
+    report = flood(args.topics, args.duration, args.copies)
     print(json.dumps(report), flush=True)
     return 0
 
