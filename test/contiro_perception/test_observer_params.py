@@ -369,3 +369,25 @@ def test_a_live_rate_and_gate_change_is_seen_on_the_output(launcher: Any, probe:
     assert 6.0 < slow < 13.0, f'{slow:.1f} Hz at publish_rate_hz 10'
     assert after >= before + 10, f'a tight gate must reject: {before} -> {after}'
     assert not refused.successful and 'read-only' in refused.reason
+
+
+def _beyond(spec: Any) -> object:
+    """A value of the right type outside the spec's bounds (or of the wrong length)."""
+    if isinstance(spec.default, list):
+        return spec.default[:-1]
+    bad = spec.maximum * 10.0 + 1.0
+    return int(bad) if isinstance(spec.default, int) else float(bad)
+
+
+def test_every_live_parameter_refuses_a_value_out_of_its_bounds(nodes: dict[str, Any]) -> None:
+    from contiro_perception.observer_node import PARAMS
+
+    for spec in (s for s in PARAMS if s.live):
+        key = LIVE[spec.name][0]
+        node = nodes[key]
+        before = LIVE[spec.name][2](node)
+        value = _beyond(spec)
+        result = _set(node, spec.name, value)
+        assert not result.successful, f'{spec.name} = {value!r} accepted'
+        assert result.reason, f'{spec.name}: refused without a reason'
+        assert LIVE[spec.name][2](node) == pytest.approx(before), f'{spec.name}: half-applied'

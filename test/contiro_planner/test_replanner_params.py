@@ -301,3 +301,17 @@ def test_live_rate_and_budget_changes_are_seen_on_the_outputs(launcher: Any, pro
     assert floor_after.size >= 5 and set(floor_after) == {float(nominal)}
     assert set(samples_after) == {float(nominal)}, 'the budget may not go below its new floor'
     assert not refused.successful and 'nominal_samples' in refused.reason
+
+
+def test_every_live_parameter_refuses_a_value_out_of_its_bounds(nodes: dict[str, Any]) -> None:
+    from contiro_planner.replanner_node import PARAMS
+
+    node = nodes['sto_mpc']
+    for spec in (s for s in PARAMS if s.live):
+        before = LIVE[spec.name][1](node)
+        bad = spec.maximum * 10.0 + 1.0
+        value = int(bad) if isinstance(spec.default, int) else float(bad)
+        result = _set(node, spec.name, value)
+        assert not result.successful, f'{spec.name} = {value!r} accepted'
+        assert result.reason, f'{spec.name}: refused without a reason'
+        assert LIVE[spec.name][1](node) == pytest.approx(before), f'{spec.name}: half-applied'
