@@ -11,7 +11,7 @@ import rclpy
 from rclpy.parameter import Parameter
 
 from contiro_ros_common.node_main import StartupError
-from contiro_ros_common.params import ParamSpec, declare_node_parameters
+from contiro_ros_common.params import ParamSpec, _refuse_dropped_overrides, declare_node_parameters
 
 SPECS = (
     ParamSpec('port', '/dev/ttyUSB0', 'serial device', required=True),
@@ -101,3 +101,24 @@ def test_a_live_change_is_applied_and_others_are_refused_with_the_reason(make_no
 def test_live_and_read_only_exclude_each_other() -> None:
     with pytest.raises(ValueError, match='exclude'):
         ParamSpec('x', 1.0, 'x', live=True, read_only=True)
+
+
+def test_a_value_that_ros_would_drop_is_refused(make_node: Any, tmp_path: Any) -> None:
+    """rcl keeps the first value when a later params file gives one of another type."""
+    first = tmp_path / 'first.yaml'
+    first.write_text('params_under_test:\n  ros__parameters:\n    port: /dev/a\n    gain: 0.2\n')
+    later = tmp_path / 'later.yaml'
+    later.write_text('/**:\n  ros__parameters:\n    gain: fast\n')
+    for argv, named in (
+        (['node', '--ros-args', '--params-file', str(first), '--params-file', str(later)], 'gain'),
+        (['node', '--ros-args', '--params-file', str(first), '-p', 'port:=/dev/b'], 'port'),
+    ):
+        node = make_node()
+        node.declare_parameter('gain', 0.2)
+        node.declare_parameter('port', '/dev/a')
+        with pytest.raises(StartupError, match=named):
+            _refuse_dropped_overrides(node, argv)
+    node = make_node()
+    node.declare_parameter('gain', 0.2)
+    node.declare_parameter('port', '/dev/a')
+    _refuse_dropped_overrides(node, ['node', '--ros-args', '--params-file', str(first)])

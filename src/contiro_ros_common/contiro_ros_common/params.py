@@ -16,11 +16,14 @@ node cannot use is refused, not half-applied.
 
 from __future__ import annotations
 
+import itertools
 import math
+import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import yaml
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -207,6 +210,7 @@ def declare_node_parameters(
         if problem is not None:
             raise StartupError(f'parameter {problem}')
         values[spec.name] = value
+    _refuse_dropped_overrides(node, sys.argv)
     unknown = sorted(
         name
         for name in node._parameter_overrides  # rclpy has no public accessor
@@ -246,6 +250,60 @@ def declare_node_parameters(
     node.add_on_set_parameters_callback(validate)
     node.add_post_set_parameters_callback(post)
     return values
+
+
+def _given_values(node: Node, argv: Sequence[str]) -> dict[str, tuple[Any, str]]:
+    """``{name: (value, source)}``: the last value the command line gives each parameter of
+    ``node`` (params files and ``-p`` rules in their order), as the user wrote it."""
+    if '--ros-args' not in argv:
+        return {}
+    names = {'/**', node.get_name(), '/' + node.get_name(), node.get_fully_qualified_name()}
+    given: dict[str, tuple[Any, str]] = {}
+
+    def walk(prefix: str, tree: dict[str, Any], source: str) -> None:
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                walk(f'{prefix}{key}.', value, source)
+            else:
+                given[prefix + key] = (value, source)
+
+    args = list(argv[argv.index('--ros-args') + 1 :])
+    for flag, value in itertools.pairwise(args):
+        if flag == '--params-file':
+            try:
+                with open(value, encoding='utf-8') as stream:
+                    document = yaml.safe_load(stream) or {}
+            except (OSError, yaml.YAMLError):
+                continue  # rcl reports an unreadable file itself
+            for section, body in document.items() if isinstance(document, dict) else ():
+                if section in names and isinstance(body, dict):
+                    walk('', body.get('ros__parameters') or {}, value)
+        elif flag in ('-p', '--param') and ':=' in value:
+            rule, literal = value.split(':=', 1)
+            scope, _, name = rule.rpartition(':')
+            if scope in ('', *names):
+                try:
+                    given[name] = (yaml.safe_load(literal), f'-p {value}')
+                except yaml.YAMLError:
+                    continue
+    return given
+
+
+def _refuse_dropped_overrides(node: Node, argv: Sequence[str]) -> None:
+    """rcl keeps an earlier value when a later params file or ``-p`` gives one of another type
+    (and says nothing): a value the user gave and the node did not get is refused here."""
+    for name, (value, source) in _given_values(node, argv).items():
+        if not node.has_parameter(name):
+            continue  # unknown names are refused by the caller
+        got = node.get_parameter(name).value
+        same = got == value or (
+            isinstance(got, list | tuple) and isinstance(value, list) and list(got) == value
+        )
+        if not same:
+            raise StartupError(
+                f'parameter {name}: {source} gives {value!r}, but the node got {got!r} (ROS '
+                'drops a later value of another type; give one value, of the right type)'
+            )
 
 
 def add_validation(node: Node, specs: Sequence[ParamSpec]) -> None:
