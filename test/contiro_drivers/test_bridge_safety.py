@@ -5,9 +5,9 @@ dynamixel_sdk on the mock bus), for the 2.0 and the 1.0 firmware:
   (the callback -> the torque-off Sync Write leaving; measured by the node, printed); /estop
   false does not re-arm; ``~/enable_torque`` does, and then only commands received after it act;
 * an overload or overheating alarm in a status: torque off on every servo in the cycle of that
-  status (the status -> the torque-off Sync Write <= one cycle), fault latched (ERROR),
-  ``~/reset_fault`` refused while the servo is still hot, then clears it; commands from before
-  the reset do not act;
+  status (the read request it answered -> the torque-off Sync Write <= one cycle), fault
+  latched (ERROR), ``~/reset_fault`` refused while the servo is still hot, then clears it;
+  commands from before the reset do not act;
 * the bus lost mid-run: ERROR, no writes while gone, a reconnect when it is back, and motion only
   on a command received after the reconnect (the command timeout is raised live to 5 s, so the
   last command from before would still be "fresh" by age);
@@ -258,8 +258,8 @@ def test_an_alarm_turns_every_servo_off_in_its_cycle_and_latches(rig: Rig, kind:
     all_off_s = time.monotonic() - injected
     assert wait_until(lambda: node.fault_latency_s is not None, 2.0), node.diag.values
     print(
-        f'\n[alarm {kind}, protocol {node.client.protocol}.0] status with the alarm -> '
-        f'torque-off Sync Write: {1e3 * node.fault_latency_s:.2f} ms; injection -> all 4 '
+        f'\n[alarm {kind}, protocol {node.client.protocol}.0] read request answered with the '
+        f'alarm -> torque-off Sync Write: {1e3 * node.fault_latency_s:.2f} ms; injection -> all 4 '
         f'servos off (seen by polling): {1e3 * all_off_s:.1f} ms (cycle {1e3 * PERIOD_S:.0f} ms)'
     )
     assert node.fault_latency_s <= PERIOD_S

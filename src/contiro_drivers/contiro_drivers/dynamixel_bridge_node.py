@@ -46,8 +46,8 @@ REBOOT, 1.0 Torque Limit recovery), ~/reset_fault (std_srvs/Trigger).
 commands, latency timer, return delay times, hardware error bits, latched fault, reconnects,
 last error, and the measured safety figures: ``estop_latency_ms`` (e-stop receipt -> torque-off
 Sync Write sent), ``estop_confirmed_ms`` (-> every servo confirmed off), ``fault_latency_ms``
-(the status carrying an alarm -> torque-off Sync Write), ``timeout_latency_ms`` (the newest
-command -> the safe state's write after a timeout).
+(the read request whose status carried an alarm -> torque-off Sync Write) and
+``timeout_latency_ms`` (the newest command -> the safe state's write after a timeout).
 
 Parameters: ``port`` is required (no guessed default); ``command_timeout_s``, ``safe_state``,
 ``bus_error_tolerance_s`` and ``reconnect_period_s`` are live (they act from the next cycle);
@@ -408,13 +408,13 @@ class DynamixelBridgeNode(Node):
         self._apply_output(now)
         if not self._connected:
             return
+        requested = time.monotonic()  # the alarm's status answers this read (an upper bound)
         result = self.client.read_present()
-        received = time.monotonic()
         self.diag.counters['read_errors'] = self.client.read_errors
         self.diag.counters['write_errors'] = self.client.write_errors
         self.diag.counters['retries'] = self.client.retried
         if result.hardware_errors:
-            self._note_hardware_errors(result.hardware_errors, received)
+            self._note_hardware_errors(result.hardware_errors, requested)
         if result.reading is None:
             self.budget.failure(now)
             self.diag.error(f'read: {result.error}')
@@ -565,8 +565,8 @@ class DynamixelBridgeNode(Node):
         self._holding = False
 
     def _note_hardware_errors(self, errors: dict[int, int], received_s: float) -> None:
-        """An alarm in a status (received at ``received_s``): torque off on every servo in
-        this same cycle, fault latched."""
+        """An alarm in a status (of a read requested at ``received_s``): torque off on every
+        servo in this same cycle, fault latched."""
         new = {i: b for i, b in errors.items() if b and self._fault.get(i) != b}
         for dxl_id, bits in errors.items():
             self.diag.set_value(f'hardware_error_{dxl_id}', f'0x{bits:02x}')
