@@ -5,7 +5,8 @@ started with its config YAML and ``port`` pointing at the emulator's pty symlink
 check the published values against that truth, survive injected garbage (counted on
 /diagnostics), and ride through an unplug/replug without a restart (same pid). Everything waits
 on conditions with timeouts; the only deadlines are the driver contract's (fault on
-/diagnostics within 0.5 s of the unplug, data again within 1 s of the replug).
+/diagnostics within 0.5 s of the unplug, published on the status change; data again within 1 s
+of the replug or of the end of a burst of random bytes at the full line rate).
 """
 
 from __future__ import annotations
