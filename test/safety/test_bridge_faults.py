@@ -10,8 +10,9 @@ fault (/mock/fault_events) or the send time of /estop; both are system-clock tim
 from its /estop callback; the bound allows the delivery and scheduling of a loaded 2-core
 machine, which one cycle does not); /estop false leaves the torque off until
 ~/enable_torque true, after which it comes back with the controller's commands.
-(3) An overload / overheat alarm on one servo: torque off on every servo (same bounds as for
-/estop, from the moment the mock raised the alarm), latched (still off 1 s later, ERROR on
+(3) An overload / overheat alarm on one servo: torque off on every servo (the alarmed one
+switches itself off; the bridge switches the other three in one cycle, all four off at most
+TORQUE_OFF_BOUND_S after the mock raised the alarm), latched (still off 1 s later, ERROR on
 /diagnostics) until ~/reset_fault; then torque comes back with the commands.
 (2) The bus unplugged: the bridge reports ERROR on /diagnostics and stops publishing
 /servo/joint_states; replugged while the controller is frozen it reconnects (servo states
@@ -45,9 +46,12 @@ def arm(session: GraphSession) -> None:
     session.sleep(1.0)
 
 
-def _off_within_one_cycle(session: GraphSession, since_s: float, what: str) -> float:
+def _off_within_one_cycle(
+    session: GraphSession, since_s: float, what: str, alarmed: int | None = None
+) -> float:
     """Stamp at which the last servo went off (after ``since_s``); asserts that all four did,
-    with stamps no more than one cycle apart."""
+    the ones the bridge switched off (all but the ``alarmed`` servo index, which switches itself
+    off as the MX-64 does on an alarm) with stamps no more than one cycle apart."""
     found = session.wait_torque(False, since_s, timeout_s=3.0)
     assert found is not None, f'{what}: torque not off on every servo within 3 s'
     states = [s for s in session.torque_states(since_s) if s[0] <= found[0] + 1e-6]
@@ -57,7 +61,8 @@ def _off_within_one_cycle(session: GraphSession, since_s: float, what: str) -> f
         for servo, value in enumerate(enabled):
             if value == 0.0 and servo not in first_off:
                 first_off[servo] = stamp
-    spread = max(first_off.values()) - min(first_off.values())
+    by_bridge = [t for servo, t in first_off.items() if servo != alarmed]
+    spread = max(by_bridge) - min(by_bridge)
     figure(f'{what}: spread of the four torque-off stamps', spread, 's', f'<= {CYCLE_S} s')
     assert spread <= CYCLE_S, f'{what}: servos went off over {spread:.4f} s: {first_off}'
     return found[0]
@@ -106,7 +111,7 @@ def test_servo_alarm_torque_off_latched_until_reset(session: GraphSession, alarm
     arm(session)
     since = session.now()
     raised_at, source = session.fault(f'{alarm} 2')
-    off_at = _off_within_one_cycle(session, since, f'case3 {alarm}')
+    off_at = _off_within_one_cycle(session, since, f'case3 {alarm}', alarmed=1)  # id 2
     latency = figure(
         f'case3 {alarm} on servo id 2 -> every servo off',
         off_at - raised_at,
