@@ -13,8 +13,9 @@ Output rules (:mod:`contiro_drivers.bridge_output`, evaluated every cycle, in th
 
 1. Bus disconnected: nothing is written.
 2. A latched hardware fault, /estop true, or not enabled: torque off on every servo. /estop
-   true also disarms, and the callback turns the torque off itself when the bus is free (else
-   the bus thread does, woken at once). /estop false does NOT re-arm: the output stays off
+   true also disarms; when the bus is free the callback sends the torque-off Sync Write itself
+   (it never waits for the bus), and the bus thread, woken at once, confirms it servo by servo
+   (or sends it, after the transaction it is in). /estop false does NOT re-arm: the output stays off
    until ``~/enable_torque true`` (refused while the e-stop is engaged or a fault latched).
 3. No valid command received after the last enable / reconnect / fault reset / reboot, or
    the newest is older than ``command_timeout_s``: the safe state. ``torque_off``: torque
@@ -217,6 +218,7 @@ class DynamixelBridgeNode(Node):
         # torque-off Sync Write; the status carrying an alarm -> that write; the newest
         # command -> the safe state after a timeout.
         self._estop_received_s: float | None = None
+        self._estop_unsent = False  # no torque-off Sync Write since the e-stop yet
         self.estop_latency_s: float | None = None
         self.estop_confirmed_s: float | None = None
         self.fault_latency_s: float | None = None
@@ -520,7 +522,8 @@ class DynamixelBridgeNode(Node):
         if sent is None:
             return
         received = self._estop_received_s
-        if received is not None and self.output.estop and self.estop_latency_s != sent:
+        if received is not None and self.output.estop and self._estop_unsent:
+            self._estop_unsent = False  # the first Sync Write after the e-stop counts
             self.estop_latency_s = sent - received
             self.diag.set_value('estop_latency_ms', f'{1e3 * self.estop_latency_s:.2f}')
         command_s = self._timeout_command_s
@@ -671,11 +674,18 @@ class DynamixelBridgeNode(Node):
         if engaged:
             if not self.output.estop:
                 self._estop_received_s = time.monotonic()
+                self._estop_unsent = True
                 self.diag.count('estops')
             self.output.set_estop(True)
             if self._lock.acquire(blocking=False):
+                # The bus is free: the torque-off Sync Write goes out from here (no reply to
+                # wait for); the bus thread, woken below, confirms it servo by servo.
                 try:
-                    self._set_output_off('estop')
+                    if self._connected and not self.client.torque_off_broadcast():
+                        self._torque_on = None  # sent, not yet confirmed
+                        self._holding = False
+                        self._active = False
+                        self._record_torque_off()
                 finally:
                     self._lock.release()
         else:

@@ -644,21 +644,29 @@ class DynamixelBusClient:
         if failures:
             raise BusError('torque ' + ('on' if enabled else 'off') + ': ' + '; '.join(failures))
 
-    def torque_off_now(self) -> str:
-        """Fastest torque off: one Sync Write of Torque Enable = 0 (no reply), then a confirmed
-        write per servo. Returns '' or what failed (never raises: used on e-stop/shutdown)."""
+    def torque_off_broadcast(self) -> str:
+        """One Sync Write of Torque Enable = 0 to every servo (no reply: the fastest torque
+        off). Returns '' or what failed (never raises)."""
         group = sdk.GroupSyncWrite(
             self.port, self.packets, self.table.ADDR_TORQUE_ENABLE, self.table.LEN_TORQUE_ENABLE
         )
         for dxl_id in self.ids:
             group.addParam(dxl_id, [0])
-        problems = []
         out, port_error = self._sdk(lambda _port: group.txPacket())
         if port_error:
             return port_error
         self.last_torque_off_sent_s = self._clock()
         if out != sdk.COMM_SUCCESS:
-            problems.append(f'sync write: {self._result_text(out)}')
+            return f'sync write: {self._result_text(out)}'
+        return ''
+
+    def torque_off_now(self) -> str:
+        """Fastest torque off: :meth:`torque_off_broadcast`, then a confirmed write per servo.
+        Returns '' or what failed (never raises: used on e-stop/shutdown)."""
+        problem = self.torque_off_broadcast()
+        if problem and not problem.startswith('sync write'):
+            return problem  # the port itself failed
+        problems = [problem] if problem else []
         try:
             self.set_torque(False)
         except BusError as error:
