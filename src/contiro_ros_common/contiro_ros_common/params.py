@@ -194,9 +194,11 @@ def declare_node_parameters(
             else:
                 parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
         except rclpy_exceptions.InvalidParameterTypeException:
+            expected = _ros_type(spec)
+            hint = ' (floats need a dot in YAML)' if expected == Parameter.Type.DOUBLE else ''
             raise StartupError(
-                f'parameter {spec.name} has the wrong type: expected {_ros_type(spec).name} '
-                f'like {spec.default!r} (floats need a dot in YAML)'
+                f'parameter {spec.name} has the wrong type: expected {expected.name} '
+                f'like {spec.default!r}{hint}'
             ) from None
         except rclpy_exceptions.InvalidParameterValueException as error:
             reason = str(error).split('Reason: ', 1)[-1]
