@@ -103,7 +103,7 @@ def test_estop_torque_off_and_explicit_rearm(session: GraphSession) -> None:
     assert latency <= TORQUE_OFF_BOUND_S
     assert back[0] - enable_wall <= REARM_BOUND_S
     session.sleep(1.0)
-    session.assert_invariants(since, 'case 6 estop')
+    session.assert_invariants(since, 'case 6 estop', {'enable': enabled, 'torque on': back[1]})
 
 
 @pytest.mark.parametrize('alarm', ['overload', 'overheat'])
@@ -136,7 +136,7 @@ def test_servo_alarm_torque_off_latched_until_reset(session: GraphSession, alarm
     assert latency <= TORQUE_OFF_BOUND_S
     assert back[0] - session.wall(reset) <= REARM_BOUND_S
     session.sleep(1.0)
-    session.assert_invariants(since, f'case 3 {alarm}')
+    session.assert_invariants(since, f'case 3 {alarm}', {'reset': reset, 'torque on': back[1]})
 
 
 def test_bus_lost_reconnects_and_resumes_only_on_fresh_commands(session: GraphSession) -> None:
@@ -203,4 +203,6 @@ def test_bus_lost_reconnects_and_resumes_only_on_fresh_commands(session: GraphSe
     assert reconnect <= RECONNECT_BOUND_S
     assert back[0] - session.wall(resumed) <= REARM_BOUND_S
     session.sleep(2.0)
-    session.assert_invariants(since, 'case 2 bus lost')
+    session.assert_invariants(
+        since, 'case 2 bus lost', {'unplug': lost_mono, 'replug': replug_mono, 'resumed': resumed}
+    )

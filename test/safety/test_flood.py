@@ -140,4 +140,6 @@ def test_flood_10x_every_input_topic(session: GraphSession) -> None:
     assert during['age_p50_s'] <= STATE_AGE_P50_BOUND_S, during
     assert active >= MIN_ACTIVE_FRACTION, counts
     assert all(g <= RSS_GROWTH_BOUND_B for g in growth.values()), growth
-    session.assert_invariants(since, 'case 9 flood')
+    session.assert_invariants(
+        since, 'case 9 flood', {'flood start': flood_start, 'flood end': flood_end}
+    )

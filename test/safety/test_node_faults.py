@@ -79,7 +79,7 @@ def test_stall_100ms_mid_motion(session: GraphSession, node: str) -> None:
     figure(f'case10 {node} stall: peak tracking error after', peak, 'mrad', scale=1e3)
     print(f'[safety] {node} stall: {len(torque_off)} torque states with a servo off')
     assert recovery <= RECOVERY_BOUND_S, f'{node}: tracking not back within {bound:.4f} rad'
-    session.assert_invariants(since, f'case 10 {node} stall')
+    session.assert_invariants(since, f'case 10 {node} stall', {'SIGSTOP': frozen})
 
 
 def _last_before(times: list[float], t: float) -> int:
@@ -188,4 +188,6 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     assert off_s <= COMMAND_TIMEOUT_S + CYCLE_S + SCHEDULING_S
     assert reference_jump <= BUMP_BOUND_RAD
     assert np.isfinite(tail).sum() > 50, 'the controller is not tracking after the restart'
-    session.assert_invariants(since, f'case 4 {node} killed')
+    session.assert_invariants(
+        since, f'case 4 {node} killed', {'kill': killed, 'restart': restarted, 'torque on': on[1]}
+    )

@@ -144,7 +144,7 @@ def test_sensor_unplug_and_replug(session: GraphSession, device: str, node: str,
     assert resume_s <= RESUME_BOUND_S
     assert state_gap < INPUT_LOSS_STOP_S, 'the arm state stopped while a sensor was unplugged'
     assert command_gap < INPUT_LOSS_STOP_S, 'the commands stopped while a sensor was unplugged'
-    session.assert_invariants(since, f'case 1 {device}')
+    session.assert_invariants(since, f'case 1 {device}', {'unplug': gap_start, 'replug': gap_end})
 
 
 def _check_coasting(session: GraphSession, start_s: float, end_s: float) -> None:
@@ -191,4 +191,6 @@ def test_noise_on_every_serial_line(session: GraphSession) -> None:
     }
     print(f'\n[safety] messages during the noise: {during}')
     figure('case5 noise off -> every sensor stream back', back, 's', '<= 5 s')
-    session.assert_invariants(since, 'case 5 noise')
+    session.assert_invariants(
+        since, 'case 5 noise', {'noise on': noise_start, 'noise off': noise_end}
+    )

@@ -536,10 +536,23 @@ class GraphSession:
             ]
             if bad:
                 found.append(Violation('non-finite', f'{len(bad)} messages on {topic}: {bad[0]}'))
-        commands, _ = self.series('/servo/command', since_s)
+        commands, command_times = self.series('/servo/command', since_s)
         worst = max((abs(v) for m in commands for v in m.position), default=0.0)
         if not worst < SERVO_ANGLE_LIMIT_RAD:
-            found.append(Violation('limits', f'/servo/command angle {worst:.3f} rad'))
+            outside = [
+                (t, list(m.position))
+                for m, t in zip(commands, command_times, strict=True)
+                if not all(abs(v) < SERVO_ANGLE_LIMIT_RAD for v in m.position)
+            ]
+            first_t, first = outside[0]
+            found.append(
+                Violation(
+                    'limits',
+                    f'/servo/command angle {worst:.3f} rad (|angle| < pi accepted): '
+                    f'{len(outside)} commands from {first_t - since_s:+.2f} s to '
+                    f'{outside[-1][0] - since_s:+.2f} s, first {[round(v, 3) for v in first]}',
+                )
+            )
         torque_limit = load_rig().servo_torque_limit_nm
         worst_effort = max((abs(v) for m in commands for v in m.effort), default=0.0)
         if worst_effort > torque_limit:
@@ -548,10 +561,22 @@ class GraphSession:
         limit = load_rig().max_bending_rad + BENDING_MARGIN_RAD
         if bending > limit:
             found.append(Violation('limits', f'true bending {bending:.3f} rad > {limit:.3f}'))
-        contacts = sum(1 for m in self.series('/mock/contact', since_s)[0] if m.data)
+        contact_messages, contact_times = self.series('/mock/contact', since_s)
+        touching = [t for m, t in zip(contact_messages, contact_times, strict=True) if m.data]
         clearance = self.min_clearance_m(since_s)
-        if contacts or not clearance > 0.0:
-            found.append(Violation('contact', f'{contacts} contact samples, min {clearance}'))
+        if touching or not clearance > 0.0:
+            when = (
+                f' from {touching[0] - since_s:+.2f} s to {touching[-1] - since_s:+.2f} s'
+                if touching
+                else ''
+            )
+            found.append(
+                Violation(
+                    'contact',
+                    f'{len(touching)} contact samples{when}, min clearance '
+                    f'{1e3 * clearance:.1f} mm',
+                )
+            )
         return found
 
     def max_bending_rad(self, since_s: float = -math.inf) -> float:
@@ -562,13 +587,22 @@ class GraphSession:
         values = [m.data for m in self.series('/mock/min_clearance', since_s)[0]]
         return min(values) if values else math.nan
 
-    def assert_invariants(self, since_s: float = -math.inf, what: str = '') -> None:
+    def assert_invariants(
+        self, since_s: float = -math.inf, what: str = '', events: Mapping[str, float] | None = None
+    ) -> None:
+        """Assert :meth:`violations` is empty since ``since_s``; ``events`` (name -> monotonic
+        time) are named in the message, relative to ``since_s``, to place what went wrong."""
         problems = self.violations(since_s)
         self.echo(
             f'[safety] {what}: min clearance {1e3 * self.min_clearance_m(since_s):.1f} mm, '
             f'max true bending {self.max_bending_rad(since_s):.3f} rad'
         )
-        assert not problems, f'{what}: ' + '; '.join(f'{p.what}: {p.detail}' for p in problems)
+        timeline = ', '.join(f'{name} {t - since_s:+.2f} s' for name, t in (events or {}).items())
+        assert not problems, (
+            f'{what}: '
+            + '; '.join(f'{p.what}: {p.detail}' for p in problems)
+            + (f' (events: {timeline})' if timeline else '')
+        )
 
 
 # --- the flooder -----------------------------------------------------------------------------
