@@ -181,13 +181,9 @@ def test_bus_lost_reconnects_and_resumes_only_on_fresh_commands(session: GraphSe
             f'<= {RECONNECT_BOUND_S} s',
         )
         session.sleep(1.0, check=False)
-        on_after = [s for s in session.torque_states(states[1]) if all(v == 1.0 for v in s[2])]
         final = session.torque_states(states[1])[-1:] or session.torque_states()[-1:]
     finally:
         resumed = session.thaw('controller')
-    assert not (final and all(v == 1.0 for v in final[0][2])) or not on_after, (
-        f'torque on after the reconnect without a fresh command: {final}'
-    )
     assert final and all(v == 0.0 for v in final[0][2]), (
         f'after the reconnect with no fresh command the servos are not in the safe state: {final}'
     )

@@ -30,11 +30,18 @@ SETTLE_S = 2.0
 NOISE_S = 10.0
 
 
-def _max_gap_s(times: list[float], start_s: float, end_s: float) -> float:
-    """Longest interval without a message in [start_s, end_s] (receive times, s)."""
-    inside = [t for t in times if start_s <= t <= end_s]
-    edges = [start_s, *inside, end_s]
-    return float(np.max(np.diff(edges)))
+def _max_gap_s(session: GraphSession, topic: str, start_s: float, end_s: float) -> float:
+    """Longest interval between the header stamps of ``topic``'s messages in [start_s, end_s]
+    (monotonic times, converted to the system clock): stamps, not receive times, so that a
+    moment in which this process was not scheduled does not count as a gap in the stream."""
+    messages, _ = session.series(topic, start_s - 1.0)
+    low, high = session.wall(start_s), session.wall(end_s)
+    stamps = sorted(
+        t
+        for m in messages
+        if low <= (t := m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec) <= high
+    )
+    return float(np.max(np.diff([low, *stamps, high])))
 
 
 def _first_not_ok(session: GraphSession, node: str, after_wall_s: float, timeout_s: float):
@@ -122,10 +129,11 @@ def test_sensor_unplug_and_replug(session: GraphSession, device: str, node: str,
         session.wall(resumed[1]) - replugged_at,
         's',
     )
-    _, state_times = session.series('/arm/state', since)
-    _, command_times = session.series('/servo/command', since)
-    state_gap = _max_gap_s(state_times, gap_start, gap_end)
-    command_gap = _max_gap_s(command_times, gap_start, gap_end)
+    state_gap = _max_gap_s(session, '/arm/state', gap_start, gap_end)
+    command_gap = _max_gap_s(session, '/servo/command', gap_start, gap_end)
+    debug_times, modes = session.debug_field('mode', gap_start)
+    stopped = int(np.sum((modes == 4.0) & (debug_times <= gap_end)))
+    figure(f'case1 {device} unplugged: controller cycles stopped for lost inputs', stopped, '')
     figure(
         f'case1 {device} unplugged: longest /arm/state gap',
         state_gap,
