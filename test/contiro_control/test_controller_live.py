@@ -34,6 +34,7 @@ from contiro_control.controller_node import (
     MODE_ACTIVE,
     MODE_ESTOP,
     MODE_HOLD,
+    MODE_OUTPUT_OFF,
     MODE_STOPPED,
     PARAMS,
     ControllerNode,
@@ -114,6 +115,10 @@ class Harness:
 
     def estop(self, on: bool) -> None:
         self.node._on_estop(Bool(data=on))
+
+    def output(self, active: bool) -> None:
+        """/servo/output_active as the bridge publishes it."""
+        self.node._on_output_active(Bool(data=active))
 
     # ---------------------------------------------------------------- time
     def run(self, seconds: float, u: Any = None, du: Any = (0.0, 0.0), **inputs: Any) -> None:
@@ -511,3 +516,174 @@ def test_a_restarted_controller_starts_bumplessly(controller: Callable[..., Harn
     jump = float(np.max(np.abs(_first_commands(h, 0, 1)[0] - hold)))
     print(f'restart without blend: first command {jump:.4f} rad from the hold')
     assert jump > EARLY_BOUND_RAD
+
+
+# ------------------------------------------------------------------ the bridge's output gate
+def hold_efforts(u: np.ndarray) -> np.ndarray:
+    """The servo torques [N m] of the hold at ``u`` (torque actuation), computed independently."""
+    dyn = NominalDynamics(RIG)
+    static = dyn.gravity_vector(u) + dyn.elastic_force(u, np.zeros(2))
+    return TensionAllocator(RIG).allocate(static).tensions_n * RIG.pulley_radius_m
+
+
+def moving_reference(t: float) -> np.ndarray:
+    """A plan that keeps moving (0.5 Hz circle of 0.06 rad around (0.18, -0.04) rad)."""
+    w = math.pi * (t - 1000.0)
+    return np.array([0.18 + 0.06 * math.cos(w), -0.04 + 0.06 * math.sin(w)])
+
+
+def run_moving(h: Harness, seconds: float, u: Any) -> None:
+    """``seconds`` of 10 ms periods: a new plan (moving) and a state sample at ``u`` each."""
+    for _ in range(round(seconds / DT)):
+        h.t += DT
+        h.reference(moving_reference(h.t))
+        h.state(u)
+
+
+def _integral_states(node: ControllerNode) -> dict[str, float]:
+    """The law's integrating states: surface integral [rad/s], adaptive gain phi_hat
+    [rad/s^2], disturbance estimate (observer output) [rad/s^2]."""
+    st = node.law._state_k  # type: ignore[union-attr]
+    return {
+        'integral': float(np.linalg.norm(st[kernels.RS_INTEGRAL : kernels.RS_INTEGRAL + 2])),
+        'phi_hat': float(st[kernels.RS_PHI]),
+        'd_hat': float(np.linalg.norm(st[kernels.RS_EST : kernels.RS_EST + 2])),
+    }
+
+
+#: gated commands are the hold at the measured pose, computed by the compiled kernel; the test
+#: computes it with numpy (the same formula): equal to rounding
+GATED_ATOL_RAD = 1e-9
+
+
+def _estop_release_then_enable(h: Harness, gate: bool) -> dict[str, Any]:
+    """Track a moving plan, /estop, release, 3 s with the bridge's output off while the plan
+    keeps moving and the arm stands (sagged to u1, then pushed to u2), then the output on.
+    ``gate``: the bridge's /servo/output_active reaches the controller (False: no bridge
+    messages, the controller as it was before the gate). Returns what the test checks."""
+    u0, u1, u2 = np.array([0.05, 0.0]), np.array([0.08, -0.12]), np.array([0.1, -0.1])
+    run_moving(h, 1.0, u0)
+    assert h.mode() == MODE_ACTIVE
+    h.estop(True)
+    if gate:
+        h.output(False)  # the bridge: torque off at the e-stop
+    run_moving(h, 0.2, u1)
+    h.estop(False)  # released; the bridge stays off until ~/enable_torque
+    steps_before = len(h.step_inputs)
+    n_off = len(h.commands)
+    run_moving(h, 1.5, u1)
+    run_moving(h, 1.5, u2)
+    gated = h.commands[n_off:]
+    result: dict[str, Any] = {
+        'gated': gated,
+        'steps_while_off': len(h.step_inputs) - steps_before,
+        'mode_off': h.mode(),
+        'status': h.node.diagnostics.message,
+        'u1': u1,
+        'u2': u2,
+    }
+    # the operator enables: the bridge writes the newest command (the hold at u2), then says so
+    last_before = h.commands[-1][2]
+    if gate:
+        h.output(True)
+    n_on = len(h.commands)
+    run_moving(h, 0.01, u2)
+    result['states_at_enable'] = _integral_states(h.node)
+    run_moving(h, 0.29, u2)
+    result['after'] = [c[2] for c in h.commands[n_on:]]
+    result['last_before'] = last_before
+    return result
+
+
+def test_output_off_holds_the_measured_pose_and_enable_restarts_bumplessly(
+    controller: Callable[..., Harness],
+) -> None:
+    h = controller()
+    r = _estop_release_then_enable(h, gate=True)
+    u1, u2 = r['u1'], r['u2']
+    # while the output is off: the hold at the CURRENT measured pose, the law not stepped
+    assert r['mode_off'] == MODE_OUTPUT_OFF
+    assert r['status'].startswith('servo output off'), r['status']
+    assert r['steps_while_off'] == 0
+    gated = r['gated']
+    assert len(gated) == 300 and {kind for _, kind, _ in gated} == {'position'}
+    for k, (_, _, values) in enumerate(gated):
+        expected = hold_command(u1 if k < 150 else u2)
+        np.testing.assert_allclose(values, expected, atol=GATED_ATOL_RAD)
+    # the output on: restart at the measured state, the blend from the measured pose
+    hold = hold_command(u2)
+    after = r['after']
+    jumps = [float(np.max(np.abs(c - hold))) for c in after[:EARLY_COMMANDS]]
+    step = float(np.max(np.abs(after[0] - r['last_before'])))
+    states = r['states_at_enable']
+    print(
+        f'\n[output gate] e-stop, release, 3 s output off (plan moving): step at enable '
+        f'(first command after - last before) {step:.2e} rad; first 5 commands max '
+        f'{max(jumps):.4f} rad from the hold at the measured pose; law states one period '
+        f'after: |integral| {states["integral"]:.2e} rad/s, phi_hat {states["phi_hat"]:.3f}, '
+        f'|d_hat| {states["d_hat"]:.2e}'
+    )
+    assert step < FIRST_BOUND_RAD and jumps[0] < FIRST_BOUND_RAD, jumps
+    assert max(jumps) < EARLY_BOUND_RAD, jumps
+    assert h.mode() == MODE_ACTIVE and h.node.diagnostics.level == b'\x00'
+    assert h.node.diagnostics.counters['output_restarts'] == 1
+    assert h.node.diagnostics.values['servo_output'] == 'active'
+    off_s = float(h.node.diagnostics.values['servo_output_last_off_s'])
+    assert off_s == pytest.approx(3.2, abs=0.02)  # e-stop -> output on again, on the fake clock
+
+    # the same sequence without the bridge's messages: the law runs 3 s against an arm that
+    # does not move, its states wind up and the command at the enable is far from the hold
+    h0 = controller()
+    r0 = _estop_release_then_enable(h0, gate=False)
+    step0 = float(np.max(np.abs(r0['after'][0] - hold)))
+    s0 = r0['states_at_enable']
+    print(
+        f'[output gate] without the gate: first command at enable {step0:.4f} rad from the hold; '
+        f'|integral| {s0["integral"]:.2e} rad/s, phi_hat {s0["phi_hat"]:.3f}, '
+        f'|d_hat| {s0["d_hat"]:.2e}'
+    )
+    assert r0['steps_while_off'] == 300
+    assert step0 > 3 * EARLY_BOUND_RAD
+    assert states['integral'] < 0.1 * s0['integral']
+    assert states['phi_hat'] < 0.1 * s0['phi_hat'] and states['d_hat'] < 0.1 * s0['d_hat']
+
+
+def test_output_off_in_torque_actuation_holds_with_efforts(
+    controller: Callable[..., Harness],
+) -> None:
+    """The bridge takes only efforts in torque actuation: the gated hold is the servo torques
+    that hold the measured pose, so an enable can write it."""
+    h = controller(**{'rig.servo_actuation': 'torque'})
+    u = np.array([0.1, -0.05])
+    h.output(False)  # the bridge's latched start value
+    steps = len(h.step_inputs)
+    h.run(0.5, u=u, reference=np.array([0.2, 0.1]))
+    assert h.mode() == MODE_OUTPUT_OFF and len(h.step_inputs) == steps
+    assert {kind for _, kind, _ in h.commands} == {'effort'}
+    np.testing.assert_allclose(h.commands[-1][2], hold_efforts(u), atol=1e-9)
+    h.output(True)
+    h.run(0.1, u=u, reference=np.array([0.2, 0.1]))
+    assert h.mode() == MODE_ACTIVE and len(h.step_inputs) == steps + 10
+
+
+def test_input_loss_still_stops_commands_while_the_output_is_off(
+    controller: Callable[..., Harness],
+) -> None:
+    h = controller()
+    u = np.array([0.05, 0.05])
+    h.run(0.3, u=u, reference=u)
+    h.output(False)
+    h.run(0.2, u=u, reference=u)
+    assert h.mode() == MODE_OUTPUT_OFF
+    n = len(h.commands)
+    h.run(1.0)  # the observer dies
+    assert h.mode() == MODE_STOPPED and len(h.commands) < n + 60
+    # everything back (state, plan, output): restart from the measured pose
+    h.run(0.1, u=u, reference=u)
+    assert h.mode() == MODE_OUTPUT_OFF
+    h.output(True)
+    m = len(h.commands)
+    h.run(0.1, u=u, reference=u)
+    assert h.mode() == MODE_ACTIVE
+    first = _first_commands(h, m, 1)[0]
+    assert float(np.max(np.abs(first - hold_command(u)))) < FIRST_BOUND_RAD

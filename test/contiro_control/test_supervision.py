@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from contiro_control.supervision import InputLossSupervisor
+from contiro_control.supervision import InputLossSupervisor, OutputGate
 
 
 class Clock:
@@ -93,3 +93,64 @@ def test_bad_bounds_are_refused(bad: float) -> None:
     with pytest.raises(ValueError, match='input_loss_stop_s'):
         sup.stop_after_s = bad
     assert sup.stop_after_s == 1.0
+
+
+# ------------------------------------------------------------------ OutputGate
+def gate_run(gate: OutputGate, clock: Clock, seconds: float) -> list[tuple[bool, bool]]:
+    """``seconds`` of 10 ms cycles: the (gated, restart) verdicts."""
+    out = []
+    for _ in range(round(seconds / 0.01)):
+        d = gate.update()
+        out.append((d.gated, d.restart))
+        clock.t += 0.01
+    return out
+
+
+def test_unknown_output_is_not_gated_and_true_from_unknown_does_not_restart() -> None:
+    clock = Clock()
+    gate = OutputGate(clock)
+    assert not gate.known and gate.state_text == 'unknown'
+    assert gate_run(gate, clock, 0.5) == [(False, False)] * 50  # no bridge: runs as before
+    gate.set_output(True)
+    assert gate_run(gate, clock, 0.5) == [(False, False)] * 50
+    assert gate.restarts == 0 and gate.off_for_s() == 0.0
+
+
+def test_off_gates_every_cycle_and_the_first_active_cycle_restarts_once() -> None:
+    clock = Clock()
+    gate = OutputGate(clock)
+    gate.set_output(False)  # the bridge's latched start value
+    assert gate_run(gate, clock, 3.0) == [(True, False)] * 300
+    assert gate.off_for_s() == pytest.approx(3.0)
+    gate.set_output(False)  # a repeat changes nothing
+    assert gate.off_for_s() == pytest.approx(3.0)
+    gate.set_output(True)
+    verdicts = gate_run(gate, clock, 1.0)
+    assert verdicts[0] == (False, True) and verdicts[1:] == [(False, False)] * 99
+    assert gate.restarts == 1 and gate.last_off_s == pytest.approx(3.0)
+    assert gate.state_text == 'active' and gate.off_for_s() == 0.0
+
+
+def test_a_drop_between_two_cycles_still_restarts() -> None:
+    clock = Clock()
+    gate = OutputGate(clock)
+    gate.set_output(True)
+    gate_run(gate, clock, 0.1)
+    # off and on again within one control period (e.g. a bus read failure and a reconnect):
+    # no cycle was gated, but the servos were not commanded meanwhile
+    gate.set_output(False)
+    clock.t += 0.004
+    gate.set_output(True)
+    assert gate_run(gate, clock, 0.03) == [(False, True), (False, False), (False, False)]
+    assert gate.restarts == 1 and gate.last_off_s == pytest.approx(0.004)
+
+
+def test_every_off_period_restarts_after_it() -> None:
+    clock = Clock()
+    gate = OutputGate(clock)
+    for k in range(3):
+        gate.set_output(False)
+        assert all(v == (True, False) for v in gate_run(gate, clock, 0.2))
+        gate.set_output(True)
+        assert gate_run(gate, clock, 0.02)[0] == (False, True)
+        assert gate.restarts == k + 1

@@ -37,6 +37,18 @@ Supervision:
 * /estop (``std_msgs/Bool``, transient local): ``true`` latches the emergency stop
   (``estop_action``: ``zero_effort`` = all servo torques 0, or ``hold`` = the safe-hold
   command) until ``false`` is received;
+* servo output (``supervision.OutputGate``): /servo/output_active (``std_msgs/Bool``, latched,
+  from the bridge) ``false`` means the bridge writes no goals (e-stop, not yet enabled, fault
+  latched, bus lost, waiting for fresh commands). Then, after the e-stop check, every cycle
+  publishes the safe-hold command at the CURRENT measured pose (servo angles; servo torques in
+  torque actuation) so that the first goal the bridge writes on enable is where the arm is;
+  the law is not stepped (its integral, adaptive gain and disturbance observer stay as they
+  were and are reset at the restart) and no blend advances; /controller/debug mode 5,
+  /diagnostics WARN "servo output off", ``servo_output`` off. The first cycle with the output
+  active again restarts the law at the measured state with the bumpless blend below, as after
+  an input loss (counted in ``output_restarts``). Before the first message the output counts
+  as active: a controller without a bridge (unit tests, the topic-mode mock graph) runs as
+  before. An input-loss stop still applies while the output is off;
 * bumpless (re)start: the controller is reset at the measured state and the reference is
   blended from the measured pose over ``blend_s`` (min-jerk offset), so the first command equals
   the hold command up to the dynamic terms; the same blend is used when the first reference
@@ -51,7 +63,7 @@ cycle uses (attributes, the kernel's gain array in place, a retuned filter).
 /controller/debug (``std_msgs/Float64MultiArray``), layout ``DEBUG_FIELDS`` (also in
 ``layout.dim[0].label``): time, sliding variable (2), disturbance estimate (2) [N m], phi_hat,
 saturated (0/1), step time [us], mode (0 waiting, 1 active, 2 safe hold, 3 estop, 4 commands
-stopped for lost inputs), tracking
+stopped for lost inputs, 5 servo output off), tracking
 error (2) [rad], effective reference (2) [rad], generalized torque (2) [N m], filtered measured
 bending (2) [rad], state age [s], state weight (1 normal, 0 hold). NaN where a field has no
 value (e.g. in safe hold). The 100 Hz path reuses preallocated messages and arrays, and the
@@ -81,7 +93,7 @@ from contiro_control.controller import (
 )
 from contiro_control.fntsmc import FntsmcController, FntsmcGains
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
-from contiro_control.supervision import InputLossSupervisor
+from contiro_control.supervision import InputLossSupervisor, OutputGate
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.references import min_jerk
 from contiro_ros_common import diagnostics as diag
@@ -124,6 +136,9 @@ DEBUG_FIELDS = (
 MODE_WAITING, MODE_ACTIVE, MODE_HOLD, MODE_ESTOP = 0.0, 1.0, 2.0, 3.0
 #: safe hold for lost inputs held longer than input_loss_stop_s: no /servo/command
 MODE_STOPPED = 4.0
+#: the servo bridge's output is off (/servo/output_active false): hold command at the measured
+#: pose, the law paused
+MODE_OUTPUT_OFF = 5.0
 _D = {name: i for i, name in enumerate(DEBUG_FIELDS)}
 
 _RG = RitsmcGains.conservative()
@@ -391,6 +406,7 @@ class ControllerNode(Node):
         # the clock looked up on each call: the node's time source is the one _now_s gives
         clock = lambda: self._now_s()  # noqa: E731, PLW0108
         self.loss = InputLossSupervisor(float(p['input_loss_stop_s']), clock)
+        self.gate = OutputGate(clock)  # /servo/output_active of the bridge
         self._take_live_values(p)
         self.installed_n = rig.cable_pretension_n if p['cables_preloaded'] else 0.0
         self.dynamics = NominalDynamics(rig)
@@ -431,6 +447,10 @@ class ControllerNode(Node):
         self.hold_scratch = np.zeros(kernels.OUT_SIZE)
         self.hold_angles = np.zeros(4)
         self.hold_efforts = np.zeros(4)
+        # the hold at the current measured pose while the bridge's output is off
+        self.gate_scratch = np.zeros(kernels.OUT_SIZE)
+        self.gate_angles = np.zeros(4)
+        self.gate_efforts = np.zeros(4)
         self.resume_without_reset = False
         self.mode_stopped_reported = 0  # InputLossSupervisor.stops already logged
         self.lost_reported = ''
@@ -486,7 +506,15 @@ class ControllerNode(Node):
             qos_for_topic('/planner/reference'),
         )
         self.create_subscription(Bool, '/estop', self._on_estop, LATCHED_QOS)
+        self.create_subscription(
+            Bool,
+            '/servo/output_active',
+            self._on_output_active,
+            qos_for_topic('/servo/output_active'),
+        )
         self.diagnostics = diag.DiagnosticsReporter(self, hardware_id='controller')
+        self.diagnostics.set_value('servo_output', self.gate.state_text)
+        self.diagnostics.count('output_restarts', 0)
         self.diagnostics.set_value('controller', p['controller'])
         self.diagnostics.set_value('actuation', self.actuation)
         self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
@@ -701,6 +729,18 @@ class ControllerNode(Node):
         ddu = None if any(a is None for a in acc) else acc
         return SampledReference(times, pos, du, ddu, self.rig.max_bending_rad)
 
+    def _on_output_active(self, message: Bool) -> None:
+        """/servo/output_active (the bridge, latched): whether it writes goals now."""
+        active = bool(message.data)
+        if active == self.gate.active:
+            return
+        self.gate.set_output(active)
+        self.diagnostics.set_value('servo_output', self.gate.state_text)
+        off_s = self.gate.last_off_s
+        if active and off_s is not None:
+            self.diagnostics.set_value('servo_output_last_off_s', f'{off_s:.2f}')
+        self.get_logger().info(f'/servo/output_active: {self.gate.state_text}')
+
     def _on_estop(self, message: Bool) -> None:
         if bool(message.data) and not self.estop:
             self.get_logger().warning('/estop: emergency stop latched')
@@ -837,6 +877,20 @@ class ControllerNode(Node):
             self.get_logger().info('inputs back: commanding again from the measured pose')
             self.mode = MODE_WAITING
             self.resume_without_reset = False
+        gate = self.gate.update()
+        if gate.restart:
+            # the bridge writes again: the arm was not under this law meanwhile, so restart
+            # at the measured state with the blend (the same as after an input loss)
+            self.get_logger().info('servo output active: restarting from the measured pose')
+            self.diagnostics.count('output_restarts')
+            self.mode = MODE_WAITING
+            self.resume_without_reset = False
+        if gate.gated:
+            if not decision.publish:
+                self._inputs_lost_cycle(now)
+                return
+            self._output_off_cycle(now, reason)
+            return
         if reason:
             self._enter_hold(reason, now)
             if not decision.publish:
@@ -855,6 +909,41 @@ class ControllerNode(Node):
         if self.mode != MODE_ACTIVE:
             self._start(now)
         self._active_cycle(now)
+
+    def _output_off_cycle(self, now: float, reason: str) -> None:
+        """The bridge does not write goals (``OutputGate``): command the safe hold at the
+        current measured pose, so the first goal it writes on enable is where the arm is; the
+        law is not stepped (its integral, adaptive and observer states cannot wind up) and no
+        blend runs; the next active cycle restarts at the measured state."""
+        assert self.state is not None
+        if self.mode != MODE_OUTPUT_OFF:
+            self.get_logger().warning(
+                'servo output off (/servo/output_active false): holding the measured pose, '
+                'control law paused'
+            )
+            self.diagnostics.count('output_off_periods')
+            self.diagnostics.set_value('safe_hold_reason', '')
+        self.mode = MODE_OUTPUT_OFF
+        self.hold_reason = ''
+        self.resume_without_reset = False
+        u = self.state[0]
+        fr, ms, par = self.kernel_model
+        kernels.hold_command_into(
+            float(u[0]), float(u[1]), fr, ms, par, self.alloc_k,
+            self.rig.max_bending_rad, self.rig.cable_stiffness_n_per_m, self.installed_n,
+            self.gate_scratch, self.gate_angles, self.gate_efforts,
+        )  # fmt: skip
+        if self.actuation == 'torque':  # the bridge takes only efforts in torque actuation
+            self._publish_command(self.gate_efforts, 'torque')
+        else:
+            self._publish_command(self.gate_angles, 'position')
+        self.diagnostics.set_status(
+            diag.WARN,
+            'servo output off: holding the measured pose'
+            if not reason
+            else f'servo output off: holding the measured pose ({reason})',
+        )
+        self._publish_debug_mode(now, MODE_OUTPUT_OFF)
 
     def _inputs_lost_cycle(self, now: float) -> None:
         """Held too long for lost inputs (``InputLossSupervisor``): no /servo/command."""

@@ -1,4 +1,5 @@
-"""Input-loss supervision of the controller: when holding turns into not commanding at all.
+"""Supervision of the controller: when holding turns into not commanding at all (input loss),
+and when the servo bridge is not writing the commands (output gate).
 
 The controller enters safe hold when an input goes stale (docs/control.md, safe hold): it
 keeps position-commanding the pose latched at entry. A hold is meant to bridge a short gap; if
@@ -18,6 +19,11 @@ control cycle, whether the cycle's command goes out:
   measured state (:attr:`InputLossDecision.restart`), not continue the law, since the servos
   were not under its command meanwhile.
 
+A second, independent gate, :class:`OutputGate`, follows the servo bridge's
+``/servo/output_active``: while the bridge does not write goals (e-stop, not enabled, fault
+latched, bus lost, waiting for fresh commands), the controller holds the current measured pose
+without running its law, and restarts from the measured state when the output comes back.
+
 ROS-free; the time comes from the injected ``clock`` (seconds, any monotonic origin).
 """
 
@@ -27,7 +33,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-__all__ = ['INPUT_LOSS_REASONS', 'InputLossDecision', 'InputLossSupervisor']
+__all__ = [
+    'INPUT_LOSS_REASONS',
+    'InputLossDecision',
+    'InputLossSupervisor',
+    'OutputGate',
+    'OutputGateDecision',
+]
 
 #: Safe-hold reasons that mean an input is lost, and the topic it is lost on.
 INPUT_LOSS_REASONS = {
@@ -118,3 +130,99 @@ class InputLossSupervisor:
             self._stopped = True
             self.stops += 1
         return _SILENT if self._stopped else _PUBLISH
+
+
+@dataclass(frozen=True)
+class OutputGateDecision:
+    """One cycle's verdict on the servo bridge's output: ``gated`` (the bridge is not writing
+    goals: hold the measured pose, no control law) and ``restart`` (the output has just come
+    back, or dropped since the last cycle: restart the law at the measured state)."""
+
+    gated: bool
+    restart: bool
+
+
+_OPEN = OutputGateDecision(gated=False, restart=False)
+_GATED = OutputGateDecision(gated=True, restart=False)
+_REOPEN = OutputGateDecision(gated=False, restart=True)
+
+
+class OutputGate:
+    """Whether the servo bridge writes the controller's commands (``/servo/output_active``).
+
+    The bridge publishes ``true`` exactly while it writes goals with torque on. While it does
+    not (e-stop, disabled, fault latched, bus lost, no fresh command yet), the servos do not
+    follow the controller, so running the law would wind its integral, adaptive and observer
+    states up against an arm that does not move and advance the bumpless blend for nothing.
+    Per control cycle :meth:`update` says:
+
+    * **unknown** (no message yet): not gated. A controller without a bridge (unit tests, the
+      topic-mode mock graph where the mock takes /servo/command itself) runs as before; the
+      bridge publishes its state latched at start, so with a bridge a ``false`` arrives as soon
+      as the two are matched;
+    * ``false`` -> gated, every cycle until ``true``;
+    * the first cycle after a ``false`` that is followed by ``true`` -> not gated, ``restart``.
+      A ``false`` and ``true`` both received between two cycles also restart (the servos were
+      not under command for a moment). A ``true`` from unknown does not restart: the bridge
+      was writing these commands already (or a restarted controller started afresh anyway).
+
+    ROS-free; ``clock`` (seconds, any monotonic origin) times how long the output was off.
+    """
+
+    def __init__(self, clock: Callable[[], float]) -> None:
+        self._clock = clock
+        self._active: bool | None = None
+        self._dropped = False  # a false was received since the last cycle
+        self._gated = False  # the last cycle was gated
+        self._off_since_s: float | None = None
+        self.restarts = 0
+        #: how long the last completed off period lasted [s] (None before the first)
+        self.last_off_s: float | None = None
+
+    @property
+    def known(self) -> bool:
+        """Whether any output state was received."""
+        return self._active is not None
+
+    @property
+    def active(self) -> bool | None:
+        """The bridge's output state as last received (None: unknown)."""
+        return self._active
+
+    @property
+    def state_text(self) -> str:
+        """'active', 'off' or 'unknown' (for /diagnostics)."""
+        if self._active is None:
+            return 'unknown'
+        return 'active' if self._active else 'off'
+
+    def off_for_s(self) -> float:
+        """How long the output has been off [s] (0 while active or unknown)."""
+        return 0.0 if self._off_since_s is None else self._clock() - self._off_since_s
+
+    def set_output(self, active: bool) -> None:
+        """A /servo/output_active message (repeats of the same value change nothing)."""
+        active = bool(active)
+        if active == self._active:
+            return
+        if not active:
+            self._dropped = True
+            self._off_since_s = self._clock()
+        elif self._off_since_s is not None:
+            self.last_off_s = self._clock() - self._off_since_s
+            self._off_since_s = None
+        self._active = active
+
+    def update(self) -> OutputGateDecision:
+        """The verdict for this control cycle."""
+        if self._active is False:
+            self._gated = True
+            self._dropped = False
+            return _GATED
+        restart = self._gated or self._dropped
+        self._gated = False
+        self._dropped = False
+        if restart:
+            self.restarts += 1
+            return _REOPEN
+        return _OPEN

@@ -66,6 +66,7 @@ TOPIC_QOS: dict[str, QoSProfile] = {
     '/planner/markers': DEFAULT_QOS,
     '/controller/debug': DEFAULT_QOS,
     '/estop': LATCHED_QOS,
+    '/servo/output_active': LATCHED_QOS,
     '/diagnostics': DEFAULT_QOS,
     '/mock/fault_events': EVENT_LOG_QOS,
     '/mock/servo_torque_enable': EVENT_LOG_QOS,
