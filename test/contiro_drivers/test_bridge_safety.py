@@ -11,7 +11,12 @@ dynamixel_sdk on the mock bus), for the 2.0 and the 1.0 firmware:
 * the bus lost mid-run: ERROR, no writes while gone, a reconnect when it is back, and motion only
   on a command received after the reconnect (the command timeout is raised live to 5 s, so the
   last command from before would still be "fresh" by age);
-* command timeout: the safe state (torque off / hold) within ``command_timeout_s`` + one cycle.
+* command timeout: the safe state (torque off / hold) within ``command_timeout_s`` + one cycle;
+* /servo/output_active (received by a subscriber on the topic): ``false`` at start (latched),
+  ``true`` only while goals are written with torque on; ``false`` at an /estop, still
+  ``false`` after the release and after an enable without a fresh command, ``true`` again
+  only with a command received after the enable; ``false`` in the hold safe state and while
+  the bus is lost.
 
 The node runs without an executor: the test calls its callbacks as the executor would. The bus
 thread runs for real. Time bounds are the guarantees themselves; the other waits are liveness
@@ -235,6 +240,121 @@ def test_estop_turns_every_servo_off_within_one_cycle_and_release_does_not_rearm
     )
     assert max(latencies) <= PERIOD_S, f'e-stop took {1e3 * max(latencies):.2f} ms'
     _streaming_with_torque_on(rig)  # an enable with fresh commands re-arms
+
+
+class OutputListener:
+    """/servo/output_active as a subscriber sees it: (receipt time [s, monotonic], value)."""
+
+    def __init__(self) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        from contiro_ros_common.qos import qos_for_topic
+
+        self.values: list[tuple[float, bool]] = []
+        self.node = rclpy.create_node('output_active_listener')
+        self.node.create_subscription(
+            Bool, '/servo/output_active', self._on, qos_for_topic('/servo/output_active')
+        )
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def _on(self, message: Bool) -> None:
+        self.values.append((time.monotonic(), bool(message.data)))
+
+    def last(self) -> bool | None:
+        return self.values[-1][1] if self.values else None
+
+    def wait_for(self, value: bool, since: int = 0, timeout_s: float = 5.0) -> float:
+        """Receipt time of the first ``value`` at index >= ``since``."""
+        found: list[float] = []
+
+        def seen() -> bool:
+            found[:] = [t for t, v in self.values[since:] if v is value][:1]
+            return bool(found)
+
+        assert wait_until(seen, timeout_s), (value, self.values[since:])
+        return found[0]
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self._thread.join(2.0)
+        self.node.destroy_node()
+
+
+@contextlib.contextmanager
+def listening() -> Iterator[OutputListener]:
+    listener = OutputListener()
+    try:
+        yield listener
+    finally:
+        listener.close()
+
+
+def test_output_active_follows_estop_release_enable_and_fresh_commands(rig: Rig) -> None:
+    node = rig.node
+    with listening() as out:
+        # a late joiner gets the latched start value: nothing written yet
+        assert wait_until(lambda: out.last() is not None, 5.0), 'no latched /servo/output_active'
+        assert out.values[0][1] is False
+        assert len(out.values) == 1
+        _streaming_with_torque_on(rig)
+        out.wait_for(True)
+        assert rig.all_on()
+        n = len(out.values)
+        estop_s = time.monotonic()
+        node._on_estop(Bool(data=True))
+        off_s = out.wait_for(False, n) - estop_s
+        assert rig.all_off()
+        rig.wait_cycles(10)  # engaged, commands streaming
+        node._on_estop(Bool(data=False))
+        rig.wait_cycles(20)  # released, commands streaming: no re-arm
+        assert out.values[n:] and all(v is False for _, v in out.values[n:]), out.values[n:]
+        last = rig.streamer.stop()
+        assert rig.enable().success
+        rig.wait_cycles(10)  # enabled, the newest command from before the enable: still off
+        assert all(v is False for _, v in out.values[n:]), out.values[n:]
+        assert rig.all_off() and node._command_time_s is not None and node._command_time_s <= last
+        m = len(out.values)
+        stream_s = time.monotonic()
+        rig.streamer.on = True  # fresh commands (the first within one 10 ms stream period)
+        on_s = out.wait_for(True, m)
+        assert node._command_time_s is not None and node._command_time_s > last
+        assert rig.all_on()
+        on_latency_s = on_s - stream_s
+        # exactly one change each way: the topic carries changes, not a stream
+        assert [v for _, v in out.values[n:]] == [False, True], out.values[n:]
+    print(
+        f'\n[output_active, protocol {node.client.protocol}.0] /estop callback -> false '
+        f'received {1e3 * off_s:.1f} ms; after the enable, commands streamed again -> true '
+        f'received {1e3 * on_latency_s:.1f} ms (stream period and bus cycle {1e3 * PERIOD_S:.0f} '
+        'ms each)'
+    )
+    # generous liveness bounds (a cycle each plus DDS delivery on a loaded machine); the
+    # ordering above is the guarantee
+    assert off_s < 0.5 and on_latency_s < 0.5
+
+
+def test_output_active_is_false_in_hold_and_while_the_bus_is_lost(tmp_path: Path) -> None:
+    with start_bridge(tmp_path, 311, safe_state='hold') as rig, listening() as out:
+        node = rig.node
+        _streaming_with_torque_on(rig)
+        out.wait_for(True)
+        n = len(out.values)
+        rig.streamer.stop()  # command timeout -> hold (torque stays on, not the commands)
+        out.wait_for(False, n)
+        assert rig.all_on() and node.diag.values['output'] == 'hold (timeout)'
+        rig.streamer.on = True
+        out.wait_for(True, n + 1)
+        m = len(out.values)
+        rig.emulator.unplug()
+        out.wait_for(False, m)
+        assert wait_until(lambda: not node.output.connected, 5.0)
+        rig.emulator.replug()
+        assert wait_until(lambda: node.output.connected, 5.0), node.diag.values
+        out.wait_for(True, m + 1)  # the stream is fresh: active again after the reconnect
+        assert [v for _, v in out.values[m:]] == [False, True], out.values[m:]
 
 
 # ------------------------------------------------------------------------------- alarms

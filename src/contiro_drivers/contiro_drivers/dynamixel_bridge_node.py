@@ -25,6 +25,15 @@ Output rules (:mod:`contiro_drivers.bridge_output`, evaluated every cycle, in th
 4. Otherwise: write the goal (torque mode: effort N*m -> goal current / goal torque through the
    torque constant; position mode: rad -> goal position), then torque on if it was off.
 
+/servo/output_active (std_msgs/Bool, LATCHED_QOS: a late subscriber gets the current value)
+says whether rule 4 is in force: ``true`` exactly while the bridge writes the commanded goals
+with torque on, ``false`` in every other case (off, hold, disconnected, waiting for a fresh
+command). The bus thread publishes it at start (``false``) and on every change, in the cycle
+of the change, right after the write or the safe-state transaction (an /estop callback that
+already switched the torque off leaves the publish to the cycle it wakes). The controller
+pauses its law while it is ``false`` (docs/control.md), so that the goal written on the next
+enable is the hold at the arm's present pose, not a reference that ran on meanwhile.
+
 Commands (/servo/command, sensor_msgs/JointState servo_0..3) with unknown or missing joints,
 non-finite values, no effort (torque mode) / position (position mode), |effort| above
 ``rig.servo_torque_limit_nm`` or a position outside the encoder range are rejected, counted
@@ -84,7 +93,7 @@ from contiro_ros_common.conversions import SERVO_JOINTS, MessageError, joint_sta
 from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter, RateMeter
 from contiro_ros_common.node_main import StartupError, main_for
 from contiro_ros_common.params import ParamSpec, declare_node_parameters, declare_rig_parameters
-from contiro_ros_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
+from contiro_ros_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS, qos_for_topic
 
 PARAMS = (
     ParamSpec(
@@ -213,7 +222,10 @@ class DynamixelBridgeNode(Node):
         self._last_reading: ServoReading | None = None
         self._slow_return_delay: dict[int, int] = {}
         self._status_key: tuple[object, ...] = ()
-        self._active = False  # the last cycle wrote a goal (for the timeout figure)
+        # The last cycle wrote a goal with torque on (not holding, not off): the timeout
+        # figure, and what /servo/output_active says.
+        self._active = False
+        self._output_active_sent: bool | None = None  # last value on /servo/output_active
         # Measured safety figures [s] (also on /diagnostics): the e-stop's receipt -> the
         # torque-off Sync Write; the status carrying an alarm -> that write; the newest
         # command -> the safe state after a timeout.
@@ -252,6 +264,11 @@ class DynamixelBridgeNode(Node):
             self.diag.set_value(f'hardware_error_{dxl_id}', '0x00')
 
         self.pub_states = self.create_publisher(JointState, '/servo/joint_states', SENSOR_QOS)
+        self.pub_output_active = self.create_publisher(
+            Bool, '/servo/output_active', qos_for_topic('/servo/output_active')
+        )
+        self._output_active_message = Bool()
+        self._publish_output_state()  # false at start (latched): nothing written yet
         # One message for the node's life: names once; per cycle the stamp and the three arrays
         # (publish serialises at once, so reusing it is safe).
         self._state_message = joint_state(SERVO_JOINTS, Time())
@@ -401,13 +418,34 @@ class DynamixelBridgeNode(Node):
             return None
         return max(command_s + self.output.command_timeout_s + 1e-4 - now, 0.0)
 
+    def _publish_output_state(self) -> None:
+        """/servo/output_active on a change of ``_active`` (called by the bus thread right
+        after each output decision and at the end of each cycle; once at start)."""
+        active = self._active
+        if active == self._output_active_sent:
+            return
+        self._output_active_message.data = active
+        try:
+            self.pub_output_active.publish(self._output_active_message)
+        except Exception:  # context shut down (SIGINT): shutdown() takes over
+            return
+        self._output_active_sent = active
+        self.diag.set_value('output_active', str(active).lower())
+
     def _cycle(self) -> None:
+        try:
+            self._cycle_body()
+        finally:  # a disconnect or an alarm in the read turns the output off too
+            self._publish_output_state()
+
+    def _cycle_body(self) -> None:
         now = time.monotonic()
         if not self._connected:
             self._try_reconnect(now)
             if not self._connected:
                 return
         self._apply_output(now)
+        self._publish_output_state()  # at the write (or the safe state), before the read
         if not self._connected:
             return
         requested = time.monotonic()  # the alarm's status answers this read (an upper bound)
@@ -451,6 +489,7 @@ class DynamixelBridgeNode(Node):
             self._set_output_off(reason)
             return
         if action is Action.HOLD:
+            self._active = False  # holding the present angle: not the commands' goals
             self._enter_hold()
             self.diag.set_value('output', f'hold ({reason})')
             return
@@ -812,6 +851,8 @@ class DynamixelBridgeNode(Node):
                 print(f'[dynamixel_bridge] shutdown: {outcome}', flush=True)
             self.client.close()
             self._connected = False
+            self._active = False
+            self._publish_output_state()  # if the context still allows it
 
 
 main = main_for(DynamixelBridgeNode)
