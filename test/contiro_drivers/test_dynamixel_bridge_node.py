@@ -58,6 +58,7 @@ class Graph:
         self.arm = probe.record('/mock/arm_state', JointState)
         self.tensions = probe.record('/mock/cable_tensions', JointState)
         self.diagnostics = probe.record('/diagnostics', DiagnosticArray)
+        self.output_active = probe.record('/servo/output_active', Bool)  # latched
         self.command = probe.publisher('/servo/command', JointState)
         self.estop = probe.publisher('/estop', Bool)
         self.fault = probe.publisher('/mock/fault', String)
@@ -200,10 +201,14 @@ def _scenario(graph: Graph, launcher: Any, tmp_path: Path, model: int) -> None:
     position, truth, taut = graph.truth_servo_angles()
     assert np.all(np.abs(position - truth) < 0.02), f'servo {position} vs truth {truth}'
     assert all(abs(e) < 0.05 for e in message.effort), 'no command yet: torque off'
+    # the latched output state: false, nothing written yet
+    assert wait_until(lambda: graph.output_active.count() > 0, 10.0), 'no /servo/output_active'
+    assert [m.data for m in graph.output_active.snapshot()[0]] == [False]
 
     # --- invalid commands are rejected and never reach the bus -------------------------------
     graph.stream(BALANCED)  # valid and balanced: the arm stays straight
     assert wait_until(lambda: graph.value('output') == 'active', 10.0)
+    assert wait_until(lambda: graph.output_active.last().data is True, 5.0)
     rejected0 = graph.counter('commands_rejected')
     bend0 = graph.bend()
     invalid = [
@@ -254,6 +259,8 @@ def _scenario(graph: Graph, launcher: Any, tmp_path: Path, model: int) -> None:
     graph.estop.publish(Bool(data=True))
     assert wait_until(lambda: graph.value('output') == 'off (estop)', 5.0)
     assert wait_until(lambda: graph.value('torque') == 'off', 5.0), graph.bridge_status()
+    assert wait_until(lambda: graph.output_active.last().data is False, 5.0)
+    estop_index = graph.output_active.count()
     assert graph.value('estop') == 'true'
     assert wait_until(lambda: graph.bend() < 0.02, 20.0), 'e-stop: the arm goes limp'
     graph.estop.publish(Bool(data=False))
@@ -263,9 +270,11 @@ def _scenario(graph: Graph, launcher: Any, tmp_path: Path, model: int) -> None:
     assert graph.value('output') == 'off (disabled)', graph.bridge_status()
     assert graph.value('torque') == 'off'
     assert graph.bend() < 0.05, 'no command acted after the release'
+    assert graph.output_active.count() == estop_index, 'output_active changed after the release'
     reply = graph.call(SetBool, '/dynamixel_bridge/enable_torque', SetBool.Request(data=True))
     assert reply.success, reply.message
     assert wait_until(lambda: graph.bend_x() > 0.05, 20.0), 'enabled: commands act again'
+    assert graph.output_active.last().data is True
 
     # --- overload on servo 1 -> torque off, latched fault until ~/reset_fault ----------------
     assert wait_until(lambda: probe_subscribed(graph, '/mock/fault'), 10.0)
