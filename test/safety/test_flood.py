@@ -53,9 +53,8 @@ def _loop(session: GraphSession, start_s: float, end_s: float) -> dict[str, floa
     """The controller's loop in [start_s, end_s] from /controller/debug (one per cycle, stamped
     with the controller's clock, not flooded): commanding cycles (active or hold; not stopped),
     their rate and period, and the age of the state acted on."""
-    debug_times, age = session.debug_field('state_age_s', start_s)
-    _, cycle_t = session.debug_field('t_s', start_s)
-    _, mode = session.debug_field('mode', start_s)
+    debug_times, v = session.debug_fields(['state_age_s', 't_s', 'mode'], start_s)
+    age, cycle_t, mode = v['state_age_s'], v['t_s'], v['mode']
     inside = debug_times <= end_s
     age = age[inside & np.isfinite(age)]
     cycles = np.unique(cycle_t[inside & (mode != 4.0) & np.isfinite(cycle_t)])

@@ -102,11 +102,12 @@ def _bump(session: GraphSession, on_s: float) -> tuple[float, float, float]:
     the measured bending at its first active cycle (bumpless = the blend starts at the measured
     pose), the largest servo command minus present angle then (the same in normal running: the
     cable winding), and the peak true bending speed (/mock/arm_state) in the 1 s after."""
-    times, ref_x = session.debug_field('reference_x_rad', on_s - 1.0)
-    _, ref_y = session.debug_field('reference_y_rad', on_s - 1.0)
-    _, meas_x = session.debug_field('measured_x_rad', on_s - 1.0)
-    _, meas_y = session.debug_field('measured_y_rad', on_s - 1.0)
-    _, mode = session.debug_field('mode', on_s - 1.0)
+    times, v = session.debug_fields(
+        ['reference_x_rad', 'reference_y_rad', 'measured_x_rad', 'measured_y_rad', 'mode'],
+        on_s - 1.0,
+    )
+    ref_x, ref_y = v['reference_x_rad'], v['reference_y_rad']
+    meas_x, meas_y, mode = v['measured_x_rad'], v['measured_y_rad'], v['mode']
     active = np.flatnonzero((mode == 1.0) & (times >= on_s - 1.0))
     assert active.size, 'the controller never became active after the restart'
     first = active[0]

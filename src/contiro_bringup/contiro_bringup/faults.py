@@ -369,18 +369,38 @@ class GraphSession:
                     )
         return out
 
-    def debug_field(self, name: str, since_s: float = -math.inf) -> tuple[np.ndarray, np.ndarray]:
-        """Receive times and values of one /controller/debug field (by its layout label)."""
+    def debug_fields(
+        self, names: Sequence[str], since_s: float = -math.inf
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Receive times and the values of /controller/debug fields (by their layout labels),
+        all from one snapshot of the recording (so the arrays have one length)."""
         messages, times = self.series('/controller/debug', since_s)
         if not messages:
-            return np.zeros(0), np.zeros(0)
+            return np.zeros(0), {name: np.zeros(0) for name in names}
         labels = messages[0].layout.dim[0].label.split(',') if messages[0].layout.dim else []
         labels = [label.strip() for label in labels]
-        if name not in labels:
-            raise KeyError(f'/controller/debug has no field {name!r} (fields {labels})')
-        index = labels.index(name)
-        values = np.array([m.data[index] if len(m.data) > index else math.nan for m in messages])
+        values = {}
+        for name in names:
+            if name not in labels:
+                raise KeyError(f'/controller/debug has no field {name!r} (fields {labels})')
+            index = labels.index(name)
+            values[name] = np.array(
+                [m.data[index] if len(m.data) > index else math.nan for m in messages]
+            )
         return np.asarray(times), values
+
+    def debug_field(self, name: str, since_s: float = -math.inf) -> tuple[np.ndarray, np.ndarray]:
+        """Receive times and values of one /controller/debug field (by its layout label)."""
+        times, values = self.debug_fields([name], since_s)
+        return times, values[name]
+
+    def tracking_error(self, since_s: float = -math.inf) -> tuple[np.ndarray, np.ndarray]:
+        """Receive times and the controller's tracking error norm [rad] (/controller/debug
+        error_x/y); NaN where the law did not run (hold, stop, estop)."""
+        times, v = self.debug_fields(['error_x_rad', 'error_y_rad', 'mode'], since_s)
+        error = np.hypot(v['error_x_rad'], v['error_y_rad'])
+        error[v['mode'] != 1.0] = math.nan
+        return times, error
 
     # --- faults ----------------------------------------------------------------------------
     def _publisher(self, topic: str, message_type: Any, qos: Any = None) -> Any:
@@ -474,16 +494,6 @@ class GraphSession:
         return {
             name: rss_bytes(p.pid) for name, p in self.runner.processes.items() if p.is_running()
         }
-
-    def tracking_error(self, since_s: float = -math.inf) -> tuple[np.ndarray, np.ndarray]:
-        """Receive times and the controller's tracking error norm [rad] (/controller/debug
-        error_x/y); NaN where the law did not run (hold, stop, estop)."""
-        times, ex = self.debug_field('error_x_rad', since_s)
-        _, ey = self.debug_field('error_y_rad', since_s)
-        _, mode = self.debug_field('mode', since_s)
-        error = np.hypot(ex, ey)
-        error[mode != 1.0] = math.nan
-        return times, error
 
     # --- servo torque (mock ground truth) --------------------------------------------------
     def torque_states(
