@@ -687,3 +687,20 @@ def test_input_loss_still_stops_commands_while_the_output_is_off(
     assert h.mode() == MODE_ACTIVE
     first = _first_commands(h, m, 1)[0]
     assert float(np.max(np.abs(first - hold_command(u)))) < FIRST_BOUND_RAD
+
+
+def test_a_late_state_at_the_restart_holds_the_pose_held_while_off(
+    controller: Callable[..., Harness],
+) -> None:
+    """The output comes back while /arm/state is too old to act on: the state-age hold is at
+    the pose the gated hold was commanding, not at one from before the e-stop."""
+    h = controller()
+    u0, u1 = np.array([0.15, 0.1]), np.array([0.02, -0.08])
+    h.run(0.5, u=u0, reference=u0)
+    h.output(False)
+    h.run(0.5, u=u1, reference=u0)
+    h.output(True)
+    h.t += DT
+    h.state(u1, age_s=0.06)  # older than state_age_hard_s (0.05 s)
+    assert h.mode() == MODE_HOLD and h.node.hold_reason == 'state_age'
+    np.testing.assert_allclose(h.commands[-1][2], hold_command(u1), atol=GATED_ATOL_RAD)

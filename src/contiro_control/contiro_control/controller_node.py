@@ -927,6 +927,10 @@ class ControllerNode(Node):
         self.hold_reason = ''
         self.resume_without_reset = False
         u = self.state[0]
+        # the pose commanded now: a state-age hold right after the restart holds this one
+        if self.safe_pose is None:
+            self.safe_pose = np.zeros(2)
+        self.safe_pose[:] = u
         fr, ms, par = self.kernel_model
         kernels.hold_command_into(
             float(u[0]), float(u[1]), fr, ms, par, self.alloc_k,
