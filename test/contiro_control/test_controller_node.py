@@ -453,3 +453,122 @@ def test_state_age_blends_then_holds_then_resumes(launcher, probe, tmp_path: Pat
 
     relay.set_stamp_age(0.0)
     assert wait_until(lambda: last_mode(debug) == 1.0, 5.0)
+
+
+BRIDGE_PARAMS = (CONFIG / 'rig.yaml', CONFIG / 'dynamixel_bridge.yaml')
+
+
+@pytest.mark.ros
+def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumplessly(
+    launcher, probe, tmp_path: Path
+) -> None:  # type: ignore[no-untyped-def]
+    """Mock on pseudo-terminals + the real bridge + controller (+ the relay as the observer).
+
+    After /estop false the bridge stays off until ~/enable_torque; the controller sees it on
+    /servo/output_active (mode 5: the hold at the measured pose, the law paused) while the plan
+    moves on for 3 s; the enable writes that hold, and the controller restarts from the
+    measured pose (mode 1) with the blend."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool, Float64MultiArray
+    from std_srvs.srv import SetBool
+    from trajectory_msgs.msg import JointTrajectory
+
+    relay = Relay(launcher, probe)
+    commands = probe.record('/servo/command', JointState)
+    debug = probe.record('/controller/debug', Float64MultiArray)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    output = probe.record('/servo/output_active', Bool)
+    reference = probe.publisher('/planner/reference', JointTrajectory)
+    estop = probe.publisher('/estop', Bool)
+    device_dir = tmp_path / 'dev'
+    mock = launcher.start(
+        'mock_hardware',
+        'mock_hardware_node',
+        MOCK_PARAMS,
+        {
+            'interface': 'serial',
+            'device_dir': str(device_dir),
+            'camera_rate_hz': 0.0,
+            'truth_rate_hz': 100.0,
+            'flex_mode': False,
+        },
+    )
+    port = device_dir / 'dynamixel'
+    assert wait_until(port.exists, 30.0), mock.output()
+    bridge = launcher.start(
+        'dynamixel_bridge', 'dynamixel_bridge', BRIDGE_PARAMS, {'port': str(port)}
+    )
+    launcher.start('controller', 'controller_node', CONTROLLER_PARAMS, SINGLE_PLAN)
+    # start: the bridge's latched false, then true once it writes the controller's commands
+    assert wait_until(lambda: output.count() > 0 and output.last().data is True, 40.0), (
+        bridge.output()
+    )
+    assert wait_until(lambda: last_mode(debug) == 1.0, 10.0)
+
+    target = np.array([0.2, -0.1])
+    assert wait_until(lambda: probe.node.count_subscribers('/planner/reference') > 0, 10.0)
+    reference.publish(min_jerk_reference(relay.u(), target, 3.0, 60.0))
+    assert wait_until(lambda: np.linalg.norm(relay.u() - target) < 0.02, 20.0), relay.u()
+
+    estop.publish(Bool(data=True))
+    assert wait_until(lambda: output.last().data is False, 5.0)
+    assert wait_until(lambda: last_mode(debug) == 3.0, 5.0)
+
+    def at_rest() -> bool:
+        return float(np.linalg.norm(relay.truth.last().velocity)) < 0.02
+
+    time.sleep(0.5)
+    assert wait_until(at_rest, 10.0), list(relay.truth.last().velocity)
+    estop.publish(Bool(data=False))
+    assert wait_until(lambda: last_mode(debug) == 5.0, 5.0), last_mode(debug)
+    # the plan moves on while the output is off
+    target2 = np.array([-0.15, 0.2])
+    reference.publish(min_jerk_reference(target, target2, 3.0, 60.0))
+    off_from = debug.count()
+    time.sleep(3.0)
+    modes = [m.data[MODE] for m in debug.snapshot()[0][off_from:]]
+    assert modes and set(modes) == {5.0}, sorted(set(modes))
+    assert output.last().data is False
+    u_off = relay.u()
+    gated = np.asarray(commands.last().position)
+    gated_error = float(np.max(np.abs(gated - hold_command(u_off))))
+    assert gated_error < 0.01, f'gated command {gated_error:.4f} rad from the hold at the pose'
+    status = next(
+        s for s in reversed(diagnostics.snapshot()[0]) if s.status[0].name == '/controller'
+    )
+    assert status.status[0].message.startswith('servo output off'), status.status[0].message
+
+    client = probe.node.create_client(SetBool, '/dynamixel_bridge/enable_torque')
+    assert client.wait_for_service(timeout_sec=10.0)
+    n_before, d_before, o_before = commands.count(), debug.count(), output.count()
+    enabled_s = probe.node.get_clock().now().nanoseconds * 1e-9
+    future = client.call_async(SetBool.Request(data=True))
+    assert wait_until(future.done, 15.0) and future.result().success, future.result()
+    assert wait_until(lambda: output.count() > o_before and output.last().data is True, 5.0)
+    assert wait_until(lambda: last_mode(debug) == 1.0, 5.0)
+    new_commands = commands.snapshot()[0][n_before:]
+    active_debug = next(m for m in debug.snapshot()[0][d_before:] if m.data[MODE] == 1.0)
+    active_t = float(active_debug.data[0])  # the cycle's time; its command is stamped after
+    measured = np.array([active_debug.data[MEAS_X], active_debug.data[MEAS_X + 1]])
+    stamps = [stamp_to_s(m.header.stamp) for m in new_commands]
+    k = next(i for i, t in enumerate(stamps) if t >= active_t)
+    first_active = np.asarray(new_commands[k].position)
+    last_gated = np.asarray(new_commands[k - 1].position) if k > 0 else gated
+    to_hold = float(np.max(np.abs(first_active - hold_command(measured))))
+    step = float(np.max(np.abs(first_active - last_gated)))
+    truth, truth_times = relay.truth.snapshot()
+    after = [
+        float(np.linalg.norm(m.velocity[:2]))
+        for m, t in zip(truth, truth_times, strict=True)
+        if stamp_to_s(m.header.stamp) >= enabled_s
+    ][:100]
+    print(
+        f'[output gate, processes] step at enable: first active command {step:.4f} rad from the '
+        f'last gated one, {to_hold:.4f} rad from the hold at its measured pose; peak true '
+        f'bending rate in the 1 s after the enable {max(after):.3f} rad/s'
+    )
+    assert to_hold < 0.01, f'first active command {to_hold:.4f} rad from the hold'
+    assert step < 0.03, f'the enable stepped the servo command by {step:.4f} rad'
+    # and the blend then takes the arm to the plan that moved on
+    assert wait_until(lambda: np.linalg.norm(relay.u() - target2) < 0.02, 20.0), relay.u()
