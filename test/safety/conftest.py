@@ -19,10 +19,7 @@ from typing import Any
 
 import pytest
 
-from contiro_bringup.faults import FIGURES, GraphSession
-
-#: The O path repeated, so the arm is moving whenever a fault is injected (one lap = 20 s).
-MOVING_FOREVER = {'replanner': {'task.kind': 'o', 'task.o_revolutions': 50.0}}
+from contiro_bringup.faults import FIGURES, MOVING_O_PATH, GraphSession
 
 
 def pytest_terminal_summary(terminalreporter: Any) -> None:
@@ -38,7 +35,7 @@ def start_session(
     overrides: dict[str, dict[str, Any]],
     topics: tuple[str, ...] | None = None,
 ) -> GraphSession:
-    merged = {k: dict(v) for k, v in MOVING_FOREVER.items()}
+    merged = {k: dict(v) for k, v in MOVING_O_PATH.items()}
     for node, values in overrides.items():
         merged.setdefault(node, {}).update(values)
     if topics is None:

@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from contiro_bringup.faults import GraphSession, figure
+from contiro_bringup.faults import GraphSession, debug_value, figure
 
 STALL_S = 0.1
 RECOVERY_BOUND_S = 2.0
@@ -169,7 +169,15 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     on = session.wait_torque(True, restarted, timeout_s=RESTART_TIMEOUT_S)
     assert on is not None, f'{node} restarted: torque not back within {RESTART_TIMEOUT_S} s'
     figure(f'case4 {node} restart -> torque on', session.wall(on[1]) - session.wall(restarted), 's')
-    session.sleep(1.5)
+    # The restarted node's streams are discovered by the recorder first: wait for the law.
+    active = session.wait_for(
+        '/controller/debug',
+        lambda m: debug_value(m, 'mode') == 1.0,
+        since_s=on[1] - 1.0,
+        timeout_s=10.0,
+    )
+    assert active is not None, f'{node} restarted: the control law not running within 10 s'
+    session.sleep(max(0.0, active[1] + 1.2 - session.now()))
     reference_jump, offset, peak_speed = _bump(session, on[1])
     figure(
         f'case4 {node} restart: effective reference - measured at the first active cycle',

@@ -73,6 +73,11 @@ DIAGNOSTIC_NAMES = {
     'mock_hardware': '/mock_hardware',
 }
 
+#: The O path repeated, so the arm is moving whenever a fault is injected (one lap = 20 s).
+MOVING_O_PATH: dict[str, dict[str, Any]] = {
+    'replanner': {'task.kind': 'o', 'task.o_revolutions': 50.0}
+}
+
 #: Largest goal angle the bridge writes in position mode [rad]: Goal Position 0..4095 around
 #: raw 2048 = 0 rad, so anything at or beyond +-pi is refused.
 SERVO_ANGLE_LIMIT_RAD = math.pi
@@ -182,6 +187,13 @@ def message_floats(topic: str, message: Any) -> list[float]:
         inf_ok = [0.0] if math.isinf(value) else [value]
         return [*inf_ok, message.min_range, message.max_range, message.field_of_view]
     raise KeyError(topic)
+
+
+def debug_value(message: Any, name: str) -> float:
+    """One field of a /controller/debug message, by its layout label (NaN when absent)."""
+    labels = [label.strip() for label in message.layout.dim[0].label.split(',')]
+    index = labels.index(name) if name in labels else -1
+    return float(message.data[index]) if 0 <= index < len(message.data) else math.nan
 
 
 def rss_bytes(pid: int) -> int:
@@ -807,6 +819,34 @@ def flood(topics: Sequence[str], duration_s: float, copies: int) -> dict[str, An
     }
 
 
+def control_run(duration_s: float, work_dir: Path | None = None) -> int:
+    """The graph the safety suite runs, for ``duration_s`` with no fault: prints the minimum
+    clearance, contacts and exit codes; 0 when every invariant held and every node exited 0."""
+    import tempfile
+
+    directory = work_dir or Path(tempfile.mkdtemp(prefix='contiro-control-'))
+    session = GraphSession(directory, overrides=MOVING_O_PATH, echo=print)
+    problems: list[Violation] = []
+    try:
+        session.start()
+        since = session.now()
+        session.sleep(duration_s)
+        problems = session.violations(since)
+        contacts = sum(1 for m in session.series('/mock/contact', since)[0] if m.data)
+        print(
+            f'[contiro] control run {duration_s:.0f} s: min clearance '
+            f'{1e3 * session.min_clearance_m(since):.1f} mm, {contacts} contact samples, max '
+            f'true bending {session.max_bending_rad(since):.3f} rad',
+            flush=True,
+        )
+    finally:
+        codes = session.stop()
+    print(f'[contiro] exit codes {codes}; logs in {directory / "logs"}')
+    for problem in problems:
+        print(f'[contiro] {problem.what}: {problem.detail}')
+    return 0 if not problems and not session.unclean_exits(codes) else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m contiro_bringup.faults')
     commands = parser.add_subparsers(dest='command', required=True)
@@ -814,7 +854,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     flood_parser.add_argument('--duration', type=float, default=10.0, help='flood length [s]')
     flood_parser.add_argument('--copies', type=int, default=9, help='copies per live message')
     flood_parser.add_argument('topics', nargs='*', default=list(FLOOD_TOPICS))
+    control_parser = commands.add_parser(
+        'control', help='the sim graph on the repeated O path with no fault: the invariants'
+    )
+    control_parser.add_argument('--duration', type=float, default=60.0, help='run length [s]')
+    control_parser.add_argument('--work-dir', type=Path, default=None, help='ports and logs')
     args = parser.parse_args(argv)
+    if args.command == 'control':
+        return control_run(args.duration, args.work_dir)
     if args.duration <= 0 or args.copies < 1:
         parser.error('--duration must be > 0 and --copies >= 1')
     unknown = sorted(set(args.topics) - set(message_types()))
