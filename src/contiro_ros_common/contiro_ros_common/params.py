@@ -19,7 +19,7 @@ from __future__ import annotations
 import itertools
 import math
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +47,8 @@ class ParamSpec:
     description: str
     minimum: float | None = None
     maximum: float | None = None
+    #: Redundant since every parameter that is not ``live`` is read-only; kept as the spec's
+    #: statement that a change would need a restart (structure fixed at start-up).
     read_only: bool = False
     choices: tuple[str, ...] = field(default_factory=tuple)
     #: The node applies a live change at once (see the module docstring); all other
@@ -120,25 +122,11 @@ def declare_rig_parameters(node: Node) -> RigParameters:
     Defaults are the repository's config/rig.yaml, so a node started without the rig params file
     still runs on the documented rig; values from ``--params-file config/rig.yaml`` override them.
     """
-    values = declare_parameters(node, _rig_specs(load_rig()))
+    values = {spec.name: _declare(node, spec) for spec in _rig_specs(load_rig())}
     try:
         return rig_from_mapping(values)
     except ValueError as error:
         raise StartupError(str(error)) from None
-
-
-def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
-    """Declare ``specs`` on ``node``, check their values, and return ``{name: value}``."""
-    values: dict[str, Any] = {}
-    spec_list = list(specs)
-    for spec in spec_list:
-        parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
-        value = parameter.value
-        problem = spec.check(value)
-        if problem is not None:
-            raise StartupError(f'parameter {problem}')
-        values[spec.name] = value
-    return values
 
 
 #: Parameters every rclpy node has, which a params file may set.
@@ -168,6 +156,34 @@ def _ros_type(spec: ParamSpec) -> Parameter.Type:
     return _ROS_TYPE[type(default)]
 
 
+def _declare(node: Node, spec: ParamSpec) -> Any:
+    """Declare one parameter; its value, or a StartupError naming it."""
+    try:
+        if spec.required:
+            parameter = node.declare_parameter(spec.name, _ros_type(spec), spec.descriptor())
+        else:
+            parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+    except rclpy_exceptions.InvalidParameterTypeException:
+        expected = _ros_type(spec)
+        hint = ' (floats need a dot in YAML)' if expected == Parameter.Type.DOUBLE else ''
+        raise StartupError(
+            f'parameter {spec.name} has the wrong type: expected {expected.name} '
+            f'like {spec.default!r}{hint}'
+        ) from None
+    except rclpy_exceptions.InvalidParameterValueException as error:
+        reason = str(error).split('Reason: ', 1)[-1]
+        raise StartupError(f'parameter {spec.name} is invalid: {reason}') from None
+    value = parameter.value
+    if spec.required and value is None:
+        raise StartupError(
+            f'parameter {spec.name} is required ({spec.description}; e.g. {spec.default!r})'
+        )
+    problem = spec.check(value)
+    if problem is not None:
+        raise StartupError(f'parameter {problem}')
+    return value
+
+
 def declare_node_parameters(
     node: Node,
     specs: Sequence[ParamSpec],
@@ -186,32 +202,7 @@ def declare_node_parameters(
     live = {spec.name for spec in spec_list if spec.live}
     if live and apply is None:
         raise TypeError(f'{node.get_name()}: live parameters {sorted(live)} need an apply')
-    values: dict[str, Any] = {}
-    for spec in spec_list:
-        try:
-            if spec.required:
-                parameter = node.declare_parameter(spec.name, _ros_type(spec), spec.descriptor())
-            else:
-                parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
-        except rclpy_exceptions.InvalidParameterTypeException:
-            expected = _ros_type(spec)
-            hint = ' (floats need a dot in YAML)' if expected == Parameter.Type.DOUBLE else ''
-            raise StartupError(
-                f'parameter {spec.name} has the wrong type: expected {expected.name} '
-                f'like {spec.default!r}{hint}'
-            ) from None
-        except rclpy_exceptions.InvalidParameterValueException as error:
-            reason = str(error).split('Reason: ', 1)[-1]
-            raise StartupError(f'parameter {spec.name} is invalid: {reason}') from None
-        value = parameter.value
-        if spec.required and value is None:
-            raise StartupError(
-                f'parameter {spec.name} is required ({spec.description}; e.g. {spec.default!r})'
-            )
-        problem = spec.check(value)
-        if problem is not None:
-            raise StartupError(f'parameter {problem}')
-        values[spec.name] = value
+    values = {spec.name: _declare(node, spec) for spec in spec_list}
     _refuse_dropped_overrides(node, sys.argv)
     unknown = sorted(
         name
@@ -306,29 +297,3 @@ def _refuse_dropped_overrides(node: Node, argv: Sequence[str]) -> None:
                 f'parameter {name}: {source} gives {value!r}, but the node got {got!r} (ROS '
                 'drops a later value of another type; give one value, of the right type)'
             )
-
-
-def add_validation(node: Node, specs: Sequence[ParamSpec]) -> None:
-    """Refuse live changes that break a spec (the callback has no side effects, per rclpy)."""
-    by_name = {spec.name: spec for spec in specs}
-
-    def validate(parameters: list[Parameter]) -> SetParametersResult:
-        for parameter in parameters:
-            spec = by_name.get(parameter.name)
-            if spec is None:
-                continue
-            problem = spec.check(parameter.value)
-            if problem is not None:
-                return SetParametersResult(successful=False, reason=problem)
-        return SetParametersResult(successful=True)
-
-    node.add_on_set_parameters_callback(validate)
-
-
-def on_parameters_set(node: Node, apply: Callable[[dict[str, Any]], None]) -> None:
-    """Call ``apply`` with the new values after a successful live change."""
-
-    def post(parameters: list[Parameter]) -> None:
-        apply({p.name: p.value for p in parameters})
-
-    node.add_post_set_parameters_callback(post)
