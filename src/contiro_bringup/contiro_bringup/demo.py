@@ -39,6 +39,10 @@ RECORDED_TOPICS = [
     '/encoders/joint_states',
     '/controller/debug',
     '/diagnostics',
+    '/servo/output_active',
+    '/estop',
+    '/mock/fault_events',
+    '/mock/servo_torque_enable',
 ]
 PORT_PARAMETERS = {
     'dynamixel_bridge': 'dynamixel',
