@@ -39,6 +39,8 @@ from contiro_control.controller_node import (
     PARAMS,
     ControllerNode,
 )
+from contiro_drivers.dynamixel_bridge_node import DynamixelBridgeNode
+from contiro_drivers.dynamixel_bus_client import ControlMode, DynamixelBusClient
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.rig import load_rig
 
@@ -351,13 +353,16 @@ def test_live_timeouts_and_input_loss_stop(controller: Callable[..., Harness]) -
 def test_live_estop_action_switches_the_latched_command(
     controller: Callable[..., Harness],
 ) -> None:
+    """Position actuation (config/rig.yaml): zero_effort sends nothing (the bridge switches
+    the torque off on /estop and rejects effort-only commands); hold sends the hold angles."""
     h = controller()
     u = np.array([0.15, -0.05])
     h.run(0.3, u=u)
     h.estop(True)
+    n = len(h.commands)
     h.run(0.1, u=u)
     assert h.mode() == MODE_ESTOP
-    assert h.commands[-1][1] == 'effort' and not h.commands[-1][2].any()
+    assert len(h.commands) == n, 'zero_effort in position actuation publishes no command'
     assert h.set('estop_action', 'hold').successful
     h.run(0.02, u=u)
     kind, values = h.commands[-1][1:]
@@ -704,3 +709,249 @@ def test_a_late_state_at_the_restart_holds_the_pose_held_while_off(
     h.state(u1, age_s=0.06)  # older than state_age_hard_s (0.05 s)
     assert h.mode() == MODE_HOLD and h.node.hold_reason == 'state_age'
     np.testing.assert_allclose(h.commands[-1][2], hold_command(u1), atol=GATED_ATOL_RAD)
+
+
+# ------------------------------------------------------------------ the bridge's command check
+class BridgeCheck:
+    """The bridge's own /servo/command check, ``DynamixelBridgeNode._validate``, called on a
+    stand-in that has the three attributes it reads (``mode`` from rig.servo_actuation,
+    ``torque_limit_nm``, and a bus client for the encoder range; the client opens no port
+    until ``connect``). It raises ``MessageError``/``ValueError`` for what the bridge counts
+    as ``commands_rejected``."""
+
+    def __init__(self, actuation: str, protocol: int, torque_limit_nm: float) -> None:
+        self.mode = ControlMode(actuation)
+        self.torque_limit_nm = torque_limit_nm
+        self.client = DynamixelBusClient(
+            '/dev/null', 1_000_000, protocol, RIG.servo_ids, torque_limit_nm=torque_limit_nm
+        )
+
+    def __call__(self, message: JointState) -> np.ndarray:
+        return DynamixelBridgeNode._validate(self, message)  # type: ignore[arg-type]
+
+
+class Contract:
+    """Every /servo/command the node publishes, checked at once by the bridge's check for both
+    Dynamixel protocols (their encoder ranges differ), per labelled segment of the run."""
+
+    def __init__(self, h: Harness, actuation: str, torque_limit_nm: float) -> None:
+        self.h = h
+        self.checks = [BridgeCheck(actuation, p, torque_limit_nm) for p in (1, 2)]
+        self.label = ''
+        self.per_label: dict[str, list[np.ndarray]] = {}
+        self.modes: dict[str, set[float]] = {}
+        self.rejected: list[str] = []
+        recorder = h.node.pub_command.publish
+
+        def check(message: JointState) -> None:
+            values = None
+            for bridge in self.checks:
+                try:
+                    values = np.array(bridge(message))
+                except ValueError as error:  # MessageError is a ValueError
+                    kind = 'effort' if len(message.effort) else 'position'
+                    self.rejected.append(f'{self.label}: {kind} {error}')
+            if values is not None:
+                self.per_label.setdefault(self.label, []).append(values)
+            recorder(message)
+
+        h.node.pub_command.publish = check  # type: ignore[method-assign]
+
+    def segment(self, label: str) -> None:
+        self.label = label
+        self.per_label.setdefault(label, [])
+
+    def note_mode(self) -> None:
+        self.modes.setdefault(self.label, set()).add(self.h.node.mode)
+
+
+def _bad_reference(h: Harness) -> None:
+    message = JointTrajectory()
+    message.joint_names = ['bend_x', 'elbow']
+    message.points.append(JointTrajectoryPoint(positions=[0.0, 0.0]))
+    h.node._on_reference(message)
+
+
+def _contract_run(h: Harness, c: Contract) -> dict[str, np.ndarray]:
+    """Every command-producing mode in turn; returns the pose each hold segment holds."""
+    u = np.array([0.12, -0.06])
+    held: dict[str, np.ndarray] = {}
+
+    def run(label: str, seconds: float, **inputs: Any) -> None:
+        c.segment(label)
+        for _ in range(round(seconds / DT)):
+            h.run(DT, **inputs)
+            c.note_mode()
+
+    run('active: start pose held', 0.3, u=u)
+    run('active: tracking', 0.5, u=u, reference=np.array([0.2, 0.05]), imu=True)
+    c.segment('active: state-age blend')
+    for _ in range(5):  # older than 2 periods, younger than state_age_hard_s 0.05 s
+        h.t += DT
+        h.reference(np.array([0.2, 0.05]))
+        h.state(u, age_s=0.03)
+        c.note_mode()
+    c.segment('safe hold: state_age')
+    h.t += DT
+    h.state(u, age_s=0.06)
+    c.note_mode()
+    held['safe hold: state_age'] = u.copy()  # the pose the law acted on last
+    run('active: after state_age', 0.1, u=u, reference=u)
+    run('safe hold: stale_state', 0.3)  # no state: hold from 0.2 s, stop only from 0.7 s
+    held['safe hold: stale_state'] = u.copy()
+    run('active: after stale_state', 0.3, u=u, reference=u)
+    run('safe hold: stale_reference', 0.7, u=u)  # no plan: hold from 0.5 s
+    held['safe hold: stale_reference'] = u.copy()
+    run('active: after stale_reference', 0.3, u=u, reference=u)
+    c.segment('safe hold: invalid_reference')
+    _bad_reference(h)
+    for _ in range(20):
+        h.run(DT, u=u)
+        c.note_mode()
+    held['safe hold: invalid_reference'] = u.copy()
+    run('active: after invalid_reference', 0.3, u=u, reference=u)
+
+    spy = h.node.law.step_into
+
+    def broken(*_args: Any) -> None:
+        raise ValueError('injected step failure')
+
+    h.node.law.step_into = broken  # type: ignore[method-assign]
+    run('safe hold: control_fault', 0.01, u=u, reference=u)
+    held['safe hold: control_fault'] = u.copy()
+    h.node.law.step_into = spy  # type: ignore[method-assign]
+    run('active: after control_fault', 0.3, u=u, reference=u)
+
+    h.output(False)
+    u_off = np.array([0.05, 0.1])  # the arm moved meanwhile: the gated hold follows it
+    run('output off', 0.3, u=u_off, reference=u)
+    held['output off'] = u_off.copy()
+    h.output(True)
+    run('active: after output off', 0.3, u=u, reference=u)
+
+    for action in ('hold', 'zero_effort'):
+        assert h.set('estop_action', action).successful
+        h.estop(True)
+        run(f'estop: {action}', 0.2, u=u, reference=u)
+        h.estop(False)
+        run(f'active: after estop {action}', 0.3, u=u, reference=u)
+    held['estop: hold'] = u.copy()
+    return held
+
+
+MODE_OF = {
+    'active': MODE_ACTIVE,
+    'safe hold': MODE_HOLD,
+    'output off': MODE_OUTPUT_OFF,
+    'estop': MODE_ESTOP,
+}
+
+
+@pytest.mark.parametrize('actuation', ['position', 'torque'])
+def test_every_servo_command_passes_the_bridge_check(
+    controller: Callable[..., Harness], actuation: str
+) -> None:
+    """Each /servo/command of every mode (active, blended, each safe-hold reason, output off,
+    each estop_action) is one the bridge accepts for rig.servo_actuation: efforts within
+    rig.servo_torque_limit_nm in torque actuation, positions in the encoder range in position
+    actuation. The holds command the static hold at the held pose in the actuation's field;
+    zero_effort is torques 0 in torque actuation and no command in position actuation."""
+    h = controller(**{'rig.servo_actuation': actuation})
+    c = Contract(h, actuation, RIG.servo_torque_limit_nm)
+    held = _contract_run(h, c)
+    assert not c.rejected, c.rejected[:5]
+    for label, commands in c.per_label.items():
+        mode = MODE_OF[label.split(':')[0]]
+        assert mode in c.modes[label], (label, c.modes[label])
+        print(f'{actuation} {label}: {len(commands)} commands, modes {sorted(c.modes[label])}')
+        if label == 'estop: zero_effort' and actuation == 'position':
+            assert not commands, 'position actuation: zero_effort publishes nothing'
+            continue
+        assert commands, f'{label}: no command published'
+        if label == 'estop: zero_effort':
+            assert not np.any(commands), 'torque actuation: zero_effort is torques 0'
+        if label in held:
+            pose = held[label]
+            expected = hold_efforts(pose) if actuation == 'torque' else hold_command(pose)
+            np.testing.assert_allclose(commands[-1], expected, atol=1e-9, err_msg=label)
+    assert int(h.node.diagnostics.counters.get('state_age_blend_cycles', 0)) >= 5
+    largest = max(float(np.max(np.abs(v))) for cs in c.per_label.values() for v in cs)
+    print(f'{actuation}: largest |command| {largest:.3f} (limit {RIG.servo_torque_limit_nm} N m)')
+
+
+@pytest.mark.parametrize('actuation', ['position', 'torque'])
+@pytest.mark.parametrize('action', ['hold', 'zero_effort'])
+def test_an_estop_before_any_state_sends_only_valid_commands(
+    controller: Callable[..., Harness], actuation: str, action: str
+) -> None:
+    """No pose to hold yet: torque actuation sends torques 0, position actuation nothing."""
+    h = controller(**{'rig.servo_actuation': actuation, 'estop_action': action})
+    c = Contract(h, actuation, RIG.servo_torque_limit_nm)
+    c.segment('estop')
+    h.estop(True)
+    h.run(0.1)
+    assert h.mode() == MODE_ESTOP and not c.rejected, c.rejected
+    commands = c.per_label['estop']
+    if actuation == 'torque':  # the watchdog timer: at least every other 10 ms period
+        assert len(commands) >= 5 and not np.any(commands)
+    else:
+        assert not commands
+    h.estop(False)
+    n = len(c.per_label['estop'])
+    h.run(0.05)
+    assert len(c.per_label['estop']) == n, 'released without a state: nothing is commanded'
+
+
+def test_hold_torques_stay_within_the_servo_limit_over_the_workspace() -> None:
+    """The static hold torques over the whole bending range (to the clip at max_bending_rad and
+    beyond it), as the node computes them (kernels.hold_command_into)."""
+    dyn = NominalDynamics(RIG)
+    fractions, masses, params = dyn.kernel_model()
+    from contiro_control.controller import allocation_array
+
+    alloc = allocation_array(RIG)
+    out, angles, efforts = np.zeros(kernels.OUT_SIZE), np.zeros(4), np.zeros(4)
+    largest, largest_angle = 0.0, 0.0
+    for theta in np.linspace(0.0, 1.2 * RIG.max_bending_rad, 49):
+        for phi in np.linspace(0.0, TWO_PI, 73):
+            kernels.hold_command_into(
+                theta * math.cos(phi), theta * math.sin(phi), fractions, masses, params, alloc,
+                RIG.max_bending_rad, RIG.cable_stiffness_n_per_m, RIG.cable_pretension_n,
+                out, angles, efforts,
+            )  # fmt: skip
+            largest = max(largest, float(np.max(np.abs(efforts))))
+            largest_angle = max(largest_angle, float(np.max(np.abs(angles))))
+    print(
+        f'largest hold torque {largest:.3f} N m (limit {RIG.servo_torque_limit_nm}), '
+        f'largest hold angle {largest_angle:.3f} rad'
+    )
+    assert largest <= RIG.servo_torque_limit_nm
+    assert largest_angle < math.pi  # inside the encoder range of both protocols
+
+
+@pytest.mark.parametrize('limit_nm', [0.89, 1.61])
+def test_saturated_torques_at_a_low_limit_pass_the_bridge_check(
+    controller: Callable[..., Harness], limit_nm: float
+) -> None:
+    """A torque limit below what the law and the hold at a bent pose ask for: the active
+    (saturated) commands and the hold are at the limit and the bridge accepts them. The two
+    limits are ones where limit / pulley radius * pulley radius rounds above the limit."""
+    assert limit_nm / RIG.pulley_radius_m * RIG.pulley_radius_m > limit_nm  # the rounding case
+    u = np.array([1.2, 0.3])
+    need = float(np.max(np.abs(hold_efforts(u))))
+    assert need > limit_nm
+    h = controller(**{'rig.servo_actuation': 'torque', 'rig.servo_torque_limit_nm': limit_nm})
+    c = Contract(h, 'torque', limit_nm)
+    c.segment('active')
+    h.run(0.3, u=u, reference=np.array([0.0, 0.0]))
+    c.segment('hold')
+    h.run(0.3)  # no state: safe hold at u
+    assert h.node.mode == MODE_HOLD and not c.rejected, c.rejected[:3]
+    assert int(h.node.diagnostics.counters['saturated_steps']) > 0
+    active = np.array(c.per_label['active'])
+    last = c.per_label['hold'][-1]
+    print(
+        f'limit {limit_nm} N m: largest active |effort| {np.max(np.abs(active)):.17g}, hold at '
+        f'{u.tolist()} needs {need:.3f} N m, sent {last.round(3).tolist()}'
+    )
+    assert float(np.max(np.abs(last))) == pytest.approx(limit_nm)

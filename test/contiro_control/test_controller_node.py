@@ -231,12 +231,15 @@ def test_tracks_a_move_estop_and_bumpless_restart(launcher, probe, tmp_path: Pat
     assert int(diag.get('cycles', '0')) > 100 and 'cycles_rate_hz' in diag, diag
     assert 'step_time_p50_us' in diag and 'step_time_max_us' in diag, diag
 
-    # E-stop: zero effort, latched; release -> bumpless restart at the measured pose.
+    # E-stop (zero_effort, position actuation): no command, latched (the topic-mode mock has no
+    # bridge to switch the torque off: its servos keep the last goal); release -> bumpless
+    # restart at the measured pose.
     estop.publish(Bool(data=True))
     assert wait_until(lambda: last_mode(debug) == 3.0, 5.0)
     time.sleep(0.3)
-    last = commands.last()
-    assert list(last.effort) == [0.0, 0.0, 0.0, 0.0] and len(last.position) == 0
+    n_estop = commands.count()
+    time.sleep(0.3)
+    assert commands.count() == n_estop, 'zero_effort in position actuation sends nothing'
     time.sleep(1.0)
     assert last_mode(debug) == 3.0, 'estop stays latched'
 

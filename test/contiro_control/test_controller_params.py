@@ -169,24 +169,23 @@ def test_live_change_and_planner_loss_on_a_running_controller(
     assert wait_until(lambda: commands.count() > 20, 60.0), process.output()
     assert len(commands.last().position) == 4
 
-    # a live change: /estop with estop_action zero_effort, then hold while still latched
+    # a live change: /estop with estop_action zero_effort (position actuation, config/rig.yaml:
+    # no command at all, the bridge switches the torque off), then hold while still latched
     estop.publish(Bool(data=True))
-
-    def last_kind() -> str:
-        last = commands.last()
-        return 'position' if len(last.position) == 4 else 'effort'
-
-    assert wait_until(lambda: last_kind() == 'effort', 5.0)
-    assert not any(commands.last().effort)
+    stopped = (2, 'emergency stop (latched until /estop false)')
+    assert wait_until(lambda: _controller_status(diagnostics) == stopped, 5.0)
+    time.sleep(0.2)  # what was published before the e-stop took effect has arrived
+    count = commands.count()
     refused = _set(probe, 'rate_hz', 50.0)
     assert not refused.successful and 'read-only' in refused.reason, refused.reason
     refused = _set(probe, 'estop_action', 'brake')
     assert not refused.successful and 'not one of' in refused.reason, refused.reason
     time.sleep(0.3)
-    assert last_kind() == 'effort', 'a refused change changed nothing'
+    assert commands.count() == count, 'zero_effort (position actuation) sends no command'
     result = _set(probe, 'estop_action', 'hold')
     assert result.successful, result.reason
-    assert wait_until(lambda: last_kind() == 'position', 2.0), 'estop_action hold not applied'
+    assert wait_until(lambda: commands.count() > count + 5, 2.0), 'estop_action hold not applied'
+    assert len(commands.last().position) == 4 and not len(commands.last().effort)
     estop.publish(Bool(data=False))
     assert wait_until(lambda: _controller_status(diagnostics) == (0, 'active'), 5.0)
 

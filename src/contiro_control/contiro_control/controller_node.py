@@ -10,17 +10,20 @@ Thin ROS wrapper around the ROS-free core (``ritsmc``, ``fntsmc``, ``allocation`
 3. run ADO-RITSMC or FNTSMC (``controller``) with the tip IMU's specific force (/tip/imu);
 4. publish /servo/command (``servo_0..3``: ``position`` [rad] with ``rig.servo_actuation =
    position``, ``effort`` [N m] with ``torque``; config/rig.yaml, the value the bridge reads
-   too) and /controller/debug.
+   too) and /controller/debug. Every command of every mode below carries exactly that field
+   (the bridge rejects the other), efforts within ``rig.servo_torque_limit_nm``.
 
 Supervision:
 
 * no /arm/state yet: nothing is commanded (the servos keep what they have);
 * state but no reference yet: the controller holds the pose measured when it started;
 * safe hold (reasons ``stale_state``, ``stale_reference``, ``invalid_reference``): the servos
-  are position-commanded to the pose latched at entry, with the cables wound to the tensions
-  that balance the nominal gravity and backbone elasticity there (no control law, no
-  dependence on the stale input; also in torque actuation). Left only on fresh valid input: a
-  new state sample (``stale_state``) or a new valid reference message (the other two);
+  are commanded to hold the pose latched at entry with the cable tensions that balance the
+  nominal gravity and backbone elasticity there (no control law, no dependence on the stale
+  input): in position actuation the servo angles that wind the cables to those tensions, in
+  torque actuation the servo torques (tension x pulley radius, clipped to
+  ``rig.servo_torque_limit_nm``). Left only on fresh valid input: a new state sample
+  (``stale_state``) or a new valid reference message (the other two);
 * state age (``now - /arm/state`` sample stamp, ``controller.StateAgePolicy``): up to
   ``state_age_soft_periods`` control periods the law's command goes out as computed; from there
   to ``state_age_hard_s`` (default 50 ms) it is blended linearly towards the safe-hold command
@@ -34,9 +37,13 @@ Supervision:
   to its safe state), /diagnostics reports ERROR "inputs lost: commands stopped (<topics>)",
   /controller/debug mode 4; fresh inputs restart the law at the measured state with the
   bumpless blend below. A reference that never arrived is not lost (the start pose is held);
-* /estop (``std_msgs/Bool``, transient local): ``true`` latches the emergency stop
-  (``estop_action``: ``zero_effort`` = all servo torques 0, or ``hold`` = the safe-hold
-  command) until ``false`` is received;
+* /estop (``std_msgs/Bool``, transient local): ``true`` latches the emergency stop until
+  ``false`` is received. ``estop_action``: ``hold`` = the safe-hold command at the pose
+  measured at the e-stop (servo angles in position actuation, servo torques in torque
+  actuation); ``zero_effort`` = servo torques 0 in torque actuation, and in position actuation
+  no /servo/command at all (a goal angle cannot say "no effort", and the bridge rejects an
+  effort-only command there; the bridge itself switches the torque off on /estop). Either way
+  every command sent passes the bridge's check for ``rig.servo_actuation``;
 * servo output (``supervision.OutputGate``): /servo/output_active (``std_msgs/Bool``, latched,
   from the bridge) ``false`` means the bridge writes no goals (e-stop, not yet enabled, fault
   latched, bus lost, waiting for fresh commands). Then, after the e-stop check, every cycle
@@ -256,7 +263,9 @@ PARAMS = (
     ParamSpec(
         'estop_action',
         'zero_effort',
-        'what /estop does',
+        'what /estop commands: hold = the safe hold at the pose at the e-stop (angles or '
+        'torques per rig.servo_actuation); zero_effort = torques 0 in torque actuation, no '
+        '/servo/command in position actuation (the bridge switches the torque off)',
         choices=('zero_effort', 'hold'),
         live=True,
     ),
@@ -431,7 +440,12 @@ class ControllerNode(Node):
         self.hold_pose: np.ndarray | None = None
         self.hold_state_seq = -1
         self.hold_reference_seq = -1
+        # the latched safe hold: servo angles [rad] and servo torques [N m] (the one the
+        # actuation takes is sent)
         self.hold_command: np.ndarray | None = None
+        self.hold_command_effort: np.ndarray | None = None
+        self.estop_efforts = np.zeros(4)
+        self.torque_limit_nm = float(rig.servo_torque_limit_nm)
         self.start_pose: np.ndarray | None = None  # reference when there is none
         self.blend_offset = np.zeros(2)
         self.blend_t0 = 0.0
@@ -751,21 +765,34 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ commands
     def _publish_command(self, values: np.ndarray, kind: str) -> None:
-        """/servo/command from the preallocated message of ``kind`` (values copied in)."""
+        """/servo/command from the preallocated message of ``kind`` (values copied in).
+
+        Torques are clipped to ``rig.servo_torque_limit_nm``: the allocator caps the tensions
+        at limit / pulley radius, and that product times the radius can come out one rounding
+        step above the limit (e.g. 0.89 N m with a 12 mm pulley), which the bridge's strict
+        check would reject; the clip changes nothing else."""
         if kind == 'torque':
             message, view = self.msg_effort, self.command_effort
         else:
             message, view = self.msg_position, self.command_position
         if values is not view:
             view[:] = values
+        if kind == 'torque':
+            np.clip(view, -self.torque_limit_nm, self.torque_limit_nm, out=view)
         ns = self.get_clock().now().nanoseconds
         message.header.stamp.sec = ns // 1_000_000_000
         message.header.stamp.nanosec = ns % 1_000_000_000
         self.pub_command.publish(message)
 
-    def _hold_command_for(self, u: np.ndarray) -> np.ndarray:
-        """Servo angles that hold ``u`` with the cables balancing the static nominal load."""
-        return self._hold_for(u)[0]
+    def _publish_hold(self) -> None:
+        """The latched safe-hold command (``hold_command`` / ``hold_command_effort``)."""
+        assert self.hold_command is not None and self.hold_command_effort is not None
+        self._publish_hold_values(self.hold_command, self.hold_command_effort)
+
+    def _publish_hold_values(self, angles: np.ndarray, efforts: np.ndarray) -> None:
+        """A hold command in what the bridge takes for ``rig.servo_actuation``: the servo
+        angles in position actuation, the servo torques in torque actuation."""
+        self._publish_command(efforts if self.actuation == 'torque' else angles, self.actuation)
 
     def _hold_for(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(servo angles [rad], servo torques [N m])`` holding ``u`` against the static load."""
@@ -816,11 +843,12 @@ class ControllerNode(Node):
             if reason == 'state_age' and self.safe_pose is not None:
                 # the command the blend was fading towards: the hold at the last pose acted on
                 self.hold_pose = self.safe_pose.copy()
-                self.hold_command = self._safe_hold()[0].copy()
+                angles, efforts = self._safe_hold()
+                self.hold_command, self.hold_command_effort = angles.copy(), efforts.copy()
             else:
                 pose = self._measured_pose()
                 self.hold_pose = pose
-                self.hold_command = self._hold_command_for(pose)
+                self.hold_command, self.hold_command_effort = self._hold_for(pose)
         elif reason != 'state_age':
             self.resume_without_reset = False
         self.mode = MODE_HOLD
@@ -896,8 +924,7 @@ class ControllerNode(Node):
             if not decision.publish:
                 self._inputs_lost_cycle(now)
                 return
-            assert self.hold_command is not None
-            self._publish_command(self.hold_command, 'position')
+            self._publish_hold()
             self._publish_debug_mode(now, MODE_HOLD)
             return
         if self.mode == MODE_HOLD and self.hold_reason == 'state_age' and self.resume_without_reset:
@@ -937,10 +964,7 @@ class ControllerNode(Node):
             self.rig.max_bending_rad, self.rig.cable_stiffness_n_per_m, self.installed_n,
             self.gate_scratch, self.gate_angles, self.gate_efforts,
         )  # fmt: skip
-        if self.actuation == 'torque':  # the bridge takes only efforts in torque actuation
-            self._publish_command(self.gate_efforts, 'torque')
-        else:
-            self._publish_command(self.gate_angles, 'position')
+        self._publish_hold_values(self.gate_angles, self.gate_efforts)
         self.diagnostics.set_status(
             diag.WARN,
             'servo output off: holding the measured pose'
@@ -989,16 +1013,26 @@ class ControllerNode(Node):
         return ''
 
     def _estop_cycle(self, now: float) -> None:
+        """The latched e-stop (``estop_action``, see the module docstring): ``hold`` = the
+        safe-hold command at the pose latched at entry, in what the actuation takes;
+        ``zero_effort`` = servo torques 0 in torque actuation and no /servo/command at all in
+        position actuation (no goal angle means zero effort; the bridge switches the torque
+        off on /estop itself and would reject an effort-only command)."""
         if self.mode != MODE_ESTOP:
             pose = self._measured_pose() if self.state is not None else None
             self.hold_pose = pose
-            self.hold_command = None if pose is None else self._hold_command_for(pose)
+            if pose is None:
+                self.hold_command = self.hold_command_effort = None
+            else:
+                self.hold_command, self.hold_command_effort = self._hold_for(pose)
         self.mode = MODE_ESTOP
         self.diagnostics.set_status(diag.ERROR, 'emergency stop (latched until /estop false)')
         if self.estop_hold and self.hold_command is not None:
-            self._publish_command(self.hold_command, 'position')
-        else:
-            self._publish_command(np.zeros(4), 'torque')
+            self._publish_hold()
+        elif self.actuation == 'torque':
+            self.estop_efforts.fill(0.0)
+            self._publish_command(self.estop_efforts, 'torque')
+        # else position actuation, zero_effort (or hold before any state): nothing to send
         self._publish_debug_mode(now, MODE_ESTOP)
 
     def _start(self, now: float) -> None:
@@ -1101,8 +1135,8 @@ class ControllerNode(Node):
         except ValueError as error:  # cannot happen for validated inputs; never send garbage
             self.diagnostics.error(f'control step: {error}')
             self._enter_hold('control_fault', now)
-            assert self.hold_command is not None
-            self._publish_command(self.hold_command, 'position')
+            self._publish_hold()
+            self._publish_debug_mode(now, MODE_HOLD)
             return
         if self.safe_pose is None:
             self.safe_pose = np.zeros(2)
