@@ -24,7 +24,10 @@ controller:
     latency_compensation: true     # predict /arm/state to now: u + age * du (age from the stamp)
     latency_compensation_max_s: 0.03  # at most this age is extrapolated (load spikes: 50-200 ms)
     blend_s: 0.5                   # bumpless (re)start: reference blended from the measured pose
-    estop_action: zero_effort      # zero_effort | hold (position hold at the latched pose)
+    estop_action: zero_effort      # zero_effort | hold. hold: the safe hold at the pose at the
+                                   # e-stop (angles or torques per rig.servo_actuation);
+                                   # zero_effort: torques 0 in torque actuation, NO command in
+                                   # position actuation (the bridge turns the torque off itself)
     cables_preloaded: true         # the mock's cables carry the pretension at the contract angle
     measurement_filter: lowpass    # lowpass | notch | none (on /arm/state before the law)
     filter_frequency_hz: 15.0      # 2nd-order Butterworth: -8 dB at 25 Hz, -21 dB at 33 Hz
