@@ -439,3 +439,40 @@ def test_hold_safe_state_keeps_the_pose(launcher: Any, probe: Any, tmp_path: Pat
             client.close()
     finally:
         graph.close()
+
+
+def test_a_servo_that_does_not_answer_is_reported_and_retried_not_fatal(
+    launcher: Any, probe: Any, tmp_path: Path
+) -> None:
+    """A servo that misses its ping (powered off, or a reply lost on a loaded host) is a
+    connection failure: the bridge stays up, reports ERROR naming the ID, publishes nothing and
+    keeps trying; it does not exit as for a wrong configuration."""
+    graph = Graph(probe)
+    try:
+        device_dir = tmp_path / 'dev'
+        launcher.start(
+            'mock_hardware',
+            'mock_hardware_node',
+            MOCK_PARAMS,
+            {'interface': 'serial', 'device_dir': str(device_dir), 'camera_rate_hz': 0.0},
+        )
+        port = device_dir / 'dynamixel'
+        assert wait_until(port.exists, 30.0)
+        bridge = launcher.start(
+            'dynamixel_bridge',
+            'dynamixel_bridge',
+            BRIDGE_PARAMS,
+            {'port': str(port), 'rig.servo_ids': [1, 2, 3, 7], 'reconnect_period_s': 0.1},
+        )
+        assert wait_until(lambda: 'did not answer' in graph.value('last_error'), 30.0), (
+            bridge.output()
+        )
+        status = graph.bridge_status()
+        assert status is not None and status[0] == 2, status  # ERROR
+        assert '7' in graph.value('last_error')
+        time.sleep(1.0)
+        assert bridge.is_running(), bridge.output()
+        assert graph.states.count() == 0
+        assert graph.value('connection') == 'disconnected'
+    finally:
+        graph.close()

@@ -19,6 +19,7 @@ from contiro_drivers.dynamixel_bus_client import (
     ControlMode,
     DynamixelBusClient,
     ErrorBudget,
+    ServoMissingError,
     describe_hardware_error,
     latency_timer_info,
     wire_bytes_per_cycle,
@@ -68,11 +69,11 @@ def test_ping_finds_all_servos_with_their_model(rig: Rig, client: DynamixelBusCl
     assert client.latency.status.startswith('not applicable')
 
 
-def test_missing_id_is_refused_by_name(rig: Rig) -> None:
+def test_a_missing_id_is_reported_by_name_as_a_connection_failure(rig: Rig) -> None:
     c = rig.client(ids=(1, 2, 7, 4))
     c.open()
     try:
-        with pytest.raises(BusSetupError, match=r'servo ID\(s\) 7 '):
+        with pytest.raises(ServoMissingError, match=r'servo ID\(s\) 7 '):
             c.ping_all()
     finally:
         c.close()

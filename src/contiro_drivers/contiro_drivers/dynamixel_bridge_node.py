@@ -47,8 +47,11 @@ failures are tolerated for ``bus_error_tolerance_s`` (nothing is published meanw
 set-up and torque transactions are retried twice on a timeout); then the
 port is closed and reopened every ``reconnect_period_s`` until the servos answer again (no
 restart; while the port is gone the servos keep their last goal: the 2.0 Bus Watchdog(98) is
-not used). On SIGINT/SIGTERM ``shutdown()`` applies ``safe_state`` through the SDK directly
-(torque off by default).
+not used). A configured servo that does not answer its ping (at start-up or on a reconnect) is
+handled the same way: ERROR naming the ID, retried every ``reconnect_period_s``; only a bus
+that is the wrong thing (a servo of another model or firmware) makes the node refuse to start.
+On SIGINT/SIGTERM ``shutdown()`` applies ``safe_state`` through the SDK directly (torque off by
+default).
 
 Services: ~/enable_torque (std_srvs/SetBool), ~/reboot (std_srvs/Trigger, all servos; 2.0
 REBOOT, 1.0 Torque Limit recovery), ~/reset_fault (std_srvs/Trigger).

@@ -126,7 +126,12 @@ class BusError(RuntimeError):
 
 
 class BusSetupError(BusError):
-    """The bus is not what the configuration says (missing ID, wrong model): refuse to run."""
+    """The bus is not what the configuration says (wrong model, unusable set-up): refuse to run."""
+
+
+class ServoMissingError(BusError):
+    """A configured servo does not answer its ping: powered off, unplugged, or a reply lost on a
+    loaded host. Not a set-up refusal: the bridge reports it and keeps trying to connect."""
 
 
 class ControlMode(Enum):
@@ -574,7 +579,7 @@ class DynamixelBusClient:
     def ping_all(self) -> dict[int, int]:
         """Ping every configured ID; returns ID -> model number.
 
-        Raises BusSetupError naming the IDs that do not answer, and BusError on a port error.
+        Raises ServoMissingError naming the IDs that do not answer, and BusError on a port error.
         """
         models: dict[int, int] = {}
         missing: list[str] = []
@@ -588,7 +593,7 @@ class DynamixelBusClient:
                 continue
             models[dxl_id] = int(model)
         if missing:
-            raise BusSetupError(
+            raise ServoMissingError(
                 f'servo ID(s) {", ".join(missing)} did not answer a Protocol '
                 f'{self.protocol}.0 ping on {self.port_path} at {self.baud} baud'
             )
