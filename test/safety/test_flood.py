@@ -28,8 +28,10 @@ from contiro_bringup.faults import FLOOD_TOPICS, Flooder, GraphSession, figure, 
 #: be starved and lose messages (the figures would be its losses, not the graph's). The driver
 #: topics (/tip/*, /encoders/*, /servo/joint_states) come from the serial ports, which the
 #: flood does not touch; the loop timing is read from /controller/debug, which is not flooded.
+#: /servo/command (1000 messages a second in the flood) is not recorded either: the bridge
+#: counts every command it refuses (non-finite, outside the encoder range, over the torque
+#: limit) in commands_rejected on /diagnostics, and that count must not grow.
 RECORDED_TOPICS = (
-    '/servo/command',
     '/controller/debug',
     '/planner/reference',
     '/obstacles/odom',
@@ -86,10 +88,18 @@ def test_flood_10x_every_input_topic(session: GraphSession) -> None:
     report = flooder.result(timeout_s=10.0)
     during = _loop(session, flood_start, flood_end)
     session.wait_streaming(
-        ['/servo/command', '/planner/reference', '/obstacles/odom', '/controller/debug'],
-        timeout_s=5.0,
+        ['/planner/reference', '/obstacles/odom', '/controller/debug'], timeout_s=5.0
     )
     session.sleep(2.0)
+    rejected = session.diagnostic_values('dynamixel_bridge', 'commands_rejected', since)
+    assert rejected, 'no commands_rejected count from the bridge on /diagnostics'
+    before = [int(v) for t, v in rejected if t < flood_start]
+    figure(
+        'case9 commands the bridge refused during the flood',
+        int(rejected[-1][1]) - (before[-1] if before else 0),
+        '',
+        '0',
+    )
 
     # The rate each topic had during the flood, as a multiple of its live rate.
     achieved = {
@@ -139,6 +149,7 @@ def test_flood_10x_every_input_topic(session: GraphSession) -> None:
     assert during['age_p50_s'] <= STATE_AGE_P50_BOUND_S, during
     assert active >= MIN_ACTIVE_FRACTION, counts
     assert all(g <= RSS_GROWTH_BOUND_B for g in growth.values()), growth
+    assert int(rejected[-1][1]) == (before[-1] if before else 0), rejected
     session.assert_invariants(
         since, 'case 9 flood', {'flood start': flood_start, 'flood end': flood_end}
     )

@@ -381,6 +381,21 @@ class GraphSession:
                     )
         return out
 
+    def diagnostic_values(
+        self, node: str, key: str, since_s: float = -math.inf
+    ) -> list[tuple[float, str]]:
+        """``(receive_s, value)`` of one key of ``node``'s /diagnostics status, per report."""
+        name = DIAGNOSTIC_NAMES.get(node, node).lstrip('/')
+        messages, times = self.series('/diagnostics', since_s)
+        return [
+            (received, value.value)
+            for array, received in zip(messages, times, strict=True)
+            for status in array.status
+            if status.name.lstrip('/') == name
+            for value in status.values
+            if value.key == key
+        ]
+
     def debug_fields(
         self, names: Sequence[str], since_s: float = -math.inf
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -558,7 +573,11 @@ class GraphSession:
             ]
             if bad:
                 found.append(Violation('non-finite', f'{len(bad)} messages on {topic}: {bad[0]}'))
-        commands, command_times = self.series('/servo/command', since_s)
+        commands, command_times = (
+            self.series('/servo/command', since_s)
+            if '/servo/command' in self.recordings
+            else ([], [])
+        )
         worst = max((abs(v) for m in commands for v in m.position), default=0.0)
         if not worst < SERVO_ANGLE_LIMIT_RAD:
             outside = [
