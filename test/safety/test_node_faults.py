@@ -108,7 +108,9 @@ def _bump(session: GraphSession, on_s: float) -> tuple[float, float, float]:
     )
     ref_x, ref_y = v['reference_x_rad'], v['reference_y_rad']
     meas_x, meas_y, mode = v['measured_x_rad'], v['measured_y_rad'], v['mode']
-    active = np.flatnonzero((mode == 1.0) & (times >= on_s - 1.0))
+    # The first cycle of the law once the servos are on again (a controller that ran its law
+    # while the output was off restarts it from the measured pose when the output comes on).
+    active = np.flatnonzero((mode == 1.0) & (times >= on_s - 0.02))
     assert active.size, 'the controller never became active after the restart'
     first = active[0]
     reference_jump = float(np.hypot(ref_x[first] - meas_x[first], ref_y[first] - meas_y[first]))
@@ -173,7 +175,7 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     active = session.wait_for(
         '/controller/debug',
         lambda m: debug_value(m, 'mode') == 1.0,
-        since_s=on[1] - 1.0,
+        since_s=on[1] - 0.02,
         timeout_s=10.0,
     )
     assert active is not None, f'{node} restarted: the control law not running within 10 s'
