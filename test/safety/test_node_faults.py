@@ -194,11 +194,11 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
         'rad/s',
         'not bounded: see docs/safety.md',
     )
-    session.sleep(2.5)
+    session.sleep(max(0.0, on[1] + 4.5 - session.now()))
     times, error = session.tracking_error(on[1])
-    tail = error[times >= on[1] + 3.0]
+    tail = error[(times >= on[1] + 3.0) & (times <= on[1] + 4.5)]
     figure(
-        f'case4 {node} restart: tracking error 3-4 s after torque on (max)',
+        f'case4 {node} restart: tracking error 3-4.5 s after torque on (max)',
         float(np.nanmax(tail)) if np.isfinite(tail).any() else math.nan,
         'mrad',
         scale=1e3,
