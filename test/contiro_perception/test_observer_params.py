@@ -278,23 +278,6 @@ def test_a_bad_params_file_exits_2_naming_the_parameter(
     assert named in output, output[-2000:]
 
 
-def set_remote(probe: Any, node_name: str, name: str, value: object) -> Any:
-    """``set_parameters`` on a running node through its service (from the probe's context)."""
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-
-    client = probe.node.create_client(SetParameters, f'/{node_name}/set_parameters')
-    try:
-        assert client.wait_for_service(timeout_sec=20.0), f'{node_name} has no parameter service'
-        message = Parameter(name, value=value).to_parameter_msg()
-        request = SetParameters.Request(parameters=[message])
-        future = client.call_async(request)
-        assert wait_until(future.done, timeout_s=20.0), 'set_parameters timed out'
-        return future.result().results[0]
-    finally:
-        probe.node.destroy_client(client)
-
-
 def _stamp(t_s: float) -> Any:
     from builtin_interfaces.msg import Time
 
@@ -348,18 +331,18 @@ def test_a_live_rate_and_gate_change_is_seen_on_the_output(launcher: Any, probe:
     start = time.monotonic()
     feed(3.0)
     fast = rate_hz(start)
-    result = set_remote(probe, 'observer', 'publish_rate_hz', 10.0)
+    result = probe.set_parameter('observer', 'publish_rate_hz', 10.0)
     assert result.successful, result.reason
     time.sleep(0.2)
     start = time.monotonic()
     feed(3.0)
     slow = rate_hz(start)
     before = gate_rejections()
-    result = set_remote(probe, 'observer', 'gate_chi2', 0.1)  # a 0.2-sigma gate: most rejected
+    result = probe.set_parameter('observer', 'gate_chi2', 0.1)  # a 0.2-sigma gate: most rejected
     assert result.successful, result.reason
     feed(2.5)
     after = gate_rejections()
-    refused = set_remote(probe, 'observer', 'estimator', 'kalman')
+    refused = probe.set_parameter('observer', 'estimator', 'kalman')
     print(
         f'\n/obstacles/odom static_0 {fast:.1f} Hz at 50 Hz, {slow:.1f} Hz at 10 Hz; '
         f'gate rejections {before} -> {after}; estimator change: {refused.reason}'

@@ -206,22 +206,6 @@ def test_a_bad_params_file_exits_2_naming_the_parameter(
     assert named in output, output[-2000:]
 
 
-def set_remote(probe: Any, node_name: str, name: str, value: object) -> Any:
-    """``set_parameters`` on a running node through its service (from the probe's context)."""
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-
-    client = probe.node.create_client(SetParameters, f'/{node_name}/set_parameters')
-    try:
-        assert client.wait_for_service(timeout_sec=20.0), f'{node_name} has no parameter service'
-        message = Parameter(name, value=value).to_parameter_msg()
-        future = client.call_async(SetParameters.Request(parameters=[message]))
-        assert wait_until(future.done, timeout_s=20.0), 'set_parameters timed out'
-        return future.result().results[0]
-    finally:
-        probe.node.destroy_client(client)
-
-
 def test_live_rate_and_budget_changes_are_seen_on_the_outputs(launcher: Any, probe: Any) -> None:
     """replan_rate_hz 20 -> 10 Hz halves the /planner/reference rate; min_samples = samples
     pins the anytime budget at the nominal K (1024 in config/replanner.yaml), as /planner/stats
@@ -274,21 +258,21 @@ def test_live_rate_and_budget_changes_are_seen_on_the_outputs(launcher: Any, pro
     start = time.monotonic()
     feed(3.0)
     fast = rate_hz(start)
-    result = set_remote(probe, 'replanner', 'replan_rate_hz', 10.0)
+    result = probe.set_parameter('replanner', 'replan_rate_hz', 10.0)
     assert result.successful, result.reason
     feed(0.3)
     start = time.monotonic()
     feed(3.0)
     slow = rate_hz(start)
     floor_before = column('min_samples', 0.0)
-    result = set_remote(probe, 'replanner', 'min_samples', nominal)
+    result = probe.set_parameter('replanner', 'min_samples', nominal)
     assert result.successful, result.reason
     feed(0.3)
     start = time.monotonic()
     feed(2.0)
     floor_after = column('min_samples', start)
     samples_after = column('samples', start)
-    refused = set_remote(probe, 'replanner', 'min_samples', 4096)
+    refused = probe.set_parameter('replanner', 'min_samples', 4096)
     print(
         f'\n/planner/reference {fast:.1f} Hz at 20 Hz, {slow:.1f} Hz at 10 Hz; stats min_samples '
         f'{sorted(set(floor_before))} -> {sorted(set(floor_after))}, samples after '

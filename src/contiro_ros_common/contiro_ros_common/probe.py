@@ -86,6 +86,29 @@ class RosProbe:
             lambda: [t for t in topics if self.publisher_count(t) == 0], timeout_s
         )
 
+    def set_parameter(self, node_name: str, name: str, value: Any, timeout_s: float = 20.0) -> Any:
+        """``set_parameters`` on a running node through its service; the SetParametersResult
+        (``successful``, ``reason``)."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        client = self.node.create_client(SetParameters, f'/{node_name}/set_parameters')
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                raise TimeoutError(f'{node_name} offers no set_parameters service')
+            request = SetParameters.Request(
+                parameters=[Parameter(name, value=value).to_parameter_msg()]
+            )
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout_s
+            while not future.done() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if not future.done():
+                raise TimeoutError(f'set_parameters {name} on {node_name} timed out')
+            return future.result().results[0]
+        finally:
+            self.node.destroy_client(client)
+
     def close(self) -> None:
         # The context first: that ends the spin loop; then the executor and the node.
         rclpy.try_shutdown(context=self.context)
