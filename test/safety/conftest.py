@@ -91,7 +91,10 @@ def session(
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    # The cases on a running graph start real processes and take minutes; the static checks
+    # of test_stream_stalls.py do neither.
     for item in items:
-        if Path(str(item.fspath)).parent.name == 'safety':
+        uses_graph = 'session' in getattr(item, 'fixturenames', ())
+        if Path(str(item.fspath)).parent.name == 'safety' and uses_graph:
             item.add_marker(pytest.mark.ros)
             item.add_marker(pytest.mark.slow)
