@@ -20,7 +20,9 @@ replanner:
                                 # straighten out of its way (paper: horizon 1-5 s; its N = 10)
     step_s: 0.0                 # 0 = rig.mpc_step_s (paper dt = 0.05 s)
     confidence: 0.95            # chance-constraint level (paper: 95-99 %)
-    safety_distance_m: 0.01
+    safety_distance_m: 0.03     # arm surface to obstacle surface [m], on top of the chance margin:
+                                # covers the tracking error's peaks (MaxAE ~13 mm) and a degraded
+                                # loop under faults (docs/safety.md); 0.01 left 12-34 mm
     seed: 0
     # Dynamics the plans may ask of this arm. The O path needs |du| ~ 0.2 rad/s; the servos could
     # spin ~3 rad/s in bending-vector terms, far more than the position loop and the flexible
