@@ -18,9 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-pytest.importorskip('rclpy')
-
 import rclpy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool

@@ -16,9 +16,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-pytest.importorskip('rclpy')
-
 import rclpy
 import yaml
 from rclpy.parameter import Parameter

@@ -18,8 +18,6 @@ from collections.abc import Iterator
 
 import pytest
 
-pytest.importorskip('rclpy')
-
 from contiro_bringup.launcher import GraphRunner, load_graph
 from contiro_ros_common.process import config_dir, wait_until
 
