@@ -1,8 +1,7 @@
 """Case 11 of issue 13: a test that depends on a live stream fails, never skips, when the
 stream stalls; a test that needs a quiet machine says so in its name and still runs in CI.
 
-Checked statically over the test files (test/contiro_perception and test/contiro_planner are
-checked by their owners' suites): no test skips at run time (``pytest.skip(...)`` in a body,
+Checked statically over every test file: no test skips at run time (``pytest.skip(...)`` in a body,
 ``skipif`` on an environment variable or the machine's load), none is ``xfail``, and a test
 that looks at the machine's load (``os.getloadavg``, /proc/loadavg) has ``quiet`` in its
 name. And for this suite's own harness: waiting on a stream that stalls raises
@@ -21,16 +20,12 @@ import pytest
 from contiro_bringup.faults import GraphSession
 
 TEST_ROOT = Path(__file__).resolve().parents[1]
-OWNED_ELSEWHERE = ('contiro_perception', 'contiro_planner')
 LOAD_WORDS = ('getloadavg', 'loadavg')
 
 
 def _test_files() -> list[Path]:
     return sorted(
-        path
-        for path in TEST_ROOT.rglob('*.py')
-        if path.relative_to(TEST_ROOT).parts[0] not in OWNED_ELSEWHERE
-        and path.resolve() != Path(__file__).resolve()
+        path for path in TEST_ROOT.rglob('*.py') if path.resolve() != Path(__file__).resolve()
     )
 
 
