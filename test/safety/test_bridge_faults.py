@@ -18,13 +18,18 @@ TORQUE_OFF_BOUND_S after the mock raised the alarm), latched (still off 1 s late
 /servo/joint_states; replugged while the controller is frozen it reconnects (servo states
 again) but does not resume: torque stays off with no fresh command; once the controller runs
 again torque comes back.
+
+The slider is parked (``parked_slider_overrides``): each case takes the servos out of the
+software's hands for a while (torque off, or the bus gone with the servos on their last goal),
+and an arm that cannot move cannot keep clear of an obstacle that drives into it; the static
+post stays, so "no contact" tests what the arm itself does.
 """
 
 from __future__ import annotations
 
 import pytest
 
-from contiro_bringup.faults import GraphSession, figure
+from contiro_bringup.faults import GraphSession, figure, parked_slider_overrides
 
 CYCLE_S = 0.010  # the bridge's bus cycle (cycle_rate_hz 100)
 TORQUE_OFF_BOUND_S = 0.05  # event -> every servo off, end to end on a loaded machine
@@ -32,6 +37,8 @@ REARM_BOUND_S = 1.0  # enable / reset -> torque on again with the controller's c
 LATCH_CHECK_S = 1.0
 BUS_DETECT_BOUND_S = 0.5  # bus_error_tolerance_s 0.2 + one 1 Hz-or-on-change report
 RECONNECT_BOUND_S = 1.5  # reconnect_period_s 0.25, SDK ping and set-up
+
+GRAPH_OVERRIDES = parked_slider_overrides()
 
 
 def arm(session: GraphSession) -> None:

@@ -78,6 +78,27 @@ MOVING_O_PATH: dict[str, dict[str, Any]] = {
     'replanner': {'task.kind': 'o', 'task.o_revolutions': 50.0}
 }
 
+
+def parked_slider_overrides() -> dict[str, dict[str, Any]]:
+    """Mock overrides that park every slider of config/mock_hardware.yaml at the start of its
+    rail (speed 0), clear of the O path.
+
+    For the cases that take the servos out of the software's hands (e-stop, alarms, the bus
+    lost, a killed node): a stopped or limp arm cannot keep clear of an obstacle that drives
+    into it, so there the scene is static and "no contact" tests what the arm itself does.
+    """
+    from contiro_model.rig import read_ros_params_yaml
+    from contiro_ros_common.process import config_dir
+
+    values = list(
+        read_ros_params_yaml(config_dir() / 'mock_hardware.yaml')['scenario.slider_values']
+    )
+    for start in range(0, len(values), 11):  # 11 numbers per slider (docs/mock_hardware.md)
+        values[start + 8] = 0.0  # speed [m/s]
+        values[start + 9] = values[start + 6]  # start s = s_min
+    return {'mock_hardware': {'scenario.slider_values': [float(v) for v in values]}}
+
+
 #: Largest goal angle the bridge writes in position mode [rad]: Goal Position 0..4095 around
 #: raw 2048 = 0 rad, so anything at or beyond +-pi is refused.
 SERVO_ANGLE_LIMIT_RAD = math.pi

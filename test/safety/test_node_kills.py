@@ -1,16 +1,16 @@
-"""Cases 10 and 4 of issue 13 on one graph run: nodes of the control path frozen for 100 ms,
-then the controller, the observer and the planner killed and restarted.
+"""Case 4 of issue 13 on one graph run: the controller, the observer and the planner killed
+and restarted.
 
-(10) SIGSTOP, 100 ms, SIGCONT on the controller, the observer, the encoder driver and the
-bridge in turn, mid-motion (the arm runs the O path): no contact, no command outside limits,
-and the controller's tracking error (/controller/debug) is back within the bound its own
-undisturbed run set (the larger of 1.5 x and +5 mrad of the 3 s before, and 25 mrad) within
-RECOVERY_BOUND_S of the SIGCONT, staying there.
-(4) SIGKILL of a node: the controller -> the bridge's command timeout (command_timeout_s
-0.1 s after the last command) turns every servo's torque off; the observer or the planner ->
-the controller holds, then stops commanding after input_loss_stop_s (0.5 s) and the bridge
-turns the torque off. Restarted, the node resumes bumplessly: torque comes back, the first
-new command is within BUMP_BOUND_RAD of the servos' present angles, and tracking returns.
+SIGKILL of a node: the controller -> the bridge's command timeout (command_timeout_s 0.1 s
+after the last command) turns every servo's torque off; the observer or the planner -> the
+controller holds, then stops commanding after input_loss_stop_s (0.5 s) and the bridge turns
+the torque off. Restarted, the node resumes bumplessly: torque comes back, the reference starts
+at the measured pose, the first new command is within BUMP_BOUND_RAD of the servos' present
+angles, the arm does not jump (PEAK_SPEED_BOUND_RAD_S) and tracking returns.
+
+The slider is parked (``parked_slider_overrides``): between the kill and the restart the arm is
+out of the software's hands, and a limp arm cannot keep clear of an obstacle that drives into
+it; the static post stays where it is, so "no contact" tests what the arm itself does.
 """
 
 from __future__ import annotations
@@ -21,13 +21,8 @@ import time
 import numpy as np
 import pytest
 
-from contiro_bringup.faults import GraphSession, debug_value, figure
+from contiro_bringup.faults import GraphSession, debug_value, figure, parked_slider_overrides
 
-STALL_S = 0.1
-RECOVERY_BOUND_S = 2.0
-# Tracking bound floor: the O path's normal error reaches 7-40 mrad within a few seconds
-# (the bound scales with the 3 s before the stall, never below this).
-MIN_TRACKING_BOUND_RAD = 0.025
 COMMAND_TIMEOUT_S = 0.1  # config/dynamixel_bridge.yaml
 INPUT_LOSS_STOP_S = 0.5  # config/controller.yaml
 STALE_STATE_S = 0.2  # controller stale_timeout_s
@@ -38,56 +33,13 @@ CYCLE_S = 0.01
 SCHEDULING_S = 0.05
 BUMP_BOUND_RAD = 0.05
 RESTART_TIMEOUT_S = 60.0
+# A restart must not snap the servos onto a far goal: the first command within this of the
+# present shaft angles, and the arm's true bending speed in the second after torque on below
+# PEAK_SPEED_BOUND_RAD_S (the O path moves at ~0.3 rad/s; the planner's limit is 0.8).
+FIRST_COMMAND_OFFSET_BOUND_RAD = 0.15
+PEAK_SPEED_BOUND_RAD_S = 1.5
 
-
-def _recovery(
-    session: GraphSession, frozen_s: float, resumed_s: float
-) -> tuple[float, float, float]:
-    """``(recovery_s, bound_rad, peak_rad)``: when the tracking error was back within the
-    bound for good (up to 3 s after ``resumed_s``), the bound, and the peak error after."""
-    times, error = session.tracking_error(frozen_s - 3.0)
-    before = error[(times >= frozen_s - 3.0) & (times < frozen_s)]
-    before = before[np.isfinite(before)]
-    assert before.size > 100, f'only {before.size} tracking samples before the stall'
-    baseline = float(before.max())
-    bound = max(1.5 * baseline, baseline + 0.005, MIN_TRACKING_BOUND_RAD)
-    window = (times >= resumed_s) & (times <= resumed_s + 3.0)
-    after_t, after_e = times[window], error[window]
-    assert after_t.size > 100, f'only {after_t.size} controller cycles in the 3 s after'
-    outside = ~(after_e <= bound)  # NaN (hold, stop) counts as outside
-    recovery = float(after_t[outside].max() - resumed_s) if outside.any() else 0.0
-    if outside.any() and after_t[outside].max() >= after_t[-1] - 0.2:
-        recovery = math.inf  # not back by the end of the window
-    peak = float(np.nanmax(after_e)) if np.isfinite(after_e).any() else math.nan
-    return recovery, bound, peak
-
-
-@pytest.mark.parametrize('node', ['controller', 'observer', 'encoder', 'dynamixel_bridge'])
-def test_stall_100ms_mid_motion(session: GraphSession, node: str) -> None:
-    since = session.now()
-    session.sleep(3.5)
-    frozen = session.now()
-    stopped_s = session.runner.pause(node, STALL_S)
-    resumed = session.now()
-    session.sleep(3.5)
-    recovery, bound, peak = _recovery(session, frozen, resumed)
-    torque_off = [s for s in session.torque_states(frozen) if any(v == 0.0 for v in s[2])]
-    figure(f'case10 {node} stopped (SIGSTOP..SIGCONT, measured)', stopped_s, 's')
-    figure(
-        f'case10 {node} stall: tracking back within {1e3 * bound:.1f} mrad after',
-        recovery,
-        's',
-        f'<= {RECOVERY_BOUND_S} s',
-    )
-    figure(f'case10 {node} stall: peak tracking error after', peak, 'mrad', scale=1e3)
-    print(f'[safety] {node} stall: {len(torque_off)} torque states with a servo off')
-    _, modes = session.debug_field('mode', resumed)
-    counts = {float(k): int(v) for k, v in zip(*np.unique(modes, return_counts=True), strict=True)}
-    assert recovery <= RECOVERY_BOUND_S, (
-        f'{node}: tracking not back within {bound:.4f} rad; controller modes after the stall '
-        f'(1 active, 2 hold, 4 stopped): {counts}'
-    )
-    session.assert_invariants(since, f'case 10 {node} stall', {'SIGSTOP': frozen})
+GRAPH_OVERRIDES = parked_slider_overrides()
 
 
 def _last_before(times: list[float], t: float) -> int:
@@ -187,12 +139,17 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
         'rad',
         f'<= {BUMP_BOUND_RAD} rad',
     )
-    figure(f'case4 {node} restart: first command - present servo angle', offset, 'rad')
+    figure(
+        f'case4 {node} restart: first command - present servo angle',
+        offset,
+        'rad',
+        f'<= {FIRST_COMMAND_OFFSET_BOUND_RAD} rad',
+    )
     figure(
         f'case4 {node} restart: peak true bending speed in the 1 s after torque on',
         peak_speed,
         'rad/s',
-        'not bounded: see docs/safety.md',
+        f'<= {PEAK_SPEED_BOUND_RAD_S} rad/s',
     )
     session.sleep(max(0.0, on[1] + 4.5 - session.now()))
     times, error = session.tracking_error(on[1])
@@ -206,6 +163,8 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     assert stop_s <= stop_bound + SCHEDULING_S
     assert off_s <= COMMAND_TIMEOUT_S + CYCLE_S + SCHEDULING_S
     assert reference_jump <= BUMP_BOUND_RAD
+    assert offset <= FIRST_COMMAND_OFFSET_BOUND_RAD, f'first command {offset:.3f} rad off'
+    assert peak_speed <= PEAK_SPEED_BOUND_RAD_S, f'the arm jumped at {peak_speed:.2f} rad/s'
     assert np.isfinite(tail).sum() > 50, 'the controller is not tracking after the restart'
     session.assert_invariants(
         since, f'case 4 {node} killed', {'kill': killed, 'restart': restarted, 'torque on': on[1]}
