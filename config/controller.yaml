@@ -24,6 +24,10 @@ controller:
     latency_compensation: true     # predict /arm/state to now: u + age * du (age from the stamp)
     latency_compensation_max_s: 0.03  # at most this age is extrapolated (load spikes: 50-200 ms)
     blend_s: 0.5                   # bumpless (re)start: reference blended from the measured pose
+    command_slew_rad_s: 4.0        # position actuation: published servo angles move at most this
+                                   # fast (MX-64 no-load 6.6 rad/s; normal tracking peaks at
+                                   # 2.1-3.3 rad/s); every (re)start of the output starts from
+                                   # the present angles (/servo/joint_states)
     estop_action: zero_effort      # zero_effort | hold. hold: the safe hold at the pose at the
                                    # e-stop (angles or torques per rig.servo_actuation);
                                    # zero_effort: torques 0 in torque actuation, NO command in

@@ -39,6 +39,7 @@ from contiro_control.controller_node import (
     PARAMS,
     ControllerNode,
 )
+from contiro_drivers import dynamixel_units as du
 from contiro_drivers.dynamixel_bridge_node import DynamixelBridgeNode
 from contiro_drivers.dynamixel_bus_client import ControlMode, DynamixelBusClient
 from contiro_model.dynamics import NominalDynamics
@@ -188,6 +189,7 @@ LIVE: dict[str, tuple[Any, Callable[[ControllerNode], Any]]] = {
     'latency_compensation': (False, lambda n: n.latency_compensation),
     'latency_compensation_max_s': (0.01, lambda n: n.latency_compensation_max_s),
     'blend_s': (1.0, lambda n: n.blend_s),
+    'command_slew_rad_s': (2.0, lambda n: n.limiter.slew_rad_s),
     'estop_action': ('hold', lambda n: 'hold' if n.estop_hold else 'zero_effort'),
     'measurement_filter': ('notch', lambda n: n.filter.kind),
     'filter_frequency_hz': (10.0, lambda n: n.filter.frequency_hz),
@@ -418,10 +420,12 @@ def test_live_filter_and_spring_anchor_change_the_command(
         )  # fmt: skip
         return out
 
-    np.testing.assert_allclose(h.commands[-1][2], expected(node.u_filt), atol=1e-12)
+    # the angles the law asks for (before the range clamp and the slew limit; the arm here does
+    # not move, so the law winds the cables up faster than the slew limit lets the output go)
+    np.testing.assert_allclose(node.command_target, expected(node.u_filt), atol=1e-12)
     assert h.set('spring_anchor', 'reference').successful
     h.run(0.01, u=u, reference=target)
-    np.testing.assert_allclose(h.commands[-1][2], expected(target), atol=1e-12)
+    np.testing.assert_allclose(node.command_target, expected(target), atol=1e-12)
     assert np.max(np.abs(expected(target) - expected(node.u_filt))) > 0.01
 
     # a new cutoff: the filter is rebuilt, its output continues (constant input: no step)
@@ -469,7 +473,8 @@ def test_inputs_lost_stop_then_resume_bumplessly_at_the_measured_pose(
     print(f'last /arm/state -> last /servo/command: {stop_after:.3f} s (0.05 + 0.5 s)')
     assert 0.5 <= stop_after <= 0.05 + 0.5 + 0.03
     assert h.mode() == MODE_STOPPED
-    held = h.commands[-1][2]
+    assert h.node.hold_command is not None
+    held = h.node.hold_command.copy()  # the latched hold (the published angles approach it)
     # the bridge's safe state meanwhile: the arm sags to another pose
     u1 = np.array([0.08, -0.12])
     # state back, plan still stale: still stopped (one input back is not enough)
@@ -739,6 +744,8 @@ class Contract:
         self.checks = [BridgeCheck(actuation, p, torque_limit_nm) for p in (1, 2)]
         self.label = ''
         self.per_label: dict[str, list[np.ndarray]] = {}
+        # position actuation: the angles asked for, before the range clamp and the slew limit
+        self.targets: dict[str, list[np.ndarray]] = {}
         self.modes: dict[str, set[float]] = {}
         self.rejected: list[str] = []
         recorder = h.node.pub_command.publish
@@ -753,6 +760,8 @@ class Contract:
                     self.rejected.append(f'{self.label}: {kind} {error}')
             if values is not None:
                 self.per_label.setdefault(self.label, []).append(values)
+                target = h.node.command_target if actuation == 'position' else values
+                self.targets.setdefault(self.label, []).append(target.copy())
             recorder(message)
 
         h.node.pub_command.publish = check  # type: ignore[method-assign]
@@ -873,7 +882,8 @@ def test_every_servo_command_passes_the_bridge_check(
         if label in held:
             pose = held[label]
             expected = hold_efforts(pose) if actuation == 'torque' else hold_command(pose)
-            np.testing.assert_allclose(commands[-1], expected, atol=1e-9, err_msg=label)
+            # the hold asked for (the published angles approach it at command_slew_rad_s)
+            np.testing.assert_allclose(c.targets[label][-1], expected, atol=1e-9, err_msg=label)
     assert int(h.node.diagnostics.counters.get('state_age_blend_cycles', 0)) >= 5
     largest = max(float(np.max(np.abs(v))) for cs in c.per_label.values() for v in cs)
     print(f'{actuation}: largest |command| {largest:.3f} (limit {RIG.servo_torque_limit_nm} N m)')
@@ -955,3 +965,110 @@ def test_saturated_torques_at_a_low_limit_pass_the_bridge_check(
         f'{u.tolist()} needs {need:.3f} N m, sent {last.round(3).tolist()}'
     )
     assert float(np.max(np.abs(last))) == pytest.approx(limit_nm)
+
+
+# ------------------------------------------------------------------ servo command limits
+def _servo_state(h: Harness, angles: np.ndarray) -> None:
+    """/servo/joint_states as the bridge publishes it: the present shaft angles [rad]."""
+    message = JointState()
+    message.name = ['servo_0', 'servo_1', 'servo_2', 'servo_3']
+    message.position = [float(x) for x in angles]
+    message.velocity = [0.0] * 4
+    message.effort = [0.0] * 4
+    h.node._on_servo_state(message)
+
+
+def test_rearm_with_slack_cables_ramps_from_the_present_shaft_angles(
+    controller: Callable[..., Harness],
+) -> None:
+    """Torque off (the bridge's output off: e-stop, alarm or command timeout), the cables go
+    slack and the shafts are back-driven 1.5 rad from the hold at the arm's pose; on the re-arm
+    the commands start at the present shaft angles and ramp at <= command_slew_rad_s to the
+    law's command, every one inside the bridge's range."""
+    h = controller()
+    node = h.node
+    slew = float(node.get_parameter('command_slew_rad_s').value)
+    u = np.array([0.25, -0.1])
+    hold = hold_command(u)
+    present = hold + np.array([-1.5, 1.5, -1.5, 1.5])  # the slack taken by the back-driven shafts
+    shafts = hold.copy()
+
+    def cycle() -> None:
+        h.t += DT
+        _servo_state(h, shafts)
+        h.reference(u)
+        h.state(u)
+
+    for _ in range(100):
+        cycle()
+        shafts[:] = h.commands[-1][2]  # torque on: the servos follow their goal
+    assert h.mode() == MODE_ACTIVE
+    h.output(False)
+    shafts[:] = present
+    for _ in range(50):
+        cycle()
+    assert h.mode() == MODE_OUTPUT_OFF
+    h.output(True)
+    n = len(h.commands)
+    at_enable = shafts.copy()
+    asked = []
+    for _ in range(150):
+        cycle()
+        asked.append(node.command_target.copy())  # the law's angles before the limits
+        shafts[:] = h.commands[-1][2]  # the servo tracks its goal (no faster than commanded)
+    after = np.array([c[2] for c in h.commands[n:]])
+    times = np.array([c[0] for c in h.commands[n:]])
+    first_step = float(np.max(np.abs(after[0] - at_enable)))
+    rates = np.max(np.abs(np.diff(after, axis=0)), axis=1) / np.diff(times)
+    far = float(np.max(np.abs(hold - at_enable)))
+    settled = next(k for k, c in enumerate(after) if np.max(np.abs(c - asked[k])) < 1e-9)
+    final = float(np.max(np.abs(after[-1] - hold_command(u))))
+    print(
+        f'\n[slack re-arm] present shafts {far:.3f} rad from the hold at the pose; first command '
+        f'{first_step:.4f} rad from the present angle (limit {slew} rad/s x {DT} s); peak command '
+        f'rate {rates.max():.3f} rad/s; on the law command after {settled * DT:.2f} s; '
+        f'|command| max {np.abs(after).max():.3f} rad; final {final:.2e} rad from the hold; '
+        f'slew-limited cycles {node.diagnostics.counters["command_slew_limited_cycles"]}'
+    )
+    assert first_step <= slew * DT + 1e-12
+    assert np.all(rates <= slew + 1e-9), rates.max()
+    assert np.all(np.abs(after) < math.pi)
+    assert far / slew - 0.05 <= settled * DT <= far / slew + 0.2
+    assert final < 0.01
+    assert node.diagnostics.values['command_start_from'] == 'present'
+    assert node.diagnostics.counters['command_slew_limited_cycles'] >= settled - 1
+
+
+def test_commands_beyond_the_encoder_range_are_clamped_and_counted(
+    controller: Callable[..., Harness],
+) -> None:
+    """A large bend the arm does not follow (slack cables, a blocked arm): the law winds the
+    cables up to its tension cap, i.e. servo angles beyond +-pi; the published ones stay inside
+    the range the bridge writes, every one passes both protocols' Goal Position conversion."""
+    h = controller()
+    node = h.node
+    u, goal = np.array([1.3, 0.0]), np.array([1.55, 0.0])
+    targets: list[float] = []
+    published: list[np.ndarray] = []
+    for _ in range(300):
+        h.t += DT
+        h.reference(goal)
+        h.state(u)
+        targets.append(float(np.max(np.abs(node.command_target))))
+        published.append(h.commands[-1][2])
+    largest = float(np.max(np.abs(published)))
+    print(
+        f'\n[range clamp] largest target {max(targets):.3f} rad, largest published {largest:.4f}'
+        f' rad, clamped cycles {node.diagnostics.counters["command_clamped_cycles"]}'
+    )
+    assert max(targets) > math.pi  # the case this guards
+    assert largest <= math.pi - 0.01 + 1e-12
+    for values in published:  # the bridge's Goal Position conversions (strict: raise outside)
+        for protocol in (1, 2):
+            raw = (
+                du.p1_rad_to_goal_position_raw(values)
+                if protocol == 1
+                else du.p2_rad_to_goal_position_raw(values)
+            )
+            assert int(raw.min()) >= 0 and int(raw.max()) <= 4095
+    assert node.diagnostics.counters['command_clamped_cycles'] > 0

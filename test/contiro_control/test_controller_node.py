@@ -16,7 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
+from contiro_control.command_limit import RESTART_GAP_S
 from contiro_ros_common.conversions import stamp_to_s
 from contiro_ros_common.process import wait_until
 
@@ -123,6 +125,12 @@ def start_graph(launcher, tmp_path: Path, **controller_params: object) -> None: 
 
 #: These tests publish one long plan and no replanner runs: a plan is not stale by its age.
 SINGLE_PLAN = {'reference_timeout_s': 0.0}
+#: config/controller.yaml command_slew_rad_s [rad/s]
+SLEW_RAD_S = float(
+    yaml.safe_load((CONFIG / 'controller.yaml').read_text())['controller']['ros__parameters'][
+        'command_slew_rad_s'
+    ]
+)
 
 
 def min_jerk_reference(u0: np.ndarray, u1: np.ndarray, duration_s: float, hold_s: float):  # type: ignore[no-untyped-def]
@@ -470,7 +478,10 @@ def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumpl
     After /estop false the bridge stays off until ~/enable_torque; the controller sees it on
     /servo/output_active (mode 5: the hold at the measured pose, the law paused) while the plan
     moves on for 3 s; the enable writes that hold, and the controller restarts from the
-    measured pose (mode 1) with the blend."""
+    measured pose (mode 1) with the blend. Every gated command starts over from the present
+    shaft angles (/servo/joint_states: with the torque off the slack cables let the shafts be
+    back-driven), so the goal written at the enable is where the shafts are, and from there the
+    published angles move at most command_slew_rad_s."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool, Float64MultiArray
@@ -479,6 +490,7 @@ def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumpl
 
     relay = Relay(launcher, probe)
     commands = probe.record('/servo/command', JointState)
+    present = probe.record('/servo/joint_states', JointState)
     debug = probe.record('/controller/debug', Float64MultiArray)
     diagnostics = probe.record('/diagnostics', DiagnosticArray)
     output = probe.record('/servo/output_active', Bool)
@@ -535,8 +547,18 @@ def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumpl
     assert output.last().data is False
     u_off = relay.u()
     gated = np.asarray(commands.last().position)
-    gated_error = float(np.max(np.abs(gated - hold_command(u_off))))
-    assert gated_error < 0.01, f'gated command {gated_error:.4f} rad from the hold at the pose'
+    shafts = np.asarray(present.last().position)
+    hold_off = hold_command(u_off)
+    slew_step = SLEW_RAD_S * 0.01  # one 10 ms period at command_slew_rad_s
+    # one slew step from the present angles towards the hold at the pose (the shafts at rest)
+    expected_gated = shafts + np.clip(hold_off - shafts, -slew_step, slew_step)
+    gated_error = float(np.max(np.abs(gated - expected_gated)))
+    print(
+        f'[output gate, processes] output off: present shafts '
+        f'{np.max(np.abs(shafts - hold_off)):.4f} rad from the hold at the pose; gated command '
+        f'{gated_error:.4f} rad from present + one slew step'
+    )
+    assert gated_error < 0.01, f'gated command {gated_error:.4f} rad from present + one step'
     status = next(
         s for s in reversed(diagnostics.snapshot()[0]) if s.status[0].name == '/controller'
     )
@@ -560,6 +582,14 @@ def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumpl
     last_gated = np.asarray(new_commands[k - 1].position) if k > 0 else gated
     to_hold = float(np.max(np.abs(first_active - hold_command(measured))))
     step = float(np.max(np.abs(first_active - last_gated)))
+    # from the enable on the published angles move at most command_slew_rad_s per second of
+    # their stamps (a gap over RESTART_GAP_S would be a restart from the present angles)
+    angles = np.array([m.position for m in new_commands])
+    gaps = np.diff(stamps)
+    moves = np.max(np.abs(np.diff(angles, axis=0)), axis=1)
+    steady = gaps <= RESTART_GAP_S
+    excess = float(np.max(moves[steady] - SLEW_RAD_S * gaps[steady]))
+    rate = float(np.max(moves[steady] / np.maximum(gaps[steady], 1e-4)))
     truth, truth_times = relay.truth.snapshot()
     after = [
         float(np.linalg.norm(m.velocity[:2]))
@@ -571,7 +601,13 @@ def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumpl
         f'last gated one, {to_hold:.4f} rad from the hold at its measured pose; peak true '
         f'bending rate in the 1 s after the enable {max(after):.3f} rad/s'
     )
-    assert to_hold < 0.01, f'first active command {to_hold:.4f} rad from the hold'
-    assert step < 0.03, f'the enable stepped the servo command by {step:.4f} rad'
+    print(
+        f'[output gate, processes] first active command {to_hold:.4f} rad from the hold at its '
+        f'pose; peak command rate after the enable {rate:.3f} rad/s (limit {SLEW_RAD_S}), '
+        f'largest gap {float(gaps.max()):.3f} s'
+    )
+    # the stamp is taken microseconds before the limiter reads the clock: 0.1 ms of slack
+    assert excess <= SLEW_RAD_S * 1e-4, f'a command moved {excess:.2e} rad beyond the limit'
+    assert step <= SLEW_RAD_S * 0.1, f'the enable stepped the servo command by {step:.4f} rad'
     # and the blend then takes the arm to the plan that moved on
     assert wait_until(lambda: np.linalg.norm(relay.u() - target2) < 0.02, 20.0), relay.u()

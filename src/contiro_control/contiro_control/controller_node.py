@@ -92,6 +92,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from contiro_control import kernels
 from contiro_control.allocation import TensionAllocator, position_commands
+from contiro_control.command_limit import ServoCommandLimiter
 from contiro_control.controller import (
     SampledReference,
     StateAgePolicy,
@@ -261,6 +262,15 @@ PARAMS = (
         live=True,
     ),
     ParamSpec(
+        'command_slew_rad_s',
+        4.0,
+        'position actuation: every published servo angle moves at most this fast [rad/s]; '
+        'each (re)start of the output starts from the present angles (/servo/joint_states)',
+        0.1,
+        20.0,
+        live=True,
+    ),
+    ParamSpec(
         'estop_action',
         'zero_effort',
         'what /estop commands: hold = the safe hold at the pose at the e-stop (angles or '
@@ -416,6 +426,12 @@ class ControllerNode(Node):
         clock = lambda: self._now_s()  # noqa: E731, PLW0108
         self.loss = InputLossSupervisor(float(p['input_loss_stop_s']), clock)
         self.gate = OutputGate(clock)  # /servo/output_active of the bridge
+        # position actuation: encoder-range clamp + slew limit of every published angle
+        self.limiter = ServoCommandLimiter(
+            len(SERVO_JOINTS), float(p['command_slew_rad_s']), self.dt_s
+        )
+        self.present_buffer = np.zeros(len(SERVO_JOINTS))
+        self.command_target = np.zeros(len(SERVO_JOINTS))
         self._take_live_values(p)
         self.installed_n = rig.cable_pretension_n if p['cables_preloaded'] else 0.0
         self.dynamics = NominalDynamics(rig)
@@ -521,6 +537,12 @@ class ControllerNode(Node):
         )
         self.create_subscription(Bool, '/estop', self._on_estop, LATCHED_QOS)
         self.create_subscription(
+            JointState,
+            '/servo/joint_states',
+            self._on_servo_state,
+            qos_for_topic('/servo/joint_states'),
+        )
+        self.create_subscription(
             Bool,
             '/servo/output_active',
             self._on_output_active,
@@ -529,6 +551,9 @@ class ControllerNode(Node):
         self.diagnostics = diag.DiagnosticsReporter(self, hardware_id='controller')
         self.diagnostics.set_value('servo_output', self.gate.state_text)
         self.diagnostics.count('output_restarts', 0)
+        for key in ('command_clamped_cycles', 'command_slew_limited_cycles', 'command_starts'):
+            self.diagnostics.count(key, 0)
+        self.diagnostics.set_value('command_start_from', '')
         self.diagnostics.set_value('controller', p['controller'])
         self.diagnostics.set_value('actuation', self.actuation)
         self.diagnostics.set_status(diag.WARN, 'waiting for /arm/state')
@@ -540,6 +565,7 @@ class ControllerNode(Node):
         # fresh machine compiles for seconds), not inside it.
         self.law.warm_up()
         self.filter.warm_up()
+        self.limiter.warm_up()
         SampledReference([0.0, 1.0], np.zeros((2, 2)), np.zeros((2, 2))).sample_into(
             0.5, self.ref_buffer
         )
@@ -625,6 +651,7 @@ class ControllerNode(Node):
         self.latency_compensation_max_s = float(v['latency_compensation_max_s'])
         self.blend_s = float(v['blend_s'])
         self.estop_hold = v['estop_action'] == 'hold'
+        self.limiter.slew_rad_s = float(v['command_slew_rad_s'])
         self.anchor_reference = v['spring_anchor'] == 'reference'
 
     def _now_s(self) -> float:
@@ -755,6 +782,21 @@ class ControllerNode(Node):
             self.diagnostics.set_value('servo_output_last_off_s', f'{off_s:.2f}')
         self.get_logger().info(f'/servo/output_active: {self.gate.state_text}')
 
+    def _on_servo_state(self, message: JointState) -> None:
+        """/servo/joint_states (the bridge): the present shaft angles, where the slew limiter
+        starts after a (re)start of the output. Another layout or a non-finite angle is
+        ignored (the limiter then starts from the hold command)."""
+        names = message.name
+        position = message.position
+        if len(position) != len(SERVO_JOINTS) or len(names) != len(SERVO_JOINTS):
+            return
+        buffer = self.present_buffer
+        for i, name in enumerate(SERVO_JOINTS):
+            if names[i] != name:
+                return
+            buffer[i] = position[i]
+        self.limiter.set_present(buffer, self._now_s())
+
     def _on_estop(self, message: Bool) -> None:
         if bool(message.data) and not self.estop:
             self.get_logger().warning('/estop: emergency stop latched')
@@ -777,12 +819,34 @@ class ControllerNode(Node):
             message, view = self.msg_position, self.command_position
         if values is not view:
             view[:] = values
+        ns = self.get_clock().now().nanoseconds
         if kind == 'torque':
             np.clip(view, -self.torque_limit_nm, self.torque_limit_nm, out=view)
-        ns = self.get_clock().now().nanoseconds
+        else:
+            self._limit_positions(view, self._now_s())
         message.header.stamp.sec = ns // 1_000_000_000
         message.header.stamp.nanosec = ns % 1_000_000_000
         self.pub_command.publish(message)
+
+    def _limit_positions(self, view: np.ndarray, now: float) -> None:
+        """Angles into the bridge's range, at most ``command_slew_rad_s`` from the last one
+        (``ServoCommandLimiter``), counted on /diagnostics (not while the output is off: the
+        bridge does not write those, and each starts over from the present angles)."""
+        limiter = self.limiter
+        starts = limiter.starts
+        self.command_target[:] = view  # what the law / hold asked for (before the limits)
+        flags = limiter.apply(view, now)
+        if self.mode == MODE_OUTPUT_OFF:
+            return
+        if limiter.starts != starts:
+            self.diagnostics.count('command_starts')
+            self.diagnostics.set_value(
+                'command_start_from', 'present' if limiter.started_from_present else 'hold'
+            )
+        if flags & 1:
+            self.diagnostics.count('command_clamped_cycles')
+        if flags & 2:
+            self.diagnostics.count('command_slew_limited_cycles')
 
     def _publish_hold(self) -> None:
         """The latched safe-hold command (``hold_command`` / ``hold_command_effort``)."""
@@ -905,6 +969,7 @@ class ControllerNode(Node):
             self.get_logger().info('inputs back: commanding again from the measured pose')
             self.mode = MODE_WAITING
             self.resume_without_reset = False
+            self.limiter.restart()
         gate = self.gate.update()
         if gate.restart:
             # the bridge writes again: the arm was not under this law meanwhile, so restart
@@ -913,6 +978,7 @@ class ControllerNode(Node):
             self.diagnostics.count('output_restarts')
             self.mode = MODE_WAITING
             self.resume_without_reset = False
+            self.limiter.restart()
         if gate.gated:
             if not decision.publish:
                 self._inputs_lost_cycle(now)
@@ -964,6 +1030,9 @@ class ControllerNode(Node):
             self.rig.max_bending_rad, self.rig.cable_stiffness_n_per_m, self.installed_n,
             self.gate_scratch, self.gate_angles, self.gate_efforts,
         )  # fmt: skip
+        # the bridge does not write these: each starts from the present angles, so the goal it
+        # has when it enables is (one slew step from) where the shafts are
+        self.limiter.restart()
         self._publish_hold_values(self.gate_angles, self.gate_efforts)
         self.diagnostics.set_status(
             diag.WARN,
