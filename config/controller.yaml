@@ -25,9 +25,10 @@ controller:
     latency_compensation_max_s: 0.03  # at most this age is extrapolated (load spikes: 50-200 ms)
     blend_s: 0.5                   # bumpless (re)start: reference blended from the measured pose
     command_slew_rad_s: 4.0        # position actuation: published servo angles move at most this
-                                   # fast (MX-64 no-load 6.6 rad/s; normal tracking peaks at
-                                   # 2.1-3.3 rad/s); every (re)start of the output starts from
-                                   # the present angles (/servo/joint_states)
+                                   # fast (MX-64 no-load 6.6 rad/s; 1.5 rad of slack in 0.375 s);
+                                   # every (re)start of the output starts from the present
+                                   # angles (/servo/joint_states). Tracking: p99 3.95 rad/s, ~1 %
+                                   # of cycles at the limit (docs/control.md, servo angle limits)
     estop_action: zero_effort      # zero_effort | hold. hold: the safe hold at the pose at the
                                    # e-stop (angles or torques per rig.servo_actuation);
                                    # zero_effort: torques 0 in torque actuation, NO command in
