@@ -56,5 +56,11 @@ observer:
       encoder_pulley_radius_m: 0.0   # 0: the rig's pulley radius
       encoder_offsets_rad: [0.0, 0.0, 0.0, 0.0]
       max_source_age_s: 0.05
-      fallback_timeout_s: 0.3        # servo angles only after 0.3 s without encoders
+      fallback_timeout_s: 0.05       # calibrated servo angles after 0.05 s without encoders
       max_coast_s: 0.05              # extrapolate u + dt du at most this long, then hold
+      max_publish_coast_s: 0.1       # no sample this long: /arm/state ends (controller holds)
+      servo_calibration: true        # servo bending corrected to G u_s + b (fit on the
+                                     # encoders); the mock's servo side over-reads by ~40 %
+      calibration_time_constant_s: 30.0
+      calibration_max_residual_rad: 0.03   # fit worse than this: no servo fallback
+      calibration_min_pairs: 200     # 2 s of paired 100 Hz samples before it is trusted

@@ -8,7 +8,7 @@ sees it). One input at a time stops:
   covariance must grow strictly with every message until the camera returns, then drop; the
   camera must be named in ``silent_inputs`` on /diagnostics within 0.5 s of its last sample;
 * encoders (and the sonar): the arm state must switch to the servo stream after
-  arm.fallback_timeout_s (0.3 s) and /diagnostics must report the switch and both silent
+  arm.fallback_timeout_s (0.05 s) and /diagnostics must report the switch and both silent
   inputs within 0.5 s; the encoders' return switches back.
 
 The latencies are measured from the test's last publish to the probe's receipt of the report

@@ -148,6 +148,7 @@ LIVE: dict[str, tuple[str, object, Reader]] = {
     'arm.max_source_age_s': ('super_twisting', 0.1, lambda n: n.arm.max_source_age_s),
     'arm.fallback_timeout_s': ('super_twisting', 0.2, lambda n: n.selector.fallback_timeout_s),
     'arm.max_coast_s': ('super_twisting', 0.1, lambda n: n.arm.max_coast_s),
+    'arm.max_publish_coast_s': ('super_twisting', 0.3, lambda n: n._max_publish_coast_s),
 }
 
 # live values the node cannot use: (node key, name, value, words of the reason)

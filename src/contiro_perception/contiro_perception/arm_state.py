@@ -20,6 +20,12 @@ feedback". Pipeline (all ROS-free, SI):
    (:class:`~contiro_perception.super_twisting.SuperTwistingDifferentiator`, implicit
    discretisation, gains from ``lipschitz_bound_rad_s2`` >= ``|u''|``).
 
+Servo calibration. With ``calibration`` (a
+:class:`~contiro_perception.servo_calibration.ServoCalibration`) every servo-derived bending is
+corrected to ``G u_s + b`` before it is blended or fed, and every encoder sample refines the
+fit; so the servo stream carries no stretch bias when it must stand in for lost encoders, and
+switching between the streams steps the measurement only by the fit's residual.
+
 Every update returns ``True`` if used; non-finite or stale input returns ``False`` and is counted
 (``rejected``). A finite cable sample older than the newest one fed (servo and encoder stamps
 interleave) is not fed to the observer (``False``) but still kept for the blend of the next
@@ -43,6 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from contiro_model import cables
 from contiro_model.rig import RigParameters
 from contiro_perception import kernels
+from contiro_perception.servo_calibration import ServoCalibration
 from contiro_perception.super_twisting import SuperTwistingDifferentiator, levant_gains
 
 FloatArray = NDArray[np.float64]
@@ -108,6 +115,7 @@ class ArmStateEstimator:
         tip_from_imu: ArrayLike | None = None,
         max_source_age_s: float = 0.05,
         max_coast_s: float = 1.0,
+        calibration: ServoCalibration | None = None,
         compiled: bool = True,
     ) -> None:
         for name, value, lo, hi in (
@@ -159,6 +167,10 @@ class ArmStateEstimator:
         self._t_servo_s = math.nan
         self._t_encoder_s = math.nan
         self._no_imu = np.zeros(2)
+        #: servo -> encoder bending calibration (fitted while both streams are live; applied to
+        #: every servo sample), or None: servo samples are used as the cable map gives them
+        self.calibration = calibration
+        self._u_servo_raw = np.zeros(2)
 
     # ------------------------------------------------------------------ live tuning
     TUNABLE = (
@@ -236,12 +248,18 @@ class ArmStateEstimator:
             return False
         if self.compiled:
             kernels.cable_bending_vector(
-                q, self._no_offsets, 1.0, self._cable_pinv, self.rig.pulley_radius_m, self._u_servo
+                q,
+                self._no_offsets,
+                1.0,
+                self._cable_pinv,
+                self.rig.pulley_radius_m,
+                self._u_servo_raw,
             )
-            if not kernels.all_finite(self._u_servo):
+            if not kernels.all_finite(self._u_servo_raw):
                 self._t_servo_s = math.nan
                 self.rejected += 1
                 return False
+            self._calibrate_servo(float(t_s), self._u_servo_raw, self._u_servo)
             self._t_servo_s = float(t_s)
             return self._feed_compiled(float(t_s))
         u = self._cable_sample(q)
@@ -249,6 +267,7 @@ class ArmStateEstimator:
             self._servo = None
             self.rejected += 1
             return False
+        self._calibrate_servo(float(t_s), u, u)
         self._servo = (float(t_s), u)
         return self._feed(float(t_s))
 
@@ -271,6 +290,8 @@ class ArmStateEstimator:
                 self._t_encoder_s = math.nan
                 self.rejected += 1
                 return False
+            if self.calibration is not None:
+                self.calibration.observe_encoder(float(t_s), self._u_encoder)
             self._t_encoder_s = float(t_s)
             return self._feed_compiled(float(t_s))
         with np.errstate(over='ignore', invalid='ignore'):  # huge angles: rejected below
@@ -280,8 +301,34 @@ class ArmStateEstimator:
             self._encoder = None
             self.rejected += 1
             return False
+        if self.calibration is not None:
+            self.calibration.observe_encoder(float(t_s), u)
         self._encoder = (float(t_s), u)
         return self._feed(float(t_s))
+
+    def observe_servo_angles(self, t_s: float, servo_angles_rad: ArrayLike) -> None:
+        """A servo sample that is not fed (standby): only the calibration sees it."""
+        if self.calibration is None:
+            return
+        q = self._finite4(servo_angles_rad, 'servo_angles_rad')
+        if q is None or not math.isfinite(float(t_s)):
+            return
+        u = self._cable_sample(q)
+        if u is not None:
+            self.calibration.observe_servo(float(t_s), u)
+
+    def observe_encoder_angles(self, t_s: float, encoder_angles_rad: ArrayLike) -> None:
+        """An encoder sample that is not fed (standby): only the calibration sees it."""
+        if self.calibration is None:
+            return
+        a = self._finite4(encoder_angles_rad, 'encoder_angles_rad')
+        if a is None or not math.isfinite(float(t_s)):
+            return
+        with np.errstate(over='ignore', invalid='ignore'):
+            q = (a - self.encoder_offsets_rad) * self.encoder_scale
+        u = self._cable_sample(q)
+        if u is not None:
+            self.calibration.observe_encoder(float(t_s), u)
 
     def update_imu_orientation(self, t_s: float, orientation: ArrayLike) -> bool:
         """IMU attitude, world <- IMU, as a quaternion ``(x, y, z, w)`` or a (3, 3) matrix.
@@ -347,6 +394,11 @@ class ArmStateEstimator:
         """Time [s] of ``state`` (``-inf`` before the first sample)."""
         return self._t_query_s
 
+    @property
+    def sample_t_s(self) -> float:
+        """Stamp [s] of the last sample fed to the observer (``-inf`` before the first)."""
+        return self._t_s
+
     # ------------------------------------------------------------------ internals
     def _finite4(self, value: ArrayLike, name: str) -> FloatArray | None:
         arr = np.asarray(value, dtype=np.float64)
@@ -355,6 +407,15 @@ class ArmStateEstimator:
         if self.compiled:
             return arr if kernels.all_finite(arr) else None
         return arr if np.all(np.isfinite(arr)) else None
+
+    def _calibrate_servo(self, t: float, raw: FloatArray, out: FloatArray) -> None:
+        """``out`` = the calibrated servo bending of the finite ``raw`` (the fit sees raw)."""
+        if self.calibration is None:
+            if out is not raw:
+                out[:] = raw
+            return
+        self.calibration.observe_servo(t, raw)
+        self.calibration.correct_into(raw, out)
 
     def _cable_sample(self, q: FloatArray) -> FloatArray | None:
         """Bending vector of equivalent servo angles ``q`` (eq. (3)); ``None`` if not finite

@@ -6,7 +6,11 @@ Thin ROS wrapper around the ROS-free estimators (docs/perception.md):
   /servo/joint_states (``arm.source``: the primary stream; the other one is only fed while the
   primary is stale, or both are blended with ``arm.encoder_weight``), optional /tip/imu attitude
   blend (``arm.imu_weight``) -> /arm/state (bend_x, bend_y: position + velocity; published on
-  every accepted sample, and from the timer while coasting) and /arm/tip_pose (paper eq. (1));
+  every accepted sample, and from the timer while coasting, at most ``arm.max_publish_coast_s``)
+  and /arm/tip_pose (paper eq. (1)). Servo samples are corrected by a
+  :class:`~contiro_perception.servo_calibration.ServoCalibration` fitted on the encoders
+  (``arm.servo_calibration``); the servo stream stands in for the encoders only while that fit
+  is trusted, else /arm/state ends;
 * obstacles: one estimator per configured obstacle (``estimator``: super_twisting | kalman |
   finite_difference, :func:`~contiro_perception.obstacle_estimator.make_estimator`, paper eq. (9)),
   fed by the external camera (/camera/obstacles, PointStamped, header.frame_id = obstacle id,
@@ -58,7 +62,14 @@ from contiro_perception.obstacle_measurement import (
     project_covariance_onto_line,
     range_is_valid,
 )
-from contiro_perception.sources import FEED, OUT_OF_ORDER, ArmSourceSelector, SourceWatch
+from contiro_perception.servo_calibration import ServoCalibration
+from contiro_perception.sources import (
+    FEED,
+    OUT_OF_ORDER,
+    UNTRUSTED,
+    ArmSourceSelector,
+    SourceWatch,
+)
 from contiro_ros_common import diagnostics as diag
 from contiro_ros_common.conversions import (
     ARM_JOINTS,
@@ -284,13 +295,38 @@ PARAMS = (
     ParamSpec('arm.max_source_age_s', 0.05, 'sample age for blending [s]', 1e-3, 10.0, live=True),
     ParamSpec(
         'arm.fallback_timeout_s',
-        0.3,
+        0.05,
         'feed the other stream when the primary one is silent this long [s]',
         0.0,
         3600.0,
         live=True,
     ),
     ParamSpec('arm.max_coast_s', 0.5, 'arm extrapolation limit [s]', 0.0, 10.0, live=True),
+    ParamSpec(
+        'arm.max_publish_coast_s',
+        0.1,
+        'publish a coasting arm state at most this long after the last sample [s]',
+        0.0,
+        10.0,
+        live=True,
+    ),
+    ParamSpec(
+        'arm.servo_calibration',
+        True,
+        'fit encoder bending ~ G servo bending + b; the servo stream is used corrected, and '
+        'as a fallback only while the fit holds',
+    ),
+    ParamSpec(
+        'arm.calibration_time_constant_s', 30.0, 'calibration forgetting time [s]', 0.1, 3600.0
+    ),
+    ParamSpec(
+        'arm.calibration_max_residual_rad',
+        0.03,
+        'calibration residual RMS above which the servo fallback is refused [rad]',
+        1e-4,
+        1.0,
+    ),
+    ParamSpec('arm.calibration_min_pairs', 200, 'pairs before the fit is trusted', 1, 1000000),
 )
 
 #: Live parameters that tune only one estimator kind (refused, with the reason, for the others).
@@ -422,10 +458,22 @@ class ObserverNode(Node):
             raise StartupError(f'sonar mount: {error}') from None
 
         source = p['arm.source']
+        self.calibration = (
+            ServoCalibration(
+                time_constant_s=p['arm.calibration_time_constant_s'],
+                max_residual_rad=p['arm.calibration_max_residual_rad'],
+                min_pairs=p['arm.calibration_min_pairs'],
+            )
+            if p['arm.servo_calibration']
+            else None
+        )
         try:
-            self.arm = ArmStateEstimator(self.rig, **self._arm_tuning(p))
+            self.arm = ArmStateEstimator(
+                self.rig, calibration=self.calibration, **self._arm_tuning(p)
+            )
         except ValueError as error:
             raise StartupError(f'arm estimator parameters: {error}') from None
+        self._max_publish_coast_s = float(p['arm.max_publish_coast_s'])
         self.arm_source = source
         self.selector = ArmSourceSelector(source, p['arm.fallback_timeout_s'])
         self.watch = SourceWatch(SOURCES, p['input_timeout_s'])
@@ -574,6 +622,7 @@ class ObserverNode(Node):
             self._subscribe_imu()
         if 'arm.fallback_timeout_s' in changed:
             self.selector.fallback_timeout_s = float(p['arm.fallback_timeout_s'])
+        self._max_publish_coast_s = float(p['arm.max_publish_coast_s'])
         if 'input_timeout_s' in changed:
             self.watch.timeout_s = float(p['input_timeout_s'])
         self._stale_timeout_s = float(p['stale_timeout_s'])
@@ -811,12 +860,21 @@ class ObserverNode(Node):
         if not self._check_stamp(source, t):
             return
         self.watch.seen(source, self._now_checked_s)
-        decision = self.selector.offer(source, t)
+        calibration = self.calibration
+        trusted = source != 'servo' or calibration is None or calibration.trusted
+        decision = self.selector.offer(source, t, trusted)
         if decision != FEED:
             if decision == OUT_OF_ORDER:
                 self._reject(source, 'out_of_order')
+                return
+            # Not fed, but the calibration still sees both streams.
+            if source == 'servo':
+                self.arm.observe_servo_angles(t, position)
             else:
-                self.diagnostics.count(f'{source}_standby')
+                self.arm.observe_encoder_angles(t, position)
+            self.diagnostics.count(
+                f'{source}_untrusted' if decision == UNTRUSTED else f'{source}_standby'
+            )
             return
         if self.selector.feeding != self._arm_feeding:
             self._arm_stream_switched()
@@ -991,8 +1049,15 @@ class ObserverNode(Node):
             # An input went silent or came back: report it now, not at the next 1 Hz report.
             self._update_status()
             self.diagnostics.publish()
-        if self.arm.t_s > -math.inf and now - self._last_arm_publish_s > 1.5 * self.period_s:
-            self._publish_arm()  # coasting: no arm sample for more than a period
+        if (
+            self.arm.t_s > -math.inf
+            and now - self._last_arm_publish_s > 1.5 * self.period_s
+            and now - self.arm.sample_t_s <= self._max_publish_coast_s
+        ):
+            # Coasting: no arm sample for more than a period. Only briefly: a held state
+            # stamped fresh would have the controller act on a pose the arm has left; past
+            # max_publish_coast_s /arm/state ends and the controller holds, then stops.
+            self._publish_arm()
         for track in self.tracks:
             est = track.estimator
             if not est.initialised:  # type: ignore[attr-defined]
@@ -1038,6 +1103,17 @@ class ObserverNode(Node):
             )
         self.diagnostics.set_value('arm_accepted', self.arm.accepted)
         self.diagnostics.set_value('arm_rejected', self.arm.rejected)
+        if self.calibration is not None:
+            cal = self.calibration
+            self.diagnostics.set_value('servo_calibration_trusted', cal.trusted)
+            self.diagnostics.set_value(
+                'servo_calibration_residual_rad', f'{cal.residual_rms_rad:.4f}'
+            )
+            g, b = cal.gain, cal.bias_rad
+            self.diagnostics.set_value(
+                'servo_calibration_g_b',
+                ' '.join(f'{v:.3f}' for v in (*g.ravel(), *b)),
+            )
         now = self._now_s()
         silent = self.watch.silent
         self.diagnostics.set_value('silent_inputs', ','.join(silent) if silent else 'none')

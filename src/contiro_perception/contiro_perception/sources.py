@@ -7,7 +7,10 @@ The node checks it on its publishing timer and reports a change on /diagnostics 
 :class:`ArmSourceSelector` decides which arm stream feeds the arm estimator: the primary one
 (``encoders`` or ``servo``), or the other one while the primary has been silent for longer than
 ``fallback_timeout_s`` (sample stamps), or both (``blend``). It counts the switches so that the
-node can report them.
+node can report them. A fallback sample offered with ``trusted=False`` (the servo stream before
+its calibration against the encoders holds) is refused (``UNTRUSTED``): a stream that cannot be
+trusted must not drive the arm, so the arm state then simply ends (the controller holds and
+stops on its input-loss timeouts).
 """
 
 from __future__ import annotations
@@ -15,11 +18,12 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-__all__ = ['FEED', 'OUT_OF_ORDER', 'STANDBY', 'ArmSourceSelector', 'SourceWatch']
+__all__ = ['FEED', 'OUT_OF_ORDER', 'STANDBY', 'UNTRUSTED', 'ArmSourceSelector', 'SourceWatch']
 
 FEED = 0
 STANDBY = 1  # the fallback stream while the primary one is fresh: not fed
 OUT_OF_ORDER = 2  # not newer than the previous sample of the same stream
+UNTRUSTED = 3  # the fallback stream is due but cannot be trusted: not fed
 
 
 class SourceWatch:
@@ -84,10 +88,12 @@ class ArmSourceSelector:
         self.feeding = ''
         self.switches = 0
 
-    def offer(self, source: str, t_s: float) -> int:
+    def offer(self, source: str, t_s: float, trusted: bool = True) -> int:
         """A finite, stamp-checked sample of ``source`` stamped ``t_s`` [s]: ``FEED``,
-        ``STANDBY`` or ``OUT_OF_ORDER``. After a ``FEED`` that changed the stream,
-        :attr:`feeding` names the new one and :attr:`switches` went up by one."""
+        ``STANDBY``, ``OUT_OF_ORDER`` or ``UNTRUSTED`` (``trusted`` is False and the sample is
+        of the fallback stream, due because the primary is silent; the primary stream and
+        ``blend`` ignore it). After a ``FEED`` that changed the stream, :attr:`feeding` names
+        the new one and :attr:`switches` went up by one."""
         if t_s <= self._last[source]:
             return OUT_OF_ORDER
         self._last[source] = t_s
@@ -96,9 +102,10 @@ class ArmSourceSelector:
         else:
             primary_age_s = t_s - self._last[self.primary]
             if source != self.primary and primary_age_s <= self.fallback_timeout_s:
-                # servo angles include cable stretch: switching costs a small jump, so the
-                # fallback stream is used only while the primary one has been silent a while
+                # the primary one is live: it alone feeds the estimator
                 return STANDBY
+            if source != self.primary and not trusted:
+                return UNTRUSTED
             feeding = source
         if feeding != self.feeding:
             if self.feeding:
