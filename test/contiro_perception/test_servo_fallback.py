@@ -109,6 +109,34 @@ def test_calibration_recovers_the_affine_over_read() -> None:
     np.testing.assert_allclose(cal.correct(_servo_bending(u, 0.0)), u, atol=2e-3)
 
 
+def test_a_glitch_does_not_move_a_trusted_fit_but_a_lasting_one_ends_the_trust() -> None:
+    cal = ServoCalibration(min_pairs=100, max_residual_rad=0.03, outlier_gate_rad=0.1)
+    t = 0.0
+    for k in range(300):
+        t = 0.01 * k
+        cal.observe_servo(t, _servo_bending(_truth(t), 0.0))
+        cal.observe_encoder(t, _truth(t))
+    assert cal.trusted
+    theta = cal.theta.copy()
+    t += 0.01
+    cal.observe_servo(t, _servo_bending(_truth(t), 0.0))
+    assert not cal.observe_encoder(t, _truth(t) + 0.5)  # one corrupted encoder frame
+    assert cal.outliers == 1
+    np.testing.assert_array_equal(cal.theta, theta)
+    assert cal.trusted
+    lost_after_s = math.nan
+    for k in range(100):  # the streams now disagree by 0.3 rad for 1 s
+        t += 0.01
+        cal.observe_servo(t, _servo_bending(_truth(t), 0.0))
+        cal.observe_encoder(t, _truth(t) + 0.3)
+        if not cal.trusted:
+            lost_after_s = 0.01 * (k + 1)
+            break
+    print(f'\ntrust lost {lost_after_s:.2f} s into a 0.3 rad disagreement')
+    assert lost_after_s <= 0.5  # residual RMS (1 s forgetting) past 0.03 rad
+    np.testing.assert_array_equal(cal.theta, theta)  # nothing of it was learnt while trusted
+
+
 def test_calibration_pairs_only_close_samples_and_does_not_wind_up_when_still() -> None:
     cal = ServoCalibration(max_pair_gap_s=0.02, max_variance=100.0)
     assert not cal.observe_encoder(0.0, [0.1, 0.1])  # no servo sample yet

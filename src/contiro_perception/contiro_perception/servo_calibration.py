@@ -19,7 +19,12 @@ its stamp. The fit starts at ``G = I, b = 0`` and its covariance is capped, so a
 may drive the arm: at least ``min_pairs`` pairs and an a-priori residual RMS at most
 ``max_residual_rad``, the RMS forgetting with ``residual_time_constant_s`` (short, so that it
 tells how good the fit is now; it starts averaging after ``min_pairs // 2`` pairs, so the fit's
-own start-up transient does not count). While the encoders are gone the fit is frozen (no pairs).
+own start-up transient does not count). Once trusted, a pair whose residual exceeds
+``outlier_gate_rad`` (a corrupted frame that passed its checksum, a glitch of either stream)
+does not move the fit (counted in :attr:`outliers`) but counts in the residual RMS as a
+residual of ``outlier_gate_rad``, so a
+lasting disagreement ends the trust instead of being learnt in one sample. While the encoders
+are gone the fit is frozen (no pairs).
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ class ServoCalibration:
         min_pairs: int = 200,
         max_pair_gap_s: float = 0.02,
         residual_time_constant_s: float = 1.0,
+        outlier_gate_rad: float = 0.1,
         initial_variance: float = 1.0,
         max_variance: float = 100.0,
     ) -> None:
@@ -53,6 +59,7 @@ class ServoCalibration:
             ('max_residual_rad', max_residual_rad),
             ('max_pair_gap_s', max_pair_gap_s),
             ('residual_time_constant_s', residual_time_constant_s),
+            ('outlier_gate_rad', outlier_gate_rad),
             ('initial_variance', initial_variance),
             ('max_variance', max_variance),
         ):
@@ -65,6 +72,7 @@ class ServoCalibration:
         self.min_pairs = int(min_pairs)
         self.max_pair_gap_s = float(max_pair_gap_s)
         self.residual_time_constant_s = float(residual_time_constant_s)
+        self.outlier_gate_rad = float(outlier_gate_rad)
         self.initial_variance = float(initial_variance)
         self.max_variance = float(max_variance)
         self.reset()
@@ -75,6 +83,7 @@ class ServoCalibration:
         self.theta = np.vstack([np.eye(2), np.zeros((1, 2))])
         self.covariance = self.initial_variance * np.eye(3)
         self.pairs = 0
+        self.outliers = 0
         self.residual_ms_rad2 = 0.0
         self._prev: tuple[float, FloatArray] | None = None
         self._last: tuple[float, FloatArray] | None = None
@@ -92,7 +101,7 @@ class ServoCalibration:
 
     def observe_encoder(self, t_s: float, u_encoder: ArrayLike) -> bool:
         """A finite encoder bending (2,) [rad] at ``t_s`` [s]: one RLS step if a servo sample
-        pairs with it (returns ``True``)."""
+        pairs with it and it is not an outlier (returns ``True``)."""
         y = np.asarray(u_encoder, dtype=np.float64).reshape(2)
         t = float(t_s)
         if not (math.isfinite(t) and np.all(np.isfinite(y))) or t <= self._t_fit_s:
@@ -105,6 +114,14 @@ class ServoCalibration:
         lam = math.exp(-min(dt, self.time_constant_s) / self.time_constant_s)
         lam_r = math.exp(-min(dt, self.residual_time_constant_s) / self.residual_time_constant_s)
         residual = y - x @ self.theta
+        e2 = float(residual @ residual)
+        if self.trusted and e2 > self.outlier_gate_rad**2:
+            self.outliers += 1
+            # clipped: one glitch must not end the trust, a lasting disagreement must
+            gated = self.outlier_gate_rad**2
+            self.residual_ms_rad2 = lam_r * self.residual_ms_rad2 + (1.0 - lam_r) * gated
+            self._t_fit_s = t
+            return False
         px = self.covariance @ x
         gain = px / (lam + float(x @ px))
         self.theta += np.outer(gain, residual)
@@ -114,7 +131,6 @@ class ServoCalibration:
         if trace > self.max_variance:  # no excitation: do not let the covariance wind up
             cov *= self.max_variance / trace
         self.covariance = cov
-        e2 = float(residual @ residual)
         if self.pairs < self.min_pairs // 2:
             # warm-up: the fit's own transient is not what the trust test should average
             self.residual_ms_rad2 = e2
