@@ -24,11 +24,12 @@ controller:
     latency_compensation: true     # predict /arm/state to now: u + age * du (age from the stamp)
     latency_compensation_max_s: 0.03  # at most this age is extrapolated (load spikes: 50-200 ms)
     blend_s: 0.5                   # bumpless (re)start: reference blended from the measured pose
-    command_slew_rad_s: 4.0        # position actuation: published servo angles move at most this
-                                   # fast (MX-64 no-load 6.6 rad/s; 1.5 rad of slack in 0.375 s);
-                                   # every (re)start of the output starts from the present
-                                   # angles (/servo/joint_states). Tracking: p99 3.95 rad/s, ~1 %
-                                   # of cycles at the limit (docs/control.md, servo angle limits)
+    command_slew_rad_s: 6.0        # position actuation: published servo angles move at most this
+                                   # fast (MX-64 no-load 6.6 rad/s); tracking: p99 3.95 rad/s
+    command_restart_slew_rad_s: 1.0  # ... and after every (re)start of the output at most this,
+                                   # from the present angles (/servo/joint_states), until the
+                                   # commands reach the law's (slack taken up gently;
+                                   # docs/control.md, servo angle limits)
     estop_action: zero_effort      # zero_effort | hold. hold: the safe hold at the pose at the
                                    # e-stop (angles or torques per rig.servo_actuation);
                                    # zero_effort: torques 0 in torque actuation, NO command in

@@ -136,12 +136,15 @@ def test_a_live_limit_change_applies_to_the_next_step_and_bad_values_are_refused
     limiter.set_present(np.zeros(1), 0.0)
     _run(limiter, [[1.0]], t0=0.0)
     limiter.slew_rad_s = 3.0
+    limiter.restart_slew_rad_s = 3.0  # still catching up after the start: that rate applies
     command = np.ones(1)
     limiter.apply(command, DT)
     assert command[0] == pytest.approx(1.0 * DT + 3.0 * DT)
     for bad in (0.0, -1.0, math.inf, math.nan):
         with pytest.raises(ValueError):
             limiter.slew_rad_s = bad
+        with pytest.raises(ValueError):
+            limiter.restart_slew_rad_s = bad
     with pytest.raises(ValueError):
         ServoCommandLimiter(0, 1.0, DT)
     with pytest.raises(ValueError):
@@ -159,3 +162,28 @@ def test_the_kernel_flags_and_works_in_place() -> None:
     np.testing.assert_array_equal(command, last)
     command = np.array([0.06, 0.06, -0.06, 0.0])
     assert limit_commands_into(command, last, 0.05, -1.0, 1.0) == 0
+
+
+def test_after_a_restart_the_gentle_rate_holds_until_the_target_is_reached() -> None:
+    """Slack taken up at ``restart_slew_rad_s``; once caught up, tracking at ``slew_rad_s``."""
+    limiter = ServoCommandLimiter(1, 6.0, DT, restart_slew_rad_s=1.0)
+    limiter.set_present(np.zeros(1), 0.0)
+    outputs = []
+    for k in range(60):  # target 0.3 rad away: 0.3 s at 1 rad/s
+        command = np.array([0.3])
+        limiter.apply(command, k * DT)
+        outputs.append(command[0])
+    steps = np.diff([0.0, *outputs])
+    assert np.max(steps) <= 1.0 * DT + 1e-12
+    assert outputs[-1] == pytest.approx(0.3)
+    reached = int(np.argmax(np.isclose(outputs, 0.3)))
+    assert reached == pytest.approx(0.3 / (1.0 * DT) - 1, abs=1)
+    assert not limiter.catching_up
+    command = np.array([1.0])  # a tracking step: the fast limit now
+    limiter.apply(command, 60 * DT)
+    assert command[0] == pytest.approx(0.3 + 6.0 * DT)
+    limiter.restart()  # and gentle again after the next restart
+    limiter.set_present(np.array([0.0]), 61 * DT)
+    command = np.array([1.0])
+    limiter.apply(command, 61 * DT)
+    assert command[0] == pytest.approx(1.0 * DT)

@@ -64,9 +64,13 @@ def hold_command(u: np.ndarray) -> np.ndarray:
 class Harness:
     """A ControllerNode driven by hand on a fake clock."""
 
-    def __init__(self, node: ControllerNode) -> None:
+    def __init__(self, node: ControllerNode, ideal_servos: bool = True) -> None:
         self.node = node
         self.t = 1000.0
+        # run() feeds /servo/joint_states as ideal position servos would: at the last position
+        # command (before the first, at the hold of the arm's pose); the controller's first
+        # command waits for those present angles
+        self.ideal_servos = ideal_servos
         node._now_s = lambda: self.t  # type: ignore[method-assign]
         self.commands: list[tuple[float, str, np.ndarray]] = []
         self.debug: list[np.ndarray] = []
@@ -133,10 +137,29 @@ class Harness:
                 self.reference(inputs['reference'])
             if inputs.get('imu'):
                 self.imu()
+            self.feed_servos(u)
             if u is None:
                 self.node._on_timer()
             else:
                 self.state(u, du)
+
+    def feed_servos(self, u: Any) -> None:
+        """/servo/joint_states of ideal servos (see ``ideal_servos``)."""
+        if not self.ideal_servos:
+            return
+        positions = [c for c in self.commands if c[1] == 'position']
+        if positions and self.t - positions[-1][0] <= 0.1:  # commanded: at the last goal
+            angles = positions[-1][2]
+        elif u is not None:  # not commanded (torque off): back-driven to the arm's pose
+            angles = hold_command(np.asarray(u, dtype=float))
+        elif positions:
+            angles = positions[-1][2]
+        else:
+            return
+        message = JointState()
+        message.name = ['servo_0', 'servo_1', 'servo_2', 'servo_3']
+        message.position = [float(x) for x in angles]
+        self.node._on_servo_state(message)
 
     def set(self, name: str, value: Any) -> Any:
         return self.node.set_parameters([Parameter(name, value=value)])[0]
@@ -190,6 +213,7 @@ LIVE: dict[str, tuple[Any, Callable[[ControllerNode], Any]]] = {
     'latency_compensation_max_s': (0.01, lambda n: n.latency_compensation_max_s),
     'blend_s': (1.0, lambda n: n.blend_s),
     'command_slew_rad_s': (2.0, lambda n: n.limiter.slew_rad_s),
+    'command_restart_slew_rad_s': (0.5, lambda n: n.limiter.restart_slew_rad_s),
     'estop_action': ('hold', lambda n: 'hold' if n.estop_hold else 'zero_effort'),
     'measurement_filter': ('notch', lambda n: n.filter.kind),
     'filter_frequency_hz': (10.0, lambda n: n.filter.frequency_hz),
@@ -522,9 +546,10 @@ def test_a_restarted_controller_starts_bumplessly(controller: Callable[..., Harn
     h = controller()
     assert h.set('blend_s', 0.0).successful
     h.reference(target)
-    h.run(0.05, u=u, reference=target)
-    jump = float(np.max(np.abs(_first_commands(h, 0, 1)[0] - hold)))
-    print(f'restart without blend: first command {jump:.4f} rad from the hold')
+    h.run(DT, u=u, reference=target)
+    # what the law asked for (the published angle is slew-limited from the present ones)
+    jump = float(np.max(np.abs(h.node.command_target - hold)))
+    print(f'restart without blend: first command target {jump:.4f} rad from the hold')
     assert jump > EARLY_BOUND_RAD
 
 
@@ -987,7 +1012,7 @@ def test_rearm_with_slack_cables_ramps_from_the_present_shaft_angles(
     law's command, every one inside the bridge's range."""
     h = controller()
     node = h.node
-    slew = float(node.get_parameter('command_slew_rad_s').value)
+    slew = float(node.get_parameter('command_restart_slew_rad_s').value)
     u = np.array([0.25, -0.1])
     hold = hold_command(u)
     present = hold + np.array([-1.5, 1.5, -1.5, 1.5])  # the slack taken by the back-driven shafts
@@ -1053,6 +1078,7 @@ def test_commands_beyond_the_encoder_range_are_clamped_and_counted(
     for _ in range(300):
         h.t += DT
         h.reference(goal)
+        h.feed_servos(u)
         h.state(u)
         targets.append(float(np.max(np.abs(node.command_target))))
         published.append(h.commands[-1][2])

@@ -125,12 +125,13 @@ def start_graph(launcher, tmp_path: Path, **controller_params: object) -> None: 
 
 #: These tests publish one long plan and no replanner runs: a plan is not stale by its age.
 SINGLE_PLAN = {'reference_timeout_s': 0.0}
-#: config/controller.yaml command_slew_rad_s [rad/s]
-SLEW_RAD_S = float(
-    yaml.safe_load((CONFIG / 'controller.yaml').read_text())['controller']['ros__parameters'][
-        'command_slew_rad_s'
-    ]
-)
+_CONTROLLER_YAML = yaml.safe_load((CONFIG / 'controller.yaml').read_text())['controller'][
+    'ros__parameters'
+]
+#: config/controller.yaml command_slew_rad_s [rad/s]: the most any published angle moves
+SLEW_RAD_S = float(_CONTROLLER_YAML['command_slew_rad_s'])
+#: config/controller.yaml command_restart_slew_rad_s [rad/s]: the rate after each (re)start
+RESTART_SLEW_RAD_S = float(_CONTROLLER_YAML['command_restart_slew_rad_s'])
 
 
 def min_jerk_reference(u0: np.ndarray, u1: np.ndarray, duration_s: float, hold_s: float):  # type: ignore[no-untyped-def]
@@ -549,7 +550,8 @@ def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumpl
     gated = np.asarray(commands.last().position)
     shafts = np.asarray(present.last().position)
     hold_off = hold_command(u_off)
-    slew_step = SLEW_RAD_S * 0.01  # one 10 ms period at command_slew_rad_s
+    # each gated command is a (re)start: one 10 ms period at command_restart_slew_rad_s
+    slew_step = RESTART_SLEW_RAD_S * 0.01
     # one slew step from the present angles towards the hold at the pose (the shafts at rest)
     expected_gated = shafts + np.clip(hold_off - shafts, -slew_step, slew_step)
     gated_error = float(np.max(np.abs(gated - expected_gated)))

@@ -12,12 +12,14 @@ Every angle the controller publishes on /servo/command in position actuation goe
    that is beyond the range. Clamping the angle caps that cable's tension at what the range can
    wind, which is all the servo could do anyway.
 2. **Slew limit.** The published angle moves at most ``slew_rad_s`` per second towards the
-   clamped target. On every (re)start of the output (:meth:`restart`) it starts from the
-   present shaft angles (/servo/joint_states, :meth:`set_present`) if they are known and fresh,
-   else from the first target (the hold command). A gap of more than ``RESTART_GAP_S`` between
-   two commands is a restart too. With the torque off the cables go slack and the
-   shafts are back-driven; without this the servo's own position loop takes up the slack at its
-   full speed when the torque comes back.
+   clamped target (a plausibility limit near the servo's own top speed: tracking never needs
+   more). On every (re)start of the output (:meth:`restart`) it starts from the present shaft
+   angles (/servo/joint_states, :meth:`set_present`) if they are known and fresh, else from the
+   first target (the hold command), and moves at the gentler ``restart_slew_rad_s`` until it has
+   caught up with the target (a cycle in which no servo was slew-limited). A gap of more than
+   ``RESTART_GAP_S`` between two commands is a restart too. With the torque off the cables go
+   slack and the shafts are back-driven; without this the servo's own position loop takes up
+   the slack at its full speed when the torque comes back, and the arm jumps.
 
 The 100 Hz path allocates nothing: one compiled kernel on preallocated arrays.
 """
@@ -82,8 +84,9 @@ def limit_commands_into(
 class ServoCommandLimiter:
     """Range clamp + slew limit of the servo angle commands (see the module docstring).
 
-    ``slew_rad_s`` [rad/s] may change between calls (a live parameter); ``period_s`` is the
-    nominal control period, the time credited to the first command after a restart.
+    ``slew_rad_s`` and ``restart_slew_rad_s`` [rad/s] may change between calls (live
+    parameters); ``period_s`` is the nominal control period, the time credited to the first
+    command after a restart.
     ``present_timeout_s``: present angles older than this are not used as the starting point.
     """
 
@@ -96,6 +99,7 @@ class ServoCommandLimiter:
         lower_rad: float = POSITION_MIN_RAD,
         upper_rad: float = POSITION_MAX_RAD,
         present_timeout_s: float = 0.1,
+        restart_slew_rad_s: float | None = None,
     ) -> None:
         if size <= 0:
             raise ValueError(f'size must be > 0, got {size}')
@@ -104,6 +108,8 @@ class ServoCommandLimiter:
         if not (math.isfinite(lower_rad) and math.isfinite(upper_rad) and lower_rad < upper_rad):
             raise ValueError(f'need finite lower_rad < upper_rad, got {lower_rad}, {upper_rad}')
         self.slew_rad_s = slew_rad_s  # checked by the property
+        self.restart_slew_rad_s = slew_rad_s if restart_slew_rad_s is None else restart_slew_rad_s
+        self.catching_up = False  # after a (re)start, until the output reached the target
         self.period_s = float(period_s)
         self.lower_rad = float(lower_rad)
         self.upper_rad = float(upper_rad)
@@ -129,6 +135,16 @@ class ServoCommandLimiter:
         if not (math.isfinite(value) and value > 0.0):
             raise ValueError(f'slew_rad_s must be finite and > 0, got {value}')
         self._slew_rad_s = float(value)
+
+    @property
+    def restart_slew_rad_s(self) -> float:
+        return self._restart_slew_rad_s
+
+    @restart_slew_rad_s.setter
+    def restart_slew_rad_s(self, value: float) -> None:
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f'restart_slew_rad_s must be finite and > 0, got {value}')
+        self._restart_slew_rad_s = float(value)
 
     def restart(self) -> None:
         """The output (re)starts: the next command starts from the present angles."""
@@ -159,15 +175,17 @@ class ServoCommandLimiter:
                 np.clip(command, self.lower_rad, self.upper_rad, out=self.last)
             interval = self.period_s
             self.primed = True
+            self.catching_up = True
         else:
             # a repeated or backwards time moves nothing
             interval = max(now_s - self.last_s, 0.0)
         self.last_s = now_s
+        rate = self._restart_slew_rad_s if self.catching_up else self._slew_rad_s
         flags = int(
-            limit_commands_into(
-                command, self.last, self._slew_rad_s * interval, self.lower_rad, self.upper_rad
-            )
+            limit_commands_into(command, self.last, rate * interval, self.lower_rad, self.upper_rad)
         )
+        if self.catching_up and not flags & 2:
+            self.catching_up = False
         self.commands += 1
         if flags & 1:
             self.clamped += 1

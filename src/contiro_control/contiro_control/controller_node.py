@@ -92,7 +92,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from contiro_control import kernels
 from contiro_control.allocation import TensionAllocator, position_commands
-from contiro_control.command_limit import ServoCommandLimiter
+from contiro_control.command_limit import RESTART_GAP_S, ServoCommandLimiter
 from contiro_control.controller import (
     SampledReference,
     StateAgePolicy,
@@ -141,6 +141,9 @@ DEBUG_FIELDS = (
     'state_age_s',
     'state_weight',
 )
+#: A (re)start of the output waits at most this long for /servo/joint_states (the present
+#: shaft angles the slew limiter starts from) before it starts from the hold command [s].
+PRESENT_WAIT_S = 1.0
 MODE_WAITING, MODE_ACTIVE, MODE_HOLD, MODE_ESTOP = 0.0, 1.0, 2.0, 3.0
 #: safe hold for lost inputs held longer than input_loss_stop_s: no /servo/command
 MODE_STOPPED = 4.0
@@ -263,10 +266,20 @@ PARAMS = (
     ),
     ParamSpec(
         'command_slew_rad_s',
-        4.0,
-        'position actuation: every published servo angle moves at most this fast [rad/s]; '
-        'each (re)start of the output starts from the present angles (/servo/joint_states)',
+        6.0,
+        'position actuation: every published servo angle moves at most this fast [rad/s] '
+        '(near the MX-64 no-load 6.6 rad/s: a plausibility limit tracking does not reach)',
         0.1,
+        20.0,
+        live=True,
+    ),
+    ParamSpec(
+        'command_restart_slew_rad_s',
+        1.0,
+        'position actuation: after each (re)start of the output the commands start from the '
+        'present shaft angles (/servo/joint_states) and move at most this fast [rad/s] until '
+        "they reach the law's command (cable slack taken up gently)",
+        0.05,
         20.0,
         live=True,
     ),
@@ -431,6 +444,7 @@ class ControllerNode(Node):
             len(SERVO_JOINTS), float(p['command_slew_rad_s']), self.dt_s
         )
         self.present_buffer = np.zeros(len(SERVO_JOINTS))
+        self._withheld_since_s = math.nan  # a start waiting for /servo/joint_states since
         self.command_target = np.zeros(len(SERVO_JOINTS))
         self._take_live_values(p)
         self.installed_n = rig.cable_pretension_n if p['cables_preloaded'] else 0.0
@@ -652,6 +666,7 @@ class ControllerNode(Node):
         self.blend_s = float(v['blend_s'])
         self.estop_hold = v['estop_action'] == 'hold'
         self.limiter.slew_rad_s = float(v['command_slew_rad_s'])
+        self.limiter.restart_slew_rad_s = float(v['command_restart_slew_rad_s'])
         self.anchor_reference = v['spring_anchor'] == 'reference'
 
     def _now_s(self) -> float:
@@ -823,10 +838,33 @@ class ControllerNode(Node):
         if kind == 'torque':
             np.clip(view, -self.torque_limit_nm, self.torque_limit_nm, out=view)
         else:
-            self._limit_positions(view, self._now_s())
+            now = self._now_s()
+            if self._withhold_start(now):
+                return
+            self._limit_positions(view, now)
         message.header.stamp.sec = ns // 1_000_000_000
         message.header.stamp.nanosec = ns % 1_000_000_000
         self.pub_command.publish(message)
+
+    def _withhold_start(self, now: float) -> bool:
+        """True while a (re)start of the output waits for the present shaft angles.
+
+        The limiter ramps from where the shafts are; a restarted controller process that has not
+        yet received /servo/joint_states would otherwise start from the hold command, which may
+        be far from them (slack cables after a torque-off), and the servo would snap there. Up
+        to ``PRESENT_WAIT_S`` nothing is sent (the bridge stays in its safe state); after that
+        the limiter starts from the hold command (a set-up without /servo/joint_states)."""
+        limiter = self.limiter
+        if limiter.primed and now - limiter.last_s <= RESTART_GAP_S:
+            self._withheld_since_s = math.nan
+            return False
+        if limiter.present_known(now):
+            self._withheld_since_s = math.nan
+            return False
+        if math.isnan(self._withheld_since_s):
+            self._withheld_since_s = now
+            self.diagnostics.count('command_starts_waiting_for_servo_states')
+        return now - self._withheld_since_s < PRESENT_WAIT_S
 
     def _limit_positions(self, view: np.ndarray, now: float) -> None:
         """Angles into the bridge's range, at most ``command_slew_rad_s`` from the last one
