@@ -24,6 +24,8 @@ controller:
     latency_compensation: true     # predict /arm/state to now: u + age * du (age from the stamp)
     latency_compensation_max_s: 0.03  # at most this age is extrapolated (load spikes: 50-200 ms)
     blend_s: 0.5                   # bumpless (re)start: reference blended from the measured pose
+    blend_max_speed_rad_s: 0.5     # ... over at least 1.875 x distance / this: a restart far from
+                                   # the plan (the arm sprung back while the torque was off) is slow
     command_slew_rad_s: 6.0        # position actuation: published servo angles move at most this
                                    # fast (MX-64 no-load 6.6 rad/s); tracking: p99 3.95 rad/s
     command_restart_slew_rad_s: 1.0  # ... and after every (re)start of the output at most this,

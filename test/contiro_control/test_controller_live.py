@@ -214,6 +214,7 @@ LIVE: dict[str, tuple[Any, Callable[[ControllerNode], Any]]] = {
     'blend_s': (1.0, lambda n: n.blend_s),
     'command_slew_rad_s': (2.0, lambda n: n.limiter.slew_rad_s),
     'command_restart_slew_rad_s': (0.5, lambda n: n.limiter.restart_slew_rad_s),
+    'blend_max_speed_rad_s': (1.0, lambda n: n.blend_max_speed_rad_s),
     'estop_action': ('hold', lambda n: 'hold' if n.estop_hold else 'zero_effort'),
     'measurement_filter': ('notch', lambda n: n.filter.kind),
     'filter_frequency_hz': (10.0, lambda n: n.filter.frequency_hz),
@@ -1098,3 +1099,29 @@ def test_commands_beyond_the_encoder_range_are_clamped_and_counted(
             )
             assert int(raw.min()) >= 0 and int(raw.max()) <= 4095
     assert node.diagnostics.counters['command_clamped_cycles'] > 0
+
+
+def test_a_restart_far_from_the_plan_blends_no_faster_than_the_limit(
+    controller: Callable[..., Harness],
+) -> None:
+    """An arm that sprang back while the torque was off is far from the plan when the output
+    returns: the blend then takes 1.875 x distance / blend_max_speed_rad_s, not blend_s, so the
+    effective reference never moves faster than that limit (min-jerk peak 1.875 x mean)."""
+    ref_x = DEBUG_FIELDS.index('reference_x_rad')
+    h = controller()
+    limit = float(h.node.get_parameter('blend_max_speed_rad_s').value)
+    plan = np.array([0.6, 0.0])
+    h.run(1.0, u=plan, reference=plan)
+    h.output(False)
+    h.run(1.0, u=np.array([0.0, 0.0]), reference=plan)  # limp: the arm is back at straight
+    n = len(h.debug)
+    h.output(True)
+    h.run(3.0, u=np.array([0.0, 0.0]), reference=plan)
+    refs = np.array([d[ref_x : ref_x + 2] for d in h.debug[n:] if d[MODE] == 1.0])
+    speed = np.linalg.norm(np.diff(refs, axis=0), axis=1) / DT
+    print(f'\n[far restart] 0.6 rad from the plan: peak reference speed {speed.max():.3f} rad/s '
+          f'(limit {limit}); blend {h.node.blend_duration_s:.2f} s')  # fmt: skip
+    assert refs.shape[0] > 100 and np.linalg.norm(refs[0]) < 0.02  # starts at the measured pose
+    assert speed.max() <= limit * 1.01
+    assert h.node.blend_duration_s == pytest.approx(1.875 * 0.6 / limit, rel=0.02)
+    assert np.linalg.norm(refs[-1] - plan) < 0.01  # and it arrives on the plan

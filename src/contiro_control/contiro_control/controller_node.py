@@ -259,8 +259,19 @@ PARAMS = (
     ParamSpec(
         'blend_s',
         0.5,
-        'bumpless blend of the reference from the measured pose [s]',
+        'bumpless blend of the reference from the measured pose [s] (the shortest; longer when '
+        'the pose is far from the plan, see blend_max_speed_rad_s)',
         0.0,
+        10.0,
+        live=True,
+    ),
+    ParamSpec(
+        'blend_max_speed_rad_s',
+        0.5,
+        'the blend takes at least as long as moving its distance at this peak bending speed '
+        '(min-jerk peak 1.875 x mean) [rad/s]: a restart far from the plan (an arm sprung back '
+        'while the torque was off) must not pull the arm onto it in blend_s',
+        0.01,
         10.0,
         live=True,
     ),
@@ -479,6 +490,7 @@ class ControllerNode(Node):
         self.start_pose: np.ndarray | None = None  # reference when there is none
         self.blend_offset = np.zeros(2)
         self.blend_t0 = 0.0
+        self.blend_duration_s = 0.0  # of the blend in progress: blend_s or longer [s]
         self.had_reference = False
         self.last_ref = np.zeros(2)
         self.step_times_us = np.zeros(100)
@@ -631,7 +643,6 @@ class ControllerNode(Node):
 
     def _apply(self, changed: dict[str, Any]) -> None:
         """A live change (already checked): from the next cycle on the loop uses it."""
-        old = dict(self.params)
         self.params.update(changed)
         v = self.params
         if any(name.startswith('gains.') for name in changed):
@@ -641,12 +652,15 @@ class ControllerNode(Node):
                 self.law.set_gains(_fntsmc_gains(v))
         if any(name in changed for name in _FILTER_PARAMETERS):
             self.filter = self.filter.retuned(*_filter_settings(v), lead=bool(v['filter_lead']))
-        if 'blend_s' in changed and self.blending and float(old['blend_s']) > 0.0:
-            # keep the blend's progress: the reference does not step
-            tau = (self._now_s() - self.blend_t0) / float(old['blend_s'])
-            self.blend_t0 = self._now_s() - tau * float(v['blend_s'])
+        blend_changed = {'blend_s', 'blend_max_speed_rad_s'} & set(changed)
+        old_duration = self.blend_duration_s
         self.loss.stop_after_s = float(v['input_loss_stop_s'])
         self._take_live_values(v)
+        if blend_changed and self.blending and old_duration > 0.0:
+            # keep the blend's progress: the reference does not step
+            tau = (self._now_s() - self.blend_t0) / old_duration
+            self.blend_duration_s = self._blend_duration(self.blend_offset)
+            self.blend_t0 = self._now_s() - tau * self.blend_duration_s
         self.get_logger().info(
             'parameters changed: ' + ', '.join(f'{k} = {changed[k]!r}' for k in sorted(changed))
         )
@@ -664,6 +678,7 @@ class ControllerNode(Node):
         self.latency_compensation = bool(v['latency_compensation'])
         self.latency_compensation_max_s = float(v['latency_compensation_max_s'])
         self.blend_s = float(v['blend_s'])
+        self.blend_max_speed_rad_s = float(v['blend_max_speed_rad_s'])
         self.estop_hold = v['estop_action'] == 'hold'
         self.limiter.slew_rad_s = float(v['command_slew_rad_s'])
         self.limiter.restart_slew_rad_s = float(v['command_restart_slew_rad_s'])
@@ -1164,6 +1179,15 @@ class ControllerNode(Node):
         self.blend_offset = np.asarray(offset, dtype=np.float64).copy()
         self.blending = bool(np.any(self.blend_offset))
         self.blend_t0 = now
+        self.blend_duration_s = self._blend_duration(self.blend_offset)
+
+    def _blend_duration(self, offset: np.ndarray) -> float:
+        """``blend_s``, or longer: a min-jerk blend over distance D in T peaks at 1.875 D / T,
+        kept at or below ``blend_max_speed_rad_s``."""
+        if self.blend_s <= 0.0:
+            return 0.0
+        distance = float(np.hypot(offset[0], offset[1]))
+        return max(self.blend_s, 1.875 * distance / self.blend_max_speed_rad_s)
 
     def _reference_at(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The effective reference ``(u, du, ddu)`` at ``now``: views of one preallocated
@@ -1180,7 +1204,7 @@ class ControllerNode(Node):
                 # first reference while holding: blend from the reference held so far
                 self.had_reference = True
                 self._begin_blend(self.last_ref - ur, now)
-        blend = self.blend_s
+        blend = self.blend_duration_s
         if blend > 0.0 and self.blending:
             tau = (now - self.blend_t0) / blend
             if tau >= 1.0:
