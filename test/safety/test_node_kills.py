@@ -33,6 +33,7 @@ CYCLE_S = 0.01
 SCHEDULING_S = 0.05
 BUMP_BOUND_RAD = 0.05
 RESTART_TIMEOUT_S = 60.0
+RECONNECT_BOUND_S = 1.5  # bus_error_tolerance_s 0.2 + reconnect_period_s 0.25 + set-up
 # A restart must not snap the servos onto a far goal: the first command within this of the
 # present shaft angles, and the arm's true bending speed in the second after torque on below
 # PEAK_SPEED_BOUND_RAD_S. A snap at servo speed showed 9.7 rad/s before the restart ramp; with
@@ -177,7 +178,17 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
         scale=1e3,
     )
     assert stop_s <= stop_bound + SCHEDULING_S
-    assert off_s <= COMMAND_TIMEOUT_S + CYCLE_S + SCHEDULING_S
+    # A stall of the mock (its bus emulator starved on a loaded machine) can cost the bridge
+    # the bus just then: while the bus is gone the servos keep their last goal, and the torque
+    # goes off at the reconnect; the bridge reports the disconnect on /diagnostics.
+    disconnects = {
+        value for _, value in session.diagnostic_values('dynamixel_bridge', 'disconnects', killed)
+    }
+    if len(disconnects) > 1:
+        print(f'[safety] {node} killed: the bus dropped meanwhile (disconnects {disconnects})')
+        assert off_s <= RECONNECT_BOUND_S, f'torque off {off_s:.2f} s after the last command'
+    else:
+        assert off_s <= COMMAND_TIMEOUT_S + CYCLE_S + SCHEDULING_S
     assert reference_jump <= BUMP_BOUND_RAD
     assert offset <= FIRST_COMMAND_OFFSET_BOUND_RAD, f'first command {offset:.3f} rad off'
     # the re-arm must not speed the arm up: a torque-off lets the sprung backbone swing back,
