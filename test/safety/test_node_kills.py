@@ -182,7 +182,8 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     # the bus just then: while the bus is gone the servos keep their last goal, and the torque
     # goes off at the reconnect; the bridge reports the disconnect on /diagnostics.
     disconnects = {
-        value for _, value in session.diagnostic_values('dynamixel_bridge', 'disconnects', killed)
+        value
+        for _, value in session.diagnostic_values('dynamixel_bridge', 'disconnects', killed - 1.5)
     }
     if len(disconnects) > 1:
         print(f'[safety] {node} killed: the bus dropped meanwhile (disconnects {disconnects})')
