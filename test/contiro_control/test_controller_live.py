@@ -1125,3 +1125,23 @@ def test_a_restart_far_from_the_plan_blends_no_faster_than_the_limit(
     assert speed.max() <= limit * 1.01
     assert h.node.blend_duration_s == pytest.approx(1.875 * 0.6 / limit, rel=0.02)
     assert np.linalg.norm(refs[-1] - plan) < 0.01  # and it arrives on the plan
+
+
+def test_a_state_not_newer_than_the_one_held_is_dropped(
+    controller: Callable[..., Harness],
+) -> None:
+    """Duplicates (a flood of copies) and samples overtaken in delivery never replace the state
+    nor run a cycle; a jump back of more than STAMP_RESET_S (a looping bag) is a new time base."""
+    h = controller()
+    u = np.array([0.1, 0.0])
+    h.run(1.0, u=u, reference=u)
+    node = h.node
+    cycles = len(h.debug)
+    held = np.array(node.state[0])
+    for age_s, position in ((0.0, (0.3, 0.3)), (0.005, (0.3, 0.3)), (0.5, (0.3, 0.3))):
+        h.state(position, age_s=age_s + (h.t - node.state_stamp_s))  # at or before the held one
+    assert len(h.debug) == cycles
+    np.testing.assert_array_equal(node.state[0], held)
+    assert node.diagnostics.counters['state_not_newer'] == 3
+    h.state((0.3, 0.3), age_s=(h.t - node.state_stamp_s) + 2.0)  # a new time base: taken
+    np.testing.assert_allclose(node.state[0], [0.3, 0.3])

@@ -144,6 +144,9 @@ DEBUG_FIELDS = (
 #: A (re)start of the output waits at most this long for /servo/joint_states (the present
 #: shaft angles the slew limiter starts from) before it starts from the hold command [s].
 PRESENT_WAIT_S = 1.0
+#: an /arm/state stamped this much [s] before the one held starts a new time base (a bag
+#: looping, a restarted sim clock); a smaller step back is an old sample and is dropped
+STAMP_RESET_S = 1.0
 MODE_WAITING, MODE_ACTIVE, MODE_HOLD, MODE_ESTOP = 0.0, 1.0, 2.0, 3.0
 #: safe hold for lost inputs held longer than input_loss_stop_s: no /servo/command
 MODE_STOPPED = 4.0
@@ -725,6 +728,14 @@ class ControllerNode(Node):
         self.state_du[:] = vel
 
     def _on_state(self, message: JointState) -> None:
+        stamp = stamp_to_s(message.header.stamp)
+        # A sample not newer than the one held (a duplicate, or one overtaken in delivery) is
+        # dropped before it is parsed into the state buffer: acting on it would step the
+        # state back in time. A jump back of more than STAMP_RESET_S is a new time base (a
+        # replayed bag looping, a restarted sim clock) and is taken.
+        if 0.0 < stamp <= self.state_stamp_s and self.state_stamp_s - stamp < STAMP_RESET_S:
+            self.diagnostics.count('state_not_newer')
+            return
         try:
             self._read_state(message)
         except MessageError as error:
@@ -733,7 +744,6 @@ class ControllerNode(Node):
             return
         self.state = self.state_pair
         self.state_rx_s = self._now_s()
-        stamp = stamp_to_s(message.header.stamp)
         self.state_stamp_s = stamp if stamp > 0.0 else self.state_rx_s
         self.state_seq += 1
         self.diagnostics.tick('state')
