@@ -1,5 +1,5 @@
-"""Cases 6, 3 and 2 of issue 13 on one graph run, in this order: /estop, servo alarms
-(overload, overheat), the servo bus lost and back.
+"""Cases 6, 3, 2 and 5 of issue 13 on one graph run, in this order: /estop, servo alarms
+(overload, overheat), the servo bus lost and back, random bytes on every serial line.
 
 Torque is read from the mock's ground truth, /mock/servo_torque_enable (each servo's Torque
 Enable register, stamped with the ROS time it changed), and compared with the stamp of the
@@ -18,6 +18,11 @@ TORQUE_OFF_BOUND_S after the mock raised the alarm), latched (still off 1 s late
 /servo/joint_states; replugged while the controller is frozen it reconnects (servo states
 again) but does not resume: torque stays off with no fresh command; once the controller runs
 again torque comes back.
+(5) ``noise all on`` for 10 s: every line, the servo bus included, carries random bytes at its
+full rate. No crash, nothing non-finite, no command outside limits; every sensor stream is back
+within 5 s of the noise ending. With the bus garbled the bridge loses it (the servos keep
+their last goal) and the arm state loses both its sources, so the software has no control
+for most of the 10 s.
 
 The slider is parked (``parked_slider_overrides``): each case takes the servos out of the
 software's hands for a while (torque off, or the bus gone with the servos on their last goal),
@@ -37,6 +42,9 @@ REARM_BOUND_S = 1.0  # enable / reset -> torque on again with the controller's c
 LATCH_CHECK_S = 1.0
 BUS_DETECT_BOUND_S = 0.5  # bus_error_tolerance_s 0.2 + one 1 Hz-or-on-change report
 RECONNECT_BOUND_S = 1.5  # reconnect_period_s 0.25, SDK ping and set-up
+
+NOISE_S = 10.0
+NOISE_SETTLE_S = 2.0
 
 GRAPH_OVERRIDES = parked_slider_overrides()
 
@@ -208,4 +216,29 @@ def test_bus_lost_reconnects_and_resumes_only_on_fresh_commands(session: GraphSe
     session.sleep(2.0)
     session.assert_invariants(
         since, 'case 2 bus lost', {'unplug': lost_mono, 'replug': replug_mono, 'resumed': resumed}
+    )
+
+
+def test_noise_on_every_serial_line(session: GraphSession) -> None:
+    since = session.now()
+    session.fault('noise all on')
+    noise_start = session.now()
+    session.sleep(NOISE_S)
+    session.fault('noise all off')
+    noise_end = session.now()
+    # Every stream the drivers feed comes back (the bridge may have reconnected meanwhile).
+    for topic in ('/tip/imu', '/tip/range', '/encoders/joint_states', '/servo/joint_states'):
+        assert session.wait_for(topic, since_s=noise_end + 0.2, timeout_s=5.0) is not None, (
+            f'{topic} not back within 5 s of the noise ending'
+        )
+    back = session.now() - noise_end
+    session.sleep(NOISE_SETTLE_S)
+    during = {
+        t: session.count(t, noise_start) - session.count(t, noise_end)
+        for t in ('/tip/imu', '/encoders/joint_states', '/servo/joint_states', '/arm/state')
+    }
+    print(f'\n[safety] messages during the noise: {during}')
+    figure('case5 noise off -> every sensor stream back', back, 's', '<= 5 s')
+    session.assert_invariants(
+        since, 'case 5 noise', {'noise on': noise_start, 'noise off': noise_end}
     )

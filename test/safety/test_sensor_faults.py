@@ -1,5 +1,5 @@
-"""Cases 1 and 5 of issue 13 on one graph run: sensor ports unplugged and replugged mid-run,
-then garbage on every serial line.
+"""Case 1 of issue 13 on one graph run: sensor ports unplugged and replugged mid-run (the
+garbage of case 5 runs in test_bridge_faults.py: it garbles the servo bus too).
 
 (1) For the IMU, the sonar and the encoder board in turn: the driver reports on /diagnostics
 within 0.5 s of the unplug (a status that is not OK, stamped at most 0.5 s after the fault took
@@ -8,8 +8,6 @@ it); while a port is gone the control loop goes on (no gap in /arm/state or /ser
 long as the controller's 0.5 s input-loss stop: the arm state falls back to the servo stream when
 the encoders are silent); with the sonar unplugged and the camera off the observer coasts, its
 obstacle covariance on /obstacles/odom growing; the arm keeps clear of the obstacles throughout.
-(5) Random bytes at full baud on all four serial lines for 10 s: no crash, no non-finite value,
-no command outside limits, no contact; every stream is back within 5 s of the noise ending.
 """
 
 from __future__ import annotations
@@ -27,7 +25,6 @@ INPUT_LOSS_STOP_S = 0.5  # the controller stops after this long without fresh in
 UNPLUGGED_S = 2.0
 COAST_S = 1.7
 SETTLE_S = 2.0
-NOISE_S = 10.0
 
 
 def _max_gap_s(session: GraphSession, topic: str, start_s: float, end_s: float) -> float:
@@ -177,28 +174,3 @@ def _check_coasting(session: GraphSession, start_s: float, end_s: float) -> None
     )
     assert settled[-1] > settled[0], f'covariance did not grow while coasting: {settled}'
     assert np.all(steps >= -1e-12 * max(settled)), f'covariance shrank while coasting: {settled}'
-
-
-def test_noise_on_every_serial_line(session: GraphSession) -> None:
-    since = session.now()
-    session.fault('noise all on')
-    noise_start = session.now()
-    session.sleep(NOISE_S)
-    session.fault('noise all off')
-    noise_end = session.now()
-    # Every stream the drivers feed comes back (the bridge may have reconnected meanwhile).
-    for topic in ('/tip/imu', '/tip/range', '/encoders/joint_states', '/servo/joint_states'):
-        assert session.wait_for(topic, since_s=noise_end + 0.2, timeout_s=5.0) is not None, (
-            f'{topic} not back within 5 s of the noise ending'
-        )
-    back = session.now() - noise_end
-    session.sleep(SETTLE_S)
-    during = {
-        t: session.count(t, noise_start) - session.count(t, noise_end)
-        for t in ('/tip/imu', '/encoders/joint_states', '/servo/joint_states', '/arm/state')
-    }
-    print(f'\n[safety] messages during the noise: {during}')
-    figure('case5 noise off -> every sensor stream back', back, 's', '<= 5 s')
-    session.assert_invariants(
-        since, 'case 5 noise', {'noise on': noise_start, 'noise off': noise_end}
-    )
