@@ -416,7 +416,8 @@ def test_live_imu_and_latency_settings_reach_the_step(controller: Callable[..., 
 
     # latency compensation: a sample 20 ms old moving at 1 rad/s is predicted 20 mrad on
     assert h.set('measurement_filter', 'none').successful  # u_filt is then u_pred exactly
-    h.t += 0.01
+    # each aged sample still newer than the one before (an older one would be dropped)
+    h.t += 0.03
     h.state((0.1, 0.0), du=(1.0, 0.0), age_s=0.02)
     assert h.step_inputs[-1]['u'][0] == pytest.approx(0.12)
     assert h.set('latency_compensation_max_s', 0.005).successful
@@ -736,7 +737,7 @@ def test_a_late_state_at_the_restart_holds_the_pose_held_while_off(
     h.output(False)
     h.run(0.5, u=u1, reference=u0)
     h.output(True)
-    h.t += DT
+    h.t += 0.06 + DT  # a sample still newer than the last one, but 60 ms old on arrival
     h.state(u1, age_s=0.06)  # older than state_age_hard_s (0.05 s)
     assert h.mode() == MODE_HOLD and h.node.hold_reason == 'state_age'
     np.testing.assert_allclose(h.commands[-1][2], hold_command(u1), atol=GATED_ATOL_RAD)
@@ -821,13 +822,14 @@ def _contract_run(h: Harness, c: Contract) -> dict[str, np.ndarray]:
     run('active: start pose held', 0.3, u=u)
     run('active: tracking', 0.5, u=u, reference=np.array([0.2, 0.05]), imu=True)
     c.segment('active: state-age blend')
+    h.t += 0.03  # the aged samples below are still newer than the last fresh one
     for _ in range(5):  # older than 2 periods, younger than state_age_hard_s 0.05 s
         h.t += DT
         h.reference(np.array([0.2, 0.05]))
         h.state(u, age_s=0.03)
         c.note_mode()
     c.segment('safe hold: state_age')
-    h.t += DT
+    h.t += 0.03 + DT
     h.state(u, age_s=0.06)
     c.note_mode()
     held['safe hold: state_age'] = u.copy()  # the pose the law acted on last
