@@ -34,7 +34,7 @@ def test_node_topics_plays_only_what_the_set_does_not_produce() -> None:
     assert '/arm/state' not in inputs and '/arm/state' in outputs
     assert '/tip/imu' in inputs and '/servo/command' in outputs
     inputs, outputs = node_topics(('controller',))
-    assert set(inputs) == {'/arm/state', '/planner/reference', '/tip/imu'}
+    assert set(inputs) == {'/arm/state', '/planner/reference', '/tip/imu', '/servo/joint_states'}
     assert outputs == ('/servo/command',)
     with pytest.raises(ValueError, match='subset'):
         node_topics(('mock_hardware',))

@@ -68,7 +68,10 @@ NODE_IO: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         ('/arm/state', '/obstacles/odom'),
     ),
     'replanner': (('/arm/state', '/obstacles/odom'), ('/planner/reference',)),
-    'controller': (('/arm/state', '/planner/reference', '/tip/imu'), ('/servo/command',)),
+    'controller': (
+        ('/arm/state', '/planner/reference', '/tip/imu', '/servo/joint_states'),
+        ('/servo/command',),
+    ),
 }
 DEFAULT_NODES = ('observer', 'replanner', 'controller')
 # Output stamps computed from float seconds are within float64 resolution of the input stamps

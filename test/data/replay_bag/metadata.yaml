@@ -3,23 +3,23 @@ rosbag2_bagfile_information:
   compression_mode: file
   custom_data: null
   duration:
-    nanoseconds: 7992089277
+    nanoseconds: 7996263444
   files:
   - duration:
-      nanoseconds: 7992089277
-    message_count: 4409
+      nanoseconds: 7996263444
+    message_count: 5553
     path: replay_bag.mcap.zstd
     starting_time:
-      nanoseconds_since_epoch: 1797155216829147930
-  message_count: 4409
+      nanoseconds_since_epoch: 1797531683971714828
+  message_count: 5553
   relative_file_paths:
   - replay_bag.mcap.zstd
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797155216829147930
+    nanoseconds_since_epoch: 1797531683971714828
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 573
+  - message_count: 801
     topic_metadata:
       name: /arm/state
       offered_qos_profiles:
@@ -42,7 +42,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 466
+  - message_count: 482
     topic_metadata:
       name: /camera/obstacles
       offered_qos_profiles:
@@ -65,7 +65,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PointStamped
       type_description_hash: 
         RIHS01_4c0296af86e01e562e9e0405d138a01537247580076c58ea38d7923ac1045897
-  - message_count: 703
+  - message_count: 801
     topic_metadata:
       name: /encoders/joint_states
       offered_qos_profiles:
@@ -88,7 +88,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 438
+  - message_count: 800
     topic_metadata:
       name: /obstacles/odom
       offered_qos_profiles:
@@ -111,7 +111,7 @@ rosbag2_bagfile_information:
       type: nav_msgs/msg/Odometry
       type_description_hash: 
         RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-  - message_count: 133
+  - message_count: 139
     topic_metadata:
       name: /planner/reference
       offered_qos_profiles:
@@ -134,7 +134,7 @@ rosbag2_bagfile_information:
       type: trajectory_msgs/msg/JointTrajectory
       type_description_hash: 
         RIHS01_179b33eba59d676f6d967ac71fe35e7ca2f64b2f3928f4a018cec115e213796e
-  - message_count: 560
+  - message_count: 794
     topic_metadata:
       name: /servo/command
       offered_qos_profiles:
@@ -157,7 +157,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 703
+  - message_count: 801
     topic_metadata:
       name: /servo/joint_states
       offered_qos_profiles:
@@ -180,7 +180,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 704
+  - message_count: 801
     topic_metadata:
       name: /tip/imu
       offered_qos_profiles:
@@ -203,7 +203,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Imu
       type_description_hash: 
         RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
-  - message_count: 129
+  - message_count: 134
     topic_metadata:
       name: /tip/range
       offered_qos_profiles:
