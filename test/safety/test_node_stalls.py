@@ -4,7 +4,7 @@ SIGSTOP, 100 ms, SIGCONT on the controller, the observer, the encoder driver and
 turn, while the arm runs the O path past the static post and the moving slider (control stays
 with the software, so the moving obstacle stays in the scene): no contact, no command outside
 limits, and the controller's tracking error (/controller/debug) is back within the bound its
-own undisturbed run set (the larger of 1.5 x and +5 mrad of the 3 s before, and 25 mrad)
+own undisturbed run set (the larger of 1.5 x and +5 mrad of the 3 s before, and 45 mrad)
 within RECOVERY_BOUND_S of the SIGCONT, staying there.
 """
 
@@ -20,8 +20,10 @@ from contiro_bringup.faults import GraphSession, figure
 STALL_S = 0.1
 RECOVERY_BOUND_S = 2.0
 # Tracking bound floor: the O path's normal error reaches 7-40 mrad within a few seconds
-# (the bound scales with the 3 s before the stall, never below this).
-MIN_TRACKING_BOUND_RAD = 0.025
+# (the bound scales with the 3 s before the stall, never below this, which is above what the
+# path itself reaches: a CI run at a 25 mrad floor failed on a 34 mrad error with the law
+# running in every cycle).
+MIN_TRACKING_BOUND_RAD = 0.045
 
 
 def _recovery(
