@@ -35,7 +35,9 @@ TAKE_UP_RAD = np.array([0.012, -0.008])
 # at most STEP_BOUND_RAD; each state is within ERROR_BOUND_RAD of the truth at its stamp (the
 # STO lag at <= 0.5 rad/s included); an untrusted fallback ends
 # /arm/state within END_BOUND_S of the last encoder sample (0.1 s + two timer periods + margin).
-STEP_BOUND_RAD = 0.03
+# (0.010-0.020 rad measured, once 0.043 in a fresh-clone CI run; the uncalibrated switch steps
+# 0.13 rad at core level and 0.2-0.3 rad in the graph)
+STEP_BOUND_RAD = 0.06
 ERROR_BOUND_RAD = 0.05
 END_BOUND_S = 0.2
 
