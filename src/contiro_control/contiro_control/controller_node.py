@@ -142,8 +142,10 @@ DEBUG_FIELDS = (
     'state_weight',
 )
 #: A (re)start of the output waits at most this long for /servo/joint_states (the present
-#: shaft angles the slew limiter starts from) before it starts from the hold command [s].
-PRESENT_WAIT_S = 1.0
+#: shaft angles the slew limiter starts from) before it starts from the hold command [s]. A
+#: restarted controller on a loaded machine took over 1 s to hear from the bridge (a CI run:
+#: started from the hold, 0.62 rad from the shafts); the bridge stays in its safe state meanwhile.
+PRESENT_WAIT_S = 5.0
 #: an /arm/state stamped this much [s] before the one held starts a new time base (a bag
 #: looping, a restarted sim clock); a smaller step back is an old sample and is dropped
 STAMP_RESET_S = 1.0
