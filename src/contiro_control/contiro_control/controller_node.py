@@ -879,8 +879,9 @@ class ControllerNode(Node):
         The limiter ramps from where the shafts are; a restarted controller process that has not
         yet received /servo/joint_states would otherwise start from the hold command, which may
         be far from them (slack cables after a torque-off), and the servo would snap there. Up
-        to ``PRESENT_WAIT_S`` nothing is sent (the bridge stays in its safe state); after that
-        the limiter starts from the hold command (a set-up without /servo/joint_states)."""
+        to ``PRESENT_WAIT_S`` nothing is sent (the bridge stays in its safe state) while
+        /servo/joint_states has a publisher, 1 s while it has none; after that the limiter starts
+        from the hold command (a set-up without /servo/joint_states)."""
         limiter = self.limiter
         if limiter.primed and now - limiter.last_s <= RESTART_GAP_S:
             self._withheld_since_s = math.nan
@@ -891,7 +892,10 @@ class ControllerNode(Node):
         if math.isnan(self._withheld_since_s):
             self._withheld_since_s = now
             self.diagnostics.count('command_starts_waiting_for_servo_states')
-        return now - self._withheld_since_s < PRESENT_WAIT_S
+        # the long wait only while a bridge is there to hear from (a set-up without one, e.g. a
+        # test feeding the controller directly, starts from the hold after 1 s)
+        wait_s = PRESENT_WAIT_S if self.count_publishers('/servo/joint_states') else 1.0
+        return now - self._withheld_since_s < wait_s
 
     def _limit_positions(self, view: np.ndarray, now: float) -> None:
         """Angles into the bridge's range, at most ``command_slew_rad_s`` from the last one
