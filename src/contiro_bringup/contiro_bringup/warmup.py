@@ -32,12 +32,15 @@ def main() -> int:
         reservation = reserve_domain_id()
         os.environ['ROS_DOMAIN_ID'] = str(reservation.domain_id)
     from contiro_control.controller_node import ControllerNode
+    from contiro_mock_hardware.mujoco_plant import MujocoPlant
     from contiro_mock_hardware.plant import Plant, PlantConfig
     from contiro_model.rig import load_rig
     from contiro_perception.observer_node import ObserverNode
     from contiro_planner.replanner_node import ReplannerNode
 
-    Plant(PlantConfig(load_rig()), seed=0)  # compiles (or loads) the plant's kernels
+    plant_config = PlantConfig(load_rig())
+    Plant(plant_config, seed=0)  # compiles (or loads) the plant's kernels
+    MujocoPlant(plant_config, seed=0)
     for name, factory in (
         ('controller', ControllerNode),
         ('observer', ObserverNode),

@@ -34,13 +34,16 @@ from contiro_model.kernels import shape_functions_at
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    'CHAIN_WORK_SIZE',
     'CONST_SIZE',
     'IMU_OUT_SIZE',
     'OUT_SIZE',
     'PARAM_SIZE',
     'SERVO_FIELDS',
     'advance',
+    'chain_forces',
     'imu',
+    'servo_substeps',
 ]
 
 # servo rows: mode code (0 off, 1 torque, 2 position), goal [N m | rad], shaft angle [rad],
@@ -134,8 +137,39 @@ def _servo_substeps(
     cable_a: FloatArray,
     out: FloatArray,
     mean_tip: FloatArray,
+    dl: FloatArray,
+    ddl: FloatArray,
 ) -> None:
-    """The 4 servo shafts over ``dt`` (``Plant._servo_substeps``); mean tip tensions [N]."""
+    """The 4 servo shafts over ``dt`` (``Plant._servo_substeps``); mean tip tensions [N].
+
+    The CC arm's cable path changes ``dl = A u``, ``ddl = A du`` (paper eq. (3)) into the
+    scratch ``dl``, ``ddl`` (4,), then :func:`servo_substeps`.
+    """
+    for i in range(4):
+        dl[i] = cable_a[i, 0] * u0 + cable_a[i, 1] * u1
+        ddl[i] = cable_a[i, 0] * du0 + cable_a[i, 1] * du1
+    servo_substeps(dt, dl, ddl, theta, servos, consts, params, out, mean_tip)
+
+
+@kernel
+def servo_substeps(
+    dt: float,
+    dl: FloatArray,
+    ddl: FloatArray,
+    theta: float,
+    servos: FloatArray,
+    consts: FloatArray,
+    params: FloatArray,
+    out: FloatArray,
+    mean_tip: FloatArray,
+) -> None:
+    """The 4 servo shafts and cables over ``dt``; mean tip tensions [N] into ``mean_tip``.
+
+    ``dl`` (4,) [m]: each cable's path length through the arm less its straight-arm length at
+    the start of ``dt``, ``ddl`` (4,) [m/s] its rate (held over ``dt``); ``theta`` [rad] the
+    arm's total bending (the capstan wrap). Any arm model supplies them: the CC plant from
+    ``A u`` (paper eq. (3)), the MuJoCo chain from its spatial tendons.
+    """
     n_sub = int(consts[C_N_SUB])
     h = dt / n_sub
     rp = consts[C_RP]
@@ -169,19 +203,15 @@ def _servo_substeps(
         mean_tip[i] = 0.0
     for k in range(n_sub):
         tau_k = (k + 0.5) * h
-        uu0 = u0 + du0 * tau_k
-        uu1 = u1 + du1 * tau_k
         for i in range(4):
-            ai0 = cable_a[i, 0]
-            ai1 = cable_a[i, 1]
-            ddl = ai0 * du0 + ai1 * du1
-            stretch = rp * servos[i, S_Q] + ai0 * uu0 + ai1 * uu1 + e0
+            rate = ddl[i]
+            stretch = rp * servos[i, S_Q] + dl[i] + rate * tau_k + e0
             if stretch > 0.0:
-                tension = max(0.0, kc * stretch + cc * (rp * servos[i, S_V] + ddl))
+                tension = max(0.0, kc * stretch + cc * (rp * servos[i, S_V] + rate))
             else:
                 tension = 0.0
             # capstan friction: the cable slides toward the servo at -ddl
-            gain = math.exp(mu_half * wrap * math.tanh(-ddl / vs))
+            gain = math.exp(mu_half * wrap * math.tanh(-rate / vs))
             t_servo = tension * gain
             t_tip = tension / gain
             mean_tip[i] += t_tip / n_sub
@@ -372,9 +402,13 @@ def _step_once(
     force = work[4 + _ROW : 8 + _ROW]
     v_new = work[8 + _ROW : 12 + _ROW]
     aug = work[12 + _ROW : 32 + _ROW].reshape((4, 5))
+    dl = work[32 + _ROW : 36 + _ROW]
+    ddl = work[36 + _ROW : 40 + _ROW]
 
     # --- servos and cables (sub-stepped), mean tip tension for the arm
-    _servo_substeps(dt, u0, u1, du0, du1, theta, servos, consts, params, cable_a, out, mean_tip)
+    _servo_substeps(
+        dt, u0, u1, du0, du1, theta, servos, consts, params, cable_a, out, mean_tip, dl, ddl
+    )
 
     # --- arm: tabulated kinematic sums at u
     _lookup(table, consts[C_TABLE_STEP], int(consts[C_TABLE_N]), u0, u1, row)
@@ -486,7 +520,7 @@ def _step_once(
         q[i] = q[i] + dt * v_new[i]
 
 
-WORK_SIZE = 32 + _ROW
+WORK_SIZE = 40 + _ROW
 
 
 @kernel
@@ -724,3 +758,82 @@ def backbone_points(
         out[m, 0] = lf * c0 * a0 + d * bx
         out[m, 1] = lf * c0 * a1 + d * by
         out[m, 2] = lf * s0 + d * bz
+
+
+CHAIN_WORK_SIZE = 12  # dl (4), ddl (4), mean tip tension (4)
+
+
+@kernel
+def chain_forces(
+    t: float,
+    dt: float,
+    ten_length: FloatArray,
+    ten_length0: FloatArray,
+    ten_velocity: FloatArray,
+    tip_xmat: FloatArray,
+    qpos: FloatArray,
+    bend_qpos: NDArray[np.int64],
+    bend_dof: NDArray[np.int64],
+    joint_stiffness: float,
+    joint_hardening_per_rad2: float,
+    servos: FloatArray,
+    consts: FloatArray,
+    params: FloatArray,
+    random_torque: FloatArray,
+    noise0: float,
+    noise1: float,
+    impulses: FloatArray,
+    windows: FloatArray,
+    sinusoids: FloatArray,
+    out: FloatArray,
+    work: FloatArray,
+    ctrl: FloatArray,
+    qfrc: FloatArray,
+    tip_xfrc: FloatArray,
+) -> None:
+    """The MuJoCo chain's applied forces for its next step ``[t, t + dt)`` (mujoco_plant.py).
+
+    Servos and cables over ``dt`` (:func:`servo_substeps`) on the tendons' path changes
+    ``dl = ten_length - ten_length0`` and rates; the mean tip tensions pull the tendons
+    (``ctrl = -T``, tendon motors of gear 1). Into ``qfrc`` (the bending hinges' entries):
+    the backbone's hardening ``-k c phi^2 phi`` per joint (the chain's form of
+    ``K(theta) = K (1 + c3 theta^2)``) and the random generalized torque on ``u`` (each
+    joint's hinges take the full torque: ``u = sum_j phi_j``). Into ``tip_xfrc`` (6,) the
+    scripted tip force (world frame, at the tip body). ``tip_xmat`` (9,) is the tip body's
+    rotation, row-major.
+    """
+    dl = work[0:4]
+    ddl = work[4:8]
+    mean_tip = work[8:12]
+    for i in range(4):
+        dl[i] = ten_length[i] - ten_length0[i]
+        ddl[i] = ten_velocity[i]
+    theta = math.atan2(math.hypot(tip_xmat[2], tip_xmat[5]), tip_xmat[8])
+    servo_substeps(dt, dl, ddl, theta, servos, consts, params, out, mean_tip)
+    for i in range(4):
+        ctrl[i] = -mean_tip[i]
+    q0 = 0.0
+    q1 = 0.0
+    if consts[C_DIST_STD] > 0.0:
+        decay = math.exp(-2.0 * math.pi * consts[C_DIST_BW] * dt)
+        scale = consts[C_DIST_STD] * math.sqrt(1.0 - decay * decay)
+        random_torque[0] = decay * random_torque[0] + scale * noise0
+        random_torque[1] = decay * random_torque[1] + scale * noise1
+        q0 = random_torque[0]
+        q1 = random_torque[1]
+    k_hard = joint_stiffness * params[P_STIFFNESS] * joint_hardening_per_rad2
+    for j in range(bend_qpos.shape[0]):
+        bx = qpos[bend_qpos[j, 0]]
+        by = qpos[bend_qpos[j, 1]]
+        tau = -k_hard * (bx * bx + by * by)
+        # u = (sum by, -sum bx): a torque Q on u is (-Q1, Q0) on (bx, by)
+        qfrc[bend_dof[j, 0]] = tau * bx - q1
+        qfrc[bend_dof[j, 1]] = tau * by + q0
+    if impulses.shape[0] + windows.shape[0] + sinusoids.shape[0] > 0:
+        _tip_force(t, dt, impulses, windows, sinusoids, out)
+    else:
+        out[O_TIP_FORCE] = 0.0
+        out[O_TIP_FORCE + 1] = 0.0
+        out[O_TIP_FORCE + 2] = 0.0
+    for i in range(3):
+        tip_xfrc[i] = out[O_TIP_FORCE + i]

@@ -42,7 +42,7 @@ from contiro_mock_hardware.dynamixel_tables import OperatingMode
 from contiro_mock_hardware.gy95t_emulator import Gy95tEmulator, ImuPhysicalState
 from contiro_mock_hardware.line_noise import LineNoise
 from contiro_mock_hardware.obstacles import SliderMotion
-from contiro_mock_hardware.plant import Plant, PlantConfig, ServoMode
+from contiro_mock_hardware.plant import Plant, PlantBase, PlantConfig, ServoMode
 from contiro_mock_hardware.pty_device import FaultConfig, PtyDevice
 from contiro_mock_hardware.sensor_board_emulator import (
     EmulatorBinding,
@@ -147,12 +147,15 @@ class MockRig:
         flex_mode: bool = True,
         seed: int = 0,
         compiled_plant: bool = True,
+        physics: str = 'mujoco',
         event_clock_ns: Callable[[], int] = time.time_ns,
         line_baud: Mapping[str, int] | None = None,
     ) -> None:
         """``event_clock_ns``: stamps fault events and servo output changes (the node passes its
         ROS clock). ``line_baud``: baud of each sensor line (``gy95t``, ``sonar``,
-        ``encoders``; default 115200), the rate ``noise`` sends at."""
+        ``encoders``; default 115200), the rate ``noise`` sends at. ``physics``: ``mujoco``
+        (the disk chain of ``mujoco_plant``) or ``cc`` (the constant-curvature plant, the
+        controllers' model family; ``compiled_plant=False`` runs its numpy oracle)."""
         self.rig = rig
         self.seed = seed
         self._event_clock_ns = event_clock_ns
@@ -179,7 +182,20 @@ class MockRig:
         if not flex_mode:
             overrides['flex_mode_enabled'] = False  # the mode frozen at zero: a rigid CC arm
         config = PlantConfig.from_rig(rig, **overrides)
-        self.plant = Plant(config, seed=seed, compiled=compiled_plant)  # False: the numpy oracle
+        self.physics = physics
+        self.plant: PlantBase
+        if physics == 'mujoco':
+            if not compiled_plant:
+                raise ValueError("compiled_plant=False is the CC plant's oracle (physics: cc)")
+            if not flex_mode:
+                raise ValueError("flex_mode=False is the CC plant's rigid arm (physics: cc)")
+            from contiro_mock_hardware.mujoco_plant import MujocoPlant
+
+            self.plant = MujocoPlant(config, seed=seed)
+        elif physics == 'cc':
+            self.plant = Plant(config, seed=seed, compiled=compiled_plant)  # False: numpy oracle
+        else:
+            raise ValueError(f"physics must be 'mujoco' or 'cc', got {physics!r}")
         self.plant.reset(u=scenario.initial_u)
         self.lock = threading.RLock()
         self._torque_constant = self.plant.config.servo_torque_constant_nm_per_a

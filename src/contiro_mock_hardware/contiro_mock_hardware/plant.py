@@ -95,12 +95,14 @@ __all__ = [
     'HW_ERROR_OVERLOAD',
     'GroundTruth',
     'Plant',
+    'PlantBase',
     'PlantConfig',
     'PlantState',
     'ServoMode',
     'ServoState',
     'flex_shape',
     'rotation_to_quaternion_xyzw',
+    'servo_constants',
 ]
 
 HW_ERROR_OVERLOAD = 0x20  # Dynamixel Hardware Error Status bit 5
@@ -210,6 +212,10 @@ class PlantConfig:
     clearance_sample_count: int = 25
     disturbance_torque_std_nm: float = 0.0
     disturbance_torque_bandwidth_hz: float = 5.0
+    # MuJoCo chain only (mujoco_model.py): rotor inertia added to every hinge for a stable
+    # 1 ms step, and the first flexible mode's damping ratio (None: rig.flex_mode_damping_ratio)
+    chain_joint_armature_kg_m2: float = 5e-5
+    chain_damping_ratio_value: float | None = None
     # u-grid of the tabulated kinematic sums
     table_step_rad: float = 0.04
     table_margin_rad: float = 0.3
@@ -280,6 +286,9 @@ class PlantConfig:
             0.0,
             open_lo=True,
         )
+        _check('chain_joint_armature_kg_m2', self.chain_joint_armature_kg_m2, 0.0, 1.0)
+        if self.chain_damping_ratio_value is not None:
+            _check('chain_damping_ratio_value', self.chain_damping_ratio_value, 0.0, 1.0)
         _check('table_step_rad', self.table_step_rad, 1e-3, 0.2)
         _check('table_margin_rad', self.table_margin_rad, 0.05, 1.0)
 
@@ -308,6 +317,12 @@ class PlantConfig:
     def mode_damping_ratio(self) -> float:
         """First flexible mode damping ratio [-]."""
         z = self.flex_mode_damping_ratio
+        return self.rig.flex_mode_damping_ratio if z is None else z
+
+    @property
+    def chain_damping_ratio(self) -> float:
+        """Damping ratio of the MuJoCo chain's first flexible mode [-]."""
+        z = self.chain_damping_ratio_value
         return self.rig.flex_mode_damping_ratio if z is None else z
 
     @property
@@ -592,7 +607,377 @@ class _Last:
     tip_force: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
-class Plant:
+def servo_constants(config: PlantConfig) -> FloatArray:
+    """The kernels' constant array with the servo, cable and disturbance entries set (what
+    ``kernels.servo_substeps`` reads); each plant adds its arm's."""
+    cfg = config
+    rig = config.rig
+    k = kernels
+    consts = np.zeros(k.CONST_SIZE)
+    kp, ki, kd = cfg.position_gains
+    consts[k.C_RP] = rig.pulley_radius_m
+    consts[k.C_KC] = rig.cable_stiffness_n_per_m
+    consts[k.C_CC] = cfg.cable_damping_ns_per_m
+    consts[k.C_E0] = cfg.zero_stretch_m
+    consts[k.C_MU] = rig.cable_friction_coefficient
+    consts[k.C_WRAP0] = cfg.cable_base_wrap_rad
+    consts[k.C_VS] = cfg.cable_friction_smoothing_m_s
+    consts[k.C_RES] = rig.servo_resolution_rad
+    consts[k.C_TAU_LIM] = rig.servo_torque_limit_nm
+    consts[k.C_V_NL] = rig.servo_max_speed_rad_s
+    consts[k.C_INERTIA] = cfg.servo_shaft_inertia_kg_m2
+    consts[k.C_B_VISC] = cfg.servo_viscous_friction_nms_per_rad
+    consts[k.C_T_COUL] = cfg.servo_coulomb_friction_nm
+    consts[k.C_V_F] = cfg.servo_friction_smoothing_rad_s
+    consts[k.C_TORQUE_TC] = cfg.torque_time_constant_s
+    consts[k.C_KP], consts[k.C_KI], consts[k.C_KD] = kp, ki, kd
+    consts[k.C_KT] = cfg.servo_torque_constant_nm_per_a
+    consts[k.C_R_W] = cfg.servo_winding_resistance_ohm
+    consts[k.C_C_TH] = cfg.servo_thermal_capacity_j_per_k
+    consts[k.C_R_TH] = cfg.servo_thermal_resistance_k_per_w
+    consts[k.C_AMB] = cfg.ambient_temperature_degc
+    consts[k.C_T_LIM] = cfg.servo_temperature_limit_degc
+    consts[k.C_SAT_FRAC] = cfg.servo_overload_fraction
+    consts[k.C_T_OVER] = cfg.servo_overload_time_s
+    consts[k.C_N_SUB] = cfg.servo_substeps
+    consts[k.C_DIST_STD] = cfg.disturbance_torque_std_nm
+    consts[k.C_DIST_BW] = cfg.disturbance_torque_bandwidth_hz
+    return consts
+
+
+class PlantBase:
+    """What every plant of the mock shares: the servo command interface, the obstacles and
+    scripted disturbances, stepping in whole steps, the servo readings and the snapshot.
+
+    Subclasses keep the servo rows in ``_servos`` (``_ServoLike``), the current parameters
+    in ``_params``, the time in ``_t``, and provide ``_run(count, dt)``, ``_imu()``,
+    ``tip_pose()`` and ``_build_state()``.
+    """
+
+    _config: PlantConfig
+    _rig: RigParameters
+    _seed: int
+    _compiled: bool
+    _obstacles: ObstacleField
+    _disturbances: DisturbanceSchedule
+    _state_cache: PlantState | None
+    _servos: list[_ServoLike]
+    _params: _Params
+    _t: float
+    _k_servos: FloatArray
+
+    def _run(self, count: int, dt: float) -> None:
+        """``count`` steps of ``dt`` in blocks (``_advance_block``) that each run up to the next
+        scripted one-shot event, applied (``_apply_events``) at the first step whose midpoint
+        reaches it."""
+        while count > 0:
+            one_shots = self._disturbances.one_shots
+            if one_shots:
+                # steps certainly before the event (one step of margin for rounding of t)
+                free = math.floor((one_shots[0].t_s - self._t) / dt - 0.5) - 1
+                if free < 1:
+                    self._apply_events(self._t + 0.5 * dt)
+                    free = 1
+                n = min(count, free)
+            else:
+                n = count
+            self._advance_block(n, dt)
+            count -= n
+
+    def _advance_block(self, n: int, dt: float) -> None:
+        raise NotImplementedError
+
+    def _apply_events(self, t: float) -> None:
+        raise NotImplementedError
+
+    def _imu(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        raise NotImplementedError
+
+    def tip_pose(self) -> tuple[FloatArray, FloatArray]:
+        """Tip position (3,) [m] and rotation (3, 3) in the world frame."""
+        raise NotImplementedError
+
+    def _build_state(self) -> PlantState:
+        raise NotImplementedError
+
+    @property
+    def u(self) -> FloatArray:
+        """Bending vector (2,) [rad]."""
+        raise NotImplementedError
+
+    def reset(
+        self,
+        u: ArrayLike = (0.0, 0.0),
+        du: ArrayLike = (0.0, 0.0),
+        w: ArrayLike = (0.0, 0.0),
+        dw: ArrayLike = (0.0, 0.0),
+        servo_angles_rad: ArrayLike | None = None,
+        time_s: float = 0.0,
+    ) -> None:
+        """Reset the arm, the servos and the time (each plant says how)."""
+        raise NotImplementedError
+
+    def clearances(self) -> dict[str, float]:
+        """Clearance [m] of the backbone tube (disk radius) to every obstacle."""
+        raise NotImplementedError
+
+    def ground_truth_into(self, out: GroundTruth) -> GroundTruth:
+        """Fill ``out`` with the ground truth /mock/* publishes; returns ``out``."""
+        raise NotImplementedError
+
+    @property
+    def config(self) -> PlantConfig:
+        """The configuration."""
+        return self._config
+
+    @property
+    def seed(self) -> int:
+        """The seed of the random disturbance generator."""
+        return self._seed
+
+    @property
+    def obstacle_field(self) -> ObstacleField:
+        """The obstacles (ground truth)."""
+        return self._obstacles
+
+    def add_static_sphere(
+        self, obstacle_id: str, centre_m: ArrayLike, diameter_m: float | None = None
+    ) -> None:
+        """Static sphere (default diameter ``rig.static_obstacle_diameter_m``)."""
+        diameter = self._rig.static_obstacle_diameter_m if diameter_m is None else diameter_m
+        c = np.asarray(centre_m, dtype=np.float64)
+        self._add(Obstacle(obstacle_id, SphereShape(0.5 * diameter), _tuple3(c)))
+
+    def add_static_cylinder(
+        self,
+        obstacle_id: str,
+        axis_xy_m: ArrayLike,
+        diameter_m: float | None = None,
+        z_min_m: float = 0.0,
+        z_max_m: float | None = None,
+    ) -> None:
+        """Static vertical cylinder at ``axis_xy_m`` from ``z_min_m`` to ``z_max_m``.
+
+        Defaults: diameter ``rig.static_obstacle_diameter_m``, top at the arm length.
+        """
+        diameter = self._rig.static_obstacle_diameter_m if diameter_m is None else diameter_m
+        top = self._rig.arm_length_m if z_max_m is None else z_max_m
+        xy = np.asarray(axis_xy_m, dtype=np.float64)
+        if xy.shape != (2,):
+            raise ValueError(f'axis_xy_m must have shape (2,), got {xy.shape}')
+        shape = CylinderShape(0.5 * diameter, z_min_m, top)
+        self._add(Obstacle(obstacle_id, shape, (float(xy[0]), float(xy[1]), 0.0)))
+
+    def add_slider_obstacle(
+        self,
+        obstacle_id: str,
+        motion: SliderMotion,
+        shape: SphereShape | CylinderShape | None = None,
+    ) -> None:
+        """Dynamic obstacle carried by a linear slider (speed <= ``rig.slider_max_speed_m_s``).
+
+        Default shape: a sphere of ``rig.static_obstacle_diameter_m``.
+        """
+        if motion.speed_m_s > self._rig.slider_max_speed_m_s:
+            raise ValueError(
+                f'slider speed {motion.speed_m_s} m/s exceeds rig.slider_max_speed_m_s = '
+                f'{self._rig.slider_max_speed_m_s}'
+            )
+        body = SphereShape(0.5 * self._rig.static_obstacle_diameter_m) if shape is None else shape
+        self._add(Obstacle(obstacle_id, body, slider=motion))
+
+    def remove_obstacle(self, obstacle_id: str) -> None:
+        """Remove an obstacle by id."""
+        self._obstacles.remove(obstacle_id)
+        self._state_cache = None
+
+    def _add(self, obstacle: Obstacle) -> None:
+        self._obstacles.add(obstacle)
+        self._state_cache = None
+
+    @property
+    def disturbances(self) -> DisturbanceSchedule:
+        """The scripted disturbance schedule."""
+        return self._disturbances
+
+    def add_disturbance(
+        self,
+        event: ImpulseEvent | SinusoidalForce | ForceWindow | PayloadStep | ParameterPerturbation,
+    ) -> None:
+        """Schedule a disturbance event (see ``disturbances``)."""
+        if isinstance(event, PayloadStep) and event.payload_kg > self._rig.payload_max_kg:
+            raise ValueError(
+                f'payload {event.payload_kg} kg exceeds rig.payload_max_kg = '
+                f'{self._rig.payload_max_kg}'
+            )
+        self._disturbances.add(event)
+
+    @property
+    def payload_kg(self) -> float:
+        """Current tip payload [kg]."""
+        return self._params.payload_kg
+
+    def set_servo_command(self, index: int, mode: ServoMode | str, value: float = 0.0) -> None:
+        """Command servo ``index``: ``off``, ``torque`` (value N m) or ``position`` (value rad).
+
+        Torque goals beyond the limit saturate in the servo (as the real current limit does).
+        A servo in hardware-error shutdown stays off until ``reboot_servo``.
+        """
+        if not isinstance(index, int) or not 0 <= index < 4:
+            raise ValueError(f'servo index must be 0..3, got {index!r}')
+        try:
+            servo_mode = ServoMode(mode)
+        except ValueError:
+            raise ValueError(f'servo mode must be off, torque or position, got {mode!r}') from None
+        goal = float(value)
+        if not math.isfinite(goal):
+            raise ValueError(f'servo {index} goal must be finite, got {value!r}')
+        servo = self._servos[index]
+        if servo.error:
+            return
+        if servo_mode != servo.mode:
+            servo.integral = 0.0
+        servo.mode = servo_mode
+        servo.goal = goal
+        self._state_cache = None
+
+    def reboot_servo(self, index: int) -> None:
+        """Clear servo ``index``'s hardware errors (torque off afterwards, like REBOOT)."""
+        if not isinstance(index, int) or not 0 <= index < 4:
+            raise ValueError(f'servo index must be 0..3, got {index!r}')
+        servo = self._servos[index]
+        servo.error = 0
+        servo.overload_timer = 0.0
+        servo.mode = ServoMode.OFF
+        servo.torque = 0.0
+        servo.integral = 0.0
+        self._state_cache = None
+
+    @property
+    def time_s(self) -> float:
+        """Simulation time [s]."""
+        return self._t
+
+    def step(self, dt_s: float | None = None) -> None:
+        """Advance by ``dt_s`` (default ``config.dt_s``) in equal steps of at most ``dt_s``."""
+        base = self._config.dt_s
+        if dt_s is None:
+            self._run(1, base)
+            return
+        dt = float(dt_s)
+        if not math.isfinite(dt) or dt <= 0.0:
+            raise ValueError(f'dt_s must be finite and > 0, got {dt_s!r}')
+        count = max(1, math.ceil(dt / base - 1e-9))
+        self._run(count, dt / count)
+
+    def advance(self, t_end_s: float) -> int:
+        """Step with ``config.dt_s`` until ``t_end_s`` (rounded to whole steps); returns steps."""
+        t_end = float(t_end_s)
+        if not math.isfinite(t_end) or t_end < self._t - 1e-12:
+            raise ValueError(f't_end_s = {t_end_s!r} is before the plant time {self._t}')
+        count = round((t_end - self._t) / self._config.dt_s)
+        self._run(count, self._config.dt_s)
+        return count
+
+    def steps(self, count: int) -> None:
+        """Exactly ``count`` steps of ``config.dt_s`` (the compiled plant: one kernel call)."""
+        if count < 0:
+            raise ValueError(f'count must be >= 0, got {count}')
+        self._run(int(count), self._config.dt_s)
+
+    @property
+    def servo_state(self) -> ServoState:
+        """Servo readings (cheap; what the Dynamixel bus emulator exposes)."""
+        res = self._rig.servo_resolution_rad
+        kt = self._config.servo_torque_constant_nm_per_a
+        s = self._servos
+        return ServoState(
+            mode=tuple(x.mode for x in s),
+            torque_enabled=tuple(x.mode is not ServoMode.OFF for x in s),
+            angle_rad=tuple(x.q for x in s),
+            angle_measured_rad=tuple(res * round(x.q / res) for x in s),
+            velocity_rad_s=tuple(x.v for x in s),
+            torque_nm=tuple(x.torque for x in s),
+            current_a=tuple(x.torque / kt for x in s),
+            temperature_degc=tuple(x.temperature for x in s),
+            error_flags=tuple(x.error for x in s),
+        )
+
+    def servo_measurements(self) -> list[tuple[float, float, float, float, int]]:
+        """Per servo ``(angle [rad], velocity [rad/s], current [A], temperature [degC], error
+        bits)``: what the bus emulator's present-value registers need, without building a
+        ``ServoState`` (the mock reads it every 2 ms)."""
+        kt = self._config.servo_torque_constant_nm_per_a
+        if self._compiled:
+            k = kernels
+            return [
+                (r[k.S_Q], r[k.S_V], r[k.S_TORQUE] / kt, r[k.S_TEMP], int(r[k.S_ERROR]))
+                for r in self._k_servos.tolist()
+            ]
+        return [(x.q, x.v, x.torque / kt, x.temperature, x.error) for x in self._servos]
+
+    def set_servo_temperature(self, index: int, temperature_degc: float) -> None:
+        """Set a servo's winding temperature [degC] (fault-injection / test hook)."""
+        if not isinstance(index, int) or not 0 <= index < 4:
+            raise ValueError(f'servo index must be 0..3, got {index!r}')
+        if not math.isfinite(temperature_degc):
+            raise ValueError('temperature_degc must be finite')
+        self._servos[index].temperature = float(temperature_degc)
+        self._state_cache = None
+
+    def sonar_range_m(self) -> float | None:
+        """Nearest obstacle surface in the HC-SR04 cone along the tip z axis [m] or ``None``.
+
+        ``None`` when nothing is within ``rig.sonar_max_range_m``; ranges below the sensor's
+        minimum are returned as they are (the sonar emulator reports them as too close).
+        """
+        pos, rot = self.tip_pose()
+        return self._obstacles.cone_range(
+            pos, rot[:, 2], self._rig.sonar_field_of_view_rad, self._t, self._rig.sonar_max_range_m
+        )
+
+    def imu_reading(self) -> tuple[FloatArray, FloatArray]:
+        """Tip specific force (3,) [m/s^2] and angular rate (3,) [rad/s], both in the tip frame.
+
+        ``f = R^T (a_tip - g)`` with ``a_tip = J ddu + d2p/du2 [du, du] + N ddw + 2 Ndot dw
+        + (dN/du ddu) w`` (the flexible mode included; accelerations of the last step); the
+        rate ``omega = vee(R^T dR/dt)`` of the CC tip frame (the mode does not rotate the tip).
+        """
+        specific, rate, _, _ = self._imu()
+        return specific, rate
+
+    def imu_frame(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``imu_reading()`` and the tip rotation (3, 3) in one pass (the GY-95T's frame)."""
+        specific, rate, _, rot = self._imu()
+        return specific, rate, rot
+
+    @property
+    def state(self) -> PlantState:
+        """Full snapshot (cached until the next step; costs ~0.5 ms to build)."""
+        if self._state_cache is None:
+            self._state_cache = self._build_state()
+        return self._state_cache
+
+    def _force_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The scripted tip forces as the kernel's rows (see ``kernels._tip_force``)."""
+        sched = self._disturbances
+        impulses = np.array(
+            [(e.t_s, e.duration_s, *e.impulse_n_s) for e in sched.impulses], dtype=np.float64
+        ).reshape(-1, 5)
+        windows = np.array(
+            [(e.t_start_s, e.t_end_s, *e.force_n) for e in sched.windows], dtype=np.float64
+        ).reshape(-1, 5)
+        sinusoids = np.array(
+            [
+                (e.t_start_s, e.t_end_s, *e.amplitude_n, e.frequency_hz, e.phase_rad)
+                for e in sched.sinusoids
+            ],
+            dtype=np.float64,
+        ).reshape(-1, 7)
+        return impulses, windows, sinusoids
+
+
+class Plant(PlantBase):
     """The simulated rig: continuum arm + first flexible mode + cables + 4 servos + world.
 
     ``Plant(config, seed)``; drive it with ``set_servo_command`` and ``step`` / ``advance``;
@@ -639,32 +1024,7 @@ class Plant:
         cfg = self._config
         rig = self._rig
         k = kernels
-        consts = np.zeros(k.CONST_SIZE)
-        consts[k.C_RP] = rig.pulley_radius_m
-        consts[k.C_KC] = rig.cable_stiffness_n_per_m
-        consts[k.C_CC] = cfg.cable_damping_ns_per_m
-        consts[k.C_E0] = cfg.zero_stretch_m
-        consts[k.C_MU] = rig.cable_friction_coefficient
-        consts[k.C_WRAP0] = cfg.cable_base_wrap_rad
-        consts[k.C_VS] = cfg.cable_friction_smoothing_m_s
-        consts[k.C_RES] = rig.servo_resolution_rad
-        consts[k.C_TAU_LIM] = rig.servo_torque_limit_nm
-        consts[k.C_V_NL] = rig.servo_max_speed_rad_s
-        consts[k.C_INERTIA] = cfg.servo_shaft_inertia_kg_m2
-        consts[k.C_B_VISC] = cfg.servo_viscous_friction_nms_per_rad
-        consts[k.C_T_COUL] = cfg.servo_coulomb_friction_nm
-        consts[k.C_V_F] = cfg.servo_friction_smoothing_rad_s
-        consts[k.C_TORQUE_TC] = cfg.torque_time_constant_s
-        consts[k.C_KP], consts[k.C_KI], consts[k.C_KD] = self._kp, self._ki, self._kd
-        consts[k.C_KT] = cfg.servo_torque_constant_nm_per_a
-        consts[k.C_R_W] = cfg.servo_winding_resistance_ohm
-        consts[k.C_C_TH] = cfg.servo_thermal_capacity_j_per_k
-        consts[k.C_R_TH] = cfg.servo_thermal_resistance_k_per_w
-        consts[k.C_AMB] = cfg.ambient_temperature_degc
-        consts[k.C_T_LIM] = cfg.servo_temperature_limit_degc
-        consts[k.C_SAT_FRAC] = cfg.servo_overload_fraction
-        consts[k.C_T_OVER] = cfg.servo_overload_time_s
-        consts[k.C_N_SUB] = cfg.servo_substeps
+        consts = servo_constants(cfg)
         consts[k.C_DISK_MASS] = self._disk_mass
         consts[k.C_GX : k.C_GZ + 1] = self._gravity
         consts[k.C_K_B] = rig.bending_stiffness_nm_per_rad
@@ -675,8 +1035,6 @@ class Plant:
         consts[k.C_MAX_BEND] = rig.max_bending_rad
         consts[k.C_STOP_K] = cfg.bending_stop_stiffness_nm_per_rad
         consts[k.C_STOP_D] = cfg.bending_stop_damping_nms_per_rad
-        consts[k.C_DIST_STD] = cfg.disturbance_torque_std_nm
-        consts[k.C_DIST_BW] = cfg.disturbance_torque_bandwidth_hz
         consts[k.C_TABLE_STEP] = self._table.step
         consts[k.C_TABLE_N] = self._table.n
         self._k_consts = consts
@@ -717,16 +1075,6 @@ class Plant:
         kernels.imu(zeros, zeros, zeros, rig.arm_length_m, self._gravity, self._k_imu)
 
     # ------------------------------------------------------------------ setup
-    @property
-    def config(self) -> PlantConfig:
-        """The configuration."""
-        return self._config
-
-    @property
-    def seed(self) -> int:
-        """The seed of the random disturbance generator."""
-        return self._seed
-
     def reset(
         self,
         u: ArrayLike = (0.0, 0.0),
@@ -825,181 +1173,18 @@ class Plant:
             return slice(2, 4) if mode else slice(0, 0)
         return None if mode else slice(0, 2)
 
-    # ------------------------------------------------------------------ obstacles
-    @property
-    def obstacle_field(self) -> ObstacleField:
-        """The obstacles (ground truth)."""
-        return self._obstacles
-
-    def add_static_sphere(
-        self, obstacle_id: str, centre_m: ArrayLike, diameter_m: float | None = None
-    ) -> None:
-        """Static sphere (default diameter ``rig.static_obstacle_diameter_m``)."""
-        diameter = self._rig.static_obstacle_diameter_m if diameter_m is None else diameter_m
-        c = np.asarray(centre_m, dtype=np.float64)
-        self._add(Obstacle(obstacle_id, SphereShape(0.5 * diameter), _tuple3(c)))
-
-    def add_static_cylinder(
-        self,
-        obstacle_id: str,
-        axis_xy_m: ArrayLike,
-        diameter_m: float | None = None,
-        z_min_m: float = 0.0,
-        z_max_m: float | None = None,
-    ) -> None:
-        """Static vertical cylinder at ``axis_xy_m`` from ``z_min_m`` to ``z_max_m``.
-
-        Defaults: diameter ``rig.static_obstacle_diameter_m``, top at the arm length.
-        """
-        diameter = self._rig.static_obstacle_diameter_m if diameter_m is None else diameter_m
-        top = self._rig.arm_length_m if z_max_m is None else z_max_m
-        xy = np.asarray(axis_xy_m, dtype=np.float64)
-        if xy.shape != (2,):
-            raise ValueError(f'axis_xy_m must have shape (2,), got {xy.shape}')
-        shape = CylinderShape(0.5 * diameter, z_min_m, top)
-        self._add(Obstacle(obstacle_id, shape, (float(xy[0]), float(xy[1]), 0.0)))
-
-    def add_slider_obstacle(
-        self,
-        obstacle_id: str,
-        motion: SliderMotion,
-        shape: SphereShape | CylinderShape | None = None,
-    ) -> None:
-        """Dynamic obstacle carried by a linear slider (speed <= ``rig.slider_max_speed_m_s``).
-
-        Default shape: a sphere of ``rig.static_obstacle_diameter_m``.
-        """
-        if motion.speed_m_s > self._rig.slider_max_speed_m_s:
-            raise ValueError(
-                f'slider speed {motion.speed_m_s} m/s exceeds rig.slider_max_speed_m_s = '
-                f'{self._rig.slider_max_speed_m_s}'
-            )
-        body = SphereShape(0.5 * self._rig.static_obstacle_diameter_m) if shape is None else shape
-        self._add(Obstacle(obstacle_id, body, slider=motion))
-
-    def remove_obstacle(self, obstacle_id: str) -> None:
-        """Remove an obstacle by id."""
-        self._obstacles.remove(obstacle_id)
-        self._state_cache = None
-
-    def _add(self, obstacle: Obstacle) -> None:
-        self._obstacles.add(obstacle)
-        self._state_cache = None
-
-    # ------------------------------------------------------------------ disturbances
-    @property
-    def disturbances(self) -> DisturbanceSchedule:
-        """The scripted disturbance schedule."""
-        return self._disturbances
-
-    def add_disturbance(
-        self,
-        event: ImpulseEvent | SinusoidalForce | ForceWindow | PayloadStep | ParameterPerturbation,
-    ) -> None:
-        """Schedule a disturbance event (see ``disturbances``)."""
-        if isinstance(event, PayloadStep) and event.payload_kg > self._rig.payload_max_kg:
-            raise ValueError(
-                f'payload {event.payload_kg} kg exceeds rig.payload_max_kg = '
-                f'{self._rig.payload_max_kg}'
-            )
-        self._disturbances.add(event)
-
-    @property
-    def payload_kg(self) -> float:
-        """Current tip payload [kg]."""
-        return self._params.payload_kg
-
-    # ------------------------------------------------------------------ servo interface
-    def set_servo_command(self, index: int, mode: ServoMode | str, value: float = 0.0) -> None:
-        """Command servo ``index``: ``off``, ``torque`` (value N m) or ``position`` (value rad).
-
-        Torque goals beyond the limit saturate in the servo (as the real current limit does).
-        A servo in hardware-error shutdown stays off until ``reboot_servo``.
-        """
-        if not isinstance(index, int) or not 0 <= index < 4:
-            raise ValueError(f'servo index must be 0..3, got {index!r}')
-        try:
-            servo_mode = ServoMode(mode)
-        except ValueError:
-            raise ValueError(f'servo mode must be off, torque or position, got {mode!r}') from None
-        goal = float(value)
-        if not math.isfinite(goal):
-            raise ValueError(f'servo {index} goal must be finite, got {value!r}')
-        servo = self._servos[index]
-        if servo.error:
-            return
-        if servo_mode != servo.mode:
-            servo.integral = 0.0
-        servo.mode = servo_mode
-        servo.goal = goal
-        self._state_cache = None
-
-    def reboot_servo(self, index: int) -> None:
-        """Clear servo ``index``'s hardware errors (torque off afterwards, like REBOOT)."""
-        if not isinstance(index, int) or not 0 <= index < 4:
-            raise ValueError(f'servo index must be 0..3, got {index!r}')
-        servo = self._servos[index]
-        servo.error = 0
-        servo.overload_timer = 0.0
-        servo.mode = ServoMode.OFF
-        servo.torque = 0.0
-        servo.integral = 0.0
-        self._state_cache = None
-
     # ------------------------------------------------------------------ integration
-    @property
-    def time_s(self) -> float:
-        """Simulation time [s]."""
-        return self._t
-
-    def step(self, dt_s: float | None = None) -> None:
-        """Advance by ``dt_s`` (default ``config.dt_s``) in equal steps of at most ``dt_s``."""
-        base = self._config.dt_s
-        if dt_s is None:
-            self._run(1, base)
-            return
-        dt = float(dt_s)
-        if not math.isfinite(dt) or dt <= 0.0:
-            raise ValueError(f'dt_s must be finite and > 0, got {dt_s!r}')
-        count = max(1, math.ceil(dt / base - 1e-9))
-        self._run(count, dt / count)
-
-    def advance(self, t_end_s: float) -> int:
-        """Step with ``config.dt_s`` until ``t_end_s`` (rounded to whole steps); returns steps."""
-        t_end = float(t_end_s)
-        if not math.isfinite(t_end) or t_end < self._t - 1e-12:
-            raise ValueError(f't_end_s = {t_end_s!r} is before the plant time {self._t}')
-        count = round((t_end - self._t) / self._config.dt_s)
-        self._run(count, self._config.dt_s)
-        return count
-
-    def steps(self, count: int) -> None:
-        """Exactly ``count`` steps of ``config.dt_s`` (the compiled plant: one kernel call)."""
-        if count < 0:
-            raise ValueError(f'count must be >= 0, got {count}')
-        self._run(int(count), self._config.dt_s)
-
     def _run(self, count: int, dt: float) -> None:
-        """``count`` steps of ``dt``: the numpy step one by one, or kernel calls that each run
-        up to the next scripted one-shot event (applied, as in ``_step``, at the first step
-        whose midpoint reaches it)."""
+        """``count`` steps of ``dt``: the numpy step one by one, or kernel calls between the
+        scripted one-shot events (``PlantBase._run``)."""
         if not self._compiled:
             for _ in range(count):
                 self._step(dt)
             return
-        while count > 0:
-            one_shots = self._disturbances.one_shots
-            if one_shots:
-                # steps certainly before the event (one step of margin for rounding of t)
-                free = math.floor((one_shots[0].t_s - self._t) / dt - 0.5) - 1
-                if free < 1:
-                    self._apply_events(self._t + 0.5 * dt)
-                    free = 1
-                n = min(count, free)
-            else:
-                n = count
-            self._kernel_steps(n, dt)
-            count -= n
+        super()._run(count, dt)
+
+    def _advance_block(self, n: int, dt: float) -> None:
+        self._kernel_steps(n, dt)
 
     def _kernel_steps(self, n: int, dt: float) -> None:
         """``n`` steps of ``dt`` in one call of the compiled kernel."""
@@ -1037,24 +1222,6 @@ class Plant:
             self._k_out,
             self._k_work,
         )
-
-    def _force_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The scripted tip forces as the kernel's rows (see ``kernels._tip_force``)."""
-        sched = self._disturbances
-        impulses = np.array(
-            [(e.t_s, e.duration_s, *e.impulse_n_s) for e in sched.impulses], dtype=np.float64
-        ).reshape(-1, 5)
-        windows = np.array(
-            [(e.t_start_s, e.t_end_s, *e.force_n) for e in sched.windows], dtype=np.float64
-        ).reshape(-1, 5)
-        sinusoids = np.array(
-            [
-                (e.t_start_s, e.t_end_s, *e.amplitude_n, e.frequency_hz, e.phase_rad)
-                for e in sched.sinusoids
-            ],
-            dtype=np.float64,
-        ).reshape(-1, 7)
-        return impulses, windows, sinusoids
 
     def _lookup(self, u0: float, u1: float) -> FloatArray:
         table = self._table
@@ -1255,14 +1422,14 @@ class Plant:
         last_e = [0.0] * 4
         last_s = [0.0] * 4
         last_t = [0.0] * 4
+        # cable path changes dl = A u and their rate (paper eq. (3)), as kernels.servo_substeps
+        dl = [ai0 * u0 + ai1 * u1 for ai0, ai1 in self._a]
+        rates = [ai0 * du0 + ai1 * du1 for ai0, ai1 in self._a]
         for k in range(n_sub):
             tau_k = (k + 0.5) * h
-            uu0 = u0 + du0 * tau_k
-            uu1 = u1 + du1 * tau_k
             for i, servo in enumerate(self._servos):
-                ai0, ai1 = self._a[i]
-                ddl = ai0 * du0 + ai1 * du1
-                stretch = rp * servo.q + ai0 * uu0 + ai1 * uu1 + e0
+                ddl = rates[i]
+                stretch = rp * servo.q + dl[i] + ddl * tau_k + e0
                 if stretch > 0.0:
                     tension = max(0.0, kc * stretch + cc * (rp * servo.v + ddl))
                 else:
@@ -1366,46 +1533,6 @@ class Plant:
         """Flexible-mode rate (2,) [m/s] (copy)."""
         return self._v[2:].copy()
 
-    @property
-    def servo_state(self) -> ServoState:
-        """Servo readings (cheap; what the Dynamixel bus emulator exposes)."""
-        res = self._rig.servo_resolution_rad
-        kt = self._config.servo_torque_constant_nm_per_a
-        s = self._servos
-        return ServoState(
-            mode=tuple(x.mode for x in s),
-            torque_enabled=tuple(x.mode is not ServoMode.OFF for x in s),
-            angle_rad=tuple(x.q for x in s),
-            angle_measured_rad=tuple(res * round(x.q / res) for x in s),
-            velocity_rad_s=tuple(x.v for x in s),
-            torque_nm=tuple(x.torque for x in s),
-            current_a=tuple(x.torque / kt for x in s),
-            temperature_degc=tuple(x.temperature for x in s),
-            error_flags=tuple(x.error for x in s),
-        )
-
-    def servo_measurements(self) -> list[tuple[float, float, float, float, int]]:
-        """Per servo ``(angle [rad], velocity [rad/s], current [A], temperature [degC], error
-        bits)``: what the bus emulator's present-value registers need, without building a
-        ``ServoState`` (the mock reads it every 2 ms)."""
-        kt = self._config.servo_torque_constant_nm_per_a
-        if self._compiled:
-            k = kernels
-            return [
-                (r[k.S_Q], r[k.S_V], r[k.S_TORQUE] / kt, r[k.S_TEMP], int(r[k.S_ERROR]))
-                for r in self._k_servos.tolist()
-            ]
-        return [(x.q, x.v, x.torque / kt, x.temperature, x.error) for x in self._servos]
-
-    def set_servo_temperature(self, index: int, temperature_degc: float) -> None:
-        """Set a servo's winding temperature [degC] (fault-injection / test hook)."""
-        if not isinstance(index, int) or not 0 <= index < 4:
-            raise ValueError(f'servo index must be 0..3, got {index!r}')
-        if not math.isfinite(temperature_degc):
-            raise ValueError('temperature_degc must be finite')
-        self._servos[index].temperature = float(temperature_degc)
-        self._state_cache = None
-
     def _points(self, u: FloatArray) -> FloatArray:
         """Backbone sample points (M, 3) [m], base to tip, incl. the flexible deflection."""
         length = self._rig.arm_length_m
@@ -1436,32 +1563,6 @@ class Plant:
         rot = tip_rotation(u, length)
         pos = tip_position(u, length) + rot[:, :2] @ self._q[2:]
         return pos, rot
-
-    def sonar_range_m(self) -> float | None:
-        """Nearest obstacle surface in the HC-SR04 cone along the tip z axis [m] or ``None``.
-
-        ``None`` when nothing is within ``rig.sonar_max_range_m``; ranges below the sensor's
-        minimum are returned as they are (the sonar emulator reports them as too close).
-        """
-        pos, rot = self.tip_pose()
-        return self._obstacles.cone_range(
-            pos, rot[:, 2], self._rig.sonar_field_of_view_rad, self._t, self._rig.sonar_max_range_m
-        )
-
-    def imu_reading(self) -> tuple[FloatArray, FloatArray]:
-        """Tip specific force (3,) [m/s^2] and angular rate (3,) [rad/s], both in the tip frame.
-
-        ``f = R^T (a_tip - g)`` with ``a_tip = J ddu + d2p/du2 [du, du] + N ddw + 2 Ndot dw
-        + (dN/du ddu) w`` (the flexible mode included; accelerations of the last step); the
-        rate ``omega = vee(R^T dR/dt)`` of the CC tip frame (the mode does not rotate the tip).
-        """
-        specific, rate, _, _ = self._imu()
-        return specific, rate
-
-    def imu_frame(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """``imu_reading()`` and the tip rotation (3, 3) in one pass (the GY-95T's frame)."""
-        specific, rate, _, rot = self._imu()
-        return specific, rate, rot
 
     def _imu(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Specific force, angular rate, tip Jacobian (3, 2) and tip rotation (3, 3)."""
@@ -1508,13 +1609,6 @@ class Plant:
         """Clearance [m] of the backbone tube (disk radius) to every obstacle."""
         points = self._points(self._q[:2].copy())
         return self._obstacles.clearances(points, 0.5 * self._rig.disk_diameter_m, self._t)
-
-    @property
-    def state(self) -> PlantState:
-        """Full snapshot (cached until the next step; costs ~0.5 ms to build)."""
-        if self._state_cache is None:
-            self._state_cache = self._build_state()
-        return self._state_cache
 
     def ground_truth_into(self, out: GroundTruth) -> GroundTruth:
         """Fill ``out`` with the ground truth /mock/* publishes; cheaper than :attr:`state`
