@@ -772,9 +772,11 @@ def chain_forces(
     ten_velocity: FloatArray,
     tip_xmat: FloatArray,
     qpos: FloatArray,
-    bend_qpos: NDArray[np.int64],
+    joint_qpos: NDArray[np.int64],
     bend_dof: NDArray[np.int64],
+    torsion_dof: NDArray[np.int64],
     joint_stiffness: float,
+    torsion_stiffness: float,
     joint_hardening_per_rad2: float,
     servos: FloatArray,
     consts: FloatArray,
@@ -795,12 +797,14 @@ def chain_forces(
 
     Servos and cables over ``dt`` (:func:`servo_substeps`) on the tendons' path changes
     ``dl = ten_length - ten_length0`` and rates; the mean tip tensions pull the tendons
-    (``ctrl = -T``, tendon motors of gear 1). Into ``qfrc`` (the bending hinges' entries):
-    the backbone's hardening ``-k c phi^2 phi`` per joint (the chain's form of
-    ``K(theta) = K (1 + c3 theta^2)``) and the random generalized torque on ``u`` (each
-    joint's hinges take the full torque: ``u = sum_j phi_j``). Into ``tip_xfrc`` (6,) the
-    scripted tip force (world frame, at the tip body). ``tip_xmat`` (9,) is the tip body's
-    rotation, row-major.
+    (``ctrl = -T``, tendon motors of gear 1). Into ``qfrc``, per ball joint with rotation
+    vector ``r`` (from its quaternion at ``joint_qpos``): the backbone's hardening
+    ``-k c |r_xy|^2 r_xy`` on the bending dofs (the chain's form of
+    ``K(theta) = K (1 + c3 theta^2)``), the torsion's difference from the ball's spring
+    ``-(k_t - k) r_z`` on the twist dof, and the random generalized torque on ``u`` (each
+    joint takes the full torque: ``u = sum_j r_xy`` rotated, ``(Q0, Q1) -> (-Q1, Q0)``). Into
+    ``tip_xfrc`` (6,) the scripted tip force (world frame, at the tip body). ``tip_xmat`` (9,)
+    is the tip body's rotation, row-major.
     """
     dl = work[0:4]
     ddl = work[4:8]
@@ -821,14 +825,26 @@ def chain_forces(
         random_torque[1] = decay * random_torque[1] + scale * noise1
         q0 = random_torque[0]
         q1 = random_torque[1]
-    k_hard = joint_stiffness * params[P_STIFFNESS] * joint_hardening_per_rad2
-    for j in range(bend_qpos.shape[0]):
-        bx = qpos[bend_qpos[j, 0]]
-        by = qpos[bend_qpos[j, 1]]
-        tau = -k_hard * (bx * bx + by * by)
-        # u = (sum by, -sum bx): a torque Q on u is (-Q1, Q0) on (bx, by)
-        qfrc[bend_dof[j, 0]] = tau * bx - q1
-        qfrc[bend_dof[j, 1]] = tau * by + q0
+    stiffness_scale = params[P_STIFFNESS]
+    k_hard = joint_stiffness * stiffness_scale * joint_hardening_per_rad2
+    k_twist = (torsion_stiffness - joint_stiffness) * stiffness_scale
+    for j in range(joint_qpos.shape[0]):
+        a = joint_qpos[j]
+        qw = qpos[a]
+        qx = qpos[a + 1]
+        qy = qpos[a + 2]
+        qz = qpos[a + 3]
+        if qw < 0.0:  # the same rotation, the short way round
+            qw, qx, qy, qz = -qw, -qx, -qy, -qz
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz)
+        to_vector = 2.0 * math.atan2(norm, qw) / norm if norm > 1e-12 else 2.0
+        rx = to_vector * qx
+        ry = to_vector * qy
+        rz = to_vector * qz
+        tau = -k_hard * (rx * rx + ry * ry)
+        qfrc[bend_dof[j, 0]] = tau * rx - q1
+        qfrc[bend_dof[j, 1]] = tau * ry + q0
+        qfrc[torsion_dof[j]] = -k_twist * rz
     if impulses.shape[0] + windows.shape[0] + sinusoids.shape[0] > 0:
         _tip_force(t, dt, impulses, windows, sinusoids, out)
     else:

@@ -2,14 +2,15 @@
 
 The backbone is a chain of the rig's ``disk_count`` disks (paper Sec. 3.1: 12 disks over
 600 mm). Disk ``j`` sits at arc length ``s_j = j h``, ``h = L / n``; between disks ``j - 1``
-and ``j`` the spring is lumped into one elastic joint at mid-segment, ``s = (j - 1/2) h``:
-two bending hinges (about the disk's x and y axes) and one torsion hinge (z), each a linear
-spring-damper. The bending stiffness of one joint is ``n K`` with ``K`` the constant-curvature
-stiffness ``rig.bending_stiffness_nm_per_rad``, so a chain bent evenly stores the CC energy
-``K theta^2 / 2`` (``n`` joints at ``theta / n`` each); torsion is ``n K / (1 + nu)`` (assumed,
-as for a round rod, ``nu = 0.3``). Each joint has the bending stop ``rig.max_bending_rad / n``
-per hinge (MuJoCo joint limits, solved as constraints: a stiff penalty spring would not be
-stable at 1 kHz).
+and ``j`` the spring is lumped into one elastic ball joint at mid-segment,
+``s = (j - 1/2) h``, a spring on its rotation vector (isotropic in bending, as a coil spring
+is; two hinges per joint would make the stiffness depend on the bending direction at large
+angles). The stiffness of one joint is ``n K`` with ``K`` the constant-curvature stiffness
+``rig.bending_stiffness_nm_per_rad``, so a chain bent evenly stores the CC energy
+``K theta^2 / 2`` (``n`` joints at ``theta / n`` each); the kernel adds the torsion's
+difference, ``n K / (1 + nu) - n K`` on the twist (assumed, as for a round rod, ``nu = 0.3``),
+and the hardening. Each joint's rotation stops at ``rig.max_bending_rad / n`` (a MuJoCo ball
+limit, solved as a constraint: a stiff penalty spring would not be stable at 1 kHz).
 
 Every disk body carries the disk's mass plus its share of the backbone's, with a disk's
 inertia; the tip body also carries the payload (IMU and sonar) as a child body whose mass the
@@ -23,7 +24,7 @@ servo model (``kernels.servo_substeps``) turns into tension; the tension acts on
 through a tendon motor (``ctrl = -T``, pulling). Obstacles are world geoms (static) or mocap
 bodies (sliders) that collide with the arm only.
 
-Armature: each hinge gets ``PlantConfig.chain_joint_armature_kg_m2`` of rotor inertia. The
+Armature: each joint dof gets ``PlantConfig.chain_joint_armature_kg_m2`` of rotor inertia. The
 disks' own rotational inertia about a joint is ~1e-6-1e-5 kg m^2, so without it the chain's
 highest local modes sit at several hundred Hz and explicit stepping at 1 ms diverges; the
 armature moves them below ~150 Hz while it adds < 0.1 % to the inertia of the bending modes
@@ -47,7 +48,14 @@ from contiro_mock_hardware.plant import PlantConfig
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-__all__ = ['ChainModel', 'build_chain_model', 'chain_mjcf', 'linear_modes', 'tendon_jacobian']
+__all__ = [
+    'ChainModel',
+    'build_chain_model',
+    'chain_mjcf',
+    'even_bend_quaternion',
+    'linear_modes',
+    'tendon_jacobian',
+]
 
 POISSON_RATIO = 0.3  # assumed, for the torsion stiffness of the backbone spring
 DISK_THICKNESS_M = 0.005  # assumed: 5 mm aluminium disks (rig.yaml: ~9.5 g each)
@@ -62,9 +70,9 @@ class ChainModel:
 
     model: mujoco.MjModel
     segment_m: float  # h = L / n
-    bend_qpos: IntArray  # (n, 2) qpos addresses of each joint's (x, y) bending hinges
-    bend_dof: IntArray  # (n, 2) dof addresses of the same hinges
-    torsion_dof: IntArray  # (n,)
+    joint_qpos: IntArray  # (n,) qpos address of each ball joint's quaternion (w, x, y, z)
+    bend_dof: IntArray  # (n, 2) dof addresses of each joint's x and y rotation (bending)
+    torsion_dof: IntArray  # (n,) dof address of each joint's z rotation (twist)
     disk_bodies: IntArray  # (n,) body ids, base to tip
     tip_body: int
     payload_body: int
@@ -73,8 +81,23 @@ class ChainModel:
     accel_adr: int  # sensordata address of the accelerometer (3)
     gyro_adr: int  # sensordata address of the gyro (3)
     mocap_ids: dict[str, int]  # slider obstacle id -> mocap index
-    joint_stiffness_nm_per_rad: float  # bending, per joint
+    joint_stiffness_nm_per_rad: float  # bending, per joint (the ball's spring)
+    torsion_stiffness_nm_per_rad: float  # twist, per joint
     joint_damping_nms_per_rad: float  # bending, per joint
+
+
+def even_bend_quaternion(u: Sequence[float] | FloatArray, joints: int) -> FloatArray:
+    """The quaternion ``(w, x, y, z)`` of one of ``joints`` equal joints that together bend the
+    chain into the CC arc of ``u`` (paper eq. (1)): ``exp([k / joints]x)``,
+    ``k = (-u_1, u_0, 0)`` (rotations about one axis add up)."""
+    kx = -float(u[1]) / joints
+    ky = float(u[0]) / joints
+    angle = math.hypot(kx, ky)
+    if angle < 1e-15:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    half = 0.5 * angle
+    scale = math.sin(half) / angle
+    return np.array([math.cos(half), kx * scale, ky * scale, 0.0])
 
 
 def _f(value: float) -> str:
@@ -98,7 +121,6 @@ def chain_mjcf(
     h = rig.arm_length_m / n
     radius = 0.5 * rig.disk_diameter_m
     k_bend = n * rig.bending_stiffness_nm_per_rad
-    k_torsion = k_bend / (1.0 + POISSON_RATIO)
     stop = rig.max_bending_rad / n
     armature = config.chain_joint_armature_kg_m2
     disk_mass = rig.disk_mass_kg + rig.backbone_mass_kg / n
@@ -118,11 +140,7 @@ def chain_mjcf(
 
     joint = (
         f'stiffness="{_f(k_bend)}" damping="{_f(joint_damping_nms_per_rad)}" '
-        f'armature="{_f(armature)}" limited="true" range="{_f(-stop)} {_f(stop)}"'
-    )
-    torsion_damping = joint_damping_nms_per_rad / (1.0 + POISSON_RATIO)
-    torsion = (
-        f'stiffness="{_f(k_torsion)}" damping="{_f(torsion_damping)}" armature="{_f(armature)}"'
+        f'armature="{_f(armature)}" limited="true" range="0 {_f(stop)}"'
     )
     capsule = (
         f'type="capsule" size="{_f(radius)}" contype="{ARM_GROUP}" conaffinity="0" '
@@ -133,9 +151,7 @@ def chain_mjcf(
         top = 0.0 if j == n else 0.5 * h
         parts = [
             f'<body name="disk{j}" pos="0 0 {_f(h)}">',
-            f'<joint name="bx{j}" type="hinge" axis="1 0 0" pos="0 0 {_f(-0.5 * h)}" {joint}/>',
-            f'<joint name="by{j}" type="hinge" axis="0 1 0" pos="0 0 {_f(-0.5 * h)}" {joint}/>',
-            f'<joint name="tz{j}" type="hinge" axis="0 0 1" pos="0 0 {_f(-0.5 * h)}" {torsion}/>',
+            f'<joint name="j{j}" type="ball" pos="0 0 {_f(-0.5 * h)}" {joint}/>',
             f'<inertial pos="0 0 0" mass="{_f(disk_mass)}" '
             f'diaginertia="{_vec((i_diam, i_diam, i_axis))}"/>',
             f'<geom name="link{j}" {capsule} fromto="0 0 {_f(-0.5 * h)} 0 0 {_f(top)}" mass="0"/>',
@@ -177,6 +193,7 @@ def chain_mjcf(
     gravity = _vec(rig.gravity_m_s2)
     return (
         '<mujoco model="contiro">'
+        '<compiler angle="radian"/>'
         f'<option timestep="{_f(config.dt_s)}" gravity="{gravity}" integrator="implicitfast"/>'
         '<size memory="4M"/>'
         f'<worldbody>{base}{"".join(world_obstacles)}{chain}</worldbody>'
@@ -213,16 +230,21 @@ def _obstacle_geom(obstacle: Obstacle, time_s: float) -> str:
 def build_chain_model(
     config: PlantConfig, obstacles: Sequence[Obstacle] = (), *, time_s: float = 0.0
 ) -> ChainModel:
-    """Compile the chain; the bending damping makes the first flexible mode's damping ratio
-    ``PlantConfig.chain_damping_ratio`` (stiffness-proportional: every joint's ``c / k`` is
-    ``2 zeta / omega_1``, with ``omega_1`` the first mode with the cables held)."""
+    """Compile the chain; the joints' bending damping (equal on every hinge) gives the first
+    bending mode with the cables held the damping ratio ``PlantConfig.chain_damping_ratio``."""
     rig = config.rig
     n = rig.disk_count
     k_bend = n * rig.bending_stiffness_nm_per_rad
     model = mujoco.MjModel.from_xml_string(chain_mjcf(config, obstacles, time_s=time_s))
     layout = _layout(model, config, obstacles, k_bend, 0.0)
-    omega_1 = 2.0 * math.pi * linear_modes(layout, config)[0]
-    damping = 2.0 * config.chain_damping_ratio * k_bend / omega_1
+    freqs, shapes, mass = _bending_eigen(layout, config, cables_held=True)
+    # modal damping of the first mode with equal damping c on every bending hinge:
+    # zeta = c |phi|^2 / (2 omega phi^T M phi); the cables' stiffness in that mode has none
+    phi = shapes[:, 0]
+    omega_1 = 2.0 * math.pi * float(freqs[0])
+    damping = (
+        2.0 * config.chain_damping_ratio * omega_1 * float(phi @ mass @ phi) / float(phi @ phi)
+    )
     model.dof_damping[layout.bend_dof.ravel()] = damping
     model.dof_damping[layout.torsion_dof] = damping / (1.0 + POISSON_RATIO)
     return _layout(model, config, obstacles, k_bend, damping)
@@ -240,8 +262,8 @@ def _layout(
     def jid(name: str) -> int:
         return int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name))
 
-    bend_joints = np.array([[jid(f'bx{j}'), jid(f'by{j}')] for j in range(1, n + 1)])
-    torsion_joints = np.array([jid(f'tz{j}') for j in range(1, n + 1)])
+    joints = np.array([jid(f'j{j}') for j in range(1, n + 1)])
+    dof = model.jnt_dofadr[joints].astype(np.int64)
     bodies = np.array(
         [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f'disk{j}') for j in range(1, n + 1)]
     )
@@ -259,9 +281,9 @@ def _layout(
     return ChainModel(
         model=model,
         segment_m=config.rig.arm_length_m / n,
-        bend_qpos=model.jnt_qposadr[bend_joints].astype(np.int64),
-        bend_dof=model.jnt_dofadr[bend_joints].astype(np.int64),
-        torsion_dof=model.jnt_dofadr[torsion_joints].astype(np.int64),
+        joint_qpos=model.jnt_qposadr[joints].astype(np.int64),
+        bend_dof=np.stack([dof, dof + 1], axis=1),
+        torsion_dof=dof + 2,
         disk_bodies=bodies.astype(np.int64),
         tip_body=int(bodies[-1]),
         payload_body=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, 'payload')),
@@ -271,21 +293,25 @@ def _layout(
         gyro_adr=int(model.sensor_adr[gyro]),
         mocap_ids=mocap,
         joint_stiffness_nm_per_rad=k_bend,
+        torsion_stiffness_nm_per_rad=k_bend / (1.0 + POISSON_RATIO),
         joint_damping_nms_per_rad=damping,
     )
 
 
 def tendon_jacobian(model: mujoco.MjModel, qpos: FloatArray | None = None) -> FloatArray:
-    """``d ten_length / d qpos`` (ntendon, nq) by central differences (hinges only: nq = nv)."""
+    """``d ten_length / d v`` (ntendon, nv) by central differences along each dof (the ball
+    joints' rotation vectors), at ``qpos`` (default the straight chain)."""
     data = mujoco.MjData(model)
     base = model.qpos0.copy() if qpos is None else np.asarray(qpos, dtype=np.float64)
     step = 1e-6
-    jac = np.zeros((model.ntendon, model.nq))
-    for k in range(model.nq):
+    jac = np.zeros((model.ntendon, model.nv))
+    for k in range(model.nv):
         lengths = []
         for sign in (1.0, -1.0):
             data.qpos[:] = base
-            data.qpos[k] += sign * step
+            direction = np.zeros(model.nv)
+            direction[k] = sign
+            mujoco.mj_integratePos(model, data.qpos, direction, step)
             mujoco.mj_kinematics(model, data)
             mujoco.mj_tendon(model, data)
             lengths.append(np.array(data.ten_length))
@@ -293,11 +319,11 @@ def tendon_jacobian(model: mujoco.MjModel, qpos: FloatArray | None = None) -> Fl
     return jac
 
 
-def linear_modes(chain: ChainModel, config: PlantConfig, *, cables_held: bool = True) -> FloatArray:
-    """Undamped bending frequencies [Hz], ascending, of the straight chain (gravity's
-    geometric stiffness left out; torsion, uncoupled when straight, left out): joint springs
-    ``K`` (plus ``k_c J_t^T J_t``, every cable held at its pretension, if ``cables_held``),
-    ``M`` from MuJoCo at ``q = 0``."""
+def _bending_eigen(
+    chain: ChainModel, config: PlantConfig, cables_held: bool
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Bending frequencies [Hz] (ascending), mode shapes (columns, bending dofs) and the mass
+    matrix over the bending dofs of the straight chain (see :func:`linear_modes`)."""
     model = chain.model
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -310,6 +336,17 @@ def linear_modes(chain: ChainModel, config: PlantConfig, *, cables_held: bool = 
         stiffness += config.rig.cable_stiffness_n_per_m * jac.T @ jac
     bend = np.sort(chain.bend_dof.ravel())
     sub = np.ix_(bend, bend)
-    eig = np.linalg.eigvals(np.linalg.solve(mass[sub], stiffness[sub]))
-    freqs: FloatArray = np.sort(np.sqrt(np.abs(eig.real))) / (2.0 * math.pi)
-    return freqs
+    eig, vectors = np.linalg.eig(np.linalg.solve(mass[sub], stiffness[sub]))
+    order = np.argsort(eig.real)
+    freqs: FloatArray = np.sqrt(np.abs(eig.real[order])) / (2.0 * math.pi)
+    shapes: FloatArray = vectors.real[:, order]
+    bend_mass: FloatArray = mass[sub]
+    return freqs, shapes, bend_mass
+
+
+def linear_modes(chain: ChainModel, config: PlantConfig, *, cables_held: bool = True) -> FloatArray:
+    """Undamped bending frequencies [Hz], ascending, of the straight chain (gravity's
+    geometric stiffness left out; torsion, uncoupled when straight, left out): joint springs
+    ``K`` (plus ``k_c J_t^T J_t``, every cable held at its pretension, if ``cables_held``),
+    ``M`` from MuJoCo at ``q = 0``."""
+    return _bending_eigen(chain, config, cables_held)[0]

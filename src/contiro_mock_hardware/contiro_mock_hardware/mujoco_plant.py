@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike
 
 from contiro_mock_hardware import kernels
 from contiro_mock_hardware.disturbances import DisturbanceSchedule, PayloadStep
-from contiro_mock_hardware.mujoco_model import ChainModel, build_chain_model
+from contiro_mock_hardware.mujoco_model import ChainModel, build_chain_model, even_bend_quaternion
 from contiro_mock_hardware.obstacles import Obstacle, ObstacleField
 from contiro_mock_hardware.plant import (
     FloatArray,
@@ -178,7 +178,8 @@ class MujocoPlant(PlantBase):
         servo_angles_rad: ArrayLike | None = None,
         time_s: float = 0.0,
     ) -> None:
-        """Reset to the evenly bent chain of ``u`` moving at ``du`` (every joint ``u / n``),
+        """Reset to the evenly bent chain of ``u`` (``mujoco_model.even_bend_quaternion``) moving at
+        ``du`` (every joint at ``du / n``),
         servos off, cool, no errors; ``w`` and ``dw`` must be zero (the chain's flexible state
         is its own). ``servo_angles_rad`` default: the CC map of ``u`` (pretension)."""
         arrays = {}
@@ -202,11 +203,12 @@ class MujocoPlant(PlantBase):
         mujoco.mj_resetData(model, data)
         n = self._rig.disk_count
         chain = self._chain
-        for name, target in (('u', data.qpos), ('du', data.qvel)):
-            vec = arrays[name]
-            addresses = chain.bend_qpos if name == 'u' else chain.bend_dof
-            target[addresses[:, 0]] = -vec[1] / n
-            target[addresses[:, 1]] = vec[0] / n
+        quaternion = even_bend_quaternion(arrays['u'], n)
+        for address in chain.joint_qpos:
+            data.qpos[address : address + 4] = quaternion
+        # the rate: every joint at du / n (first order in the per-joint angle)
+        data.qvel[chain.bend_dof[:, 0]] = -arrays['du'][1] / n
+        data.qvel[chain.bend_dof[:, 1]] = arrays['du'][0] / n
         data.time = float(time_s)
         self._t = float(time_s)
         sv = self._k_servos
@@ -293,9 +295,11 @@ class MujocoPlant(PlantBase):
                 self._ten_velocity,
                 self._tip_xmat,
                 self._qpos,
-                chain.bend_qpos,
+                chain.joint_qpos,
                 chain.bend_dof,
+                chain.torsion_dof,
                 chain.joint_stiffness_nm_per_rad,
+                chain.torsion_stiffness_nm_per_rad,
                 self._hardening,
                 self._k_servos,
                 self._consts,
