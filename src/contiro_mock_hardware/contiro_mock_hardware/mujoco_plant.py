@@ -107,6 +107,11 @@ class MujocoPlant(PlantBase):
         self._forces = (np.zeros((0, 5)), np.zeros((0, 5)), np.zeros((0, 7)))
         self._forces_revision = -1
         self._t = 0.0
+        # the CC kernel's IMU call gives the CC tip Jacobian at u (scratch, reused)
+        self._imu_q = np.zeros(4)
+        self._imu_zeros = np.zeros(4)
+        self._imu_g = np.asarray(self._rig.gravity_m_s2, dtype=np.float64)
+        self._imu_out = np.zeros(kernels.IMU_OUT_SIZE)
         self._build()
         self.reset()
         # compile (first start on a machine) or load the cached kernel now, not in the first
@@ -372,22 +377,17 @@ class MujocoPlant(PlantBase):
         return pos, self._tip_xmat.reshape(3, 3).copy()
 
     def _imu(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Specific force (3,), angular rate (3,), tip Jacobian w.r.t. ``u`` (3, 2) of the CC
-        arm at :attr:`u`, tip rotation (3, 3)."""
+        """Specific force (3,), angular rate (3,) (MuJoCo's accelerometer and gyro, tip
+        frame), the CC tip Jacobian w.r.t. ``u`` (3, 2) at :attr:`u` and the tip rotation."""
         sensors = self._data.sensordata
         chain = self._chain
         specific = np.array(sensors[chain.accel_adr : chain.accel_adr + 3])
         rate = np.array(sensors[chain.gyro_adr : chain.gyro_adr + 3])
-        u = self.u
-        length = self._rig.arm_length_m
-        h = 1e-6
-        jac = np.stack(
-            [
-                (tip_position(u + h * e, length) - tip_position(u - h * e, length)) / (2.0 * h)
-                for e in np.eye(2)
-            ],
-            axis=1,
-        )
+        q = self._imu_q
+        q[:2] = self.u
+        out = self._imu_out
+        kernels.imu(q, self._imu_zeros, self._imu_zeros, self._rig.arm_length_m, self._imu_g, out)
+        jac: FloatArray = out[6:12].reshape(3, 2).copy()
         return specific, rate, jac, self._tip_xmat.reshape(3, 3).copy()
 
     def backbone_points(self) -> FloatArray:
