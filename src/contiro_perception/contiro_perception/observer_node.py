@@ -1106,6 +1106,7 @@ class ObserverNode(Node):
         if self.calibration is not None:
             cal = self.calibration
             self.diagnostics.set_value('servo_calibration_trusted', cal.trusted)
+            self.diagnostics.set_value('servo_calibration_pairs', cal.pairs)
             self.diagnostics.set_value(
                 'servo_calibration_residual_rad', f'{cal.residual_rms_rad:.4f}'
             )

@@ -14,8 +14,16 @@ for are close to affine in the bending, so
 holds to a few mrad over the workspace. :class:`ServoCalibration` fits ``G, b`` by recursive
 least squares with exponential forgetting (time constant ``time_constant_s``) on pairs taken
 while both streams are live: every encoder sample against the servo bending interpolated to
-its stamp. The fit starts at ``G = I, b = 0`` and its covariance is capped, so a still arm
-(no excitation) cannot wind it up. :attr:`trusted` says whether the corrected servo stream
+its stamp. The fit starts at ``G = I, b = 0`` with a weak prior (``initial_variance``
+1000): ``G = I`` is ~40 % wrong, and the residual test below cannot see a prior that still
+pulls the fit in a direction the arm's path hardly excites. With a prior of 1, 3.7 s of an arc
+of the observer test's path left ``G`` half-way to ``I`` in such a direction (data information
+0.75 there against the prior's 1): trusted at a 0.011 rad residual, 0.11 rad off further along
+the path (0.16 rad at the 95th percentile of 200 random phases of that path); with 1000 the
+worst of those phases is 0.011 rad off from 2 s of pairs on. The covariance is capped (trace
+``max_variance`` 10^4, above the prior's 3000), so a still arm (no excitation) cannot wind it
+up without bound, and a direction it stopped exciting long ago is re-learnt as fast as at the
+start. :attr:`trusted` says whether the corrected servo stream
 may drive the arm: at least ``min_pairs`` pairs and an a-priori residual RMS at most
 ``max_residual_rad``, the RMS forgetting with ``residual_time_constant_s`` (short, so that it
 tells how good the fit is now; it starts averaging after ``min_pairs // 2`` pairs, so the fit's
@@ -51,8 +59,8 @@ class ServoCalibration:
         max_pair_gap_s: float = 0.02,
         residual_time_constant_s: float = 1.0,
         outlier_gate_rad: float = 0.1,
-        initial_variance: float = 1.0,
-        max_variance: float = 100.0,
+        initial_variance: float = 1000.0,
+        max_variance: float = 10000.0,
     ) -> None:
         for name, value in (
             ('time_constant_s', time_constant_s),
