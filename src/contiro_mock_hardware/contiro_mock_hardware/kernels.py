@@ -268,6 +268,18 @@ def servo_substeps(
 
 
 @kernel
+def _random_torque_step(
+    random_torque: FloatArray, consts: FloatArray, dt: float, noise0: float, noise1: float
+) -> None:
+    """One exact step ``dt`` of the Ornstein-Uhlenbeck generalized torque on ``u`` (2,) [N m]
+    (std ``C_DIST_STD``, bandwidth ``C_DIST_BW``) from two standard normal draws."""
+    decay = math.exp(-2.0 * math.pi * consts[C_DIST_BW] * dt)
+    scale = consts[C_DIST_STD] * math.sqrt(1.0 - decay * decay)
+    random_torque[0] = decay * random_torque[0] + scale * noise0
+    random_torque[1] = decay * random_torque[1] + scale * noise1
+
+
+@kernel
 def _tip_force(
     t: float,
     dt: float,
@@ -476,10 +488,7 @@ def _step_once(
         + cable_a[3, 1] * mean_tip[3]
     )
     if consts[C_DIST_STD] > 0.0:
-        decay = math.exp(-2.0 * math.pi * consts[C_DIST_BW] * dt)
-        scale = consts[C_DIST_STD] * math.sqrt(1.0 - decay * decay)
-        random_torque[0] = decay * random_torque[0] + scale * noise0
-        random_torque[1] = decay * random_torque[1] + scale * noise1
+        _random_torque_step(random_torque, consts, dt, noise0, noise1)
         f_u0 += random_torque[0]
         f_u1 += random_torque[1]
     force[0] += f_u0
@@ -819,10 +828,7 @@ def chain_forces(
     q0 = 0.0
     q1 = 0.0
     if consts[C_DIST_STD] > 0.0:
-        decay = math.exp(-2.0 * math.pi * consts[C_DIST_BW] * dt)
-        scale = consts[C_DIST_STD] * math.sqrt(1.0 - decay * decay)
-        random_torque[0] = decay * random_torque[0] + scale * noise0
-        random_torque[1] = decay * random_torque[1] + scale * noise1
+        _random_torque_step(random_torque, consts, dt, noise0, noise1)
         q0 = random_torque[0]
         q1 = random_torque[1]
     stiffness_scale = params[P_STIFFNESS]

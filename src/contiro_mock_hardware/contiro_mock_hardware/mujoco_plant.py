@@ -39,14 +39,11 @@ from contiro_mock_hardware.mujoco_model import ChainModel, build_chain_model, ev
 from contiro_mock_hardware.obstacles import Obstacle, ObstacleField
 from contiro_mock_hardware.plant import (
     FloatArray,
-    GroundTruth,
     PlantBase,
     PlantConfig,
-    PlantState,
     _Params,
     _ServoLike,
     _ServoView,
-    rotation_to_quaternion_xyzw,
     servo_constants,
 )
 from contiro_model.cables import servo_angles_from_bending_vector
@@ -404,77 +401,28 @@ class MujocoPlant(PlantBase):
         points[2::2] = centres
         return points
 
-    def clearances(self) -> dict[str, float]:
-        """Clearance [m] of the backbone tube (disk radius) to every obstacle."""
-        radius = 0.5 * self._rig.disk_diameter_m
-        return self._obstacles.clearances(self.backbone_points(), radius, self._t)
-
     def contact_count(self) -> int:
         """Contacts MuJoCo resolves now (arm capsules against obstacles)."""
         return int(self._data.ncon)
 
-    def ground_truth_into(self, out: GroundTruth) -> GroundTruth:
-        """As :meth:`Plant.ground_truth_into`."""
-        out.time_s = self._t
-        out.u[:] = self.u
-        out.du[:] = self.du
-        points = self.backbone_points()
-        out.tip_position_m[:] = points[-1]
-        specific, _rate, _jac, rot = self._imu()
-        out.imu_specific_force_m_s2[:] = specific
-        out.tip_quaternion_xyzw[:] = rotation_to_quaternion_xyzw(rot)
-        out.cable_tension_n[:] = self._k_out[kernels.O_TENSION : kernels.O_TENSION + 4]
-        if self._obstacles.obstacles:
-            dist = self._obstacles.signed_distances(points, self._t)
-            out.min_clearance_m = float(dist.min()) - 0.5 * self._rig.disk_diameter_m
-        else:
-            out.min_clearance_m = math.inf
-        out.contact = out.min_clearance_m <= 0.0
-        out.obstacles = self._obstacles.snapshots(self._t)
-        return out
+    def _truth_points(self) -> FloatArray:
+        return self.backbone_points()
 
-    def _build_state(self) -> PlantState:
-        rig = self._rig
-        u = self.u
-        du = self.du
-        points = self.backbone_points()
-        tip = points[-1].copy()
-        specific, rate, _jac, rot = self._imu()
+    def _tip_velocity(self, jac: FloatArray, rot: FloatArray) -> FloatArray:
         velocity = np.zeros(6)
         mujoco.mj_objectVelocity(
             self._model, self._data, mujoco.mjtObj.mjOBJ_BODY, self._chain.tip_body, velocity, 0
         )
-        clear = self._obstacles.clearances(points, 0.5 * rig.disk_diameter_m, self._t)
-        min_clear = min(clear.values()) if clear else math.inf
-        sonar = self._obstacles.cone_range(
-            tip, rot[:, 2], rig.sonar_field_of_view_rad, self._t, rig.sonar_max_range_m
-        )
+        return velocity[3:].copy()
+
+    def _tensions(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         k = kernels
-        tension = self._k_out[k.O_TENSION : k.O_TENSION + 4].copy()
-        return PlantState(
-            time_s=self._t,
-            u=u,
-            du=du,
-            w=self.w,
-            dw=self.dw,
-            payload_kg=self._params.payload_kg,
-            tip_position_m=tip,
-            tip_rotation=rot,
-            tip_quaternion_xyzw=rotation_to_quaternion_xyzw(rot),
-            tip_velocity_m_s=velocity[3:].copy(),
-            backbone_points_m=points,
-            imu_specific_force_m_s2=specific,
-            imu_angular_rate_rad_s=rate,
-            servos=self.servo_state,
-            cable_tension_n=tension,
-            cable_tension_servo_n=self._k_out[k.O_TENSION_SERVO : k.O_TENSION_SERVO + 4].copy(),
-            cable_tension_tip_n=self._k_out[k.O_TENSION_TIP : k.O_TENSION_TIP + 4].copy(),
-            cable_slack=tuple(bool(x <= 0.0) for x in tension),
-            tip_force_n=self._k_out[k.O_TIP_FORCE : k.O_TIP_FORCE + 3].copy(),
-            disturbance_torque_nm=self._random_torque.copy(),
-            obstacles=self._obstacles.snapshots(self._t),
-            clearance_m=clear,
-            min_clearance_m=min_clear,
-            contacts=tuple(key for key, value in clear.items() if value <= 0.0),
-            sonar_range_m=sonar,
+        out = self._k_out
+        return (
+            out[k.O_TENSION : k.O_TENSION + 4].copy(),
+            out[k.O_TENSION_SERVO : k.O_TENSION_SERVO + 4].copy(),
+            out[k.O_TENSION_TIP : k.O_TENSION_TIP + 4].copy(),
         )
+
+    def _tip_force_n(self) -> FloatArray:
+        return self._k_out[kernels.O_TIP_FORCE : kernels.O_TIP_FORCE + 3].copy()

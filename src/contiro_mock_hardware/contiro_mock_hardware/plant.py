@@ -665,6 +665,7 @@ class PlantBase:
     _params: _Params
     _t: float
     _k_servos: FloatArray
+    _random_torque: FloatArray
 
     def _run(self, count: int, dt: float) -> None:
         """``count`` steps of ``dt`` in blocks (``_advance_block``) that each run up to the next
@@ -697,9 +698,6 @@ class PlantBase:
         """Tip position (3,) [m] and rotation (3, 3) in the world frame."""
         raise NotImplementedError
 
-    def _build_state(self) -> PlantState:
-        raise NotImplementedError
-
     @property
     def u(self) -> FloatArray:
         """Bending vector (2,) [rad]."""
@@ -719,11 +717,102 @@ class PlantBase:
 
     def clearances(self) -> dict[str, float]:
         """Clearance [m] of the backbone tube (disk radius) to every obstacle."""
+        radius = 0.5 * self._rig.disk_diameter_m
+        return self._obstacles.clearances(self._truth_points(), radius, self._t)
+
+    @property
+    def du(self) -> FloatArray:
+        """Bending-vector rate (2,) [rad/s]."""
+        raise NotImplementedError
+
+    @property
+    def w(self) -> FloatArray:
+        """Flexible tip deflection (2,) [m] (each plant says of what)."""
+        raise NotImplementedError
+
+    @property
+    def dw(self) -> FloatArray:
+        """Rate of :attr:`w` (2,) [m/s]."""
+        raise NotImplementedError
+
+    def _truth_points(self) -> FloatArray:
+        """Backbone points (M, 3) [m], base to tip, for the clearances."""
+        raise NotImplementedError
+
+    def _tip_velocity(self, jac: FloatArray, rot: FloatArray) -> FloatArray:
+        """Tip velocity (3,) [m/s], world frame (``jac``: the CC tip Jacobian at ``u``,
+        ``rot``: the tip rotation)."""
+        raise NotImplementedError
+
+    def _tensions(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Cable tensions (4,) [N]: elastic (mid-cable), at the spool, at the tip (copies)."""
+        raise NotImplementedError
+
+    def _tip_force_n(self) -> FloatArray:
+        """Scripted tip force of the last step (3,) [N], world frame (a copy)."""
         raise NotImplementedError
 
     def ground_truth_into(self, out: GroundTruth) -> GroundTruth:
-        """Fill ``out`` with the ground truth /mock/* publishes; returns ``out``."""
-        raise NotImplementedError
+        """Fill ``out`` with the ground truth /mock/* publishes; cheaper than :attr:`state`
+        (no sonar cone, servo state, per-obstacle dict or the other tension arrays), and it
+        reuses ``out``'s arrays. Returns ``out``."""
+        out.time_s = self._t
+        out.u[:] = self.u
+        out.du[:] = self.du
+        points = self._truth_points()
+        out.tip_position_m[:] = points[-1]
+        specific, _rate, _jac, rot = self._imu()
+        out.imu_specific_force_m_s2[:] = specific
+        out.tip_quaternion_xyzw[:] = rotation_to_quaternion_xyzw(rot)
+        out.cable_tension_n[:] = self._tensions()[0]
+        if self._obstacles.obstacles:
+            # min over obstacles and points of the signed distance, less the tube radius
+            dist = self._obstacles.signed_distances(points, self._t)
+            out.min_clearance_m = float(dist.min()) - 0.5 * self._rig.disk_diameter_m
+        else:
+            out.min_clearance_m = math.inf
+        out.contact = out.min_clearance_m <= 0.0
+        out.obstacles = self._obstacles.snapshots(self._t)
+        return out
+
+    def _build_state(self) -> PlantState:
+        rig = self._rig
+        points = self._truth_points()
+        tip = points[-1].copy()
+        specific, rate, jac, rot = self._imu()
+        clear = self._obstacles.clearances(points, 0.5 * rig.disk_diameter_m, self._t)
+        min_clear = min(clear.values()) if clear else math.inf
+        sonar = self._obstacles.cone_range(
+            tip, rot[:, 2], rig.sonar_field_of_view_rad, self._t, rig.sonar_max_range_m
+        )
+        tension, tension_servo, tension_tip = self._tensions()
+        return PlantState(
+            time_s=self._t,
+            u=self.u,
+            du=self.du,
+            w=self.w,
+            dw=self.dw,
+            payload_kg=self._params.payload_kg,
+            tip_position_m=tip,
+            tip_rotation=rot,
+            tip_quaternion_xyzw=rotation_to_quaternion_xyzw(rot),
+            tip_velocity_m_s=self._tip_velocity(jac, rot),
+            backbone_points_m=points,
+            imu_specific_force_m_s2=specific,
+            imu_angular_rate_rad_s=rate,
+            servos=self.servo_state,
+            cable_tension_n=tension,
+            cable_tension_servo_n=tension_servo,
+            cable_tension_tip_n=tension_tip,
+            cable_slack=tuple(bool(x <= 0.0) for x in tension),
+            tip_force_n=self._tip_force_n(),
+            disturbance_torque_nm=self._random_torque.copy(),
+            obstacles=self._obstacles.snapshots(self._t),
+            clearance_m=clear,
+            min_clearance_m=min_clear,
+            contacts=tuple(k for k, v in clear.items() if v <= 0.0),
+            sonar_range_m=sonar,
+        )
 
     @property
     def config(self) -> PlantConfig:
@@ -1605,76 +1694,23 @@ class Plant(PlantBase):
         )
         return specific, rate, jac[0], rot
 
-    def clearances(self) -> dict[str, float]:
-        """Clearance [m] of the backbone tube (disk radius) to every obstacle."""
-        points = self._points(self._q[:2].copy())
-        return self._obstacles.clearances(points, 0.5 * self._rig.disk_diameter_m, self._t)
+    def _truth_points(self) -> FloatArray:
+        return self._points(self._q[:2].copy())
 
-    def ground_truth_into(self, out: GroundTruth) -> GroundTruth:
-        """Fill ``out`` with the ground truth /mock/* publishes; cheaper than :attr:`state`
-        (no sonar cone, servo state, per-obstacle dict or the other tension arrays), and it
-        reuses ``out``'s arrays. Returns ``out``."""
-        u = self._q[:2]
-        out.time_s = self._t
-        out.u[:] = u
-        out.du[:] = self._v[:2]
-        points = self._points(u)
-        out.tip_position_m[:] = points[-1]
-        specific, _rate, _jac, rot = self._imu()
-        out.imu_specific_force_m_s2[:] = specific
-        out.tip_quaternion_xyzw[:] = rotation_to_quaternion_xyzw(rot)
-        out.cable_tension_n[:] = self._last.tension
-        if self._obstacles.obstacles:
-            # min over obstacles and points of the signed distance, less the tube radius
-            dist = self._obstacles.signed_distances(points, self._t)
-            out.min_clearance_m = float(dist.min()) - 0.5 * self._rig.disk_diameter_m
-        else:
-            out.min_clearance_m = math.inf
-        out.contact = out.min_clearance_m <= 0.0
-        out.obstacles = self._obstacles.snapshots(self._t)
+    def _tip_velocity(self, jac: FloatArray, rot: FloatArray) -> FloatArray:
+        out: FloatArray = jac @ self._v[:2] + rot[:, :2] @ self._v[2:]
         return out
 
-    def _build_state(self) -> PlantState:
-        rig = self._rig
-        u = self._q[:2].copy()
-        du = self._v[:2].copy()
-        points = self._points(u)
-        tip = points[-1].copy()
-        specific, rate, jac, rot = self._imu()
-        tip_vel = jac @ du + rot[:, :2] @ self._v[2:]
-        clear = self._obstacles.clearances(points, 0.5 * rig.disk_diameter_m, self._t)
-        min_clear = min(clear.values()) if clear else math.inf
-        sonar = self._obstacles.cone_range(
-            tip, rot[:, 2], rig.sonar_field_of_view_rad, self._t, rig.sonar_max_range_m
+    def _tensions(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        last = self._last
+        return (
+            np.array(last.tension, dtype=np.float64),
+            np.array(last.tension_servo, dtype=np.float64),
+            np.array(last.tension_tip, dtype=np.float64),
         )
-        tension = np.array(self._last.tension, dtype=np.float64)  # a copy: buffers are reused
-        return PlantState(
-            time_s=self._t,
-            u=u,
-            du=du,
-            w=self._q[2:].copy(),
-            dw=self._v[2:].copy(),
-            payload_kg=self._params.payload_kg,
-            tip_position_m=tip,
-            tip_rotation=rot,
-            tip_quaternion_xyzw=rotation_to_quaternion_xyzw(rot),
-            tip_velocity_m_s=tip_vel,
-            backbone_points_m=points,
-            imu_specific_force_m_s2=specific,
-            imu_angular_rate_rad_s=rate,
-            servos=self.servo_state,
-            cable_tension_n=tension,
-            cable_tension_servo_n=np.array(self._last.tension_servo, dtype=np.float64),
-            cable_tension_tip_n=np.array(self._last.tension_tip, dtype=np.float64),
-            cable_slack=tuple(bool(x <= 0.0) for x in tension),
-            tip_force_n=self._last.tip_force.copy(),
-            disturbance_torque_nm=self._random_torque.copy(),
-            obstacles=self._obstacles.snapshots(self._t),
-            clearance_m=clear,
-            min_clearance_m=min_clear,
-            contacts=tuple(k for k, v in clear.items() if v <= 0.0),
-            sonar_range_m=sonar,
-        )
+
+    def _tip_force_n(self) -> FloatArray:
+        return self._last.tip_force.copy()
 
 
 def _tuple3(arr: FloatArray) -> tuple[float, float, float]:
