@@ -1,14 +1,21 @@
-"""Mock-rig cost: CPU share of a real-time run, and the real-time factor reached flat out.
+"""Mock-rig cost: plant step cost, CPU share of a real-time run, real-time factor flat out.
 
-    .venv/bin/python bench/bench_mock.py [--quick] [--seconds 60] [--json PATH]
+    .venv/bin/python bench/bench_mock.py [--quick] [--seconds 60] [--plants numpy,compiled,mujoco]
+                                         [--json PATH]
+    taskset -c 0 .venv/bin/python bench/bench_mock.py --quick    # every thread on one core
 
-Paced run: the plant advances on the node's pacing (``SimPacer``: wall clock x 1, at most
-``max_catch_up_s`` per pass, sleeping until the next device I/O point is due) with every emulator
-streaming into its pty and a reader draining each port like a driver would; the CPU time of this
-process over the wall time is the share of one core the mock needs (target < 50 %; the drain
-thread is included), beside the real-time factor the pacer measured and each sensor's frame
-rate. Flat-out runs: simulated seconds per wall second, emulators on (serial) and off (plant
-only). Every figure for the numpy plant (``compiled_plant=False``) and the compiled one.
+Plant step: the mock's plant (the bench scenario, no emulators) stepped in the 2-step blocks
+the mock runs between two servo syncs; wall time per 1 ms step (p50, p99 of the blocks) and
+CPU time per step (mean), with the servos off (as the paced run leaves them: it has no bus
+host) and holding position. Paced run: the plant advances on the node's pacing (``SimPacer``:
+wall clock x 1, at most ``max_catch_up_s`` per pass, sleeping until the next device I/O point is
+due) with every emulator streaming into its pty and a reader draining each port like a driver
+would; the CPU time of this process over the wall time is the share of one core the mock needs
+(the drain thread is included), beside the real-time factor the pacer measured and each
+sensor's frame rate. Flat-out runs: simulated seconds per wall second, emulators on (serial)
+and off (plant only). Every figure for each plant: the CC plant's numpy oracle (``numpy``),
+the compiled CC plant (``compiled``) and the MuJoCo chain (``mujoco``, the node's default).
+The CPU affinity and the load average at the start are printed with the figures.
 """
 
 from __future__ import annotations
@@ -22,11 +29,18 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from contiro_mock_hardware.mock_rig import MockRig, Scenario, SliderObstacle, StaticObstacle
 from contiro_mock_hardware.pacing import SimPacer
 from contiro_model.rig import load_rig
 
-CPU_TARGET = 0.5  # share of one core, paced with all emulators
+# share of one core, paced with all emulators: the MuJoCo figure is the issue's target, the CC
+# plants keep the bench's original bound
+CPU_TARGETS = {'numpy': 0.5, 'compiled': 0.5, 'mujoco': 0.15}
+# name: (MockRig physics, compiled_plant)
+PLANTS = {'numpy': ('cc', False), 'compiled': ('cc', True), 'mujoco': ('mujoco', True)}
+BLOCK_STEPS = 2  # the mock steps the plant between servo syncs, every 2 physics steps
 
 SCENARIO = Scenario(
     static=(StaticObstacle('static_0', 'cylinder', (0.26, 0.0, 0.0), 0.05),),
@@ -60,10 +74,48 @@ def drain(paths: list[str], stop: threading.Event, counts: dict[str, int]) -> No
             os.close(fd)
 
 
-def paced(seconds: float, compiled: bool) -> dict[str, float]:
-    rig = load_rig()
+def make_mock(plant: str, serial: bool, directory: str) -> MockRig:
+    physics, compiled = PLANTS[plant]
+    return MockRig(
+        load_rig(),
+        SCENARIO,
+        serial=serial,
+        device_dir=directory,
+        compiled_plant=compiled,
+        physics=physics,
+    )
+
+
+def step_cost(seconds: float, plant: str, hold: bool) -> dict[str, float]:
+    """Wall time per step of ``BLOCK_STEPS``-step blocks (p50, p99) and mean CPU time per step
+    [us]; ``hold``: the servos in position mode at 0 rad (the straight pose), else off."""
     with tempfile.TemporaryDirectory() as directory:
-        mock = MockRig(rig, SCENARIO, serial=True, device_dir=directory, compiled_plant=compiled)
+        mock = make_mock(plant, serial=False, directory=directory)
+        model = mock.plant
+        if hold:
+            for i in range(4):
+                model.set_servo_command(i, 'position', 0.0)
+        model.steps(200)  # warm-up: compiled kernels, caches, the servos settled
+        blocks = max(1, round(seconds / (BLOCK_STEPS * model.config.dt_s)))
+        times = np.empty(blocks)
+        cpu0 = time.process_time()
+        for k in range(blocks):
+            start = time.perf_counter()
+            model.steps(BLOCK_STEPS)
+            times[k] = time.perf_counter() - start
+        cpu = time.process_time() - cpu0
+        mock.close()
+    per_step_us = 1e6 * times / BLOCK_STEPS
+    return {
+        'p50_us': float(np.percentile(per_step_us, 50)),
+        'p99_us': float(np.percentile(per_step_us, 99)),
+        'cpu_mean_us': 1e6 * cpu / (blocks * BLOCK_STEPS),
+    }
+
+
+def paced(seconds: float, plant: str) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as directory:
+        mock = make_mock(plant, serial=True, directory=directory)
         assert mock.emulators is not None
         paths = [str(d.link_path) for n, d in mock.emulators.devices.items() if n != 'dynamixel']
         counts = dict.fromkeys(paths, 0)
@@ -95,10 +147,9 @@ def paced(seconds: float, compiled: bool) -> dict[str, float]:
     return out
 
 
-def flat_out(seconds: float, serial: bool, compiled: bool) -> float:
-    rig = load_rig()
+def flat_out(seconds: float, serial: bool, plant: str) -> float:
     with tempfile.TemporaryDirectory() as directory:
-        mock = MockRig(rig, SCENARIO, serial=serial, device_dir=directory, compiled_plant=compiled)
+        mock = make_mock(plant, serial=serial, directory=directory)
         wall0 = time.monotonic()
         step = 0.002  # serve the emulators every 2 ms of simulated time
         t = 0.0
@@ -111,25 +162,58 @@ def flat_out(seconds: float, serial: bool, compiled: bool) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument('--quick', action='store_true', help='10 s paced, 2 s flat out')
     parser.add_argument('--seconds', type=float, default=60.0)
+    parser.add_argument(
+        '--plants', default=','.join(PLANTS), help=f'comma-separated subset of {list(PLANTS)}'
+    )
     parser.add_argument('--json', type=Path, help='also write the figures to this JSON file')
     args = parser.parse_args()
+    plants = [name.strip() for name in args.plants.split(',') if name.strip()]
+    unknown = [name for name in plants if name not in PLANTS]
+    if unknown:
+        parser.error(f'unknown plants {unknown}; choose from {list(PLANTS)}')
     seconds = 10.0 if args.quick else args.seconds
     flat = 2.0 if args.quick else 10.0
-    figures: dict[str, object] = {'cpu_share_target': CPU_TARGET, 'paced_seconds': seconds}
+    affinity = sorted(os.sched_getaffinity(0))
+    load = os.getloadavg()
+    figures: dict[str, object] = {
+        'paced_seconds': seconds,
+        'step_seconds': flat,
+        'cpu_affinity': affinity,
+        'load_average_1_5_15_min': list(load),
+    }
     print(f'mock rig, {seconds:.0f} s paced at 1 kHz with all emulators streaming')
-    for compiled in (False, True):
-        name = 'compiled' if compiled else 'numpy'
-        run = paced(seconds, compiled)
-        run['flat_out_rtf_emulators_on'] = flat_out(flat, serial=True, compiled=compiled)
-        run['flat_out_rtf_plant_only'] = flat_out(flat, serial=False, compiled=compiled)
+    print(
+        f'CPU affinity {affinity} of {os.cpu_count()} cores, load average '
+        f'{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f}'
+    )
+    for name in plants:
+        target = CPU_TARGETS[name]
+        run: dict[str, float] = {'cpu_share_target': target}
+        for hold in (False, True):
+            cost = step_cost(flat, name, hold)
+            state = 'hold' if hold else 'off'
+            for key, value in cost.items():
+                run[f'step_servos_{state}_{key}'] = value
+        run.update(paced(seconds, name))
+        run['flat_out_rtf_emulators_on'] = flat_out(flat, serial=True, plant=name)
+        run['flat_out_rtf_plant_only'] = flat_out(flat, serial=False, plant=name)
         figures[name] = run
         print(f'{name} plant')
+        for state in ('off', 'hold'):
+            print(
+                f'  plant step, servos {state:4s} p50 {run[f"step_servos_{state}_p50_us"]:6.1f}'
+                f' / p99 {run[f"step_servos_{state}_p99_us"]:6.1f} us wall, CPU mean '
+                f'{run[f"step_servos_{state}_cpu_mean_us"]:6.1f} us per 1 ms step '
+                f'({BLOCK_STEPS}-step blocks)'
+            )
         print(
             f'  CPU share of one core   {100 * run["cpu_share"]:6.1f} %   '
-            f'(target < {100 * CPU_TARGET:.0f} %)'
+            f'(target < {100 * target:.0f} %)'
         )
         print(
             f'  real-time factor kept   {run["real_time_factor"]:6.3f}   '
