@@ -41,6 +41,8 @@ class RunSeries:
     tip_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     ref_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     ref_u: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    truth_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    truth_u: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     task_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     task_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     clearance_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -68,6 +70,7 @@ def load_series(bag: str | Path) -> RunSeries:
     clear: list[tuple[float, float]] = []
     solves: list[tuple[float, float]] = []
     accels: list[tuple[float, list[float]]] = []
+    bending: list[tuple[float, list[float]]] = []
     truth: dict[str, list[tuple[float, np.ndarray, np.ndarray]]] = defaultdict(list)
     estimate: dict[str, list[tuple[float, np.ndarray, np.ndarray]]] = defaultdict(list)
     counts: dict[str, int] = defaultdict(int)
@@ -81,6 +84,8 @@ def load_series(bag: str | Path) -> RunSeries:
             ahead = message.points[1]
             offset = ahead.time_from_start.sec + 1e-9 * ahead.time_from_start.nanosec
             refs.append((stamp_to_s(message.header.stamp) + offset, list(ahead.positions)[:2]))
+        elif topic == '/mock/arm_state':
+            bending.append((stamp_to_s(message.header.stamp), list(message.position)[:2]))
         elif topic == '/planner/task_tip':
             q = message.point
             tasks.append((stamp_to_s(message.header.stamp), [q.x, q.y, q.z]))
@@ -110,6 +115,7 @@ def load_series(bag: str | Path) -> RunSeries:
         (clear, 'clearance_t', 'clearance_m'),
         (solves, 'solve_t', 'solve_s'),
         (accels, 'accel_t', 'accel_lateral'),
+        (bending, 'truth_t', 'truth_u'),
     ):
         if samples:  # otherwise the empty defaults stay
             setattr(series, times_field, np.array([s[0] for s in samples]))
@@ -132,6 +138,26 @@ def plan_tracking_error(series: RunSeries, rig: RigParameters) -> tuple[np.ndarr
     times = series.ref_t[inside]
     desired = kinematics.tip_position(series.ref_u[inside], rig.arm_length_m)
     return times, _interpolate_tip(series.tip_t, series.tip_xyz, times) - desired
+
+
+def bending_tracking_error(series: RunSeries, rig: RigParameters) -> tuple[np.ndarray, np.ndarray]:
+    """Times and error vectors (T, 3) [m] of the constant-curvature tip of the true bending
+    (/mock/arm_state through paper eq. (1)) against each plan's next knot: the part of
+    :func:`plan_tracking_error` the bending control makes. The rest, the true tip's offset from
+    that arc, is the arm's flexible deflection (gravity sag and vibration of a multibody arm),
+    which a controller that closes its loop on the bending cannot see."""
+    if series.ref_t.size == 0 or series.truth_t.size < 2:
+        return np.zeros(0), np.zeros((0, 3))
+    inside = (series.ref_t >= series.truth_t[0]) & (series.ref_t <= series.truth_t[-1])
+    times = series.ref_t[inside]
+    bending = np.stack(
+        [np.interp(times, series.truth_t, series.truth_u[:, k]) for k in range(2)], axis=1
+    )
+    length = rig.arm_length_m
+    error = kinematics.tip_position(bending, length) - kinematics.tip_position(
+        series.ref_u[inside], length
+    )
+    return times, error
 
 
 def task_tracking_error(series: RunSeries) -> tuple[np.ndarray, np.ndarray]:
@@ -181,6 +207,7 @@ def summarize(series: RunSeries, rig: RigParameters, task: Reference | None) -> 
     summary: dict[str, Any] = {'topic_counts': series.topic_counts}
     for prefix, (_, error) in (
         ('tracking', plan_tracking_error(series, rig)),
+        ('bending', bending_tracking_error(series, rig)),
         ('task', task_tracking_error(series)),
     ):
         if len(error):
@@ -320,6 +347,8 @@ def write_report(
         f'| tip vs plan (next knot): RMSE / MAE / MaxAE | {_fmt(summary["tracking_rmse_m"], 1e3)}'
         f' / {_fmt(summary["tracking_mae_m"], 1e3)} / {_fmt(summary["tracking_max_ae_m"], 1e3)}'
         ' mm |',
+        f"| CC tip of the true bending vs plan (the bending control's part): RMSE / MaxAE | "
+        f'{_fmt(summary["bending_rmse_m"], 1e3)} / {_fmt(summary["bending_max_ae_m"], 1e3)} mm |',
         f'| deviation from task path, RMS / max | {_fmt(summary.get("path_rmse_m", math.nan), 1e3)}'
         f' / {_fmt(summary.get("path_max_m", math.nan), 1e3)} mm |',
         f'| minimum clearance (backbone to obstacles) | '

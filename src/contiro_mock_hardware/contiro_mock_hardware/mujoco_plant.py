@@ -51,6 +51,8 @@ from contiro_model.kinematics import tip_position, tip_rotation, validate_bendin
 
 __all__ = ['MujocoPlant', 'bending_from_tangent']
 
+SLIDER_UPDATE_STEPS = 2  # steps between two placements of the slider obstacles' mocap bodies
+
 
 def bending_from_tangent(tangent: FloatArray) -> FloatArray:
     """The CC bending vector (2,) [rad] whose tip tangent is ``tangent`` (3,)."""
@@ -285,9 +287,12 @@ class MujocoPlant(PlantBase):
         forces = kernels.chain_forces
         for k in range(n):
             t = data.time
-            for obstacle in self._sliders:
-                position, _ = obstacle.state(t + 0.5 * dt)
-                data.mocap_pos[chain.mocap_ids[obstacle.obstacle_id]] = position
+            if k % SLIDER_UPDATE_STEPS == 0:
+                # a slider moves <= 0.5 mm per step: placed at the middle of each pair of steps
+                # (its position in Python every step cost ~3 % of a core in the paced mock)
+                for obstacle in self._sliders:
+                    position, _ = obstacle.state(t + 0.5 * SLIDER_UPDATE_STEPS * dt)
+                    data.mocap_pos[chain.mocap_ids[obstacle.obstacle_id]] = position
             n0, n1 = (float(noise[k, 0]), float(noise[k, 1])) if noise is not None else (0.0, 0.0)
             forces(
                 t,
