@@ -110,8 +110,13 @@ def start_graph(launcher, tmp_path: Path, **controller_params: object) -> None: 
         'mock_hardware_node',
         MOCK_PARAMS,
         # truth at 100 Hz: the relay turns /mock/arm_state into the controller's /arm/state,
-        # which the observer publishes at the encoder board's 100 Hz
+        # which the observer publishes at the encoder board's 100 Hz. The CC plant: these tests
+        # check the controller against closed-form answers of its own model (the hold command
+        # of a pose at rest); the MuJoCo chain still rings seconds after a move (first mode
+        # 2.76 Hz, damping ratio 0.025), so the IMU term moves the first command after a
+        # restart by 0.045 rad there (measured), and a 4 s move tracks at ~45 mrad rms
         {
+            'physics': 'cc',
             'interface': 'topics',
             'device_dir': str(tmp_path / 'dev'),
             'camera_rate_hz': 0.0,
@@ -507,6 +512,7 @@ def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumpl
             'device_dir': str(device_dir),
             'camera_rate_hz': 0.0,
             'truth_rate_hz': 100.0,
+            'physics': 'cc',  # a rigid CC arm: the servo path alone is under test
             'flex_mode': False,
         },
     )

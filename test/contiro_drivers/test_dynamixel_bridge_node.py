@@ -139,6 +139,7 @@ def start(launcher: Any, tmp_path: Path, model: int) -> tuple[Any, Any, Path]:
             'device_dir': str(device_dir),
             'dynamixel_model': model,
             'camera_rate_hz': 0.0,
+            'physics': 'cc',  # a rigid CC arm: the servo path alone is under test
             'flex_mode': False,
         },
     )

@@ -67,12 +67,14 @@ def _camera_points(node: Any) -> np.ndarray:
     capture = Capture()
     real, node.pub_camera = node.pub_camera, capture
     try:
+        # truth and publish under the rig's (re-entrant) lock: else the physics thread may step
+        # between the two and move the slider (0.3 mm seen once)
         with node.mock.lock:
             truth = {
                 o.obstacle_id: o.position_m
                 for o in node.mock.plant.obstacle_field.snapshots(node.mock.plant.time_s)
             }
-        node._publish_camera()
+            node._publish_camera()
     finally:
         node.pub_camera = real
     return np.array(
