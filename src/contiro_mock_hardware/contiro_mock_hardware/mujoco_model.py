@@ -194,7 +194,7 @@ def chain_mjcf(
     return (
         '<mujoco model="contiro">'
         '<compiler angle="radian"/>'
-        f'<option timestep="{_f(config.dt_s)}" gravity="{gravity}" integrator="implicitfast"/>'
+        f'<option timestep="{_f(config.dt_s)}" gravity="{gravity}" integrator="Euler"/>'
         '<size memory="4M"/>'
         f'<worldbody>{base}{"".join(world_obstacles)}{chain}</worldbody>'
         f'<tendon>{tendons}</tendon>'

@@ -7,8 +7,8 @@ emulators, ground truth, faults and /clock run on either. The arm is the chain o
 servos, cables and capstan friction are ``kernels.servo_substeps``, the very model the CC plant
 uses, driven by the tendons' path changes instead of ``A u``. Per 1 ms step:
 ``kernels.chain_forces`` (servos over the step, tendon pulls, backbone hardening, random and
-scripted disturbances) and one ``mj_step`` (``implicitfast``; it releases the GIL, so the
-emulator threads run meanwhile).
+scripted disturbances) and one ``mj_step`` (semi-implicit Euler with the joint damping
+implicit; it releases the GIL, so the emulator threads run meanwhile).
 
 What the CC world calls the state, read off the chain:
 
