@@ -403,6 +403,6 @@ def test_reset_bends_the_chain_evenly_with_pretension() -> None:
     plant = MujocoPlant(CONFIG)
     plant.reset(u=(0.4, -0.2))
     np.testing.assert_allclose(plant.u, [0.4, -0.2], atol=1e-9)
-    tensions = plant.state.cable_tension_n
-    # the CC servo angles on the chain's (slightly different) tendon lengths
-    assert np.all(np.abs(tensions - RIG.cable_pretension_n) < 0.02 * RIG.cable_stiffness_n_per_m)
+    # servo angles from the chain's own tendon lengths: every cable at its pretension (the CC
+    # map's angles would leave all four slack here, the chords being ~0.1 mm shorter)
+    np.testing.assert_allclose(plant.state.cable_tension_n, RIG.cable_pretension_n, rtol=1e-9)

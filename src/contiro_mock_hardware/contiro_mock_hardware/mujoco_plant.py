@@ -46,7 +46,6 @@ from contiro_mock_hardware.plant import (
     _ServoView,
     servo_constants,
 )
-from contiro_model.cables import servo_angles_from_bending_vector
 from contiro_model.kinematics import tip_position, tip_rotation, validate_bending_vector
 
 __all__ = ['MujocoPlant', 'bending_from_tangent']
@@ -185,7 +184,8 @@ class MujocoPlant(PlantBase):
         """Reset to the evenly bent chain of ``u`` (``mujoco_model.even_bend_quaternion``) moving at
         ``du`` (every joint at ``du / n``),
         servos off, cool, no errors; ``w`` and ``dw`` must be zero (the chain's flexible state
-        is its own). ``servo_angles_rad`` default: the CC map of ``u`` (pretension)."""
+        is its own). ``servo_angles_rad`` default: the angles at which every cable carries its
+        pretension on the chain's tendon lengths."""
         arrays = {}
         for name, value in (('u', u), ('du', du), ('w', w), ('dw', dw)):
             arr = np.asarray(value, dtype=np.float64)
@@ -195,9 +195,8 @@ class MujocoPlant(PlantBase):
         if np.any(arrays['w'] != 0.0) or np.any(arrays['dw'] != 0.0):
             raise ValueError('the MuJoCo plant starts with w = dw = 0 (an evenly bent chain)')
         validate_bending_vector(arrays['u'], self._rig.max_bending_rad)
-        if servo_angles_rad is None:
-            q0 = servo_angles_from_bending_vector(arrays['u'], self._rig)
-        else:
+        q0: FloatArray | None = None
+        if servo_angles_rad is not None:
             q0 = np.asarray(servo_angles_rad, dtype=np.float64)
             if q0.shape != (4,) or not np.all(np.isfinite(q0)):
                 raise ValueError(f'servo_angles_rad must be 4 finite numbers, got {q0!r}')
@@ -215,6 +214,12 @@ class MujocoPlant(PlantBase):
         data.qvel[chain.bend_dof[:, 1]] = arrays['du'][0] / n
         data.time = float(time_s)
         self._t = float(time_s)
+        if q0 is None:
+            # the chain's own tendon lengths, not the CC map: its chords make every cable up to
+            # ~1 mm shorter than eq. (3) says, 10 x the pretension's 0.1 mm stretch
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_tendon(model, data)
+            q0 = -(self._ten_length - chain.tendon_length0_m) / self._rig.pulley_radius_m
         sv = self._k_servos
         sv[:] = 0.0
         sv[:, kernels.S_MODE] = kernels.MODE_OFF
