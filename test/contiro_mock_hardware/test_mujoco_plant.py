@@ -393,7 +393,8 @@ def test_reset_rejects_a_flexible_offset_and_cc_only_options() -> None:
 
 def test_mock_rig_selects_the_plant() -> None:
     scenario = Scenario()
-    assert isinstance(MockRig(RIG, scenario, serial=False).plant, MujocoPlant)
+    assert isinstance(MockRig(RIG, scenario, serial=False, physics='mujoco').plant, MujocoPlant)
+    assert isinstance(MockRig(RIG, scenario, serial=False).plant, Plant)
     assert isinstance(MockRig(RIG, scenario, serial=False, physics='cc').plant, Plant)
     with pytest.raises(ValueError, match="'mujoco' or 'cc'"):
         MockRig(RIG, scenario, serial=False, physics='bullet')

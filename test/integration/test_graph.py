@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from contiro_model.rig import load_rig
 
@@ -38,10 +39,13 @@ PINNED_CPUS = {min(os.sched_getaffinity(0))}
 # tip of the true bending against the plan (report.bending_tracking_error).
 MAX_TRACKING_RMSE_M = 0.010
 # The true tip against the plan adds the arm's flexible deflection, which the CC-model
-# controllers cannot see through the encoders. On the MuJoCo chain (the default plant since
-# issue 14: first bending mode 2.76 Hz where the CC plant's is set to 6 Hz) pinned runs measured
-# 9.5-11.6 mm here (bending part 4.9-5.5 mm); on the CC plant 5-8 mm.
-MAX_TIP_RMSE_M = 0.015
+# controllers cannot see through the encoders: on the CC plant (the graph's default) within
+# the same 10 mm (5-8 mm measured); on the MuJoCo chain (`physics: mujoco`, issue 14: first
+# bending mode 2.76 Hz where the CC plant's is set to 6 Hz) pinned runs measured 9.5-11.6 mm
+# (bending part 4.9-5.5 mm), so 15 mm there.
+_MOCK_YAML = Path(__file__).resolve().parents[2] / 'config' / 'mock_hardware.yaml'
+PHYSICS = yaml.safe_load(_MOCK_YAML.read_text())['mock_hardware']['ros__parameters']['physics']
+MAX_TIP_RMSE_M = 0.015 if PHYSICS == 'mujoco' else 0.010
 MAX_PEAK_VIBRATION_G = 2.0
 # Beside two busy loops: 10 of 10 bench runs within 2 g (0.93-1.29 g), one CI run at 2.32 g
 # (6.3 mm, no contact); the bound there leaves room for that (docs/status.md).

@@ -147,15 +147,15 @@ class MockRig:
         flex_mode: bool = True,
         seed: int = 0,
         compiled_plant: bool = True,
-        physics: str = 'mujoco',
+        physics: str = 'cc',
         event_clock_ns: Callable[[], int] = time.time_ns,
         line_baud: Mapping[str, int] | None = None,
     ) -> None:
         """``event_clock_ns``: stamps fault events and servo output changes (the node passes its
         ROS clock). ``line_baud``: baud of each sensor line (``gy95t``, ``sonar``,
-        ``encoders``; default 115200), the rate ``noise`` sends at. ``physics``: ``mujoco``
-        (the disk chain of ``mujoco_plant``) or ``cc`` (the constant-curvature plant, the
-        controllers' model family; ``compiled_plant=False`` runs its numpy oracle)."""
+        ``encoders``; default 115200), the rate ``noise`` sends at. ``physics``: ``cc``
+        (the constant-curvature plant, the controllers' model family; ``compiled_plant=False``
+        runs its numpy oracle) or ``mujoco`` (the disk chain of ``mujoco_plant``)."""
         self.rig = rig
         self.seed = seed
         self._event_clock_ns = event_clock_ns

@@ -140,7 +140,10 @@ def chain_mjcf(
 
     joint = (
         f'stiffness="{_f(k_bend)}" damping="{_f(joint_damping_nms_per_rad)}" '
-        f'armature="{_f(armature)}" limited="true" range="0 {_f(stop)}"'
+        f'armature="{_f(armature)}" limited="true" range="0 {_f(stop)}" '
+        # a stiffer stop than MuJoCo's default 20 ms constraint time constant (the chain swung
+        # 0.025 rad past it in a graph run); 4 ms is still two steps
+        'solreflimit="0.004 1"'
     )
     capsule = (
         f'type="capsule" size="{_f(radius)}" contype="{ARM_GROUP}" conaffinity="0" '
