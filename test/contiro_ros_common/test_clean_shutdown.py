@@ -9,17 +9,27 @@ EventsExecutor logs ``[FATAL] Exception in 'timers' callback`` when a callback r
 a publish on a context that rclpy's signal handler has already shut down). The nodes are
 stopped in the order of the graph runner's stop (consumers before producers, the mock last),
 so that every node still gets its inputs when it is stopped.
+
+Without the graph: a node whose middleware teardown hangs (as Fast DDS once did for the
+controller on a loaded CI machine: SIGINT and SIGTERM had no effect, the stop needed SIGKILL)
+still does its safe stop first and then exits within ``TEARDOWN_BOUND_S``, with the stack of
+the hang in its log.
 """
 
 from __future__ import annotations
 
 import signal
+import sys
+import time
 from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
 import pytest
 
 from contiro_bringup.launcher import GraphRunner, load_graph
-from contiro_ros_common.process import config_dir, wait_until
+from contiro_ros_common.node_main import EXECUTOR_ENV, TEARDOWN_BOUND_S
+from contiro_ros_common.process import NodeProcess, config_dir, wait_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -98,3 +108,72 @@ def test_sigint_stops_the_node_cleanly(graph: GraphRunner, name: str) -> None:
     assert code == 0, f'{name}: exit {code} after SIGINT\n{output[-4000:]}'
     found = [word for word in FORBIDDEN if word in output]
     assert not found, f'{name} printed {found} around its SIGINT:\n{output[-6000:]}'
+
+
+# A node whose teardown never returns where argv[1] says: in its own destroy_node, or in the
+# executor's shutdown (the classic executor's, patched: the C++ EventsExecutor cannot be).
+HANGING_NODE = """
+import sys
+import threading
+
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from contiro_ros_common.node_main import run_node
+from contiro_ros_common.qos import COMMAND_QOS
+
+
+def hang(*_args, **_kwargs):
+    print('teardown hangs', flush=True)
+    threading.Event().wait()
+
+
+class Hangs(Node):
+    def __init__(self):
+        super().__init__('teardown_hangs')
+        self.publisher = self.create_publisher(String, '/smoke/hangs', COMMAND_QOS)
+        self.create_timer(0.01, lambda: self.publisher.publish(String(data='x')))
+
+    def shutdown(self):
+        print('safe stop done', flush=True)
+
+    def destroy_node(self):
+        if sys.argv[1] == 'destroy_node':
+            hang()
+        super().destroy_node()
+
+
+if sys.argv[1] == 'executor_shutdown':
+    SingleThreadedExecutor.shutdown = hang
+sys.exit(run_node(Hangs, sys.argv[2:]))
+"""
+# The watchdog acts TEARDOWN_BOUND_S after the safe stop; the rest is the exit on a loaded
+# machine (0.15-0.51 s measured for a whole node exit) and this process's polling.
+EXIT_MARGIN_S = 3.0
+
+
+@pytest.mark.parametrize(
+    ('hang_in', 'executor'), [('destroy_node', 'events'), ('executor_shutdown', 'classic')]
+)
+def test_a_hanging_teardown_ends_within_its_bound_after_the_safe_stop(
+    launcher: Any, probe: Any, tmp_path: Path, hang_in: str, executor: str
+) -> None:
+    from std_msgs.msg import String
+
+    recording = probe.record('/smoke/hangs', String)
+    env = dict(launcher.env, **{EXECUTOR_ENV: executor})
+    node = NodeProcess('hangs', [sys.executable, '-c', HANGING_NODE, hang_in], env, tmp_path)
+    launcher.processes.append(node)
+    assert wait_until(lambda: recording.count() >= 20, timeout_s=30.0), node.output()
+    node.signal(signal.SIGINT)
+    sent = time.monotonic()
+    code = node.wait(TEARDOWN_BOUND_S + EXIT_MARGIN_S)
+    took_s = time.monotonic() - sent
+    output = node.output()
+    print(f'[shutdown] teardown hanging in {hang_in}: exit {code} after {took_s:.2f} s')
+    assert code == 1, f'exit {code} {took_s:.1f} s after SIGINT (watchdog: 1)\n{output[-4000:]}'
+    assert took_s >= TEARDOWN_BOUND_S, f'exited after {took_s:.2f} s, before the bound'
+    assert output.index('safe stop done') < output.index('teardown hangs'), output[-4000:]
+    # faulthandler's dump: the main thread's stack names the call that hung
+    assert 'Timeout' in output and 'in hang' in output, output[-4000:]

@@ -9,22 +9,27 @@ EventsExecutor logs it as ``[FATAL] Exception in 'timers' callback``. :func:`run
 starts rclpy without its signal handlers and installs :class:`StopRequest`, which only sets a
 flag; then, in this order:
 
-1. the spin loop sees the flag and returns (within one ``wake_s``): no callback runs any more;
-2. the executor is shut down (it waits for callbacks still running on its worker threads);
-3. the node's ``shutdown()`` does its safe-stop work (servo torque off, device threads joined)
+1. the spin loop sees the flag and returns (within one ``wake_s``): no callback runs any more
+   (a multi-threaded executor is shut down here, to wait for its worker threads' callbacks);
+2. the node's ``shutdown()`` does its safe-stop work (servo torque off, device threads joined)
    while the context is still valid, so a device thread that publishes meanwhile does not fail;
-4. the node is destroyed, and only then the context is shut down.
+3. the middleware teardown: the executor is shut down (it takes every callback back from the
+   middleware), the node is destroyed (with the last node, its DDS participant), and only then
+   the context is shut down. This is native code (Fast DDS), and a hang in it cost a
+   controller a SIGKILL on a loaded CI machine; it runs after the safe stop, so a hang there
+   cannot hold the safe stop back, and it is bounded by :data:`TEARDOWN_BOUND_S`.
 
 A signal during start-up raises KeyboardInterrupt (start-up may take seconds: numba, IPOPT);
-one during steps 2-4 is ignored, so a second Ctrl-C cannot cut the safe stop short (SIGKILL
-still can). A node that cannot start (bad parameter, missing device) exits with code 2 and one
-clear line.
+one during steps 2-3 is ignored, so a second Ctrl-C cannot cut the safe stop short (SIGKILL
+still can). After step 3 the handlers from before are back (SIGTERM ends the process again).
+A node that cannot start (bad parameter, missing device) exits with code 2 and one clear line.
 """
 
 from __future__ import annotations
 
 import contextlib
 import cProfile
+import faulthandler
 import gc
 import io
 import os
@@ -49,6 +54,13 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 EXIT_STARTUP_FAILURE = 2
+#: Step 3 of the module docstring (executor shutdown, node destroy, context shutdown), at most
+#: [s]. It takes 0.05 s, and a node's whole exit after SIGINT 0.15-0.51 s (about 250 controller
+#: stops in the sim graph pinned to one core beside a busy loop). A hang there blocks the main
+#: thread in native code, where no Python signal handler runs; faulthandler's watchdog thread
+#: does not need the interpreter: past the bound it writes every thread's stack to stderr (the
+#: node's log) and exits with code 1, within the launcher's 10 s SIGINT grace.
+TEARDOWN_BOUND_S = 5.0
 
 #: Environment variable choosing the executor of a single-threaded node: ``events`` (default,
 #: rclpy's C++ EventsExecutor) or ``classic`` (rclpy's Python SingleThreadedExecutor).
@@ -137,10 +149,18 @@ class StopRequest:
         self.event = threading.Event()
         self.phase = 'starting'
         self.signals_received = 0
+        self._previous: dict[int, object] = {}
 
     def install(self) -> None:
         for signum in self.SIGNALS:
-            signal.signal(signum, self)
+            self._previous[signum] = signal.signal(signum, self)
+
+    def restore(self) -> None:
+        """The handlers from before :meth:`install`: once the node is stopped, SIGTERM ends the
+        process at once again (a hang later in the exit is not shielded by 'stopping')."""
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)  # type: ignore[arg-type]
+        self._previous.clear()
 
     def __call__(self, signum: int, frame: FrameType | None) -> None:
         self.signals_received += 1
@@ -197,22 +217,49 @@ def run_node(
         pass
     finally:
         stop.phase = 'stopping'
-        _stop_node(node, executor)
+        try:
+            _stop_node(node, executor, waits_for_workers=threads > 1)
+        finally:
+            stop.restore()
     return 0
 
 
-def _stop_node(node: Node | None, executor: Executor | None) -> None:
-    """Steps 2-4 of the module docstring: executor, the node's safe stop, destroy, context."""
+def _stop_node(node: Node | None, executor: Executor | None, waits_for_workers: bool) -> None:
+    """Steps 1 (its multi-threaded part) to 3 of the module docstring."""
     try:
-        if executor is not None:
+        if executor is not None and waits_for_workers:
+            # worker threads may still be inside a callback: the safe stop must not race it
             executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            stop = getattr(node, 'shutdown', None)
-            if callable(stop):
-                stop()
-            node.destroy_node()
+        stop = getattr(node, 'shutdown', None)
+        if callable(stop):
+            stop()
     finally:
-        rclpy.try_shutdown()
+        with _bounded(TEARDOWN_BOUND_S):
+            try:
+                if executor is not None and not waits_for_workers:
+                    executor.shutdown(timeout_sec=1.0)
+                if node is not None:
+                    node.destroy_node()
+            finally:
+                rclpy.try_shutdown()
+
+
+@contextlib.contextmanager
+def _bounded(bound_s: float) -> Iterator[None]:
+    """Exit the process (code 1, every thread's stack on stderr) if the block takes longer than
+    ``bound_s``: faulthandler's watchdog is a native thread, it acts while the main thread is
+    stuck in native code holding the GIL. Without a stderr descriptor (pytest's capsys) the
+    block runs unbounded."""
+    armed = True
+    try:
+        faulthandler.dump_traceback_later(bound_s, exit=True)
+    except (io.UnsupportedOperation, RuntimeError):  # no descriptor / sys.stderr is None
+        armed = False
+    try:
+        yield
+    finally:
+        if armed:
+            faulthandler.cancel_dump_traceback_later()
 
 
 def main_for(factory: Callable[[], Node]) -> Callable[[Sequence[str] | None], None]:
