@@ -459,27 +459,65 @@ def test_gy95t_node(emulators: Emulators, launcher, probe) -> None:
     assert process.stop() == 0  # clean exit on SIGINT
 
 
+# The commands restart the 10 ms frame schedule, so frame 30 is due 0.5 ms before this window
+# ends and carries the bias. A window timed from the host's receipt of the echo lets it through
+# whenever the host reads it 0.5 ms later, relative to its due time, than it read the echo
+# (CI hit this at 0.3 s, where that margin is a whole 10 ms frame).
+CALIBRATION_S = 0.3005
+
+
+def wait_imu_disconnected(diagnostics: Any, t0_s: float) -> None:
+    """Until /diagnostics reports the gy95t link down (after ``t0_s``)."""
+    wait_status(
+        diagnostics,
+        'gy95t',
+        t0_s,
+        lambda s: s.level == DiagnosticStatus.ERROR and 'disconnected' in s.message,
+        5.0,
+        'ERROR after unplug',
+    )
+
+
 def test_gy95t_calibrates_before_publishing(tmp_path: Path, launcher, probe) -> None:
+    """The first message after each calibration is unbiased: at start-up, and after a replug
+    with a new bias (the module re-configured while the driver is already reading)."""
     driver = DRIVERS['gy95t']
     biased = Emulators(
         tmp_path / 'dev',
         accel_bias_m_s2=(0.3, -0.2, 0.1),  # 30 sigma: unmistakable if it leaked through
         gyro_bias_rad_s=(0.02, 0.0, 0.0),
-        calibration_duration_s=0.3,
+        calibration_duration_s=CALIBRATION_S,
     )
     try:
         imu = probe.record(driver.topic, Imu)
+        diagnostics = probe.record('/diagnostics', DiagnosticArray)
         start(
             launcher,
             driver,
             biased,
             calibrate_on_start=True,
-            calibration_duration_s=0.3,
+            calibration_duration_s=CALIBRATION_S,
         )
         messages = fresh(imu, 0.0, 30, timeout_s=20.0, skip=0)
         assert not biased.imu.calibrating
         assert list(biased.imu.accel_bias_m_s2) == [0.0, 0.0, 0.0]
         check_truth(driver, messages, n_sigma=6.0)  # the very first message is unbiased
+
+        # Unplugged, the module drifts; after the replug the driver re-calibrates it.
+        t_unplug = time.monotonic()
+        biased.unplug(driver.device)
+        wait_imu_disconnected(diagnostics, t_unplug)
+
+        def drift() -> None:
+            biased.imu.accel_bias_m_s2[:] = (-0.25, 0.3, -0.15)
+            biased.imu.gyro_bias_rad_s[:] = (0.0, -0.02, 0.01)
+
+        biased.call(drift)
+        t_replug = time.monotonic()
+        biased.replug(driver.device)
+        messages = fresh(imu, t_replug, 30, timeout_s=20.0, skip=0)
+        assert list(biased.imu.accel_bias_m_s2) == [0.0, 0.0, 0.0]
+        check_truth(driver, messages, n_sigma=6.0)  # the first message after the replug too
     finally:
         biased.close()
 

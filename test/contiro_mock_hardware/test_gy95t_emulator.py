@@ -323,6 +323,53 @@ def test_calibration_removes_bias_and_echoes_zero() -> None:
     assert emu.sample(REST).gyro == (0, 0, 0)
 
 
+def stream_items(stream: bytes) -> list[bytes]:
+    """Frames and echoes in stream order (the test-side parser's split, order kept)."""
+    items: list[bytes] = []
+    i = 0
+    while i < len(stream):
+        n = 4 if stream[i + 1] == 0x06 else 5 + stream[i + 3]
+        items.append(stream[i : i + n])
+        i += n
+    return items
+
+
+def test_frames_due_before_a_command_precede_its_echo() -> None:
+    emu = quiet(config=Gy95tConfig(range_reg=range_register(0, 0)))
+    emu.produce(0.0, REST)  # schedule running: frame 0 at t = 0
+    emu.feed(command_bytes(0x07, range_register(3, 0)))  # read by the poll at 25 ms
+    items = stream_items(emu.produce(0.025, REST))
+    echo = bytes((0xA4, 0x06, 0x07, range_register(3, 0)))
+    # frames due at 10 and 20 ms were sampled before the module took the command
+    assert items == [items[0], items[1], echo]
+    assert [decode(f, range_register(0, 0))['raw_accel'][2] for f in items[:2]] == [16384] * 2
+    (after_echo,) = split_frames(emu.produce(0.030, REST))[0]
+    assert decode(after_echo, range_register(3, 0))['raw_accel'][2] == 2048  # +-16 g now
+
+
+def test_calibration_bias_follows_the_due_time_of_each_frame() -> None:
+    """A late poll does not let frames sampled during the calibration out unbiased, nor bias
+    the ones sampled after it."""
+    bias_m_s2 = 0.5
+    emu = quiet(
+        config=Gy95tConfig(range_reg=range_register(0, 0)),
+        accel_bias_m_s2=(0.0, 0.0, bias_m_s2),
+        calibration_duration_s=0.045,
+        max_burst_frames=20,
+    )
+    emu.produce(0.0, REST)
+    emu.feed(bytes.fromhex('A4 06 05 57 06'))
+    items = stream_items(emu.produce(0.0035, REST))  # takes the command at 3.5 ms
+    assert items == [bytes.fromhex('A4 06 05 00')]
+    frames, _ = split_frames(emu.produce(0.1, REST))  # 60 ms late: frames due 10..100 ms at once
+    assert len(frames) == 10
+    raw_z = [decode(f, range_register(0, 0))['raw_accel'][2] for f in frames]
+    biased = round((G + bias_m_s2) * 32768 / (2 * G))
+    # due 10..40 ms: before 3.5 + 45 ms; due 50..100 ms: after
+    assert raw_z == [biased] * 4 + [16384] * 6
+    assert not emu.calibrating
+
+
 def test_save_survives_power_cycle_and_factory_reset_restores() -> None:
     emu = quiet()
     emu.feed(command_bytes(0x02, 0x00))  # 10 Hz, not saved

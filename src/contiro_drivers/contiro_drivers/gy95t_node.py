@@ -10,8 +10,13 @@ UNCONFIRMED), continuous output (reg 0x03 = 0), then optionally accel/gyro calib
 Frames are only published once the module has echoed the range command (so the scale is the
 one written; earlier frames count as ``frames_before_config``). Unacknowledged commands are
 re-sent every ``config_timeout_s``; with ``require_config_echo: false`` publishing starts one
-``config_timeout_s`` after the commands were sent even without echoes. While a calibration
-runs (``calibration_duration_s``) nothing is published (the module must be kept still).
+``config_timeout_s`` after the commands were sent even without echoes. With
+``calibrate_on_start`` nothing is published (the module must be kept still) until the stream
+shows that the calibration finished (:mod:`contiro_drivers.gy95t_calibration`): once the
+calibrate and the rate command are echoed, ``ceil(calibration_duration_s * rate * 1.05)``
+frames are withheld (counted on the module's own clock, however late the host reads them; 5 %
+for its clock error), and ``calibration_duration_s`` of host time must have passed since the
+echo. Without echoes, both count from the moment the commands are trusted.
 
 Message: linear_acceleration in m/s^2 (specific force, +g up at rest), angular_velocity in
 rad/s, orientation = the module's quaternion (w, x, y, z) when ``orientation_source`` is
@@ -34,6 +39,11 @@ from typing import Any
 import numpy as np
 from sensor_msgs.msg import Imu
 
+from contiro_drivers.gy95t_calibration import (
+    MODULE_RATE_TOLERANCE,
+    CalibrationGate,
+    CalibrationState,
+)
 from contiro_drivers.gy95t_protocol import (
     CMD_CALIBRATE_ACCEL_GYRO,
     CMD_CONTINUOUS_OUTPUT,
@@ -135,13 +145,17 @@ class Gy95tNode(SerialDriverNode):
         )
         self._mode_byte = self._mode.to_byte()
         self._mode_cmd = mode_command(self._mode)
-        self._commands = [rate_command(int(rate_hz)), self._mode_cmd, CMD_CONTINUOUS_OUTPUT]
+        self._rate_cmd = rate_command(int(rate_hz))
+        self._commands = [self._rate_cmd, self._mode_cmd, CMD_CONTINUOUS_OUTPUT]
         self._calibrate = bool(p['calibrate_on_start'])
         if self._calibrate:
             self._commands.append(CMD_CALIBRATE_ACCEL_GYRO)
         if p['save_settings']:
             self._commands.append(CMD_SAVE)
-        self._calibration_s = float(p['calibration_duration_s'])
+        self._calibration = CalibrationGate(
+            float(p['calibration_duration_s']), rate_hz, MODULE_RATE_TOLERANCE
+        )
+        self._calibration_echoed = False
         self._config_timeout_s = float(p['config_timeout_s'])
         self._require_echo = bool(p['require_config_echo'])
         self._use_quaternion = p['orientation_source'] == 'quaternion'
@@ -156,7 +170,6 @@ class Gy95tNode(SerialDriverNode):
         self._pending: list[bytes] = []
         self._sent_s = 0.0
         self._configured = False
-        self._calibrating_until_s = -math.inf
         self._publisher = self.create_publisher(Imu, '/tip/imu', SENSOR_QOS)
         # One message for the node's life (publish serialises at once): the frame id and the
         # covariances are set here, per frame only the stamp, the vectors, the quaternion and
@@ -195,7 +208,10 @@ class Gy95tNode(SerialDriverNode):
     def on_connected(self) -> None:
         self._parser.reset()
         self._configured = False
-        self._calibrating_until_s = -math.inf
+        self._calibration.reset()
+        self._calibration_echoed = False
+        if self._calibrate:
+            self._calibration.request()
         self._pending = list(self._commands)
         self._send_pending(time.monotonic())
         self.get_logger().info(f'connected to {self._link.path}, configuring the module')
@@ -212,9 +228,25 @@ class Gy95tNode(SerialDriverNode):
                 if command == self._mode_cmd:
                     self._configured = True
                 if command == CMD_CALIBRATE_ACCEL_GYRO:
-                    self._calibrating_until_s = now_s + self._calibration_s
+                    self._calibration_echoed = True
+                self._start_calibration(now_s)
                 return
+        if self._calibration_echoed and is_echo_of(echo, CMD_CALIBRATE_ACCEL_GYRO):
+            # The module took a re-sent calibrate too and started over: so does the count.
+            self._calibration.request()
+            self._start_calibration(now_s)
+            return
         self._diag.count('unexpected_echoes')
+
+    def _start_calibration(self, now_s: float) -> None:
+        """Count frames from the point of the stream where the module has taken the calibrate
+        command and streams at the acknowledged rate (both echoed)."""
+        if (
+            self._calibration_echoed
+            and self._rate_cmd not in self._pending
+            and self._calibration.state is CalibrationState.REQUESTED
+        ):
+            self._calibration.start(now_s)
 
     def _check_config(self, now_s: float) -> None:
         if not self._pending or now_s - self._sent_s < self._config_timeout_s:
@@ -222,7 +254,11 @@ class Gy95tNode(SerialDriverNode):
         if not self._require_echo and not self._configured:
             self._configured = True  # the module does not echo: trust the commands
             if self._calibrate:
-                self._calibrating_until_s = self._sent_s + self._calibration_s
+                # Bytes read from now on arrived config_timeout_s or more after the commands
+                # were sent (this poll's read went to on_bytes first): the link delays bytes by
+                # milliseconds, so their frames were sampled after the module took the command.
+                self._calibration_echoed = True
+                self._calibration.start(now_s)
             self._pending = []
             return
         self._diag.count('config_retries')
@@ -250,7 +286,7 @@ class Gy95tNode(SerialDriverNode):
         if not self._configured:
             self._diag.count('frames_before_config')
             return
-        if now_s < self._calibrating_until_s:
+        if not self._calibration.admit(now_s):
             self._diag.count('frames_while_calibrating')
             return
         if frame.covers(REG_MODE) and frame.register(REG_MODE) != self._mode_byte:
@@ -308,7 +344,7 @@ class Gy95tNode(SerialDriverNode):
     def status_warning(self, now_s: float) -> str:
         if not self._configured:
             return 'configuring the module (waiting for its echo)'
-        if now_s < self._calibrating_until_s:
+        if self._calibration.active:
             return 'calibrating accelerometer and gyro: keep still'
         return ''
 

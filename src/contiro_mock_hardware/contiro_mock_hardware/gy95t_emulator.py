@@ -14,6 +14,9 @@ Wire format (shared/reference/hardware-facts.md section 2; docs/serial_protocols
   choice here (``Gy95tConfig.frame_bytes``), the facts do not say how the module decides.
 * write command ``A4 06 <reg> <value> <SUM>``; the module echoes the four bytes ``A4 06 reg value``
   (no SUM). Calibrate (``05 57``) and factory reset (``05 AA``) echo ``A4 06 05 00``.
+* order: the module takes a command at the poll that reads it; the frames that fell due by then
+  were sampled before it and go out before its echo, so a frame after an echo in the stream was
+  sampled after the command took effect (as on a device that streams in real time).
 * query (our choice, the facts give no UART query request): in query mode (reg 0x03 = 1) the host
   sends ``A4 03 <start_reg> <n> <SUM>`` and the module answers with one data frame for regs
   ``start_reg .. start_reg+n-1`` (``start_reg + n <= 0x2C``). A query is answered in continuous
@@ -274,10 +277,11 @@ class Gy95tEmulator:
 
     Noise: white Gaussian, 1 sigma = ``rig.imu_accel_accuracy_m_s2`` per accel axis and
     ``rig.imu_gyro_accuracy_rad_s`` per gyro axis (seeded). Euler/quaternion carry no noise (the
-    module's fusion output). Biases (optional) are removed by the calibrate command after
-    ``calibration_duration_s``. The horizontal-mount bit is stored and echoed but changes nothing
-    here (its effect is UNCONFIRMED). Output format (reg 0x04) is always hex; baud (reg 0x01) is
-    stored only.
+    module's fusion output). Biases (optional) are removed by the calibrate command: every frame
+    due ``calibration_duration_s`` or more after the poll that took the command is unbiased, every
+    earlier one biased (by due time, however late this emulator is polled). The horizontal-mount
+    bit is stored and echoed but changes nothing here (its effect is UNCONFIRMED). Output format
+    (reg 0x04) is always hex; baud (reg 0x01) is stored only.
     """
 
     def __init__(
@@ -316,12 +320,12 @@ class Gy95tEmulator:
         self.max_burst_frames = max_burst_frames
         self._rng = np.random.default_rng(seed)
         self._rx = bytearray()
-        self._pending: list[bytes | tuple[int, int]] = []  # echoes, or (start, n) queries
+        # host messages read, taken at the next produce(): (opcode, reg or start, value or n)
+        self._commands: list[tuple[int, int, int]] = []
         self._regs = bytearray(REGISTER_COUNT)
         self.frame_bytes = self.factory_config.frame_bytes
         self._t0_s: float | None = None
         self._ticks = 0
-        self._calibration_pending = False
         self._calibration_end_s: float | None = None
         self.rejected_bytes = 0  # host bytes dropped by the command parser (bad header/SUM)
         self.frames_sent = 0
@@ -358,7 +362,7 @@ class Gy95tEmulator:
     @property
     def calibrating(self) -> bool:
         """True while an accel/gyro calibration is running."""
-        return self._calibration_pending or self._calibration_end_s is not None
+        return self._calibration_end_s is not None
 
     def register(self, reg: int) -> int:
         """Current value of one register byte."""
@@ -368,9 +372,8 @@ class Gy95tEmulator:
         """Power-on: load the saved settings, drop buffered I/O, restart the frame schedule."""
         self._apply_config(self.saved_config)
         self._rx.clear()
-        self._pending.clear()
+        self._commands.clear()
         self._t0_s = None
-        self._calibration_pending = False
         self._calibration_end_s = None
 
     def _apply_config(self, config: Gy95tConfig) -> None:
@@ -391,7 +394,8 @@ class Gy95tEmulator:
 
     # ---- host -> module --------------------------------------------------------------------
     def feed(self, host_bytes: bytes) -> None:
-        """Take bytes written by the host; complete commands are executed, replies queued.
+        """Take bytes written by the host; complete commands are queued and taken (executed,
+        answered) by the next :meth:`produce`.
 
         Parser: scan for ``A4``; a 5-byte message ``A4 06 reg val SUM`` (write) or
         ``A4 03 start n SUM`` (query) with a correct SUM is executed, otherwise its first byte is
@@ -412,31 +416,39 @@ class Gy95tEmulator:
             msg = bytes(self._rx[:5])
             if msg[1] in (WRITE_OPCODE, READ_OPCODE) and checksum8(msg[:4]) == msg[4]:
                 del self._rx[:5]
-                if msg[1] == WRITE_OPCODE:
-                    self._handle_write(msg[2], msg[3])
-                else:
-                    self._handle_query(msg[2], msg[3])
+                self._commands.append((msg[1], msg[2], msg[3]))
             else:
                 self.rejected_bytes += 1
                 del self._rx[:1]
 
-    def _echo(self, reg: int, value: int) -> None:
-        self._pending.append(bytes((HEADER, WRITE_OPCODE, reg, value)))
+    def _take_commands(self, now_s: float, state: ImuPhysicalState) -> bytes:
+        """Execute the queued host messages at ``now_s``: their echoes and query replies."""
+        out = bytearray()
+        for opcode, a, b in self._commands:
+            if opcode == WRITE_OPCODE:
+                echo = self._handle_write(a, b, now_s)
+                if echo is not None:
+                    out += bytes((HEADER, WRITE_OPCODE, a, echo))
+            else:
+                out += self._handle_query(a, b, state)
+        self._commands.clear()
+        return bytes(out)
 
-    def _handle_write(self, reg: int, value: int) -> None:
+    def _handle_write(self, reg: int, value: int, now_s: float) -> int | None:
+        """Execute a write; the value byte its echo carries (None: ignored, no echo)."""
         if reg == REG_RATE:
             if value not in RATE_CODES_HZ:
-                return  # invalid: ignored, no echo
+                return None  # invalid: ignored, no echo
             self._regs[reg] = value
             self._t0_s = None
         elif reg == REG_OUTPUT_MODE:
             if value not in (OUTPUT_CONTINUOUS, OUTPUT_QUERY):
-                return
+                return None
             self._regs[reg] = value
             self._t0_s = None
         elif reg == REG_RANGE:
             if value & 0x40:
-                return  # bit 6 has no documented meaning
+                return None  # bit 6 has no documented meaning
             self._regs[reg] = value
         elif reg == REG_COMMAND:
             if value == CMD_SAVE:
@@ -444,70 +456,71 @@ class Gy95tEmulator:
             elif value == CMD_FACTORY_RESET:
                 self.saved_config = self.factory_config
                 self._apply_config(self.factory_config)
-                self._echo(reg, 0x00)
-                return
+                return 0x00
             elif value == CMD_CALIBRATE_ACCEL_GYRO:
-                self._calibration_pending = True
-                self._echo(reg, 0x00)
-                return
+                self._calibration_end_s = now_s + self.calibration_duration_s  # restarts it
+                return 0x00
             elif value not in (CMD_MAG_CAL_START, CMD_MAG_CAL_STOP, CMD_MAG_CAL_SAVE):
-                return
+                return None
         elif reg in (REG_BAUD, REG_OUTPUT_FORMAT, REG_CALIBRATION, 0x00):
             self._regs[reg] = value  # stored only (encodings UNCONFIRMED)
         else:
-            return  # data registers are read-only
-        self._echo(reg, value)
+            return None  # data registers are read-only
+        return value
 
-    def _handle_query(self, start_reg: int, reg_count: int) -> None:
+    def _handle_query(self, start_reg: int, reg_count: int, state: ImuPhysicalState) -> bytes:
         try:
             _check_reg_span(start_reg, reg_count)
         except ValueError:
-            return
-        self._pending.append((start_reg, reg_count))
+            return b''
+        self._update_data_registers(state)
+        self.frames_sent += 1
+        return data_frame(start_reg, bytes(self._regs[start_reg : start_reg + reg_count]))
 
     # ---- module -> host --------------------------------------------------------------------
     def produce(self, now_s: float, state: ImuPhysicalState) -> bytes:
-        """Bytes the module sends by ``now_s``: queued echoes/query replies, then the frames due.
+        """Bytes the module sends by ``now_s``: the frames that fell due before this poll's host
+        messages, then their echoes/query replies (the module takes them at ``now_s``), then the
+        first frame of a schedule they restarted.
 
         Continuous mode: frame k is due at t0 + k / rate_hz, t0 = the first ``produce`` time after
         power-on or a rate/mode change. At most ``max_burst_frames`` frames per call; if the
         caller fell further behind, the schedule restarts at ``now_s`` (frames are lost, as a
-        real UART would overflow).
+        real UART would overflow). Each frame is sampled with the calibration state at its due
+        time.
         """
-        self._advance_calibration(now_s)
         out = bytearray()
-        for item in self._pending:
-            if isinstance(item, bytes):
-                out += item
-            else:
-                self._update_data_registers(state)
-                start, count = item
-                out += data_frame(start, bytes(self._regs[start : start + count]))
-                self.frames_sent += 1
-        self._pending.clear()
-        if self.output_mode != OUTPUT_CONTINUOUS:
-            return bytes(out)
+        if self._t0_s is not None and self.output_mode == OUTPUT_CONTINUOUS:
+            out += self._due_frames(now_s, state)
+        self._end_calibration(now_s)
+        out += self._take_commands(now_s, state)
+        if self.output_mode == OUTPUT_CONTINUOUS:
+            out += self._due_frames(now_s, state)
+        self._end_calibration(now_s)  # a zero-length calibration ends at once
+        return bytes(out)
+
+    def _due_frames(self, now_s: float, state: ImuPhysicalState) -> bytes:
         period_s = 1.0 / self.rate_hz
         if self._t0_s is None:
             self._t0_s = now_s
             self._ticks = 0
+        out = bytearray()
         burst = 0
-        while self._t0_s + self._ticks * period_s <= now_s + 1e-9:
+        while (due_s := self._t0_s + self._ticks * period_s) <= now_s + 1e-9:
             if burst >= self.max_burst_frames:
                 self._t0_s = now_s + period_s
                 self._ticks = 0
                 break
+            self._end_calibration(due_s)
             out += self.sample(state).frame(self.frame_bytes)
             self.frames_sent += 1
             self._ticks += 1
             burst += 1
         return bytes(out)
 
-    def _advance_calibration(self, now_s: float) -> None:
-        if self._calibration_pending:
-            self._calibration_pending = False
-            self._calibration_end_s = now_s + self.calibration_duration_s
-        if self._calibration_end_s is not None and now_s >= self._calibration_end_s:
+    def _end_calibration(self, t_s: float) -> None:
+        """Remove the biases if a running calibration has ended by ``t_s``."""
+        if self._calibration_end_s is not None and t_s >= self._calibration_end_s:
             self.accel_bias_m_s2[:] = 0.0
             self.gyro_bias_rad_s[:] = 0.0
             self._calibration_end_s = None
