@@ -1,7 +1,8 @@
 """replanner_node: STO-MPC (or the GO-MPC / APF-MPC baselines) in a receding horizon.
 
-Inputs: /arm/state (bend_x, bend_y), /obstacles/odom (one Odometry per obstacle), and the task
-reference: the O or V path from parameters, or a nav_msgs/Path on ``path_topic``.
+Inputs: /arm/state (bend_x, bend_y), /obstacles/odom (one Odometry per obstacle), the task
+reference (the O or V path from parameters, or a nav_msgs/Path on ``path_topic``) and the
+bridge's /servo/output_active.
 Outputs: /planner/reference (JointTrajectory over the horizon: positions, velocities,
 accelerations), /planner/path (the planned tip path), /planner/markers, /planner/stats
 (Float64MultiArray, layout in STATS_LAYOUT) and /diagnostics.
@@ -11,6 +12,12 @@ previous plan is shifted to the current time and republished, and the overrun is
 STO-MPC runs on an anytime budget (contiro_planner.anytime): its sample count and iterations
 shrink when solves take more than ``solve_budget_fraction`` of the period, never below
 ``min_samples``, and grow back with headroom; /planner/stats carries the budget of each solve.
+
+Rejoin: when planning resumes after a gap longer than ``rejoin_gap_s`` (no fresh state, or a
+stall), or while the servo output is off after it was on, the plan approaches the task again
+from the measured pose over ``blend_s`` at the task's present phase (tasks.rejoin_reference)
+and the warm start is dropped: the arm sprang back meanwhile, and a plan aimed straight at the
+task's present point asks a catch-up that overshoots.
 
 Parameters: ``declare_node_parameters``; the ``live`` ones (rate, timeouts, budget, STO-MPC
 tuning) apply from the next cycle (``StoMpc.retune``, ``AnytimeBudget.reconfigure``, a new
@@ -30,7 +37,7 @@ from geometry_msgs.msg import Point, PointStamped, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Bool, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -45,6 +52,7 @@ from contiro_planner.tasks import (
     TASK_DEFAULTS,
     ShiftedReference,
     TimedPathReference,
+    rejoin_reference,
     task_reference,
 )
 from contiro_ros_common import diagnostics as diag
@@ -61,7 +69,7 @@ from contiro_ros_common.params import (
     declare_node_parameters,
     declare_rig_parameters,
 )
-from contiro_ros_common.qos import COMMAND_QOS, DEFAULT_QOS, STATE_QOS
+from contiro_ros_common.qos import COMMAND_QOS, DEFAULT_QOS, STATE_QOS, qos_for_topic
 
 STATS_LAYOUT = (
     'solve_time_s',
@@ -104,6 +112,16 @@ PARAMS = (
     ParamSpec('path_topic', '', 'nav_msgs/Path task reference topic ("" = use task.*)'),
     ParamSpec(
         'state_timeout_s', 0.2, '/arm/state older than this: no plan [s]', 0.01, 5.0, live=True
+    ),
+    ParamSpec(
+        'rejoin_gap_s',
+        0.5,
+        'planning resumes after a gap longer than this: re-approach the task from the measured '
+        'pose over blend_s (the controller stops after 0.5 s without input and the arm springs '
+        'back meanwhile) [s]',
+        0.05,
+        60.0,
+        live=True,
     ),
     ParamSpec(
         'obstacle_timeout_s',
@@ -279,12 +297,27 @@ class ReplannerNode(Node):
         self.create_subscription(Odometry, '/obstacles/odom', self._on_obstacle, STATE_QOS)
         if p['path_topic']:
             self.create_subscription(Path, p['path_topic'], self._on_path, COMMAND_QOS)
+        self.create_subscription(
+            Bool,
+            '/servo/output_active',
+            self._on_output_active,
+            qos_for_topic('/servo/output_active'),
+        )
 
         self._lock = threading.Lock()
         self._state: tuple[float, np.ndarray, np.ndarray] | None = None
         self._obstacles: dict[str, tuple[float, ObstaclePrediction]] = {}
         self._reference: ShiftedReference | None = None
+        # the task or path reference before any rejoin: a rejoin blends into this one
+        self._base_reference: ShiftedReference | None = None
         self._first_state_s: float | None = None
+        # the last tick that planned or found a solve running (a gap: see rejoin_gap_s)
+        self._planning_s: float | None = None
+        # a gap, or /servo/output_active off after it was on (the arm was out of the software's
+        # hands): the next plan rejoins the task; while the output stays off, every plan does
+        self._output_seen_active = False
+        self._output_active = False
+        self._rejoin_pending = False
         self._last_plan: Plan | None = None
         self._worker: threading.Thread | None = None
         self.overruns = 0
@@ -398,6 +431,21 @@ class ReplannerNode(Node):
             self._obstacles[obstacle_id] = (self._now_s(), prediction)
         self.diagnostics.tick('obstacle')
 
+    def _on_output_active(self, message: Bool) -> None:
+        """/servo/output_active (the bridge, latched). After it was on, an off means the arm is
+        limp or held by the bridge and springs away from the plan while the task moves on: the
+        plans rejoin the task from the measured pose until the output is back."""
+        active = bool(message.data)
+        with self._lock:
+            if active == self._output_active:
+                return
+            self._output_active = active
+            if active:
+                self._output_seen_active = True
+            elif self._output_seen_active:
+                self._rejoin_pending = True
+        self.diagnostics.set_value('servo_output_active', str(active).lower())
+
     def _on_path(self, message: Path) -> None:
         times = [stamp_to_s(pose.header.stamp) for pose in message.poses]
         tips = [[q.pose.position.x, q.pose.position.y, q.pose.position.z] for q in message.poses]
@@ -408,7 +456,7 @@ class ReplannerNode(Node):
             self.diagnostics.error(f'{self.p["path_topic"]}: {error}')
             return
         with self._lock:
-            self._reference = ShiftedReference(path, times[0])
+            self._reference = self._base_reference = ShiftedReference(path, times[0])
         self.diagnostics.count('paths_accepted')
 
     # ------------------------------------------------------------------ cycle
@@ -420,6 +468,11 @@ class ReplannerNode(Node):
         if state is None or now - state[0] > self.p['state_timeout_s']:
             self.diagnostics.set_status(diag.WARN, 'no fresh /arm/state: not planning')
             return
+        gap = self._planning_s is not None and now - self._planning_s > self.p['rejoin_gap_s']
+        self._planning_s = now
+        if gap:
+            with self._lock:
+                self._rejoin_pending = True
         if busy:
             self.overruns += 1
             self.diagnostics.count('overruns')
@@ -428,7 +481,12 @@ class ReplannerNode(Node):
                 if shifted is not None:
                     self._publish_reference(*shifted)
             return
-        self._worker = threading.Thread(target=self._solve, args=(now, state), daemon=True)
+        with self._lock:
+            rejoin = self._rejoin_pending
+            # while the output is off (after it was on) every plan rejoins
+            if self._output_active or not self._output_seen_active:
+                self._rejoin_pending = False
+        self._worker = threading.Thread(target=self._solve, args=(now, state, rejoin), daemon=True)
         self._worker.start()
 
     def _current_reference(self, now: float, u: np.ndarray) -> ShiftedReference | None:
@@ -442,12 +500,38 @@ class ReplannerNode(Node):
         # references solve IK per sample, too slow to evaluate every cycle.
         blended = blend_from(u, self.task, self.p['blend_s'], self.rig)
         table = TabulatedReference(blended, 0.0, blended.duration_s, 0.01)
-        self._reference = ShiftedReference(table, now)
+        self._reference = self._base_reference = ShiftedReference(table, now)
         self.diagnostics.set_value('task_start_s', f'{now:.3f}')
         return self._reference
 
-    def _solve(self, now: float, state: tuple[float, np.ndarray, np.ndarray]) -> None:
+    def _rejoin(self, now: float, u: np.ndarray) -> bool:
+        """Approach the task again from the measured pose (tasks.rejoin_reference): planning
+        resumes after a gap (no fresh state, or this process stalled), or the servo output was
+        off. Called under ``_lock``; returns whether the reference was replaced (then the caller
+        drops the warm start)."""
+        if self._base_reference is None:
+            return False
+        try:
+            self._reference = rejoin_reference(
+                self._base_reference, u, now, float(self.p['blend_s']), self.rig
+            )
+        except ValueError as error:
+            self.diagnostics.error(f'rejoin refused, planning at the task directly: {error}')
+            return False
+        self._last_plan = None
+        self.diagnostics.count('rejoins')
+        return True
+
+    def _solve(
+        self, now: float, state: tuple[float, np.ndarray, np.ndarray], rejoin: bool = False
+    ) -> None:
         _stamp, u, du = state
+        if rejoin:
+            with self._lock:
+                rejoined = self._rejoin(now, u)
+            if rejoined:
+                with self._planner_lock:
+                    self.planner.reset()
         with self._lock:
             fresh = {
                 k: o

@@ -3,6 +3,7 @@ node and the run report so both always mean the same path."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol
@@ -11,7 +12,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from contiro_model import kinematics
-from contiro_model.references import TipPathReference, o_trajectory, v_trajectory
+from contiro_model.references import (
+    BlendedReference,
+    TipPathReference,
+    o_trajectory,
+    v_trajectory,
+)
 from contiro_model.rig import RigParameters, default_rig_path, read_ros_params_yaml
 
 FloatArray = NDArray[np.float64]
@@ -127,3 +133,45 @@ class TimedPathReference:
 
     def tip(self, t_s: ArrayLike) -> FloatArray:
         return kinematics.tip_position(self._interp(self._u, t_s), self._length_m)
+
+
+class _SeenFrom:
+    """``reference`` (on the node's clock) seen from ``origin_s``: ``sample(tau)`` is
+    ``reference.sample(origin_s + tau)``; the tip by forward kinematics (paper eq. (1))."""
+
+    def __init__(self, reference: _Sampled, origin_s: float, rig: RigParameters) -> None:
+        self._reference = reference
+        self._origin_s = float(origin_s)
+        self._arm_length_m = rig.arm_length_m
+
+    @property
+    def duration_s(self) -> float:
+        return math.inf
+
+    def sample(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return self._reference.sample(np.asarray(t_s, dtype=np.float64) + self._origin_s)
+
+    def tip(self, t_s: ArrayLike) -> FloatArray:
+        u, _, _ = self.sample(t_s)
+        return np.asarray(kinematics.tip_position(u, self._arm_length_m), dtype=np.float64)
+
+
+def rejoin_reference(
+    reference: _Sampled,
+    u_start: ArrayLike,
+    start_s: float,
+    blend_s: float,
+    rig: RigParameters,
+) -> ShiftedReference:
+    """Re-approach ``reference`` (a reference on the node's clock) from the pose ``u_start``
+    [rad], at rest at ``start_s`` [s], over ``blend_s`` [s] at the task's present phase.
+
+    After the planner lost its state input long enough for the controller to stop, the limp arm
+    has sprung back while the task moved on. Planning straight at the task's present point then
+    asks a catch-up the plans' tracker overshoots (measured: the arm swung to 1.24 rad bending on
+    a 0.70 rad O path after an observer restart). This is the start-up approach again
+    (:class:`~contiro_model.references.BlendedReference`, min-jerk weight): ``u(start_s) =
+    u_start`` with ``du = ddu = 0`` there, and ``reference`` itself from ``start_s + blend_s`` on.
+    Raises ValueError if the blend leaves the rig's workspace or servo speed limits."""
+    blended = BlendedReference(u_start, _SeenFrom(reference, start_s, rig), blend_s, rig)
+    return ShiftedReference(blended, start_s)
