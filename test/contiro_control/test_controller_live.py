@@ -36,6 +36,7 @@ from contiro_control.controller_node import (
     MODE_HOLD,
     MODE_OUTPUT_OFF,
     MODE_STOPPED,
+    MODE_TAKE_UP,
     PARAMS,
     ControllerNode,
 )
@@ -549,10 +550,51 @@ def test_a_restarted_controller_starts_bumplessly(controller: Callable[..., Harn
     assert h.set('blend_s', 0.0).successful
     h.reference(target)
     h.run(DT, u=u, reference=target)
+    assert h.mode() == MODE_TAKE_UP  # the hold at the pose, ramped from the present angles
+    h.run(DT, u=u, reference=target)
+    assert h.mode() == MODE_ACTIVE
     # what the law asked for (the published angle is slew-limited from the present ones)
     jump = float(np.max(np.abs(h.node.command_target - hold)))
     print(f'restart without blend: first command target {jump:.4f} rad from the hold')
     assert jump > EARLY_BOUND_RAD
+
+
+def test_a_restart_takes_up_the_slack_before_the_law_runs(
+    controller: Callable[..., Harness],
+) -> None:
+    """Slack cables after a torque-off (the shafts back-driven 0.3 rad from the hold): the
+    commands ramp from the present angles to the hold at the measured pose at
+    command_restart_slew_rad_s with the law not stepped (it would wind up on torque that does
+    not reach the arm); then the law starts at the measured state with zero integral states."""
+    h = controller()
+    h.ideal_servos = False
+    u, target = np.array([0.1, -0.05]), np.array([0.3, 0.1])
+    hold = hold_command(u)
+    slack = hold - 0.3
+    rate = h.node.limiter.restart_slew_rad_s
+    ramp_cycles = math.ceil(0.3 / (rate * DT))
+    previous = slack
+    for k in range(ramp_cycles + 5):
+        h.t += DT
+        h.reference(target)
+        message = JointState()
+        message.name = ['servo_0', 'servo_1', 'servo_2', 'servo_3']
+        # the shafts follow the goals (taut from the hold on), from the slack pose
+        message.position = [float(x) for x in (h.commands[-1][2] if h.commands else slack)]
+        h.node._on_servo_state(message)
+        h.state(u)
+        command = h.commands[-1][2]
+        assert np.max(np.abs(command - previous)) <= rate * DT + 1e-9
+        previous = command
+        if k < ramp_cycles - 1:
+            assert h.mode() == MODE_TAKE_UP and not h.step_inputs, k
+            np.testing.assert_allclose(command, np.minimum(slack + rate * DT * (k + 1), hold))
+        if h.mode() == MODE_ACTIVE:
+            break
+    assert h.mode() == MODE_ACTIVE, 'the law did not start after the take-up'
+    assert len(h.step_inputs) == 1
+    assert all(v < 1e-6 for v in _integral_states(h.node).values()), _integral_states(h.node)
+    assert h.node.diagnostics.counters['take_ups'] == 1
 
 
 # ------------------------------------------------------------------ the bridge's output gate
@@ -599,7 +641,11 @@ def _estop_release_then_enable(h: Harness, gate: bool) -> dict[str, Any]:
     ``gate``: the bridge's /servo/output_active reaches the controller (False: no bridge
     messages, the controller as it was before the gate). Returns what the test checks."""
     u0, u1, u2 = np.array([0.05, 0.0]), np.array([0.08, -0.12]), np.array([0.1, -0.1])
-    run_moving(h, 1.0, u0)
+    # No /servo/joint_states here: the first command waits 1 s for them (taking up the cables,
+    # the law not started, nothing published), later restarts do not wait again.
+    run_moving(h, 0.99, u0)
+    assert h.mode() == MODE_TAKE_UP and not h.commands
+    run_moving(h, 0.21, u0)
     assert h.mode() == MODE_ACTIVE
     h.estop(True)
     if gate:

@@ -42,6 +42,11 @@ RECONNECT_BOUND_S = 1.5  # bus_error_tolerance_s 0.2 + reconnect_period_s 0.25 +
 # the O path itself ~0.3 rad/s.
 FIRST_COMMAND_OFFSET_BOUND_RAD = 0.15
 PEAK_SPEED_BOUND_RAD_S = 2.5
+# After the restart the arm rejoins the task: its bending in the 4.5 s after torque on stays
+# within this of its peak on the task in the 2 s before the kill (the O path: ~0.70 rad). A
+# planner aiming straight at the task's present point overshot to 1.02-1.24 rad after an
+# observer restart (before its rejoin, replanner_node rejoin_gap_s).
+OVERSHOOT_BOUND_RAD = 0.05
 
 GRAPH_OVERRIDES = parked_slider_overrides()
 
@@ -170,6 +175,17 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
         'rad/s',
     )
     session.sleep(max(0.0, on[1] + 4.5 - session.now()))
+    truth, truth_times = session.series('/mock/arm_state', since)
+    bending = np.array([math.hypot(m.position[0], m.position[1]) for m in truth])
+    bending_before = float(bending[np.asarray(truth_times) < killed].max())
+    bending_after = session.max_bending_rad(on[1])
+    figure(
+        f'case4 {node} restart: peak bending in the 4.5 s after torque on '
+        '- peak in the 2 s before the kill',
+        bending_after - bending_before,
+        'rad',
+        f'<= {OVERSHOOT_BOUND_RAD} rad',
+    )
     times, error = session.tracking_error(on[1])
     tail = error[(times >= on[1] + 3.0) & (times <= on[1] + 4.5)]
     figure(
@@ -197,6 +213,9 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     # and that swing may still be on when the torque returns
     speed_bound = max(PEAK_SPEED_BOUND_RAD_S, speed_before)
     assert peak_speed <= speed_bound, f'the arm jumped at {peak_speed:.2f} rad/s'
+    assert bending_after <= bending_before + OVERSHOOT_BOUND_RAD, (
+        f'the arm overshot the task: {bending_after:.3f} rad after, {bending_before:.3f} before'
+    )
     assert np.isfinite(tail).sum() > 50, 'the controller is not tracking after the restart'
     session.assert_invariants(
         since, f'case 4 {node} killed', {'kill': killed, 'restart': restarted, 'torque on': on[1]}

@@ -70,7 +70,7 @@ cycle uses (attributes, the kernel's gain array in place, a retuned filter).
 /controller/debug (``std_msgs/Float64MultiArray``), layout ``DEBUG_FIELDS`` (also in
 ``layout.dim[0].label``): time, sliding variable (2), disturbance estimate (2) [N m], phi_hat,
 saturated (0/1), step time [us], mode (0 waiting, 1 active, 2 safe hold, 3 estop, 4 commands
-stopped for lost inputs, 5 servo output off), tracking
+stopped for lost inputs, 5 servo output off, 6 taking up the cables after a restart), tracking
 error (2) [rad], effective reference (2) [rad], generalized torque (2) [N m], filtered measured
 bending (2) [rad], state age [s], state weight (1 normal, 0 hold). NaN where a field has no
 value (e.g. in safe hold). The 100 Hz path reuses preallocated messages and arrays, and the
@@ -155,6 +155,13 @@ MODE_STOPPED = 4.0
 #: the servo bridge's output is off (/servo/output_active false): hold command at the measured
 #: pose, the law paused
 MODE_OUTPUT_OFF = 5.0
+#: position actuation, after a (re)start of the output: the hold command at the measured pose,
+#: ramped from the present shaft angles at command_restart_slew_rad_s (the cables' slack taken
+#: up); the law starts once the ramp has reached it (at most TAKE_UP_MAX_S)
+MODE_TAKE_UP = 6.0
+#: the longest take-up [s]: the law starts then even if the ramp is still on (a limp arm that
+#: keeps swinging moves the hold target on)
+TAKE_UP_MAX_S = 2.0
 _D = {name: i for i, name in enumerate(DEBUG_FIELDS)}
 
 _RG = RitsmcGains.conservative()
@@ -461,6 +468,8 @@ class ControllerNode(Node):
         )
         self.present_buffer = np.zeros(len(SERVO_JOINTS))
         self._withheld_since_s = math.nan  # a start waiting for /servo/joint_states since
+        # a wait for them ran out while nothing published them: later (re)starts do not wait
+        self._no_servo_states = False
         self.command_target = np.zeros(len(SERVO_JOINTS))
         self._take_live_values(p)
         self.installed_n = rig.cable_pretension_n if p['cables_preloaded'] else 0.0
@@ -513,6 +522,7 @@ class ControllerNode(Node):
         self.gate_angles = np.zeros(4)
         self.gate_efforts = np.zeros(4)
         self.resume_without_reset = False
+        self.take_up_since_s: float | None = None  # MODE_TAKE_UP: when the ramp started
         self.mode_stopped_reported = 0  # InputLossSupervisor.stops already logged
         self.lost_reported = ''
         self.lost_message = ''
@@ -881,7 +891,8 @@ class ControllerNode(Node):
         be far from them (slack cables after a torque-off), and the servo would snap there. Up
         to ``PRESENT_WAIT_S`` nothing is sent (the bridge stays in its safe state) while
         /servo/joint_states has a publisher, 1 s while it has none; after that the limiter starts
-        from the hold command (a set-up without /servo/joint_states)."""
+        from the hold command (a set-up without /servo/joint_states; once that wait has run out
+        with no publisher, later restarts do not wait again until one appears)."""
         limiter = self.limiter
         if limiter.primed and now - limiter.last_s <= RESTART_GAP_S:
             self._withheld_since_s = math.nan
@@ -889,13 +900,20 @@ class ControllerNode(Node):
         if limiter.present_known(now):
             self._withheld_since_s = math.nan
             return False
+        publishers = self.count_publishers('/servo/joint_states')
+        if publishers:
+            self._no_servo_states = False
+        elif self._no_servo_states:
+            return False
         if math.isnan(self._withheld_since_s):
             self._withheld_since_s = now
             self.diagnostics.count('command_starts_waiting_for_servo_states')
         # the long wait only while a bridge is there to hear from (a set-up without one, e.g. a
         # test feeding the controller directly, starts from the hold after 1 s)
-        wait_s = PRESENT_WAIT_S if self.count_publishers('/servo/joint_states') else 1.0
-        return now - self._withheld_since_s < wait_s
+        if now - self._withheld_since_s < (PRESENT_WAIT_S if publishers else 1.0):
+            return True
+        self._no_servo_states = not publishers
+        return False
 
     def _limit_positions(self, view: np.ndarray, now: float) -> None:
         """Angles into the bridge's range, at most ``command_slew_rad_s`` from the last one
@@ -1069,8 +1087,48 @@ class ControllerNode(Node):
             self.diagnostics.set_value('safe_hold_reason', '')
             self.diagnostics.set_status(diag.OK, 'active')
         if self.mode != MODE_ACTIVE:
+            if self._take_up_cycle(now):
+                return
             self._start(now)
         self._active_cycle(now)
+
+    def _take_up_cycle(self, now: float) -> bool:
+        """Position actuation after a (re)start of the output: while the slew limiter ramps
+        from the present shaft angles (slack cables after a torque-off), command the hold at the
+        measured pose and do not step the law; True while this lasts.
+
+        Stepping the law meanwhile winds it up: its torque does not reach the arm while the
+        cables are slack, so the disturbance observer and the surface integral grow, and the
+        arm overshoots once the cables are taut (measured: 0.1-0.17 rad past the O path after
+        a planner restart). The law then starts at the measured state with the bumpless blend.
+        """
+        limiter = self.limiter
+        if self.actuation == 'torque' or (limiter.primed and not limiter.catching_up):
+            self.take_up_since_s = None
+            return False
+        if limiter.primed:  # (not before: the start may wait for the present angles)
+            if self.take_up_since_s is None:
+                self.take_up_since_s = now
+                self.diagnostics.count('take_ups')
+            elif now - self.take_up_since_s > TAKE_UP_MAX_S:
+                self.diagnostics.count('take_ups_timed_out')
+                self.take_up_since_s = None
+                return False
+        assert self.state is not None
+        u = self.state[0]
+        if self.safe_pose is None:
+            self.safe_pose = np.zeros(2)
+        self.safe_pose[:] = u
+        fr, ms, par = self.kernel_model
+        kernels.hold_command_into(
+            float(u[0]), float(u[1]), fr, ms, par, self.alloc_k,
+            self.rig.max_bending_rad, self.rig.cable_stiffness_n_per_m, self.installed_n,
+            self.gate_scratch, self.gate_angles, self.gate_efforts,
+        )  # fmt: skip
+        self._publish_command(self.gate_angles, 'position')
+        self.mode = MODE_TAKE_UP
+        self._publish_debug_mode(now, MODE_TAKE_UP)
+        return True
 
     def _output_off_cycle(self, now: float, reason: str) -> None:
         """The bridge does not write goals (``OutputGate``): command the safe hold at the
