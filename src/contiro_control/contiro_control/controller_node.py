@@ -1114,6 +1114,15 @@ class ControllerNode(Node):
                 self.diagnostics.count('take_ups_timed_out')
                 self.take_up_since_s = None
                 return False
+        self._hold_measured_pose()
+        self._publish_command(self.gate_angles, 'position')
+        self.mode = MODE_TAKE_UP
+        self._publish_debug_mode(now, MODE_TAKE_UP)
+        return True
+
+    def _hold_measured_pose(self) -> None:
+        """The hold command at the measured pose into ``gate_angles`` / ``gate_efforts``; that
+        pose becomes the safe pose (a state-age hold right after a restart holds this one)."""
         assert self.state is not None
         u = self.state[0]
         if self.safe_pose is None:
@@ -1125,10 +1134,6 @@ class ControllerNode(Node):
             self.rig.max_bending_rad, self.rig.cable_stiffness_n_per_m, self.installed_n,
             self.gate_scratch, self.gate_angles, self.gate_efforts,
         )  # fmt: skip
-        self._publish_command(self.gate_angles, 'position')
-        self.mode = MODE_TAKE_UP
-        self._publish_debug_mode(now, MODE_TAKE_UP)
-        return True
 
     def _output_off_cycle(self, now: float, reason: str) -> None:
         """The bridge does not write goals (``OutputGate``): command the safe hold at the
@@ -1146,17 +1151,7 @@ class ControllerNode(Node):
         self.mode = MODE_OUTPUT_OFF
         self.hold_reason = ''
         self.resume_without_reset = False
-        u = self.state[0]
-        # the pose commanded now: a state-age hold right after the restart holds this one
-        if self.safe_pose is None:
-            self.safe_pose = np.zeros(2)
-        self.safe_pose[:] = u
-        fr, ms, par = self.kernel_model
-        kernels.hold_command_into(
-            float(u[0]), float(u[1]), fr, ms, par, self.alloc_k,
-            self.rig.max_bending_rad, self.rig.cable_stiffness_n_per_m, self.installed_n,
-            self.gate_scratch, self.gate_angles, self.gate_efforts,
-        )  # fmt: skip
+        self._hold_measured_pose()
         # the bridge does not write these: each starts from the present angles, so the goal it
         # has when it enables is (one slew step from) where the shafts are
         self.limiter.restart()
