@@ -32,6 +32,8 @@ controller:
                                    # from the present angles (/servo/joint_states), until the
                                    # commands reach the law's (slack taken up gently;
                                    # docs/control.md, servo angle limits)
+    servo_state_wait_s: 5.0        # ... starting from the present angles (/servo/joint_states): wait
+                                   # this long for them, then start from the hold [s]
     estop_action: zero_effort      # zero_effort | hold. hold: the safe hold at the pose at the
                                    # e-stop (angles or torques per rig.servo_actuation);
                                    # zero_effort: torques 0 in torque actuation, NO command in

@@ -215,6 +215,7 @@ LIVE: dict[str, tuple[Any, Callable[[ControllerNode], Any]]] = {
     'blend_s': (1.0, lambda n: n.blend_s),
     'command_slew_rad_s': (2.0, lambda n: n.limiter.slew_rad_s),
     'command_restart_slew_rad_s': (0.5, lambda n: n.limiter.restart_slew_rad_s),
+    'servo_state_wait_s': (1.0, lambda n: n.servo_state_wait_s),
     'blend_max_speed_rad_s': (1.0, lambda n: n.blend_max_speed_rad_s),
     'estop_action': ('hold', lambda n: 'hold' if n.estop_hold else 'zero_effort'),
     'measurement_filter': ('notch', lambda n: n.filter.kind),
@@ -641,11 +642,8 @@ def _estop_release_then_enable(h: Harness, gate: bool) -> dict[str, Any]:
     ``gate``: the bridge's /servo/output_active reaches the controller (False: no bridge
     messages, the controller as it was before the gate). Returns what the test checks."""
     u0, u1, u2 = np.array([0.05, 0.0]), np.array([0.08, -0.12]), np.array([0.1, -0.1])
-    # No /servo/joint_states here: the first command waits 1 s for them (taking up the cables,
-    # the law not started, nothing published), later restarts do not wait again.
-    run_moving(h, 0.99, u0)
-    assert h.mode() == MODE_TAKE_UP and not h.commands
-    run_moving(h, 0.21, u0)
+    # No /servo/joint_states here (``h`` made with servo_state_wait_s 0: no wait for them)
+    run_moving(h, 1.0, u0)
     assert h.mode() == MODE_ACTIVE
     h.estop(True)
     if gate:
@@ -670,9 +668,9 @@ def _estop_release_then_enable(h: Harness, gate: bool) -> dict[str, Any]:
     if gate:
         h.output(True)
     n_on = len(h.commands)
-    run_moving(h, 0.01, u2)
+    run_moving(h, 0.02, u2)  # the take-up's one cycle (no servo states: no ramp), the law's first
     result['states_at_enable'] = _integral_states(h.node)
-    run_moving(h, 0.29, u2)
+    run_moving(h, 0.28, u2)
     result['after'] = [c[2] for c in h.commands[n_on:]]
     result['last_before'] = last_before
     return result
@@ -681,7 +679,7 @@ def _estop_release_then_enable(h: Harness, gate: bool) -> dict[str, Any]:
 def test_output_off_holds_the_measured_pose_and_enable_restarts_bumplessly(
     controller: Callable[..., Harness],
 ) -> None:
-    h = controller()
+    h = controller(servo_state_wait_s=0.0)
     r = _estop_release_then_enable(h, gate=True)
     u1, u2 = r['u1'], r['u2']
     # while the output is off: the hold at the CURRENT measured pose, the law not stepped
@@ -716,7 +714,7 @@ def test_output_off_holds_the_measured_pose_and_enable_restarts_bumplessly(
 
     # the same sequence without the bridge's messages: the law runs 3 s against an arm that
     # does not move, its states wind up and the command at the enable is far from the hold
-    h0 = controller()
+    h0 = controller(servo_state_wait_s=0.0)
     r0 = _estop_release_then_enable(h0, gate=False)
     step0 = float(np.max(np.abs(r0['after'][0] - hold)))
     s0 = r0['states_at_enable']

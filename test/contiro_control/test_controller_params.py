@@ -168,6 +168,10 @@ def test_live_change_and_planner_loss_on_a_running_controller(
     process = launcher.start('controller', 'controller_node', (RIG_YAML, CONTROLLER_YAML))
     assert wait_until(lambda: commands.count() > 20, 60.0), process.output()
     assert len(commands.last().position) == 4
+    # no bridge here: a restart of the output (after the silent e-stop) must not wait for
+    # /servo/joint_states (servo_state_wait_s, live)
+    result = _set(probe, 'servo_state_wait_s', 0.0)
+    assert result.successful, result.reason
 
     # a live change: /estop with estop_action zero_effort (position actuation, config/rig.yaml:
     # no command at all, the bridge switches the torque off), then hold while still latched

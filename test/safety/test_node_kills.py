@@ -208,7 +208,10 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     else:
         assert off_s <= COMMAND_TIMEOUT_S + CYCLE_S + SCHEDULING_S
     assert reference_jump <= BUMP_BOUND_RAD
-    assert offset <= FIRST_COMMAND_OFFSET_BOUND_RAD, f'first command {offset:.3f} rad off'
+    starts = [v for _, v in session.diagnostic_values('controller', 'command_start_from', on[1])]
+    assert offset <= FIRST_COMMAND_OFFSET_BOUND_RAD, (
+        f'first command {offset:.3f} rad off (controller command_start_from {starts[:3]})'
+    )
     # the re-arm must not speed the arm up: a torque-off lets the sprung backbone swing back,
     # and that swing may still be on when the torque returns
     speed_bound = max(PEAK_SPEED_BOUND_RAD_S, speed_before)

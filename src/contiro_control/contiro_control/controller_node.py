@@ -297,6 +297,17 @@ PARAMS = (
         live=True,
     ),
     ParamSpec(
+        'servo_state_wait_s',
+        PRESENT_WAIT_S,
+        'position actuation: a (re)start of the output waits at most this long for '
+        '/servo/joint_states (the present shaft angles the restart ramp starts from) and then '
+        'starts from the hold command; nothing is sent meanwhile [s] (0: no wait, for a set-up '
+        'without servo feedback)',
+        0.0,
+        30.0,
+        live=True,
+    ),
+    ParamSpec(
         'command_restart_slew_rad_s',
         1.0,
         'position actuation: after each (re)start of the output the commands start from the '
@@ -468,8 +479,6 @@ class ControllerNode(Node):
         )
         self.present_buffer = np.zeros(len(SERVO_JOINTS))
         self._withheld_since_s = math.nan  # a start waiting for /servo/joint_states since
-        # a wait for them ran out while nothing published them: later (re)starts do not wait
-        self._no_servo_states = False
         self.command_target = np.zeros(len(SERVO_JOINTS))
         self._take_live_values(p)
         self.installed_n = rig.cable_pretension_n if p['cables_preloaded'] else 0.0
@@ -697,6 +706,7 @@ class ControllerNode(Node):
         self.estop_hold = v['estop_action'] == 'hold'
         self.limiter.slew_rad_s = float(v['command_slew_rad_s'])
         self.limiter.restart_slew_rad_s = float(v['command_restart_slew_rad_s'])
+        self.servo_state_wait_s = float(v['servo_state_wait_s'])
         self.anchor_reference = v['spring_anchor'] == 'reference'
 
     def _now_s(self) -> float:
@@ -889,10 +899,11 @@ class ControllerNode(Node):
         The limiter ramps from where the shafts are; a restarted controller process that has not
         yet received /servo/joint_states would otherwise start from the hold command, which may
         be far from them (slack cables after a torque-off), and the servo would snap there. Up
-        to ``PRESENT_WAIT_S`` nothing is sent (the bridge stays in its safe state) while
-        /servo/joint_states has a publisher, 1 s while it has none; after that the limiter starts
-        from the hold command (a set-up without /servo/joint_states; once that wait has run out
-        with no publisher, later restarts do not wait again until one appears)."""
+        to ``servo_state_wait_s`` nothing is sent (the bridge stays in its safe state); after
+        that the limiter starts from the hold command (a set-up without /servo/joint_states).
+        Not shortened when no publisher is seen: a restarted process on a loaded machine took
+        over 1 s to discover the bridge at all (a CI run: started from the hold, 0.61 rad from
+        the shafts)."""
         limiter = self.limiter
         if limiter.primed and now - limiter.last_s <= RESTART_GAP_S:
             self._withheld_since_s = math.nan
@@ -900,20 +911,12 @@ class ControllerNode(Node):
         if limiter.present_known(now):
             self._withheld_since_s = math.nan
             return False
-        publishers = self.count_publishers('/servo/joint_states')
-        if publishers:
-            self._no_servo_states = False
-        elif self._no_servo_states:
+        if self.servo_state_wait_s <= 0.0:
             return False
         if math.isnan(self._withheld_since_s):
             self._withheld_since_s = now
             self.diagnostics.count('command_starts_waiting_for_servo_states')
-        # the long wait only while a bridge is there to hear from (a set-up without one, e.g. a
-        # test feeding the controller directly, starts from the hold after 1 s)
-        if now - self._withheld_since_s < (PRESENT_WAIT_S if publishers else 1.0):
-            return True
-        self._no_servo_states = not publishers
-        return False
+        return now - self._withheld_since_s < self.servo_state_wait_s
 
     def _limit_positions(self, view: np.ndarray, now: float) -> None:
         """Angles into the bridge's range, at most ``command_slew_rad_s`` from the last one
