@@ -598,6 +598,41 @@ def test_a_restart_takes_up_the_slack_before_the_law_runs(
     assert h.node.diagnostics.counters['take_ups'] == 1
 
 
+def test_a_take_up_cut_short_by_an_output_off_spell_starts_over(
+    controller: Callable[..., Harness],
+) -> None:
+    """A take-up, then 3 s with the bridge's output off, then on: the new ramp is timed on its
+    own (the 2 s bound would otherwise end it at once and start the law on slack cables)."""
+    h = controller()
+    h.ideal_servos = False
+    u, target = np.array([0.1, -0.05]), np.array([0.3, 0.1])
+    slack = hold_command(u) - 0.3
+
+    def cycle(follow: bool) -> None:
+        h.t += DT
+        h.reference(target)
+        message = JointState()
+        message.name = ['servo_0', 'servo_1', 'servo_2', 'servo_3']
+        shafts = h.commands[-1][2] if follow and h.commands else slack
+        message.position = [float(x) for x in shafts]
+        h.node._on_servo_state(message)
+        h.state(u)
+
+    for _ in range(10):
+        cycle(follow=True)
+    assert h.mode() == MODE_TAKE_UP
+    h.output(False)
+    for _ in range(300):
+        cycle(follow=False)
+    h.output(True)
+    modes = []
+    for _ in range(20):
+        cycle(follow=True)
+        modes.append(h.mode())
+    assert modes[0] == MODE_TAKE_UP and all(m == MODE_TAKE_UP for m in modes[:15]), modes
+    assert h.node.diagnostics.counters['take_ups_timed_out'] == 0
+
+
 # ------------------------------------------------------------------ the bridge's output gate
 def hold_efforts(u: np.ndarray) -> np.ndarray:
     """The servo torques [N m] of the hold at ``u`` (torque actuation), computed independently."""

@@ -532,6 +532,7 @@ class ControllerNode(Node):
         self.gate_efforts = np.zeros(4)
         self.resume_without_reset = False
         self.take_up_since_s: float | None = None  # MODE_TAKE_UP: when the ramp started
+        self.take_up_ramp = 0  # ... and which one (the limiter's ``starts``)
         self.mode_stopped_reported = 0  # InputLossSupervisor.stops already logged
         self.lost_reported = ''
         self.lost_message = ''
@@ -1110,8 +1111,10 @@ class ControllerNode(Node):
             self.take_up_since_s = None
             return False
         if limiter.primed:  # (not before: the start may wait for the present angles)
-            if self.take_up_since_s is None:
+            # timed per ramp: an output-off spell between two take-ups restarts the ramp
+            if self.take_up_since_s is None or self.take_up_ramp != limiter.starts:
                 self.take_up_since_s = now
+                self.take_up_ramp = limiter.starts
                 self.diagnostics.count('take_ups')
             elif now - self.take_up_since_s > TAKE_UP_MAX_S:
                 self.diagnostics.count('take_ups_timed_out')
