@@ -4,11 +4,13 @@ ROS-free: the rejoined reference starts at the given pose at rest, equals the ta
 of the blend on and follows the task's phase (not its start). In-process node on a fake clock
 (not spun; the test calls ``_on_state`` and ``_tick`` and joins the solve): a state gap longer
 than ``rejoin_gap_s`` makes the next plan approach the task again from the measured pose; a
-shorter one does not; /servo/output_active off after on makes every plan rejoin until it is on.
+shorter one does not; /servo/output_active off after on makes the plans rejoin every 0.25 s
+until it is back, and once more then.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -165,18 +167,25 @@ def test_plans_rejoin_while_the_servo_output_is_off_and_once_it_is_back(node: An
     base = node._base_reference
     assert node.diagnostics.counters['rejoins'] == 0 and node._reference is base
     _output(node, False)  # e-stop, command timeout: the limp arm springs back
-    limp = [np.array([0.01 * k, 0.0]) for k in range(5)]
-    for u in limp:
+    rejoined_at = []
+    for k in range(20):  # 1 s off: a rejoin every REJOIN_OFF_PERIOD_S (0.25 s), from the pose
+        u = np.array([0.01 * k, 0.0])
+        before = node.diagnostics.counters['rejoins']
         clock.cycle(u)
-        assert np.linalg.norm(clock.published[-1][1] - u) < 1e-3  # each plan starts there
-    assert node.diagnostics.counters['rejoins'] == 5
+        if node.diagnostics.counters['rejoins'] > before:
+            rejoined_at.append(k)
+            assert np.linalg.norm(clock.published[-1][1] - u) < 1e-3
+    assert rejoined_at[0] == 0 and len(rejoined_at) in (3, 4), rejoined_at
+    assert all(5 <= b - a <= 6 for a, b in itertools.pairwise(rejoined_at)), rejoined_at
     _output(node, True)
     back = np.array([0.05, 0.01])
+    count = node.diagnostics.counters['rejoins']
     clock.cycle(back)  # the first plan after it is back rejoins from the pose then
-    assert node.diagnostics.counters['rejoins'] == 6
+    assert node.diagnostics.counters['rejoins'] == count + 1
+    assert np.linalg.norm(clock.published[-1][1] - back) < 1e-3
     for _ in range(5):
         clock.cycle(back)
-    assert node.diagnostics.counters['rejoins'] == 6
+    assert node.diagnostics.counters['rejoins'] == count + 1
     rejoined = node._reference
     after = clock.t + node.p['blend_s']
     np.testing.assert_allclose(
