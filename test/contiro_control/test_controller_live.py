@@ -103,9 +103,13 @@ class Harness:
         message.header.stamp.sec, message.header.stamp.nanosec = divmod(ns, 1_000_000_000)
         self.node._on_state(message)
 
-    def reference(self, u: Any) -> None:
-        """A constant plan at ``u`` spanning 1 s from now (receive-time stamped)."""
+    def reference(self, u: Any, stamp_s: float | None = None) -> None:
+        """A constant plan at ``u`` spanning 1 s from ``stamp_s`` (default: unstamped, so
+        receive-time stamped)."""
         message = JointTrajectory()
+        if stamp_s is not None:
+            ns = round(stamp_s * 1e9)
+            message.header.stamp.sec, message.header.stamp.nanosec = divmod(ns, 1_000_000_000)
         message.joint_names = ['bend_x', 'bend_y']
         for k in range(21):
             point = JointTrajectoryPoint()
@@ -1212,7 +1216,8 @@ def test_a_state_not_newer_than_the_one_held_is_dropped(
     controller: Callable[..., Harness],
 ) -> None:
     """Duplicates (a flood of copies) and samples overtaken in delivery never replace the state
-    nor run a cycle; a jump back of more than STAMP_RESET_S (a looping bag) is a new time base."""
+    nor run a cycle; a jump back of more than ordering.STAMP_RESET_S (a looping bag) is a new
+    time base."""
     h = controller()
     u = np.array([0.1, 0.0])
     h.run(1.0, u=u, reference=u)
@@ -1226,3 +1231,28 @@ def test_a_state_not_newer_than_the_one_held_is_dropped(
     assert node.diagnostics.counters['state_not_newer'] == 3
     h.state((0.3, 0.3), age_s=(h.t - node.state_stamp_s) + 2.0)  # a new time base: taken
     np.testing.assert_allclose(node.state[0], [0.3, 0.3])
+
+
+def test_a_plan_not_newer_than_the_one_held_is_dropped(
+    controller: Callable[..., Harness],
+) -> None:
+    """A late copy of an older plan (the flood case: the reference jumped 0.1-0.18 rad between
+    two plans) never replaces the newer one; a plan stamped more than ordering.STAMP_RESET_S
+    back is a new time base and is taken."""
+    h = controller()
+    u = np.array([0.1, 0.0])
+    h.run(0.5, u=u, reference=u)
+    node = h.node
+    h.reference((0.1, 0.0), stamp_s=h.t)
+    h.reference((0.2, 0.0), stamp_s=h.t + 0.05)
+    seq = node.reference_seq
+    h.reference((0.1, 0.0), stamp_s=h.t)  # the copy of the older plan, late
+    h.reference((0.2, 0.0), stamp_s=h.t + 0.05)  # and a duplicate of the newer one
+    assert node.reference_seq == seq
+    assert node.diagnostics.counters['reference_not_newer'] == 2
+    h.t += 0.06
+    h.state(u)
+    assert h.debug[-1][MODE] == 1.0
+    assert h.debug[-1][DEBUG_FIELDS.index('reference_x_rad')] == pytest.approx(0.2, abs=1e-9)
+    h.reference((0.3, 0.0), stamp_s=h.t - 2.0)  # a new time base: taken
+    assert node.reference_seq == seq + 1

@@ -118,3 +118,28 @@ def test_estop_returns_at_once_and_the_bus_thread_turns_torque_off(
     reply = node._on_enable_torque(SetBool.Request(data=True), SetBool.Response())
     assert reply.success, reply.message
     assert stream_until(torque_on), node.diag.values
+
+
+def test_a_command_not_newer_than_the_one_held_is_dropped(
+    bridge: tuple[Any, DynamixelBus],
+) -> None:
+    """A late copy of an older /servo/command (the flood case) neither replaces the held goal
+    nor refreshes the command timeout; unstamped commands are all taken."""
+    node, _bus = bridge
+
+    def stamped(position: list[float], t_s: float) -> JointState:
+        message = _command(position)
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(
+            round(t_s * 1e9), 1_000_000_000
+        )
+        return message
+
+    node._on_command(stamped([0.2, 0.0, 0.0, 0.0], 100.0))
+    taken_at = node._command_time_s
+    node._on_command(stamped([0.1, 0.0, 0.0, 0.0], 99.99))  # overtaken in delivery
+    node._on_command(stamped([0.1, 0.0, 0.0, 0.0], 100.0))  # a duplicate
+    assert node._command[0] == pytest.approx(0.2)
+    assert node._command_time_s == taken_at
+    assert node.diag.counters['commands_not_newer'] == 2
+    node._on_command(_command([0.05, 0.0, 0.0, 0.0]))
+    assert node._command[0] == pytest.approx(0.05)

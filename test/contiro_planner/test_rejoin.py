@@ -191,3 +191,41 @@ def test_plans_rejoin_while_the_servo_output_is_off_and_once_it_is_back(node: An
     np.testing.assert_allclose(
         rejoined.sample(np.array([after]))[0], base.sample(np.array([after]))[0]
     )
+
+
+def _stamped(message: Any, t_s: float) -> Any:
+    message.header.stamp.sec, message.header.stamp.nanosec = divmod(round(t_s * 1e9), 1_000_000_000)
+    return message
+
+
+@pytest.mark.ros
+def test_an_older_state_or_obstacle_estimate_never_replaces_the_newer_one(node: Any) -> None:
+    """A late copy (the flood case) of an older /arm/state or of one obstacle's older estimate is
+    dropped unparsed; another obstacle's estimates are judged on their own."""
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+
+    clock = Clock(node)
+
+    def state(u: tuple[float, float], t_s: float) -> None:
+        message = JointState(name=['bend_x', 'bend_y'], position=list(u), velocity=[0.0, 0.0])
+        node._on_state(_stamped(message, t_s))
+
+    def obstacle(name: str, x_m: float, t_s: float) -> None:
+        message = Odometry(child_frame_id=name)
+        message.pose.pose.position.x, message.pose.pose.position.z = x_m, 0.5
+        node._on_obstacle(_stamped(message, t_s))
+
+    state((0.1, 0.0), clock.t)
+    state((0.5, 0.0), clock.t - 0.1)  # overtaken in delivery
+    state((0.5, 0.0), clock.t)  # a duplicate stamp
+    np.testing.assert_allclose(node._state[1], [0.1, 0.0])
+    assert node.diagnostics.counters['state_not_newer'] == 2
+    obstacle('slider_0', 0.1, clock.t)
+    obstacle('slider_0', 0.3, clock.t - 0.1)
+    obstacle('camera_0', 0.2, clock.t - 0.1)  # its own first estimate: taken
+    assert node._obstacles['slider_0'][1].position_m[0] == pytest.approx(0.1)
+    assert node._obstacles['camera_0'][1].position_m[0] == pytest.approx(0.2)
+    assert node.diagnostics.counters['obstacle_not_newer'] == 1
+    state((0.2, 0.0), clock.t - 5.0)  # a new time base (a looping bag): taken
+    np.testing.assert_allclose(node._state[1], [0.2, 0.0])

@@ -113,6 +113,7 @@ from contiro_ros_common.conversions import (
     stamp_to_s,
 )
 from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.ordering import NewestStampGate
 from contiro_ros_common.params import (
     ParamSpec,
     declare_node_parameters,
@@ -146,9 +147,6 @@ DEBUG_FIELDS = (
 #: restarted controller on a loaded machine took over 1 s to hear from the bridge (a CI run:
 #: started from the hold, 0.62 rad from the shafts); the bridge stays in its safe state meanwhile.
 PRESENT_WAIT_S = 5.0
-#: an /arm/state stamped this much [s] before the one held starts a new time base (a bag
-#: looping, a restarted sim clock); a smaller step back is an old sample and is dropped
-STAMP_RESET_S = 1.0
 MODE_WAITING, MODE_ACTIVE, MODE_HOLD, MODE_ESTOP = 0.0, 1.0, 2.0, 3.0
 #: safe hold for lost inputs held longer than input_loss_stop_s: no /servo/command
 MODE_STOPPED = 4.0
@@ -489,6 +487,8 @@ class ControllerNode(Node):
         self.state: tuple[np.ndarray, np.ndarray] | None = None
         self.state_rx_s = -math.inf
         self.state_stamp_s = -math.inf
+        self.state_order = NewestStampGate()  # /arm/state: only samples newer than the held one
+        self.reference_order = NewestStampGate()  # /planner/reference: the same for plans
         self.state_seq = 0
         self.imu: np.ndarray | None = None
         self.imu_rx_s = -math.inf
@@ -754,9 +754,8 @@ class ControllerNode(Node):
         stamp = stamp_to_s(message.header.stamp)
         # A sample not newer than the one held (a duplicate, or one overtaken in delivery) is
         # dropped before it is parsed into the state buffer: acting on it would step the
-        # state back in time. A jump back of more than STAMP_RESET_S is a new time base (a
-        # replayed bag looping, a restarted sim clock) and is taken.
-        if 0.0 < stamp <= self.state_stamp_s and self.state_stamp_s - stamp < STAMP_RESET_S:
+        # state back in time (contiro_ros_common.ordering; a long jump back is a new time base).
+        if not self.state_order.offer(stamp):
             self.diagnostics.count('state_not_newer')
             return
         try:
@@ -793,6 +792,12 @@ class ControllerNode(Node):
         self.imu_rx_s = self._now_s()
 
     def _on_reference(self, message: JointTrajectory) -> None:
+        # A plan not newer than the one held (a duplicate, or one overtaken in delivery) is
+        # dropped unparsed: a late copy of an older plan replaced the newer one, and the
+        # reference jumped between the two (0.1-0.18 rad apart in the flood case).
+        if not self.reference_order.offer(stamp_to_s(message.header.stamp)):
+            self.diagnostics.count('reference_not_newer')
+            return
         now = self._now_s()
         try:
             reference = self._parse_reference(message, now)

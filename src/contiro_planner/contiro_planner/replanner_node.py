@@ -65,6 +65,7 @@ from contiro_ros_common.conversions import (
     stamp_to_s,
 )
 from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.ordering import KeyedNewestStampGates, NewestStampGate
 from contiro_ros_common.params import (
     ParamSpec,
     declare_node_parameters,
@@ -314,6 +315,9 @@ class ReplannerNode(Node):
         self._lock = threading.Lock()
         self._state: tuple[float, np.ndarray, np.ndarray] | None = None
         self._obstacles: dict[str, tuple[float, ObstaclePrediction]] = {}
+        # only samples newer than the held one (per obstacle id for /obstacles/odom)
+        self._state_order = NewestStampGate()
+        self._obstacle_order = KeyedNewestStampGates()
         self._reference: ShiftedReference | None = None
         # the task or path reference before any rejoin: a rejoin blends into this one
         self._base_reference: ShiftedReference | None = None
@@ -395,6 +399,12 @@ class ReplannerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_state(self, message: JointState) -> None:
+        # a late copy of an older state would have the next plan start from where the arm was
+        # (contiro_ros_common.ordering): dropped before it is parsed
+        stamp = stamp_to_s(message.header.stamp)
+        if not self._state_order.offer(stamp):
+            self.diagnostics.count('state_not_newer')
+            return
         try:
             u, du, _ = read_joint_state(message, ARM_JOINTS)
         except MessageError as error:
@@ -405,7 +415,6 @@ class ReplannerNode(Node):
             self.diagnostics.count('state_rejected')
             return
         now = self._now_s()
-        stamp = stamp_to_s(message.header.stamp)
         if 0.0 < stamp <= now:
             # its age (at most 30 ms, as the controller: a long age times a noisy rate is worse)
             u = u + min(now - stamp, 0.03) * du
@@ -417,6 +426,9 @@ class ReplannerNode(Node):
 
     def _on_obstacle(self, message: Odometry) -> None:
         obstacle_id = message.child_frame_id
+        if not self._obstacle_order.offer(obstacle_id, stamp_to_s(message.header.stamp)):
+            self.diagnostics.count('obstacle_not_newer')  # an older estimate of this obstacle
+            return
         p, v = message.pose.pose.position, message.twist.twist.linear
         pose_cov = np.asarray(message.pose.covariance, dtype=np.float64).reshape(6, 6)[:3, :3]
         twist_cov = np.asarray(message.twist.covariance, dtype=np.float64).reshape(6, 6)[:3, :3]
