@@ -12,7 +12,10 @@ dynamixel_bridge:
     baud: 1000000                # must be a dynamixel_sdk rate and match the servos' Baud Rate
     protocol: 2                  # 2 = MX-64(2.0) firmware (model 311); 1 = Protocol 1.0 (310)
     cycle_rate_hz: 100.0         # 100..500 Hz (= control rate); one sync write + one read per cycle
-    command_timeout_s: 0.1       # live; no valid /servo/command for this long -> safe_state
+    command_timeout_s: 0.1       # live; no valid /servo/command for this long -> the servos keep
+                                 # the last goal (position actuation), then safe_state
+    keep_last_goal_s: 0.4        # live; ... for this much longer (0: safe_state at the timeout;
+                                 # torque actuation: always 0)
     safe_state: torque_off       # live; torque_off | hold (hold the present angle); also on shutdown
     bus_error_tolerance_s: 0.2   # live; failed reads tolerated this long, then close and reconnect
     reconnect_period_s: 0.25     # live; reopen attempts while the port is gone

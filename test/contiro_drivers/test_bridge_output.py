@@ -48,6 +48,51 @@ def test_a_fresh_command_is_written_and_times_out_into_the_safe_state(clock: Clo
     assert decision.action is Action.TORQUE_OFF and decision.reason == 'timeout'
 
 
+def test_a_command_gap_keeps_the_last_goal_before_the_safe_state(clock: Clock) -> None:
+    """Rule 3: goals being written (position actuation), torque on: after the timeout the last
+    goal is kept for keep_last_goal_s, then the safe state; a fresh command writes at once."""
+    keep_s = 0.4
+    out = armed(clock, keep_last_goal_s=keep_s)
+    t_cmd = clock.advance(0.001)
+    assert out.decide(t_cmd, torque_on=True, writing_positions=True).action is Action.WRITE
+    clock.advance(TIMEOUT_S + 1e-6)
+    kept = out.decide(t_cmd, torque_on=True, writing_positions=True)
+    assert kept.action is Action.KEEP and kept.reason == 'command gap'
+    # no keep stage when no goal of the controller's is in force, or the servos are off
+    assert out.decide(t_cmd, torque_on=True, writing_positions=False).action is Action.TORQUE_OFF
+    assert out.decide(t_cmd, torque_on=False, writing_positions=True).action is Action.TORQUE_OFF
+    t_new = clock.advance(0.2)
+    assert out.decide(t_new, torque_on=True, writing_positions=True).action is Action.WRITE
+    clock.advance(TIMEOUT_S + keep_s)  # exactly the end of the keep stage: still kept
+    assert out.decide(t_new, torque_on=True, writing_positions=True).action is Action.KEEP
+    clock.advance(1e-6)
+    decision = out.decide(t_new, torque_on=True, writing_positions=True)
+    assert decision.action is Action.TORQUE_OFF and decision.reason == 'timeout'
+    assert out.safe_after_s(True) == pytest.approx(TIMEOUT_S + keep_s)
+    assert out.safe_after_s(False) == pytest.approx(TIMEOUT_S)
+
+
+def test_an_estop_or_a_fault_ends_the_keep_stage_at_once(clock: Clock) -> None:
+    out = armed(clock, keep_last_goal_s=1.0)
+    t_cmd = clock.advance(0.001)
+    clock.advance(2 * TIMEOUT_S)
+    assert out.decide(t_cmd, torque_on=True, writing_positions=True).action is Action.KEEP
+    out.set_fault()
+    assert out.decide(t_cmd, torque_on=True, writing_positions=True).reason == 'fault latched'
+    out.clear_fault()
+    out.set_estop(True)
+    assert out.decide(t_cmd, torque_on=True, writing_positions=True).reason == 'estop'
+
+
+def test_keep_last_goal_zero_is_the_safe_state_at_the_timeout(clock: Clock) -> None:
+    out = armed(clock, keep_last_goal_s=0.0)
+    t_cmd = clock.advance(0.001)
+    clock.advance(TIMEOUT_S + 1e-6)
+    assert out.decide(t_cmd, torque_on=True, writing_positions=True).action is Action.TORQUE_OFF
+    with pytest.raises(ValueError, match='keep_last_goal_s'):
+        out.keep_last_goal_s = -0.1
+
+
 def test_hold_only_for_servos_that_are_on(clock: Clock) -> None:
     out = armed(clock, safe_state='hold')
     t_cmd = clock.advance(0.001)

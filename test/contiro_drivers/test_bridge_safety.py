@@ -11,7 +11,9 @@ dynamixel_sdk on the mock bus), for the 2.0 and the 1.0 firmware:
 * the bus lost mid-run: ERROR, no writes while gone, a reconnect when it is back, and motion only
   on a command received after the reconnect (the command timeout is raised live to 5 s, so the
   last command from before would still be "fresh" by age);
-* command timeout: the safe state (torque off / hold) within ``command_timeout_s`` + one cycle;
+* command timeout: the servos keep the last goal for ``keep_last_goal_s`` (nothing written,
+  torque on; commands resuming meanwhile are written at once), then the safe state (torque off /
+  hold) within ``command_timeout_s`` + ``keep_last_goal_s`` + one cycle;
 * /servo/output_active (received by a subscriber on the topic): ``false`` at start (latched),
   ``true`` only while goals are written with torque on; ``false`` at an /estop, still
   ``false`` after the release and after an enable without a fresh command, ``true`` again
@@ -455,18 +457,48 @@ def _spy(client: Any, name: str, connected: Callable[[], bool], calls: list[str]
 
 
 # ------------------------------------------------------------------------------- timeout
-@pytest.mark.parametrize('safe_state', ['torque_off', 'hold'])
+KEEP_S = 0.3
+
+
+def _count_goal_writes(node: Any) -> list[int]:
+    """Count the node's goal-position writes (the counter is the list's one element)."""
+    count = [0]
+    original = node.client.write_goal_position
+
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        count[0] += 1
+        return original(*args, **kwargs)
+
+    node.client.write_goal_position = counted
+    return count
+
+
+@pytest.mark.parametrize(
+    ('safe_state', 'keep_s'),
+    [('torque_off', 0.0), ('hold', 0.0), ('torque_off', KEEP_S), ('hold', KEEP_S)],
+)
 def test_command_timeout_reaches_the_safe_state_within_timeout_plus_one_cycle(
-    tmp_path: Path, safe_state: str
+    tmp_path: Path, safe_state: str, keep_s: float
 ) -> None:
-    with start_bridge(tmp_path, 311, safe_state=safe_state) as rig:
+    """No command for command_timeout_s: with keep_last_goal_s the servos first keep the last
+    goal that long (nothing written, torque on, /servo/output_active still true), then the
+    safe state, within command_timeout_s + keep_last_goal_s + one cycle."""
+    with start_bridge(tmp_path, 311, safe_state=safe_state, keep_last_goal_s=keep_s) as rig:
         node = rig.node
+        writes = _count_goal_writes(node)
         figures = []
         for _ in range(3):
             _streaming_with_torque_on(rig)
             rig.wait_cycles(5)
             node.timeout_latency_s = None
-            rig.streamer.stop()
+            last_s = rig.streamer.stop()
+            if keep_s:
+                time.sleep(max(last_s + TIMEOUT_S + 0.3 * keep_s - time.monotonic(), 0.0))
+                before = writes[0]
+                time.sleep(0.4 * keep_s)
+                assert writes[0] == before, 'a goal was written in the keep stage'
+                assert rig.all_on() and node._active, node.diag.values
+                assert node.diag.values['output'].startswith('keeping the last goal')
             assert wait_until(lambda: node.timeout_latency_s is not None, 2.0), node.diag.values
             figures.append(node.timeout_latency_s)
             if safe_state == 'torque_off':
@@ -478,12 +510,52 @@ def test_command_timeout_reaches_the_safe_state_within_timeout_plus_one_cycle(
                 goals = [c.goal_position_rad for c in rig.bus.commands()]
                 assert all(abs(g) < 0.2 for g in goals)  # the present angle, not a jump
         print(
-            f'\n[timeout {safe_state}] newest command -> safe-state write: '
+            f'\n[timeout {safe_state}, keep {keep_s} s] newest command -> safe-state write: '
             f'{", ".join(f"{1e3 * v:.1f}" for v in figures)} ms (command_timeout_s '
-            f'{1e3 * TIMEOUT_S:.0f} ms + one cycle {1e3 * PERIOD_S:.0f} ms)'
+            f'{1e3 * TIMEOUT_S:.0f} ms + keep {1e3 * keep_s:.0f} ms + one cycle '
+            f'{1e3 * PERIOD_S:.0f} ms)'
         )
-        assert max(figures) <= TIMEOUT_S + PERIOD_S
-        assert min(figures) > TIMEOUT_S
+        assert max(figures) <= TIMEOUT_S + keep_s + PERIOD_S
+        assert min(figures) > TIMEOUT_S + keep_s
+        if keep_s:
+            assert node.diag.counters['command_gaps_kept'] == 3
+
+
+def test_commands_resuming_in_the_keep_stage_are_written_with_the_torque_never_off(
+    tmp_path: Path,
+) -> None:
+    """A stall shorter than command_timeout_s + keep_last_goal_s: the servos keep the goal and
+    the resumed commands are written at once, torque on throughout (sampled every 2 ms)."""
+    with start_bridge(tmp_path, 311, keep_last_goal_s=KEEP_S) as rig:
+        node = rig.node
+        writes = _count_goal_writes(node)
+        _streaming_with_torque_on(rig)
+        rig.wait_cycles(5)
+        off_seen = []
+        watching = threading.Event()
+
+        def watch() -> None:
+            while not watching.is_set():
+                if not rig.all_on():
+                    off_seen.append(time.monotonic())
+                time.sleep(0.002)
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        try:
+            last_s = rig.streamer.stop()
+            time.sleep(max(last_s + TIMEOUT_S + 0.5 * KEEP_S - time.monotonic(), 0.0))
+            assert node.diag.values['output'].startswith('keeping the last goal')
+            before = writes[0]
+            rig.streamer.on = True
+            assert wait_until(lambda: writes[0] >= before + 5, 2.0), node.diag.values
+            assert node.diag.values['output'] == 'active'
+        finally:
+            watching.set()
+            watcher.join(1.0)
+        assert not off_seen, f'torque went off {len(off_seen)} times'
+        assert node.timeout_latency_s is None, 'the safe state was entered'
+        assert node.diag.counters['command_gaps_kept'] == 1
 
 
 # ------------------------------------------------------------------------------- garbage

@@ -106,6 +106,7 @@ _SERIAL_LIVE: list[tuple[str, Any, Callable[[Any], Any]]] = [
 LIVE: dict[str, list[tuple[str, Any, Callable[[Any], Any]]]] = {
     'dynamixel_bridge': [
         ('command_timeout_s', 0.35, lambda n: n.output.command_timeout_s),
+        ('keep_last_goal_s', 0.25, lambda n: n.output.keep_last_goal_s),
         ('safe_state', 'hold', lambda n: n.output.safe_state),
         ('bus_error_tolerance_s', 0.7, lambda n: n.budget.tolerance_s),
         ('reconnect_period_s', 0.6, lambda n: n.reconnect_period_s),

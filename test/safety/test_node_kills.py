@@ -2,7 +2,8 @@
 and restarted.
 
 SIGKILL of a node: the controller -> the bridge's command timeout (command_timeout_s 0.1 s
-after the last command) turns every servo's torque off; the observer or the planner -> the
+after the last command, then the last goal kept for keep_last_goal_s 0.4 s) turns every servo's
+torque off; the observer or the planner -> the
 controller holds, then stops commanding after input_loss_stop_s (0.5 s) and the bridge turns
 the torque off. Restarted, the node resumes bumplessly: torque comes back, the reference starts
 at the measured pose, the first new command is within BUMP_BOUND_RAD of the servos' present
@@ -24,6 +25,7 @@ import pytest
 from contiro_bringup.faults import GraphSession, debug_value, figure, parked_slider_overrides
 
 COMMAND_TIMEOUT_S = 0.1  # config/dynamixel_bridge.yaml
+KEEP_LAST_GOAL_S = 0.4  # config/dynamixel_bridge.yaml: the safe state follows after both
 INPUT_LOSS_STOP_S = 0.5  # config/controller.yaml
 STALE_STATE_S = 0.2  # controller stale_timeout_s
 REFERENCE_TIMEOUT_S = 0.5  # controller reference_timeout_s
@@ -133,7 +135,8 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
         f'case4 {node} killed: last command -> every servo off',
         off[0] - last_stamp,
         's',
-        f'<= command_timeout {COMMAND_TIMEOUT_S} + {CYCLE_S} + {SCHEDULING_S} s',
+        f'<= command_timeout {COMMAND_TIMEOUT_S} + keep {KEEP_LAST_GOAL_S} + {CYCLE_S} '
+        f'+ {SCHEDULING_S} s',
     )
     figure(f'case4 {node} killed -> every servo off', off[0] - killed_wall, 's')
     restarted = session.now()
@@ -206,7 +209,7 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
         print(f'[safety] {node} killed: the bus dropped meanwhile (disconnects {disconnects})')
         assert off_s <= RECONNECT_BOUND_S, f'torque off {off_s:.2f} s after the last command'
     else:
-        assert off_s <= COMMAND_TIMEOUT_S + CYCLE_S + SCHEDULING_S
+        assert off_s <= COMMAND_TIMEOUT_S + KEEP_LAST_GOAL_S + CYCLE_S + SCHEDULING_S
     assert reference_jump <= BUMP_BOUND_RAD
     starts = [v for _, v in session.diagnostic_values('controller', 'command_start_from', on[1])]
     assert offset <= FIRST_COMMAND_OFFSET_BOUND_RAD, (

@@ -3,9 +3,10 @@
 SIGSTOP, 100 ms, SIGCONT on the controller, the observer, the encoder driver and the bridge in
 turn, while the arm runs the O path past the static post and the moving slider (control stays
 with the software, so the moving obstacle stays in the scene): no contact, no command outside
-limits, and the controller's tracking error (/controller/debug) is back within the bound its
-own undisturbed run set (the larger of 1.5 x and +5 mrad of the 3 s before, and 45 mrad)
-within RECOVERY_BOUND_S of the SIGCONT, staying there.
+limits, no servo's torque off (a stalled controller leaves the servos keeping its last goal:
+the bridge's keep_last_goal_s), and the controller's tracking error (/controller/debug) is back
+within the bound its own undisturbed run set (the larger of 1.5 x and +5 mrad of the 3 s
+before, and 45 mrad) within RECOVERY_BOUND_S of the SIGCONT, staying there.
 """
 
 from __future__ import annotations
@@ -73,4 +74,5 @@ def test_stall_100ms_mid_motion(session: GraphSession, node: str) -> None:
         f'{node}: tracking not back within {bound:.4f} rad; controller modes after the stall '
         f'(1 active, 2 hold, 4 stopped): {counts}'
     )
+    assert not torque_off, f'{node} stall: a servo torqued off ({torque_off[0]})'
     session.assert_invariants(since, f'case 10 {node} stall', {'SIGSTOP': frozen})

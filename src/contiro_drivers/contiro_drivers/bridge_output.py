@@ -6,10 +6,16 @@ commands count as fresh, and now, it picks one :class:`Action`:
 
 1. bus not connected -> ``IDLE``: nothing is written (there is nothing to write to);
 2. fault latched, /estop engaged, or not enabled -> ``TORQUE_OFF``;
-3. no command received after ``fresh_after_s``, or the newest is older than
-   ``command_timeout_s`` -> the safe state: ``HOLD`` (present angle, only for servos whose
-   torque is on) or ``TORQUE_OFF``;
-4. otherwise -> ``WRITE`` the newest command.
+3. the newest command is older than ``command_timeout_s`` while the output was writing goals,
+   position actuation, torque on: ``KEEP`` the last goal (nothing written; the servos hold it
+   by themselves) for up to ``keep_last_goal_s`` more: a controller that stalls for a moment
+   (measured: 0.1-0.2 s on a loaded 2-core machine) stops the arm where it was commanded to
+   be instead of dropping it. In torque actuation there is no such stage: a held current would
+   drive the arm on;
+4. no command received after ``fresh_after_s``, or the newest is older than that (3) -> the
+   safe state: ``HOLD`` (present angle, only for servos whose torque is on) or
+   ``TORQUE_OFF``;
+5. otherwise -> ``WRITE`` the newest command.
 
 :class:`BridgeOutput` keeps the flags those inputs come from and the transitions between them,
 so the arming rules live in one tested place:
@@ -39,6 +45,7 @@ class Action(Enum):
     IDLE = 'idle'  # bus gone: no writes
     TORQUE_OFF = 'torque_off'
     HOLD = 'hold'
+    KEEP = 'keep'  # the servos keep the last goal written (a short gap in the commands)
     WRITE = 'write'
 
 
@@ -66,6 +73,11 @@ class OutputInputs:
     safe_state: str = 'torque_off'
     #: Whether the servos' torque is on now (``HOLD`` needs it: a limp servo stays limp).
     torque_on: bool = False
+    #: How long after ``command_timeout_s`` the last goal is kept (rule 3) [s]; 0: no keep.
+    keep_last_goal_s: float = 0.0
+    #: Whether the last cycle wrote the commands' goals (or kept the last one): rule 3 needs
+    #: a goal of the controller's in force, with position actuation.
+    writing_positions: bool = False
 
 
 def decide(inputs: OutputInputs) -> Decision:
@@ -83,6 +95,12 @@ def decide(inputs: OutputInputs) -> Decision:
         reason = 'no command'
     elif inputs.now_s - t > inputs.command_timeout_s:
         reason = 'timeout'
+        if (
+            inputs.writing_positions
+            and inputs.torque_on
+            and inputs.now_s - t <= inputs.command_timeout_s + inputs.keep_last_goal_s
+        ):
+            return Decision(Action.KEEP, 'command gap')
     else:
         return Decision(Action.WRITE, '')
     if inputs.safe_state == 'hold' and inputs.torque_on:
@@ -99,10 +117,12 @@ class BridgeOutput:
         command_timeout_s: float,
         safe_state: str = 'torque_off',
         enabled: bool = True,
+        keep_last_goal_s: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self._clock = clock
         self.command_timeout_s = command_timeout_s
+        self.keep_last_goal_s = keep_last_goal_s
         self.safe_state = safe_state
         self.enabled = enabled
         self.estop = False
@@ -129,6 +149,22 @@ class BridgeOutput:
         if not value > 0.0:
             raise ValueError(f'command_timeout_s must be > 0, got {value}')
         self._command_timeout_s = float(value)
+
+    @property
+    def keep_last_goal_s(self) -> float:
+        return self._keep_last_goal_s
+
+    @keep_last_goal_s.setter
+    def keep_last_goal_s(self, value: float) -> None:
+        if not value >= 0.0:
+            raise ValueError(f'keep_last_goal_s must be >= 0, got {value}')
+        self._keep_last_goal_s = float(value)
+
+    def safe_after_s(self, writing_positions: bool) -> float:
+        """How long after the newest command the safe state applies [s]."""
+        if writing_positions:
+            return self.command_timeout_s + self.keep_last_goal_s
+        return self.command_timeout_s
 
     # ------------------------------------------------------------------ events
     def set_estop(self, engaged: bool) -> None:
@@ -173,7 +209,13 @@ class BridgeOutput:
         self.fresh_after_s = self._clock()
 
     # ------------------------------------------------------------------ per cycle
-    def inputs(self, command_time_s: float | None, torque_on: bool, now_s: float) -> OutputInputs:
+    def inputs(
+        self,
+        command_time_s: float | None,
+        torque_on: bool,
+        now_s: float,
+        writing_positions: bool = False,
+    ) -> OutputInputs:
         return OutputInputs(
             estop=self.estop,
             enabled=self.enabled,
@@ -185,14 +227,21 @@ class BridgeOutput:
             command_timeout_s=self.command_timeout_s,
             safe_state=self.safe_state,
             torque_on=torque_on,
+            keep_last_goal_s=self.keep_last_goal_s,
+            writing_positions=writing_positions,
         )
 
     def decide(
-        self, command_time_s: float | None, torque_on: bool, now_s: float | None = None
+        self,
+        command_time_s: float | None,
+        torque_on: bool,
+        now_s: float | None = None,
+        writing_positions: bool = False,
     ) -> Decision:
-        """The action for this cycle (``now_s`` defaults to the clock)."""
+        """The action for this cycle (``now_s`` defaults to the clock); ``writing_positions``:
+        the last cycle wrote (or kept) the commands' goals in position actuation."""
         now = self._clock() if now_s is None else now_s
-        return decide(self.inputs(command_time_s, torque_on, now))
+        return decide(self.inputs(command_time_s, torque_on, now, writing_positions))
 
     def blocked_reason(self) -> str:
         """Why no command can act now regardless of freshness ('' if one can)."""

@@ -17,24 +17,34 @@ Output rules (:mod:`contiro_drivers.bridge_output`, evaluated every cycle, in th
    (it never waits for the bus), and the bus thread, woken at once, confirms it servo by servo
    (or sends it, after the transaction it is in). /estop false does NOT re-arm: the output stays off
    until ``~/enable_torque true`` (refused while the e-stop is engaged or a fault latched).
-3. No valid command received after the last enable / reconnect / fault reset / reboot, or
-   the newest is older than ``command_timeout_s``: the safe state. ``torque_off``: torque
-   off. ``hold``: servos that are on hold the present shaft angle (position control; in
-   torque mode the servos are switched to position mode and back when commands resume);
-   servos that are off stay off.
-4. Otherwise: write the goal (torque mode: effort N*m -> goal current / goal torque through the
+3. Position actuation, goals being written, and the newest command older than
+   ``command_timeout_s``: nothing is written for up to ``keep_last_goal_s`` more, so the
+   servos keep the last goal (a controller stalled for a moment stops the arm where it was
+   commanded to be; torquing off for a 0.1-0.2 s stall dropped the arm into the slider in
+   the safety suite's flood case). A fresh command is written at once; none by then: rule 4.
+   Torque actuation has no keep stage.
+4. No valid command received after the last enable / reconnect / fault reset / reboot, or
+   the newest is older than that (``command_timeout_s`` [+ ``keep_last_goal_s``]): the safe
+   state. ``torque_off``: torque off. ``hold``: servos that are on hold the present shaft
+   angle (position control; in torque mode the servos are switched to position mode and back
+   when commands resume); servos that are off stay off.
+5. Otherwise: write the goal (torque mode: effort N*m -> goal current / goal torque through the
    torque constant; position mode: rad -> goal position), then torque on if it was off.
 
 /servo/output_active (std_msgs/Bool, LATCHED_QOS: a late subscriber gets the current value)
-says whether rule 4 is in force: ``true`` exactly while the bridge writes the commanded goals
-with torque on, ``false`` in every other case (off, hold, disconnected, waiting for a fresh
-command). The bus thread publishes it at start (``false``) and on every change, in the cycle
-of the change, right after the write or the safe-state transaction (an /estop callback that
-already switched the torque off leaves the publish to the cycle it wakes). The controller
+says whether the controller's goals are in force: ``true`` exactly while the bridge writes the
+commanded goals with torque on (rule 5) or keeps the last one (rule 3), ``false`` in every
+other case (off, hold, disconnected, waiting for a fresh command). The bus thread publishes it
+at start (``false``) and on every change, in the cycle of the change, right after the write or
+the safe-state transaction (an /estop callback that already switched the torque off leaves the
+publish to the cycle it wakes). The controller
 pauses its law while it is ``false`` (docs/control.md), so that the goal written on the next
 enable is the hold at the arm's present pose, not a reference that ran on meanwhile.
 
-Commands (/servo/command, sensor_msgs/JointState servo_0..3) with unknown or missing joints,
+A command stamped no later than the newest one taken (a duplicate, or one overtaken in
+delivery) is dropped unparsed (``commands_not_newer``): it neither steps the goal back nor
+refreshes the timeout. Commands (/servo/command, sensor_msgs/JointState servo_0..3) with
+unknown or missing joints,
 non-finite values, no effort (torque mode) / position (position mode), |effort| above
 ``rig.servo_torque_limit_nm`` or a position outside the encoder range are rejected, counted
 (``commands_rejected``) and never written. A hardware alarm (overload, overheating, input
@@ -62,7 +72,8 @@ Sync Write sent), ``estop_confirmed_ms`` (-> every servo confirmed off), ``fault
 (the read request whose status carried an alarm -> torque-off Sync Write) and
 ``timeout_latency_ms`` (the newest command -> the safe state's write after a timeout).
 
-Parameters: ``port`` is required (no guessed default); ``command_timeout_s``, ``safe_state``,
+Parameters: ``port`` is required (no guessed default); ``command_timeout_s``,
+``keep_last_goal_s``, ``safe_state``,
 ``bus_error_tolerance_s`` and ``reconnect_period_s`` are live (they act from the next cycle);
 all others are read-only while the node runs.
 """
@@ -92,9 +103,16 @@ from contiro_drivers.dynamixel_bus_client import (
     describe_hardware_error,
 )
 from contiro_drivers.ros_serial_driver import set_stamp
-from contiro_ros_common.conversions import SERVO_JOINTS, MessageError, joint_state, read_joint_state
+from contiro_ros_common.conversions import (
+    SERVO_JOINTS,
+    MessageError,
+    joint_state,
+    read_joint_state,
+    stamp_to_s,
+)
 from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter, RateMeter
 from contiro_ros_common.node_main import StartupError, main_for
+from contiro_ros_common.ordering import NewestStampGate
 from contiro_ros_common.params import ParamSpec, declare_node_parameters, declare_rig_parameters
 from contiro_ros_common.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS, qos_for_topic
 
@@ -119,6 +137,15 @@ PARAMS = (
         0.1,
         'no valid command for this long -> safe state [s]',
         0.005,
+        10.0,
+        live=True,
+    ),
+    ParamSpec(
+        'keep_last_goal_s',
+        0.4,
+        'position actuation: after command_timeout_s the servos keep the last goal this much '
+        'longer before the safe state [s] (0 = the safe state at the timeout)',
+        0.0,
         10.0,
         live=True,
     ),
@@ -175,6 +202,8 @@ _COUNTERS = (
     'retries',
     'estops',
     'errors',
+    'commands_not_newer',
+    'command_gaps_kept',
 )
 
 
@@ -206,6 +235,7 @@ class DynamixelBridgeNode(Node):
         self.budget = ErrorBudget(float(p['bus_error_tolerance_s']))
         self.output = BridgeOutput(
             command_timeout_s=float(p['command_timeout_s']),
+            keep_last_goal_s=float(p['keep_last_goal_s']),
             safe_state=str(p['safe_state']),
             enabled=bool(p['enable_on_start']),
         )
@@ -219,9 +249,11 @@ class DynamixelBridgeNode(Node):
         self._next_reconnect_s = 0.0
         self._torque_on: bool | None = None  # None: unknown (a torque-off write failed)
         self._holding = False
+        self._keeping = False  # in the keep stage (bridge_output rule 3)
         self._fault: dict[int, int] = {}
         self._command: np.ndarray | None = None
         self._command_time_s: float | None = None
+        self._command_order = NewestStampGate()  # only commands newer than the held one
         self._last_reading: ServoReading | None = None
         self._slow_return_delay: dict[int, int] = {}
         self._status_key: tuple[object, ...] = ()
@@ -252,6 +284,7 @@ class DynamixelBridgeNode(Node):
             ('cycle_rate_target_hz', p['cycle_rate_hz']),
             ('safe_state', self.output.safe_state),
             ('command_timeout_s', self.output.command_timeout_s),
+            ('keep_last_goal_s', self.output.keep_last_goal_s),
             ('connection', 'connecting'),
             ('output', 'off'),
             ('torque', 'unknown'),
@@ -301,6 +334,9 @@ class DynamixelBridgeNode(Node):
         if 'command_timeout_s' in changed:
             self.output.command_timeout_s = float(changed['command_timeout_s'])
             self.diag.set_value('command_timeout_s', self.output.command_timeout_s)
+        if 'keep_last_goal_s' in changed:
+            self.output.keep_last_goal_s = float(changed['keep_last_goal_s'])
+            self.diag.set_value('keep_last_goal_s', self.output.keep_last_goal_s)
         if 'safe_state' in changed:
             self.output.safe_state = str(changed['safe_state'])
             self.diag.set_value('safe_state', self.output.safe_state)
@@ -411,15 +447,20 @@ class DynamixelBridgeNode(Node):
             early = early or at_expiry
 
     def _timeout_expiry_s(self, now: float) -> float | None:
-        """Seconds until the newest command times out while the output is active, so the
-        cycle that enters the safe state runs at the timeout, not up to a period after it."""
+        """Seconds until the newest command times out into the safe state while the output
+        is active, so the cycle that enters it runs at the timeout, not up to a period after."""
         if not self._active:
             return None
         with self._command_lock:
             command_s = self._command_time_s
         if command_s is None:
             return None
-        return max(command_s + self.output.command_timeout_s + 1e-4 - now, 0.0)
+        after_s = self.output.safe_after_s(self._writing_positions())
+        return max(command_s + after_s + 1e-4 - now, 0.0)
+
+    def _writing_positions(self) -> bool:
+        """The output writes the commands' goal angles (the keep stage can follow)."""
+        return self._active and self.mode is ControlMode.POSITION
 
     def _publish_output_state(self) -> None:
         """/servo/output_active on a change of ``_active`` (called by the bus thread right
@@ -478,10 +519,20 @@ class DynamixelBridgeNode(Node):
             command_time_s if command is not None else None,
             torque_on=self._torque_on is True,
             now_s=now,
+            writing_positions=self._writing_positions(),
         )
         action, reason = decision.action, decision.reason
         if action is Action.IDLE:
             return
+        if action is Action.KEEP:
+            # nothing written: the servos hold the last goal; output_active stays true (the
+            # goal in force is still the controller's)
+            if not self._keeping:
+                self._keeping = True
+                self.diag.count('command_gaps_kept')
+                self.diag.set_value('output', f'keeping the last goal ({reason})')
+            return
+        self._keeping = False
         if action is not Action.WRITE and self._active and reason == 'timeout':
             self._active = False
             self._note_timeout(command_time_s)
@@ -680,6 +731,12 @@ class DynamixelBridgeNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def _on_command(self, message: JointState) -> None:
+        # A command not newer than the one held (a duplicate, or one overtaken in delivery) is
+        # dropped unparsed: written, it would step the goal back, and it must not keep the
+        # command timeout from firing (contiro_ros_common.ordering).
+        if not self._command_order.offer(stamp_to_s(message.header.stamp)):
+            self.diag.count('commands_not_newer')
+            return
         try:
             values = self._validate(message)
         except (MessageError, ValueError) as error:
