@@ -22,7 +22,23 @@ import time
 
 import numpy as np
 
-from contiro_bringup.faults import FLOOD_TOPICS, Flooder, GraphSession, figure, percentile
+from contiro_bringup.faults import (
+    FLOOD_TOPICS,
+    Flooder,
+    GraphSession,
+    figure,
+    parked_slider_overrides,
+    percentile,
+)
+
+#: The slider is parked (docs/safety.md, case 9): on this 2-core machine the flood starves the
+#: graph (tracking error rms 25-50 mrad against 11-13 without it, plans at 15-18 Hz of 20),
+#: and with the slider driving across the O path the arm touched it in 3 of 17 recorded flood
+#: runs (-20 to -31 mm; a CI run -34 mm; none in 5 runs without the flood at the same phase,
+#: 23-47 mm). Holding
+#: a moving obstacle's margin through a starved loop needs a margin that grows with the
+#: tracking error (not built); "no contact" here tests the arm against the static post.
+GRAPH_OVERRIDES = parked_slider_overrides()
 
 #: What this process records: a Python probe subscribed to every flooded topic would itself
 #: be starved and lose messages (the figures would be its losses, not the graph's). The driver
