@@ -14,8 +14,8 @@ would; the CPU time of this process over the wall time is the share of one core 
 (the drain thread is included), beside the real-time factor the pacer measured and each
 sensor's frame rate. Flat-out runs: simulated seconds per wall second, emulators on (serial)
 and off (plant only). Every figure for each plant: the CC plant's numpy oracle (``numpy``),
-the compiled CC plant (``compiled``) and the MuJoCo chain (``mujoco``; the node's default is
-still ``cc``). The CPU share includes the drain thread (the drivers' reading, which in the graph
+the compiled CC plant (``compiled``) and the MuJoCo chain (``mujoco``, the node's default
+since stop 24). The CPU share includes the drain thread (the drivers' reading, which in the graph
 is in the driver processes). The CPU affinity and the load average at the start are printed
 with the figures.
 """

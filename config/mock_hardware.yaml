@@ -10,9 +10,9 @@ mock_hardware:
                                  # sim clock (reported on /diagnostics) instead of bursting
     slow_real_time_fraction: 0.8 # warn when the measured factor falls below this x the target
     publish_clock: false
-    physics: cc                  # cc: the constant-curvature plant (the controllers' own model);
-                                 # mujoco: the 12-disk chain with tendons and contacts (issue 14:
-                                 # not yet the graph's default, see docs/mock_hardware.md §7.5)
+    physics: mujoco              # mujoco: the 12-disk chain with tendons and contacts (the graph's
+                                 # default since stop 24, docs/mock_hardware.md §7.5); cc: the
+                                 # constant-curvature plant (the controllers' own model)
     flex_mode: true              # cc plant: first flexible bending mode on
     seed: 0
     truth_rate_hz: 50.0          # /mock/* ground truth; 100 Hz costs ~6 % of a core more (bench_graph)

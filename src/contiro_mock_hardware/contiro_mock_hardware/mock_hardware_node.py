@@ -109,8 +109,8 @@ PARAMS = (
     ParamSpec('publish_clock', False, 'publish /clock (run the graph on sim time)'),
     ParamSpec(
         'physics',
-        'cc',
-        'plant: cc (constant curvature) | mujoco (disk chain)',
+        'mujoco',
+        'plant: mujoco (disk chain, the default) | cc (constant curvature)',
         choices=('mujoco', 'cc'),
     ),
     ParamSpec('flex_mode', True, 'cc plant: simulate the first flexible bending mode'),
