@@ -13,9 +13,9 @@ STO-MPC runs on an anytime budget (contiro_planner.anytime): its sample count an
 shrink when solves take more than ``solve_budget_fraction`` of the period, never below
 ``min_samples``, and grow back with headroom; /planner/stats carries the budget of each solve.
 
-Rejoin: when planning resumes after a gap longer than ``rejoin_gap_s`` (no fresh state, or a
-stall), and while the servo output is off after it was on (every REJOIN_OFF_PERIOD_S) and once
-it is back, the plan approaches the task again
+Rejoin (when: contiro_planner.rejoin.RejoinPolicy): when planning resumes after a gap longer
+than ``rejoin_gap_s`` (no fresh state, or a stall), and while the servo output is off after it
+was on (every REJOIN_OFF_PERIOD_S) and once it is back, the plan approaches the task again
 from the measured pose over ``blend_s`` at the task's present phase (tasks.rejoin_reference)
 and the warm start is dropped: the arm sprang back meanwhile, and a plan aimed straight at the
 task's present point asks a catch-up that overshoots.
@@ -48,6 +48,7 @@ from contiro_planner.anytime import AnytimeBudget, AnytimeConfig
 from contiro_planner.planner import PLANNER_KINDS, ObstaclePrediction, Plan, make_planner
 from contiro_planner.problem import TabulatedReference
 from contiro_planner.receding import cylinder_as_spheres, plan_start, shift_plan
+from contiro_planner.rejoin import RejoinPolicy
 from contiro_planner.sto_mpc import StoMpc
 from contiro_planner.tasks import (
     TASK_DEFAULTS,
@@ -72,12 +73,6 @@ from contiro_ros_common.params import (
     declare_rig_parameters,
 )
 from contiro_ros_common.qos import COMMAND_QOS, DEFAULT_QOS, STATE_QOS, qos_for_topic
-
-#: while the servo output is off the plans rejoin the task this often [s] (one rejoin costs
-#: 10-20 ms); the controller re-arms onto a plan from a pose at most this old. Rejoining only
-#: once the output is back left the arm 0.03-0.048 rad past the task after a controller restart
-#: in 2 of 3 runs (0.002-0.003 rad when rejoining every plan while off)
-REJOIN_OFF_PERIOD_S = 0.25
 
 STATS_LAYOUT = (
     'solve_time_s',
@@ -322,14 +317,9 @@ class ReplannerNode(Node):
         # the task or path reference before any rejoin: a rejoin blends into this one
         self._base_reference: ShiftedReference | None = None
         self._first_state_s: float | None = None
-        # the last tick that planned or found a solve running (a gap: see rejoin_gap_s)
-        self._planning_s: float | None = None
-        # a gap, or /servo/output_active off after it was on (the arm was out of the software's
-        # hands): the plans rejoin the task while it is off and once it is back
-        self._last_rejoin_s = -math.inf
-        self._output_seen_active = False
-        self._output_active = False
-        self._rejoin_pending = False
+        # when a plan rejoins the task from the measured pose (a planning gap, or the servo
+        # output off after it was on): contiro_planner.rejoin
+        self.rejoin = RejoinPolicy(float(self.p['rejoin_gap_s']))
         self._last_plan: Plan | None = None
         self._worker: threading.Thread | None = None
         self.overruns = 0
@@ -457,13 +447,8 @@ class ReplannerNode(Node):
         plans rejoin the task from the measured pose while it is off and once it is back."""
         active = bool(message.data)
         with self._lock:
-            if active == self._output_active:
+            if not self.rejoin.set_output(active):
                 return
-            self._output_active = active
-            if active:
-                self._output_seen_active = True
-            elif self._output_seen_active:
-                self._rejoin_pending = True
         self.diagnostics.set_value('servo_output_active', str(active).lower())
 
     def _on_path(self, message: Path) -> None:
@@ -488,11 +473,9 @@ class ReplannerNode(Node):
         if state is None or now - state[0] > self.p['state_timeout_s']:
             self.diagnostics.set_status(diag.WARN, 'no fresh /arm/state: not planning')
             return
-        gap = self._planning_s is not None and now - self._planning_s > self.p['rejoin_gap_s']
-        self._planning_s = now
-        if gap:
-            with self._lock:
-                self._rejoin_pending = True
+        with self._lock:
+            self.rejoin.gap_s = float(self.p['rejoin_gap_s'])  # live
+            self.rejoin.planning(now)
         if busy:
             self.overruns += 1
             self.diagnostics.count('overruns')
@@ -502,17 +485,7 @@ class ReplannerNode(Node):
                     self._publish_reference(*shifted)
             return
         with self._lock:
-            output_on = self._output_active or not self._output_seen_active
-            # while the output is off (after it was on) the plans rejoin every
-            # REJOIN_OFF_PERIOD_S (a rejoin costs ~10-20 ms), so that the plan the controller
-            # re-arms onto starts near the pose; the first plan once it is back rejoins again
-            rejoin = self._rejoin_pending and (
-                output_on or now - self._last_rejoin_s >= REJOIN_OFF_PERIOD_S
-            )
-            if output_on:
-                self._rejoin_pending = False
-            if rejoin:
-                self._last_rejoin_s = now
+            rejoin = self.rejoin.take(now)
         self._worker = threading.Thread(target=self._solve, args=(now, state, rejoin), daemon=True)
         self._worker.start()
 
