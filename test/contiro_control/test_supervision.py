@@ -1,11 +1,12 @@
 """InputLossSupervisor: commands stop after input_loss_stop_s in an input-loss hold, resume
-(with a restart of the law) once the inputs are back. Injected clock, no ROS."""
+(with a restart of the law) once the inputs are back; OutputGate; TakeUpTimer: the take-up
+after a restart of the output, per ramp, bounded. Injected clock, no ROS."""
 
 from __future__ import annotations
 
 import pytest
 
-from contiro_control.supervision import InputLossSupervisor, OutputGate
+from contiro_control.supervision import InputLossSupervisor, OutputGate, TakeUpTimer
 
 
 class Clock:
@@ -154,3 +155,38 @@ def test_every_off_period_restarts_after_it() -> None:
         gate.set_output(True)
         assert gate_run(gate, clock, 0.02)[0] == (False, True)
         assert gate.restarts == k + 1
+
+
+def test_take_up_holds_while_the_ramp_catches_up_then_lets_the_law_run() -> None:
+    timer = TakeUpTimer(max_s=2.0)
+    assert timer.holds(0.0, primed=False, catching_up=False, ramp=0)  # waiting: hold, untimed
+    assert timer.taken_up == 0
+    assert timer.holds(0.5, primed=True, catching_up=True, ramp=1)
+    assert timer.holds(1.0, primed=True, catching_up=True, ramp=1)
+    assert not timer.holds(1.1, primed=True, catching_up=False, ramp=1)  # caught up
+    assert (timer.taken_up, timer.timed_out) == (1, 0)
+
+
+def test_each_ramp_is_timed_on_its_own() -> None:
+    """An output-off spell between two take-ups: the second ramp gets its full bound."""
+    timer = TakeUpTimer(max_s=2.0)
+    assert timer.holds(0.0, primed=True, catching_up=True, ramp=1)
+    assert timer.holds(1.9, primed=True, catching_up=True, ramp=2)  # a new ramp at 1.9 s
+    assert timer.holds(3.8, primed=True, catching_up=True, ramp=2)  # 1.9 s into it
+    assert timer.taken_up == 2
+
+
+def test_a_take_up_that_times_out_lets_the_law_run_for_the_rest_of_that_ramp() -> None:
+    timer = TakeUpTimer(max_s=2.0)
+    assert timer.holds(0.0, primed=True, catching_up=True, ramp=1)
+    assert not timer.holds(2.01, primed=True, catching_up=True, ramp=1)
+    assert timer.timed_out == 1
+    for t in (2.02, 3.0, 5.0):  # still catching up: not taken up again
+        assert not timer.holds(t, primed=True, catching_up=True, ramp=1)
+    assert timer.taken_up == 1
+    assert timer.holds(6.0, primed=True, catching_up=True, ramp=2)  # the next ramp is
+
+
+def test_take_up_bound_must_be_positive() -> None:
+    with pytest.raises(ValueError, match='max_s'):
+        TakeUpTimer(max_s=0.0)

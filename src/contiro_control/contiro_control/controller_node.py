@@ -101,7 +101,7 @@ from contiro_control.controller import (
 )
 from contiro_control.fntsmc import FntsmcController, FntsmcGains
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
-from contiro_control.supervision import InputLossSupervisor, OutputGate
+from contiro_control.supervision import InputLossSupervisor, OutputGate, TakeUpTimer
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.references import min_jerk
 from contiro_ros_common import diagnostics as diag
@@ -155,11 +155,8 @@ MODE_STOPPED = 4.0
 MODE_OUTPUT_OFF = 5.0
 #: position actuation, after a (re)start of the output: the hold command at the measured pose,
 #: ramped from the present shaft angles at command_restart_slew_rad_s (the cables' slack taken
-#: up); the law starts once the ramp has reached it (at most TAKE_UP_MAX_S)
+#: up); the law starts once the ramp has reached it (at most supervision.TAKE_UP_MAX_S)
 MODE_TAKE_UP = 6.0
-#: the longest take-up [s]: the law starts then even if the ramp is still on (a limp arm that
-#: keeps swinging moves the hold target on)
-TAKE_UP_MAX_S = 2.0
 _D = {name: i for i, name in enumerate(DEBUG_FIELDS)}
 
 _RG = RitsmcGains.conservative()
@@ -531,8 +528,7 @@ class ControllerNode(Node):
         self.gate_angles = np.zeros(4)
         self.gate_efforts = np.zeros(4)
         self.resume_without_reset = False
-        self.take_up_since_s: float | None = None  # MODE_TAKE_UP: when the ramp started
-        self.take_up_ramp = 0  # ... and which one (the limiter's ``starts``)
+        self.take_up = TakeUpTimer()  # MODE_TAKE_UP: per restart ramp of the limiter
         self.mode_stopped_reported = 0  # InputLossSupervisor.stops already logged
         self.lost_reported = ''
         self.lost_message = ''
@@ -1104,27 +1100,20 @@ class ControllerNode(Node):
     def _take_up_cycle(self, now: float) -> bool:
         """Position actuation after a (re)start of the output: while the slew limiter ramps
         from the present shaft angles (slack cables after a torque-off), command the hold at the
-        measured pose and do not step the law; True while this lasts.
-
-        Stepping the law meanwhile winds it up: its torque does not reach the arm while the
-        cables are slack, so the disturbance observer and the surface integral grow, and the
-        arm overshoots once the cables are taut (measured: 0.1-0.17 rad past the O path after
-        a planner restart). The law then starts at the measured state with the bumpless blend.
+        measured pose and do not step the law; True while this lasts (supervision.TakeUpTimer:
+        why, and the bound). The law then starts at the measured state with the bumpless blend.
         """
-        limiter = self.limiter
-        if self.actuation == 'torque' or (limiter.primed and not limiter.catching_up):
-            self.take_up_since_s = None
+        if self.actuation == 'torque':
             return False
-        if limiter.primed:  # (not before: the start may wait for the present angles)
-            # timed per ramp: an output-off spell between two take-ups restarts the ramp
-            if self.take_up_since_s is None or self.take_up_ramp != limiter.starts:
-                self.take_up_since_s = now
-                self.take_up_ramp = limiter.starts
-                self.diagnostics.count('take_ups')
-            elif now - self.take_up_since_s > TAKE_UP_MAX_S:
-                self.diagnostics.count('take_ups_timed_out')
-                self.take_up_since_s = None
-                return False
+        limiter, timer = self.limiter, self.take_up
+        started, timed_out = timer.taken_up, timer.timed_out
+        holds = timer.holds(now, limiter.primed, limiter.catching_up, limiter.starts)
+        if timer.taken_up != started:
+            self.diagnostics.count('take_ups')
+        if timer.timed_out != timed_out:
+            self.diagnostics.count('take_ups_timed_out')
+        if not holds:
+            return False
         self._hold_measured_pose()
         self._publish_command(self.gate_angles, 'position')
         self.mode = MODE_TAKE_UP

@@ -24,7 +24,13 @@ A second, independent gate, :class:`OutputGate`, follows the servo bridge's
 latched, bus lost, waiting for fresh commands), the controller holds the current measured pose
 without running its law, and restarts from the measured state when the output comes back.
 
-ROS-free; the time comes from the injected ``clock`` (seconds, any monotonic origin).
+A third, :class:`TakeUpTimer`, times the take-up after a (re)start of the output in position
+actuation: while the command limiter's restart ramp runs from the present shaft angles (slack
+cables after a torque-off), the controller holds the measured pose and does not step its law,
+for at most ``max_s`` per ramp.
+
+ROS-free; the time comes from the injected ``clock`` (seconds, any monotonic origin), or, for
+:class:`TakeUpTimer`, with each call.
 """
 
 from __future__ import annotations
@@ -35,10 +41,12 @@ from dataclasses import dataclass
 
 __all__ = [
     'INPUT_LOSS_REASONS',
+    'TAKE_UP_MAX_S',
     'InputLossDecision',
     'InputLossSupervisor',
     'OutputGate',
     'OutputGateDecision',
+    'TakeUpTimer',
 ]
 
 #: Safe-hold reasons that mean an input is lost, and the topic it is lost on.
@@ -226,3 +234,56 @@ class OutputGate:
             self.restarts += 1
             return _REOPEN
         return _OPEN
+
+
+#: the longest take-up [s]: the law starts then even if the ramp is still on (a limp arm that
+#: keeps swinging moves the hold target on)
+TAKE_UP_MAX_S = 2.0
+
+
+class TakeUpTimer:
+    """Whether a control cycle takes up slack (holds the measured pose, law not stepped) after
+    a (re)start of the output in position actuation.
+
+    Stepping the law while the cables are slack winds it up: its torque does not reach the
+    arm, so the disturbance observer and the surface integral grow, and the arm overshoots once
+    the cables are taut (measured: 0.1-0.17 rad past the O path after a planner restart). Each
+    ramp of the command limiter (``ramp``: its start count) is timed on its own: an output-off
+    spell between two take-ups starts the next one over. A ramp that has not caught up after
+    ``max_s`` lets the law run for the rest of that ramp (it is not taken up again).
+    """
+
+    __slots__ = ('_ramp', '_since_s', '_timed_out_ramp', 'max_s', 'taken_up', 'timed_out')
+
+    def __init__(self, max_s: float = TAKE_UP_MAX_S) -> None:
+        if not max_s > 0.0:
+            raise ValueError(f'max_s must be > 0, got {max_s}')
+        self.max_s = max_s
+        self._ramp: int | None = None
+        self._since_s: float | None = None
+        self._timed_out_ramp: int | None = None
+        self.taken_up = 0  # take-ups started
+        self.timed_out = 0  # take-ups ended by max_s
+
+    def holds(self, now_s: float, primed: bool, catching_up: bool, ramp: int) -> bool:
+        """True while this cycle takes up slack. ``primed``: the limiter has started (before,
+        the start may still wait for the present angles: hold, untimed); ``catching_up``: its
+        restart ramp is still on."""
+        if primed and not catching_up:
+            self._since_s = None
+            return False
+        if not primed:
+            return True
+        if ramp == self._timed_out_ramp:
+            return False
+        if self._since_s is None or ramp != self._ramp:
+            self._since_s = now_s
+            self._ramp = ramp
+            self.taken_up += 1
+            return True
+        if now_s - self._since_s > self.max_s:
+            self._timed_out_ramp = ramp
+            self._since_s = None
+            self.timed_out += 1
+            return False
+        return True
