@@ -379,6 +379,9 @@ class ReplannerNode(Node):
                 self.planner.retune(**planner_changes)
             if self.budget is not None and any(n in changed for n in BUDGET_PARAMS):
                 self.budget.reconfigure(self._budget_config(self.p))
+        if 'rejoin_gap_s' in changed:
+            with self._lock:
+                self.rejoin.gap_s = float(changed['rejoin_gap_s'])
         if 'replan_rate_hz' in changed:
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(1.0 / self.p['replan_rate_hz'], self._tick)
@@ -474,7 +477,6 @@ class ReplannerNode(Node):
             self.diagnostics.set_status(diag.WARN, 'no fresh /arm/state: not planning')
             return
         with self._lock:
-            self.rejoin.gap_s = float(self.p['rejoin_gap_s'])  # live
             self.rejoin.planning(now)
         if busy:
             self.overruns += 1
