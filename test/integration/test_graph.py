@@ -9,11 +9,15 @@ static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutd
   best-effort streams lose samples when the graph is starved;
 - the acceptance bounds of issue 12, with the whole graph and the recorder pinned to ONE core
   (a 2x margin for a slower 2-core computer): no contact with either obstacle, tip RMSE
-  against the plan <= 10 mm and peak lateral vibration <= 2 g; and on the O path beside two
-  busy-loop processes (each in a session of its own, like programs started from another
-  terminal) with the vibration bound at 3 g (one CI run of it peaked at 2.32 g). The
-  paper reports 2.35 mm on its rig (the mock has what the paper's controller does not model:
-  the MX-64 position loop, cable stretch, the first flexible mode);
+  against the plan <= 10 mm and peak lateral vibration <= 2 g; and on the O path, on the
+  whole machine, beside two busy-loop processes (each in a session of its own, like programs
+  started from another terminal) with the vibration bound at 3 g (one CI run of it peaked at
+  2.32 g). The busy run is not pinned: pinned to one core beside two loops, what the graph
+  gets depends on where the kernel's load balancer puts the loops (a loop on the graph's core
+  leaves it half a core: measured there, the mock's sim clock fell to 0.75 x real time and
+  /tip/imu to 56 Hz; a CI run hit it), which tests the balancer, not the graph. The paper
+  reports 2.35 mm on its rig (the mock has what the paper's controller does not model: the
+  MX-64 position loop, cable stretch, the first flexible mode);
 - the sensor-to-command latency (command stamp minus the stamp of the newest /arm/state the
   recorder had when the command arrived) is measured and printed; its targets live in
   bench/bench_graph.py, not here.
@@ -88,8 +92,9 @@ def _run_and_summarize(tmp_path: Path, task_kind: str, cpus: set[int] | None, bu
 def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops: int) -> None:
     from contiro_bringup.bag import read_messages
 
+    cpus = None if busy_loops else PINNED_CPUS
     bag, counts, codes, leftovers, logs, series, summary = _run_and_summarize(
-        tmp_path, task_kind, PINNED_CPUS, busy_loops
+        tmp_path, task_kind, cpus, busy_loops
     )
     assert not leftovers, f'processes left behind: {leftovers}'
     assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n{logs}'
