@@ -55,7 +55,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from contiro_perception import kernels as pk
 from contiro_perception.arm_state import ArmStateEstimator
-from contiro_perception.obstacle_estimator import CHI2_3DOF_99_99, make_estimator
+from contiro_perception.obstacle_estimator import (
+    CHI2_3DOF_99_99,
+    estimator_tuning,
+    make_estimator,
+)
 from contiro_perception.obstacle_measurement import (
     RailLine,
     SonarMount,
@@ -543,26 +547,8 @@ class ObserverNode(Node):
     # ------------------------------------------------------------------ live parameters
     def _estimator_tuning(self, p: dict[str, Any], static: bool) -> dict[str, Any]:
         """Keyword arguments of the estimator of a static / dynamic obstacle (the tuning part,
-        which ``retune`` accepts too)."""
-        common: dict[str, Any] = {
-            'gate_chi2': p['gate_chi2'],
-            'max_consecutive_rejections': p['max_consecutive_rejections'],
-            'initial_velocity_std_m_s': p['initial_velocity_std_m_s'],
-            'max_coast_s': p['max_coast_s'],
-            'default_variance_m2': float(p['camera.noise_m']) ** 2,
-        }
-        prefix = 'static_' if static else ''
-        if self.kind == 'kalman':
-            common['accel_psd_m2_s3'] = p[f'kalman.{prefix}accel_psd_m2_s3']
-        else:
-            common['accel_psd_m2_s3'] = p['coast_accel_psd_m2_s3']
-            common['residual_tau_s'] = p['residual_tau_s']
-            common['velocity_std_floor_m_s'] = p['velocity_std_floor_m_s']
-            if self.kind == 'super_twisting':
-                common['lipschitz_bound_m_s2'] = p[f'super_twisting.{prefix}lipschitz_bound_m_s2']
-            else:
-                common['cutoff_hz'] = p[f'finite_difference.{prefix}cutoff_hz']
-        return common
+        which ``retune`` accepts too): ``obstacle_estimator.estimator_tuning``."""
+        return estimator_tuning(self.kind, p, static)
 
     @staticmethod
     def _arm_tuning(p: dict[str, Any]) -> dict[str, Any]:

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple, Protocol, runtime_checkable
 
@@ -729,3 +730,29 @@ def make_estimator(kind: EstimatorKind, **params: Any) -> BaseObstacleEstimator:
         f"unknown estimator kind {kind!r}; expected 'super_twisting', 'kalman' or "
         "'finite_difference'"
     )
+
+
+def estimator_tuning(kind: EstimatorKind, p: Mapping[str, Any], static: bool) -> dict[str, Any]:
+    """Keyword arguments of ``make_estimator(kind, ...)`` for a static or dynamic obstacle,
+    from observer parameters ``p`` (config/observer.yaml's names, flattened: ``gate_chi2``,
+    ``super_twisting.lipschitz_bound_m_s2``, ``camera.noise_m``, ...). The tuning part, which
+    ``retune`` accepts too; the observer node and the ROS-free pipeline both build from it."""
+    common: dict[str, Any] = {
+        'gate_chi2': p['gate_chi2'],
+        'max_consecutive_rejections': p['max_consecutive_rejections'],
+        'initial_velocity_std_m_s': p['initial_velocity_std_m_s'],
+        'max_coast_s': p['max_coast_s'],
+        'default_variance_m2': float(p['camera.noise_m']) ** 2,
+    }
+    prefix = 'static_' if static else ''
+    if kind == 'kalman':
+        common['accel_psd_m2_s3'] = p[f'kalman.{prefix}accel_psd_m2_s3']
+    else:
+        common['accel_psd_m2_s3'] = p['coast_accel_psd_m2_s3']
+        common['residual_tau_s'] = p['residual_tau_s']
+        common['velocity_std_floor_m_s'] = p['velocity_std_floor_m_s']
+        if kind == 'super_twisting':
+            common['lipschitz_bound_m_s2'] = p[f'super_twisting.{prefix}lipschitz_bound_m_s2']
+        else:
+            common['cutoff_hz'] = p[f'finite_difference.{prefix}cutoff_hz']
+    return common

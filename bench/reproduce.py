@@ -1,0 +1,307 @@
+"""The paper's Tables 1-2 in closed loop with the planners' compute time charged (issue 15).
+
+    .venv/bin/python bench/reproduce.py                    # 10 seeds, O and V, both plants,
+                                                           # both charges (~1.5 h here)
+    .venv/bin/python bench/reproduce.py --quick            # 2 seeds, 8 s, O, both plants
+    .venv/bin/python bench/reproduce.py --seeds 3 --tasks o --physics cc --charges iterations
+
+Each cell is one planning pipeline (STO-MPC, GO-MPC or APF-MPC with config/replanner.yaml's
+settings), through the same ADO-RITSMC controller, on one of the mock's plants (``cc``: the
+constant-curvature model, ``mujoco``: the disk chain), on the O or V task with the post and
+the slider of config/mock_hardware.yaml (``contiro_bringup.pipeline``: a plan takes effect only
+after its solve time; an overrun keeps the previous plan). ``--charges``: ``measured`` charges
+each solve's wall time on this machine, ``iterations`` the solve's iteration count times a
+fixed cost per iteration of the planner (``pipeline.ITERATION_COST_S``), which makes a run
+repeat to the digit for a seed.
+
+Writes ``OUT/reproduction.md`` (each table beside the paper's, mean and 95 % interval over the
+seeds), ``OUT/results.json`` (every run's figures), ``OUT/manifest.json`` (arguments, git
+revision, machine, package versions) and ``OUT/tip_paths_<task>_<physics>.png`` (seed 0);
+``OUT`` defaults to ``runs/reproduce-<UTC time>``. Progress goes to stderr.
+"""
+
+from __future__ import annotations
+
+import os
+
+# single-threaded BLAS: the planners' GEMMs are tiny, and solve times then do not depend on
+# how many cores the machine has
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+os.environ.setdefault('OMP_NUM_THREADS', '1')
+
+import argparse
+import datetime
+import importlib.metadata
+import json
+import math
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from contiro_bringup.pipeline import (
+    CHARGES,
+    ITERATION_COST_S,
+    PHYSICS,
+    PipelineConfig,
+    PipelineResult,
+    run_pipeline,
+)
+from contiro_model.rig import load_rig
+from contiro_planner.planner import PLANNER_KINDS
+
+REPO = Path(__file__).resolve().parents[1]
+LABELS = {'sto_mpc': 'STO-MPC', 'go_mpc': 'GO-MPC', 'apf_mpc': 'APF-MPC'}
+#: The paper's Table 2 (tip tracking RMSE / MAE / MaxAE [mm]) and Table 1 (peak computation
+#: time [s]), on its rig.
+PAPER_TABLE2_MM = {
+    'sto_mpc': (2.35, 1.87, 5.62),
+    'go_mpc': (2.89, 2.31, 6.45),
+    'apf_mpc': (3.72, 2.98, 8.13),
+}
+PAPER_TABLE1_PEAK_S = {'sto_mpc': 0.13, 'go_mpc': 0.14, 'apf_mpc': 0.17}
+PACKAGES = ('numpy', 'scipy', 'numba', 'casadi', 'mujoco')
+
+
+def interval(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % Student-t interval (nan for one value)."""
+    from scipy import stats
+
+    x = np.asarray(values, dtype=np.float64)
+    mean = float(np.mean(x))
+    if x.size < 2:
+        return mean, math.nan
+    half = float(stats.t.ppf(0.975, x.size - 1) * np.std(x, ddof=1) / math.sqrt(x.size))
+    return mean, half
+
+
+def fmt(values: Sequence[float], digits: int = 1) -> str:
+    mean, half = interval(values)
+    if math.isnan(half):
+        return f'{mean:.{digits}f}'
+    return f'{mean:.{digits}f} ± {half:.{digits}f}'
+
+
+def manifest(args: argparse.Namespace) -> dict[str, Any]:
+    def git(*command: str) -> str:
+        try:
+            return subprocess.run(
+                ['git', *command], cwd=REPO, capture_output=True, text=True, check=True
+            ).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return 'unknown'
+
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = 'not installed'
+    return {
+        'command': [sys.executable, *sys.argv],
+        'arguments': vars(args),
+        'git_revision': git('rev-parse', 'HEAD'),
+        'git_dirty': bool(git('status', '--porcelain', '--untracked-files=no')),
+        'machine': {
+            'platform': platform.platform(),
+            'processor': platform.processor() or platform.machine(),
+            'cpus': os.cpu_count(),
+            'python': platform.python_version(),
+        },
+        'packages': versions,
+        'iteration_cost_s': dict(ITERATION_COST_S),
+        'started_utc': datetime.datetime.now(datetime.UTC).isoformat(timespec='seconds'),
+    }
+
+
+def table(results: list[PipelineResult], physics: str, task: str, charge: str) -> list[str]:
+    """One markdown table: the planners of a (physics, task, charge) cell set."""
+    lines = [
+        f'### {task.upper()} path, {physics} plant, compute charged: {charge}',
+        '',
+        '| pipeline | tip vs plan RMSE / MAE / MaxAE [mm] | paper (Table 2) | tip vs task '
+        'RMSE [mm] | min clearance [mm] | contact steps | solve p50 / p99 / peak [ms] | '
+        'paper peak (Table 1) | plans / overruns / infeasible |',
+        '|---|---|---|---|---|---|---|---|---|',
+    ]
+    for kind in PLANNER_KINDS:
+        rows = [
+            r.figures()
+            for r in results
+            if (r.config.planner, r.config.physics, r.config.task, r.config.charge)
+            == (kind, physics, task, charge)
+        ]
+        if not rows:
+            continue
+
+        def col(name: str, digits: int = 1, rows: list[dict[str, float]] = rows) -> str:
+            return fmt([r[name] for r in rows], digits)
+
+        paper = PAPER_TABLE2_MM[kind]
+        lines.append(
+            f'| {LABELS[kind]} | {col("plan_rmse_mm")} / {col("plan_mae_mm")} / '
+            f'{col("plan_max_mm")} | {paper[0]} / {paper[1]} / {paper[2]} | '
+            f'{col("task_rmse_mm")} | {col("min_clearance_mm")} | {col("contact_steps", 0)} | '
+            f'{col("solve_p50_ms", 2)} / {col("solve_p99_ms", 1)} / {col("solve_max_ms", 1)} | '
+            f'{1e3 * PAPER_TABLE1_PEAK_S[kind]:.0f} ms | {col("plans", 0)} / '
+            f'{col("overruns", 0)} / {col("infeasible_plans", 0)} |'
+        )
+    return [*lines, '']
+
+
+def plot_paths(results: list[PipelineResult], physics: str, task: str, out: Path) -> Path | None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    chosen = [
+        r
+        for r in results
+        if (r.config.physics, r.config.task, r.config.seed) == (physics, task, 0)
+        and r.config.charge == results[0].config.charge
+    ]
+    if not chosen:
+        return None
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    ax.plot(*chosen[0].task_tip_m[:, :2].T, 'k--', lw=1, label='task')
+    for r in chosen:
+        ax.plot(*r.tip_m[:, :2].T, lw=1.2, label=f'{LABELS[r.config.planner]} tip')
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_aspect('equal')
+    ax.set_title(f'{task.upper()} path, {physics} plant, seed 0 ({chosen[0].config.charge})')
+    ax.legend(fontsize=8)
+    path = out / f'tip_paths_{task}_{physics}.png'
+    fig.savefig(path, dpi=110, bbox_inches='tight')
+    plt.close(fig)
+    return path
+
+
+def report(results: list[PipelineResult], args: argparse.Namespace, info: dict[str, Any]) -> str:
+    lines = [
+        '# Tables 1-2 in closed loop, compute time charged',
+        '',
+        f'Command: `{" ".join(info["command"])}` at {info["git_revision"][:12]}'
+        f'{" (uncommitted changes)" if info["git_dirty"] else ""}, {info["started_utc"]}, '
+        f'{info["machine"]["cpus"]} CPUs ({info["machine"]["platform"]}).',
+        f'Seeds 0-{args.seeds - 1} ({args.seeds}), {args.seconds:g} s per run. Each figure is '
+        'the mean over the seeds ± the half-width of its 95 % interval (Student t). A plan takes '
+        'effect only after its solve time; an overrun keeps the previous plan '
+        '(`contiro_bringup.pipeline`). Charge per iteration (`iterations`): '
+        + ', '.join(f'{LABELS[k]} {1e3 * v:g} ms' for k, v in ITERATION_COST_S.items())
+        + '.',
+        '',
+    ]
+    for physics in args.physics:
+        for task in args.tasks:
+            for charge in args.charges:
+                lines += table(results, physics, task, charge)
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--quick', action='store_true', help='2 seeds, 8 s, O path only')
+    parser.add_argument('--seeds', type=int, default=None)
+    parser.add_argument('--seconds', type=float, default=None, help='sim time per run [s]')
+    parser.add_argument('--tasks', default=None, help="comma list of 'o', 'v'")
+    parser.add_argument('--physics', default='cc,mujoco', help='comma list of cc, mujoco')
+    parser.add_argument('--charges', default='measured,iterations', help='comma list')
+    parser.add_argument('--planners', default=','.join(PLANNER_KINDS))
+    parser.add_argument('--out', type=Path, default=None)
+    args = parser.parse_args(argv)
+    args.seeds = args.seeds if args.seeds is not None else (2 if args.quick else 10)
+    args.seconds = args.seconds if args.seconds is not None else (8.0 if args.quick else 24.0)
+    args.tasks = (args.tasks or ('o' if args.quick else 'o,v')).split(',')
+    args.physics = args.physics.split(',')
+    args.charges = args.charges.split(',')
+    args.planners = args.planners.split(',')
+    for name, values, allowed in (
+        ('--tasks', args.tasks, ('o', 'v')),
+        ('--physics', args.physics, PHYSICS),
+        ('--charges', args.charges, CHARGES),
+        ('--planners', args.planners, PLANNER_KINDS),
+    ):
+        bad = [v for v in values if v not in allowed]
+        if bad:
+            parser.error(f'{name}: {bad} not in {allowed}')
+    if args.seeds < 1 or not args.seconds > 0.0:
+        parser.error('--seeds must be >= 1 and --seconds > 0')
+    stamp = datetime.datetime.now(datetime.UTC).strftime('%Y%m%dT%H%M%SZ')
+    out = args.out or REPO / 'runs' / f'reproduce-{stamp}'
+    out.mkdir(parents=True, exist_ok=True)
+    info = manifest(args)
+    info['arguments']['out'] = str(out)
+
+    configs = [
+        PipelineConfig(
+            planner=planner,
+            physics=physics,
+            task=task,
+            charge=charge,
+            seed=seed,
+            duration_s=args.seconds,
+        )
+        for physics in args.physics
+        for task in args.tasks
+        for charge in args.charges
+        for planner in args.planners
+        for seed in range(args.seeds)
+    ]
+    rig = load_rig()
+    results: list[PipelineResult] = []
+    began = time.monotonic()
+    for index, config in enumerate(configs, 1):
+        result = run_pipeline(config, rig)
+        results.append(result)
+        elapsed = time.monotonic() - began
+        remaining = elapsed / index * (len(configs) - index)
+        figures = result.figures()
+        print(
+            f'[{index}/{len(configs)}] {config.planner} {config.physics} {config.task} '
+            f'{config.charge} seed {config.seed}: plan RMSE {figures["plan_rmse_mm"]:.2f} mm, '
+            f'solve p99 {figures["solve_p99_ms"]:.1f} ms ({elapsed:.0f} s, ~{remaining:.0f} s '
+            'left)',
+            file=sys.stderr,
+            flush=True,
+        )
+    text = report(results, args, info)
+    figures_paths = [
+        plot_paths([r for r in results if r.config.charge == charge], physics, task, out)
+        for physics in args.physics
+        for task in args.tasks
+        for charge in args.charges[:1]
+    ]
+    text += '\n' + '\n'.join(f'![tip paths]({p.name})' for p in figures_paths if p) + '\n'
+    (out / 'reproduction.md').write_text(text, encoding='utf-8')
+    (out / 'manifest.json').write_text(json.dumps(info, indent=2), encoding='utf-8')
+    (out / 'results.json').write_text(
+        json.dumps(
+            [
+                {
+                    'planner': r.config.planner,
+                    'physics': r.config.physics,
+                    'task': r.config.task,
+                    'charge': r.config.charge,
+                    'seed': r.config.seed,
+                    **r.figures(),
+                }
+                for r in results
+            ],
+            indent=2,
+        ),
+        encoding='utf-8',
+    )
+    print(text)
+    print(f'written: {out}', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,141 @@
+"""The ROS-free planning pipeline of the Tables 1-2 reproduction (contiro_bringup.pipeline) and
+its report (bench/reproduce.py): compute time is charged, an overrun keeps the previous plan, a
+run with the iteration charge repeats exactly, bad settings are refused."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from contiro_bringup.pipeline import ITERATION_COST_S, PipelineConfig, _errors, run_pipeline
+from contiro_perception.obstacle_estimator import estimator_tuning, make_estimator
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize(
+    ('field', 'value'),
+    [
+        ('planner', 'rrt'),
+        ('controller', 'pid'),
+        ('physics', 'ode'),
+        ('charge', 'free'),
+        ('task', 's'),
+        ('duration_s', 0.0),
+        ('duration_s', math.nan),
+        ('control_rate_hz', -100.0),
+        ('start_s', -1.0),
+    ],
+)
+def test_invalid_settings_are_refused(field: str, value: object) -> None:
+    with pytest.raises(ValueError, match=field):
+        PipelineConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_iteration_charge_needs_a_cost_for_the_planner() -> None:
+    with pytest.raises(ValueError, match='iteration_cost_s'):
+        PipelineConfig(planner='go_mpc', charge='iterations', iteration_cost_s={'sto_mpc': 1e-3})
+    with pytest.raises(ValueError, match='iteration_cost_s'):
+        PipelineConfig(charge='iterations', iteration_cost_s={'sto_mpc': math.inf})
+
+
+def test_errors_are_the_rmse_mae_and_max_of_the_distance() -> None:
+    a = np.zeros((4, 3))
+    b = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 2.0]])
+    rmse, mae, worst = _errors(a, b)
+    assert rmse == pytest.approx(math.sqrt((25 + 0 + 1 + 4) / 4))
+    assert mae == pytest.approx((5 + 0 + 1 + 2) / 4)
+    assert worst == 5.0
+
+
+def _sto(seconds: float, seed: int = 0, cost_s: float | None = None) -> PipelineConfig:
+    costs = dict(ITERATION_COST_S) if cost_s is None else {'sto_mpc': cost_s}
+    return PipelineConfig(
+        planner='sto_mpc',
+        physics='cc',
+        charge='iterations',
+        seed=seed,
+        duration_s=seconds,
+        iteration_cost_s=costs,
+    )
+
+
+def test_an_iteration_charged_run_repeats_exactly() -> None:
+    first = run_pipeline(_sto(3.0, seed=3))
+    second = run_pipeline(_sto(3.0, seed=3))
+    assert first.figures() == second.figures()
+    assert np.array_equal(first.tip_m, second.tip_m)
+    assert np.array_equal(first.plan_tip_m, second.plan_tip_m)
+    other = run_pipeline(_sto(3.0, seed=4))  # the seed reaches the camera noise and sampling
+    assert not np.array_equal(first.tip_m, other.tip_m)
+
+
+def test_a_solve_longer_than_the_period_costs_the_ticks_it_overlaps() -> None:
+    # 120 ms per plan at a 50 ms period: each plan covers its tick and the next two
+    slow = run_pipeline(_sto(3.0, cost_s=0.12))
+    assert np.all(slow.charged_s == 0.12)
+    ticks = slow.plans + slow.overruns
+    assert abs(slow.overruns - 2 * slow.plans) <= 2, (slow.plans, slow.overruns)
+    fast = run_pipeline(_sto(3.0, cost_s=0.0005))
+    assert fast.overruns == 0
+    assert fast.plans == ticks
+
+
+def test_a_plan_that_never_finishes_never_reaches_the_controller() -> None:
+    never = run_pipeline(_sto(2.0, cost_s=100.0))
+    assert never.plans == 1  # every later tick is an overrun
+    assert never.overruns > 0
+    # the controller's reference stayed the start pose the whole run
+    assert np.ptp(never.plan_tip_m, axis=0).max() == 0.0
+    served = run_pipeline(_sto(2.0))
+    assert np.ptp(served.plan_tip_m, axis=0).max() > 0.01  # the task moved the reference
+
+
+def test_estimator_tuning_picks_the_static_or_dynamic_values() -> None:
+    from contiro_model.rig import read_ros_params_yaml
+
+    p = read_ros_params_yaml(REPO / 'config' / 'observer.yaml')
+    static = estimator_tuning('kalman', p, static=True)
+    dynamic = estimator_tuning('kalman', p, static=False)
+    assert static['accel_psd_m2_s3'] == p['kalman.static_accel_psd_m2_s3']
+    assert dynamic['accel_psd_m2_s3'] == p['kalman.accel_psd_m2_s3']
+    sto = estimator_tuning('super_twisting', p, static=False)
+    assert sto['lipschitz_bound_m_s2'] == p['super_twisting.lipschitz_bound_m_s2']
+    assert sto['default_variance_m2'] == pytest.approx(p['camera.noise_m'] ** 2)
+    fd = estimator_tuning('finite_difference', p, static=True)
+    assert fd['cutoff_hz'] == p['finite_difference.static_cutoff_hz']
+    for kind, tuning in (('kalman', static), ('super_twisting', sto), ('finite_difference', fd)):
+        make_estimator(kind, **tuning)  # type: ignore[arg-type]  # every key is accepted
+
+
+@pytest.mark.slow
+def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
+    spec = importlib.util.spec_from_file_location('reproduce', REPO / 'bench' / 'reproduce.py')
+    assert spec is not None and spec.loader is not None
+    reproduce = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reproduce)
+    code = reproduce.main(
+        [
+            '--seeds', '2', '--seconds', '3', '--tasks', 'o', '--physics', 'cc',
+            '--charges', 'iterations', '--out', str(tmp_path),
+        ]
+    )  # fmt: skip
+    assert code == 0
+    text = (tmp_path / 'reproduction.md').read_text()
+    for label in ('STO-MPC', 'GO-MPC', 'APF-MPC'):
+        assert f'| {label} |' in text
+    assert '2.35 / 1.87 / 5.62' in text  # the paper's column
+    results = json.loads((tmp_path / 'results.json').read_text())
+    assert len(results) == 6
+    assert {r['planner'] for r in results} == {'sto_mpc', 'go_mpc', 'apf_mpc'}
+    assert all(math.isfinite(r['plan_rmse_mm']) for r in results)
+    info = json.loads((tmp_path / 'manifest.json').read_text())
+    assert info['git_revision'] and info['packages']['numpy'] != 'not installed'
+    assert (tmp_path / 'tip_paths_o_cc.png').stat().st_size > 1000
+    # the reported interval is over the two seeds
+    assert ' ± ' in text
