@@ -48,15 +48,21 @@ from contiro_bringup.pipeline import (
     CHARGES,
     ITERATION_COST_S,
     PHYSICS,
+    PIPELINES,
     PipelineConfig,
     PipelineResult,
     run_pipeline,
 )
 from contiro_model.rig import load_rig
-from contiro_planner.planner import PLANNER_KINDS
 
 REPO = Path(__file__).resolve().parents[1]
-LABELS = {'sto_mpc': 'STO-MPC', 'go_mpc': 'GO-MPC', 'apf_mpc': 'APF-MPC'}
+LABELS = {
+    'sto_mpc': 'STO-MPC',
+    'go_mpc': 'GO-MPC',
+    'apf_mpc': 'APF-MPC',
+    'go_mpc_rti': 'GO-MPC, SQP-RTI',
+    'apf_mpc_rti': 'APF-MPC, SQP-RTI',
+}
 #: The paper's Table 2 (tip tracking RMSE / MAE / MaxAE [mm]) and Table 1 (peak computation
 #: time [s]), on its rig.
 PAPER_TABLE2_MM = {
@@ -129,7 +135,7 @@ def table(results: list[PipelineResult], physics: str, task: str, charge: str) -
         'paper peak (Table 1) | plans / overruns / infeasible |',
         '|---|---|---|---|---|---|---|---|---|',
     ]
-    for kind in PLANNER_KINDS:
+    for kind in PIPELINES:
         rows = [
             r.figures()
             for r in results
@@ -142,13 +148,14 @@ def table(results: list[PipelineResult], physics: str, task: str, charge: str) -
         def col(name: str, digits: int = 1, rows: list[dict[str, float]] = rows) -> str:
             return fmt([r[name] for r in rows], digits)
 
-        paper = PAPER_TABLE2_MM[kind]
+        base = PIPELINES[kind][0]
+        paper = PAPER_TABLE2_MM[base]
         lines.append(
             f'| {LABELS[kind]} | {col("plan_rmse_mm")} / {col("plan_mae_mm")} / '
             f'{col("plan_max_mm")} | {paper[0]} / {paper[1]} / {paper[2]} | '
             f'{col("task_rmse_mm")} | {col("min_clearance_mm")} | {col("contact_steps", 0)} | '
             f'{col("solve_p50_ms", 2)} / {col("solve_p99_ms", 1)} / {col("solve_max_ms", 1)} | '
-            f'{1e3 * PAPER_TABLE1_PEAK_S[kind]:.0f} ms | {col("plans", 0)} / '
+            f'{1e3 * PAPER_TABLE1_PEAK_S[base]:.0f} ms | {col("plans", 0)} / '
             f'{col("overruns", 0)} / {col("infeasible_plans", 0)} |'
         )
     return [*lines, '']
@@ -213,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--tasks', default=None, help="comma list of 'o', 'v'")
     parser.add_argument('--physics', default='cc,mujoco', help='comma list of cc, mujoco')
     parser.add_argument('--charges', default='measured,iterations', help='comma list')
-    parser.add_argument('--planners', default=','.join(PLANNER_KINDS))
+    parser.add_argument('--planners', default=','.join(PIPELINES), help='pipelines')
     parser.add_argument('--out', type=Path, default=None)
     args = parser.parse_args(argv)
     args.seeds = args.seeds if args.seeds is not None else (2 if args.quick else 10)
@@ -226,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         ('--tasks', args.tasks, ('o', 'v')),
         ('--physics', args.physics, PHYSICS),
         ('--charges', args.charges, CHARGES),
-        ('--planners', args.planners, PLANNER_KINDS),
+        ('--planners', args.planners, tuple(PIPELINES)),
     ):
         bad = [v for v in values if v not in allowed]
         if bad:

@@ -12,7 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from contiro_bringup.pipeline import ITERATION_COST_S, PipelineConfig, _errors, run_pipeline
+from contiro_bringup.pipeline import (
+    ITERATION_COST_S,
+    PIPELINES,
+    PipelineConfig,
+    _errors,
+    run_pipeline,
+)
 from contiro_perception.obstacle_estimator import estimator_tuning, make_estimator
 
 REPO = Path(__file__).resolve().parents[2]
@@ -127,12 +133,12 @@ def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
     )  # fmt: skip
     assert code == 0
     text = (tmp_path / 'reproduction.md').read_text()
-    for label in ('STO-MPC', 'GO-MPC', 'APF-MPC'):
+    for label in ('STO-MPC', 'GO-MPC', 'APF-MPC', 'GO-MPC, SQP-RTI', 'APF-MPC, SQP-RTI'):
         assert f'| {label} |' in text
     assert '2.35 / 1.87 / 5.62' in text  # the paper's column
     results = json.loads((tmp_path / 'results.json').read_text())
-    assert len(results) == 6
-    assert {r['planner'] for r in results} == {'sto_mpc', 'go_mpc', 'apf_mpc'}
+    assert len(results) == 2 * len(PIPELINES)
+    assert {r['planner'] for r in results} == set(PIPELINES)
     assert all(math.isfinite(r['plan_rmse_mm']) for r in results)
     info = json.loads((tmp_path / 'manifest.json').read_text())
     assert info['git_revision'] and info['packages']['numpy'] != 'not installed'

@@ -25,11 +25,21 @@ def apf(rig: RigParameters) -> ApfMpc:
     return ApfMpc(ApfMpcConfig(), rig)
 
 
+@pytest.fixture(scope='module')
+def go_rti(rig: RigParameters) -> GoMpc:
+    return GoMpc(GoMpcConfig(solver='sqp_rti'), rig)
+
+
+@pytest.fixture(scope='module')
+def apf_rti(rig: RigParameters) -> ApfMpc:
+    return ApfMpc(ApfMpcConfig(solver='sqp_rti'), rig)
+
+
 def _static(point: np.ndarray) -> ObstaclePrediction:
     return ObstaclePrediction(point, np.zeros(3), 0.025, position_cov_m2=np.eye(3) * 1e-6)
 
 
-@pytest.mark.parametrize('name', ['go', 'apf'])
+@pytest.mark.parametrize('name', ['go', 'apf', 'go_rti', 'apf_rti'])
 def test_baseline_avoids_static_obstacle(
     sim: Any, rig: RigParameters, o_path: TabulatedReference, name: str, request: Any
 ) -> None:
@@ -42,12 +52,23 @@ def test_baseline_avoids_static_obstacle(
         theta = np.hypot(step.plan.u[1:, 0], step.plan.u[1:, 1])
         assert np.all(theta <= rig.max_bending_rad + 1e-6)
         assert step.true_clearance_m >= 0.01 - 1e-4  # d_safe
-        if name == 'go':
+        if name.startswith('go'):
             assert step.true_slack_m >= -1e-4  # the Gaussian margin is a hard constraint
             assert step.plan.min_margin_m >= -1e-4
     assert max(s.tip_error_m for s in log) > 0.03
-    assert log[-1].tip_error_m < 3e-3
+    # the real-time iteration takes one QP per cycle, so it closes the gap back to the path over
+    # more cycles (6.3 mm left at the end where IPOPT's plans leave < 3 mm)
+    assert log[-1].tip_error_m < (1e-2 if name.endswith('_rti') else 3e-3)
     assert all(s.plan.stats.solve_time_s > 0 for s in log)
+    if name.endswith('_rti'):  # one QP per cycle
+        assert all(s.plan.stats.iterations == 1 for s in log)
+
+
+def test_nlp_solver_settings_are_checked() -> None:
+    with pytest.raises(ValueError, match='solver'):
+        GoMpcConfig(solver='snopt')
+    with pytest.raises(ValueError, match='sqp_iterations'):
+        GoMpcConfig(solver='sqp_rti', sqp_iterations=0)
 
 
 def test_go_mpc_stops_when_infeasible(

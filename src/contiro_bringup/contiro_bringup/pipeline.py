@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,7 +58,7 @@ from contiro_model import kinematics
 from contiro_model.references import blend_from
 from contiro_model.rig import RigParameters, load_rig, read_ros_params_yaml
 from contiro_perception.obstacle_estimator import estimator_tuning, make_estimator
-from contiro_planner.planner import PLANNER_KINDS, ObstaclePrediction, Plan, Planner, make_planner
+from contiro_planner.planner import ObstaclePrediction, Plan, Planner, make_planner
 from contiro_planner.problem import TabulatedReference
 from contiro_planner.receding import cylinder_as_spheres, plan_start, shift_plan
 from contiro_planner.tasks import ShiftedReference, task_reference
@@ -70,25 +70,44 @@ __all__ = [
     'CONTROLLERS',
     'ITERATION_COST_S',
     'PHYSICS',
+    'PIPELINES',
     'PipelineConfig',
     'PipelineResult',
     'run_pipeline',
 ]
 
 CHARGES = ('measured', 'iterations')
+#: The planning pipelines: name -> (planner kind, planner parameters on top of
+#: config/replanner.yaml's). ``*_rti``: the NLP baselines on CasADi's SQP real-time iteration
+#: (one qpOASES QP per cycle, ``go_mpc.GoMpcConfig.solver``) instead of IPOPT, as they would be
+#: run in real time.
+PIPELINES: Mapping[str, tuple[str, Mapping[str, Any]]] = {
+    'sto_mpc': ('sto_mpc', {}),
+    'go_mpc': ('go_mpc', {}),
+    'apf_mpc': ('apf_mpc', {}),
+    'go_mpc_rti': ('go_mpc', {'solver': 'sqp_rti'}),
+    'apf_mpc_rti': ('apf_mpc', {'solver': 'sqp_rti'}),
+}
 CONTROLLERS = ('ado_ritsmc', 'fntsmc')
 PHYSICS = ('cc', 'mujoco')
 #: Wall time per solver iteration charged in ``charge='iterations'`` [s]: the median of
 #: solve time / iterations measured by this harness (``charge='measured'``, O path, 24 s, CC
 #: plant, seed 0) on the development machine: STO-MPC 0.98-1.54 ms per plan (one sampling
-#: iteration), GO-MPC 10.6-13.1 ms and APF-MPC 10.0-10.5 ms per IPOPT iteration, two runs.
+#: iteration), GO-MPC 10.6-13.1 ms and APF-MPC 10.0-10.5 ms per IPOPT iteration, two runs;
+#: on the SQP real-time iteration 7.2-7.4 ms (GO-MPC) and 6.2 ms (APF-MPC) per QP.
 #: Machine-independent, so such a run repeats to the digit for a seed.
-ITERATION_COST_S: Mapping[str, float] = {'sto_mpc': 1.3e-3, 'go_mpc': 11.0e-3, 'apf_mpc': 10.0e-3}
+ITERATION_COST_S: Mapping[str, float] = {
+    'sto_mpc': 1.3e-3,
+    'go_mpc': 11.0e-3,
+    'apf_mpc': 10.0e-3,
+    'go_mpc_rti': 7.3e-3,
+    'apf_mpc_rti': 6.2e-3,
+}
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """One run. Times [s], rates [Hz]; ``planner`` in PLANNER_KINDS, ``controller`` in
+    """One run. Times [s], rates [Hz]; ``planner`` a name of PIPELINES, ``controller`` in
     CONTROLLERS, ``physics`` in PHYSICS, ``charge`` in CHARGES, ``task`` 'o' or 'v'."""
 
     planner: str = 'sto_mpc'
@@ -109,7 +128,7 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         for name, value, allowed in (
-            ('planner', self.planner, PLANNER_KINDS),
+            ('planner', self.planner, tuple(PIPELINES)),
             ('controller', self.controller, CONTROLLERS),
             ('physics', self.physics, PHYSICS),
             ('charge', self.charge, CHARGES),
@@ -201,12 +220,14 @@ def _planner_from_yaml(
         params['horizon_steps'] = p['horizon_steps']
     if p['step_s'] > 0.0:
         params['step_s'] = p['step_s']
-    if config.planner == 'sto_mpc':
+    kind, pipeline_params = PIPELINES[config.planner]
+    if kind == 'sto_mpc':
         params.update(
             num_samples=p['samples'], seed=config.seed, noise_std_rad_s2=p['noise_std_rad_s2']
         )
+    params.update(pipeline_params)
     params.update(config.planner_overrides)
-    return make_planner(config.planner, rig, **params), p
+    return make_planner(kind, rig, **params), p
 
 
 def _mock_rig(config: PipelineConfig, rig: RigParameters) -> MockRig:
@@ -447,11 +468,3 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
         plan_tip_m,
         task_tip_m,
     )
-
-
-def sweep(
-    configs: Sequence[PipelineConfig], rig: RigParameters | None = None
-) -> list[PipelineResult]:
-    """:func:`run_pipeline` over ``configs``, in order."""
-    rig = rig or load_rig()
-    return [run_pipeline(c, rig) for c in configs]

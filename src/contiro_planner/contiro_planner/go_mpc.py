@@ -18,7 +18,19 @@ margins as STO-MPC (:mod:`contiro_planner.problem`):
 
 The NLP is built once (``nlpsol`` with parameters, at most ``max_obstacles`` obstacles; unused
 slots are parked far away) and re-solved each cycle, warm-started with the shifted previous
-primal and dual solution. The constant-curvature shape functions are even power series
+primal and dual solution. Solvers (``solver``), as a practitioner would run them in real time:
+
+* ``'ipopt'``: interior point to ``tolerance`` (at most ``max_iterations``);
+  ``ipopt_warm_options`` adds the warm-start settings IPOPT needs to profit from a warm start
+  (small bound pushes and a small initial barrier, so the shifted solution is not pushed back
+  into the interior);
+* ``'sqp_rti'``: CasADi's ``sqpmethod`` with qpOASES and at most ``sqp_iterations`` SQP steps
+  per cycle (1 = the real-time iteration: one QP per cycle from the shifted previous solution),
+  exact Hessian regularised to a convex QP (``eigen-clip`` breaks ``Function.stats`` in
+  CasADi 3.8.2). Its iterate is used when it passes the same
+  feasibility check as IPOPT's (margins of the evaluated trajectory), converged or not.
+
+The constant-curvature shape functions are even power series
 (degree ``_SERIES_TERMS``) in ``x = f^2 |u|^2`` so that the expressions are smooth at u = 0.
 """
 
@@ -53,7 +65,9 @@ from contiro_planner.problem import (
     validate_state,
 )
 
-__all__ = ['CasadiMpc', 'GoMpc', 'GoMpcConfig']
+__all__ = ['NLP_SOLVERS', 'CasadiMpc', 'GoMpc', 'GoMpcConfig']
+
+NLP_SOLVERS = ('ipopt', 'sqp_rti')
 
 _SERIES_TERMS = 12
 _PARKED_M = 100.0  # where unused obstacle slots sit
@@ -69,13 +83,62 @@ class GoMpcConfig(PlannerConfig):
     tolerance: float = 1e-6
     acceptable_tolerance: float = 1e-4
     constraint_tolerance_m: float = 1e-4  # accepted violation when checking the solution
+    solver: str = 'ipopt'  # 'ipopt' | 'sqp_rti'
+    ipopt_warm_options: bool = False
+    sqp_iterations: int = 1  # SQP steps per cycle of 'sqp_rti'
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.solver not in NLP_SOLVERS:
+            raise ValueError(f'solver must be one of {NLP_SOLVERS}, got {self.solver!r}')
+        if not isinstance(self.sqp_iterations, int) or self.sqp_iterations < 1:
+            raise ValueError(f'sqp_iterations must be an integer >= 1, got {self.sqp_iterations!r}')
         if not isinstance(self.max_obstacles, int) or self.max_obstacles < 1:
             raise ValueError(f'max_obstacles must be an integer >= 1, got {self.max_obstacles!r}')
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f'max_iterations must be an integer >= 1, got {self.max_iterations!r}')
+
+
+def _solver_plugin(cfg: GoMpcConfig) -> str:
+    return 'ipopt' if cfg.solver == 'ipopt' else 'sqpmethod'
+
+
+def _solver_options(cfg: GoMpcConfig) -> dict[str, Any]:
+    """``nlpsol`` options of the configured solver (see the module docstring)."""
+    if cfg.solver == 'sqp_rti':
+        return {
+            'qpsol': 'qpoases',
+            'qpsol_options': {'printLevel': 'none', 'error_on_fail': False},
+            'max_iter': cfg.sqp_iterations,
+            'convexify_strategy': 'regularize',
+            'print_header': False,
+            'print_iteration': False,
+            'print_status': False,
+            'print_time': False,
+            'error_on_fail': False,
+        }
+    options: dict[str, Any] = {
+        'ipopt.print_level': 0,
+        'print_time': False,
+        'ipopt.sb': 'yes',
+        'ipopt.max_iter': cfg.max_iterations,
+        'ipopt.tol': cfg.tolerance,
+        'ipopt.acceptable_tol': cfg.acceptable_tolerance,
+        'ipopt.warm_start_init_point': 'yes',
+        'ipopt.mu_strategy': 'adaptive',
+    }
+    if cfg.ipopt_warm_options:
+        options.update(
+            {
+                'ipopt.warm_start_bound_push': 1e-6,
+                'ipopt.warm_start_bound_frac': 1e-6,
+                'ipopt.warm_start_slack_bound_push': 1e-6,
+                'ipopt.warm_start_slack_bound_frac': 1e-6,
+                'ipopt.warm_start_mult_bound_push': 1e-6,
+                'ipopt.mu_init': 1e-4,
+            }
+        )
+    return options
 
 
 def _series(offset: int) -> list[float]:
@@ -237,17 +300,7 @@ class CasadiMpc:
             cost += cfg.tip_accel_weight_s4_per_m2 * excess**2
         p_all = ca.vertcat(*[ca.vec(s) for s in params])
         nlp = {'x': ca.vec(v), 'p': p_all, 'f': cost, 'g': ca.vertcat(*g)}
-        options: dict[str, Any] = {
-            'ipopt.print_level': 0,
-            'print_time': False,
-            'ipopt.sb': 'yes',
-            'ipopt.max_iter': cfg.max_iterations,
-            'ipopt.tol': cfg.tolerance,
-            'ipopt.acceptable_tol': cfg.acceptable_tolerance,
-            'ipopt.warm_start_init_point': 'yes',
-            'ipopt.mu_strategy': 'adaptive',
-        }
-        self._solver = ca.nlpsol(f'{self.name}_nlp', 'ipopt', nlp, options)
+        self._solver = ca.nlpsol(f'{self.name}_nlp', _solver_plugin(cfg), nlp, _solver_options(cfg))
         self._lbg = np.array(lbg)
         self._ubg = np.array(ubg)
         limit = cfg.joint_accel_limit_rad_s2
@@ -347,6 +400,10 @@ class CasadiMpc:
         status = str(stats.get('return_status', ''))
         success = bool(stats.get('success', False)) or status == 'Solved_To_Acceptable_Level'
         x = np.asarray(solution['x'], dtype=np.float64).reshape(-1)
+        if cfg.solver == 'sqp_rti':
+            # a real-time iteration stops before convergence by design: its iterate counts when
+            # it is finite and passes the feasibility check below
+            success = bool(np.all(np.isfinite(x)))
         controls = x.reshape(2, n).T
         u_traj, du_traj, ddu_traj, evaluation = evaluate_controls(
             ev, ctx, controls, continuous_eq11=True
