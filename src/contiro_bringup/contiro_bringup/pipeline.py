@@ -15,9 +15,12 @@ What the graph does, without processes or DDS, so a run is repeatable for a give
   STO-MPC's iteration count is fixed by its configuration, so its charge is constant. Ticks
   while a solve is outstanding are overruns: the controller keeps the previous plan (the node
   republishes it, which changes nothing).
-* **controller** (ADO-RITSMC or FNTSMC) at ``control_rate_hz`` on the low-passed true bending
-  state, the plan as a ``SampledReference``, servo position commands through
-  ``allocation.servo_commands`` (the controller node's position actuation path).
+* **arm state**: the observer's ``ArmStateEstimator`` (config/observer.yaml's ``arm.*``) on the
+  cable encoders' 12-bit angles at the control rate, as the graph's observer publishes
+  /arm/state; planner and controller both take its estimate.
+* **controller** (ADO-RITSMC or FNTSMC) at ``control_rate_hz`` on that estimate through the
+  node's measurement low-pass, the plan as a ``SampledReference``, servo position commands
+  through ``allocation.servo_commands`` (the controller node's position actuation path).
 * **plant**: the mock's constant-curvature plant or its MuJoCo chain, with the scene of
   config/mock_hardware.yaml (the post and the slider), stepped at its 1 ms step.
 
@@ -57,6 +60,7 @@ from contiro_mock_hardware.plant import PlantBase
 from contiro_model import kinematics
 from contiro_model.references import blend_from
 from contiro_model.rig import RigParameters, load_rig, read_ros_params_yaml
+from contiro_perception.arm_state import ArmStateEstimator, arm_tuning
 from contiro_perception.obstacle_estimator import estimator_tuning, make_estimator
 from contiro_planner.planner import ObstaclePrediction, Plan, Planner, make_planner
 from contiro_planner.problem import TabulatedReference
@@ -352,6 +356,16 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
     )
     state_filter = StateFilter('lowpass', 15.0, 1.0 / math.sqrt(2.0), config.control_rate_hz)
 
+    arm = ArmStateEstimator(rig, **arm_tuning(observer_params))
+    encoder_step_rad = 2.0 * math.pi / 2**rig.encoder_bits
+
+    def arm_state(t_s: float) -> tuple[FloatArray, FloatArray]:
+        angles = mock.encoder_angles_rad()
+        arm.update_encoder_angles(t_s, np.round(angles / encoder_step_rad) * encoder_step_rad)
+        arm.predict(t_s)
+        u, du = arm.state
+        return u.copy(), du.copy()
+
     u0 = plant.u.copy()
     task = task_reference({'task.kind': config.task}, rig)
     blended = blend_from(u0, task, float(replanner_params['blend_s']), rig)
@@ -381,6 +395,7 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
     for k in range(steps):
         t = k * dt_control
         observer.observe(t)
+        u_now, du_now = arm_state(t)
         if pending is not None and t >= pending[0]:
             shifted = shift_plan(pending[1], t)
             if shifted is not None:
@@ -393,7 +408,6 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
             if pending is not None:
                 overruns += 1
             else:
-                u_now, du_now = plant.u.copy(), plant.du.copy()
                 start_u, start_du, _ = plan_start(last_plan, t, u_now, du_now, anchor_tolerance)
                 tip_z = float(kinematics.tip_position(start_u, rig.arm_length_m)[2])
                 obstacles = observer.predictions(t, tip_z, cylinder_height)
@@ -418,7 +432,7 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
                         reference = _reference_from(shifted)
                     last_plan = plan
                     pending = None
-        u_meas, du_meas = state_filter.apply(plant.u, plant.du)
+        u_meas, du_meas = state_filter.apply(u_now, du_now)
         ur, dur, ddur = reference.sample(t)
         if k == 0:
             law.reset(u_meas, du_meas)

@@ -42,6 +42,8 @@ numpy code, the oracle of ``test/contiro_perception/test_kernels.py``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -500,3 +502,20 @@ class ArmStateEstimator:
         self._t_query_s = max(self._t_query_s, t)
         self.accepted += 1
         return True
+
+
+def arm_tuning(p: Mapping[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of :class:`ArmStateEstimator` from observer parameters ``p``
+    (config/observer.yaml's ``arm.*`` names, flattened). The observer node and the ROS-free
+    pipeline both build from it."""
+    weight = {'encoders': 1.0, 'servo': 0.0, 'blend': p['arm.encoder_weight']}[p['arm.source']]
+    r_enc = float(p['arm.encoder_pulley_radius_m'])
+    return {
+        'lipschitz_bound_rad_s2': p['arm.lipschitz_bound_rad_s2'],
+        'imu_weight': p['arm.imu_weight'],
+        'encoder_weight': weight,
+        'encoder_pulley_radius_m': r_enc if r_enc > 0.0 else None,
+        'encoder_offsets_rad': list(p['arm.encoder_offsets_rad']),
+        'max_source_age_s': p['arm.max_source_age_s'],
+        'max_coast_s': p['arm.max_coast_s'],
+    }

@@ -54,7 +54,7 @@ from sensor_msgs.msg import Imu, JointState, Range
 from visualization_msgs.msg import Marker, MarkerArray
 
 from contiro_perception import kernels as pk
-from contiro_perception.arm_state import ArmStateEstimator
+from contiro_perception.arm_state import ArmStateEstimator, arm_tuning
 from contiro_perception.obstacle_estimator import (
     CHI2_3DOF_99_99,
     estimator_tuning,
@@ -552,17 +552,7 @@ class ObserverNode(Node):
 
     @staticmethod
     def _arm_tuning(p: dict[str, Any]) -> dict[str, Any]:
-        weight = {'encoders': 1.0, 'servo': 0.0, 'blend': p['arm.encoder_weight']}[p['arm.source']]
-        r_enc = float(p['arm.encoder_pulley_radius_m'])
-        return {
-            'lipschitz_bound_rad_s2': p['arm.lipschitz_bound_rad_s2'],
-            'imu_weight': p['arm.imu_weight'],
-            'encoder_weight': weight,
-            'encoder_pulley_radius_m': r_enc if r_enc > 0.0 else None,
-            'encoder_offsets_rad': list(p['arm.encoder_offsets_rad']),
-            'max_source_age_s': p['arm.max_source_age_s'],
-            'max_coast_s': p['arm.max_coast_s'],
-        }
+        return arm_tuning(p)
 
     def _check(self, changed: dict[str, Any]) -> str | None:
         """Why a live change cannot be used, or None (nothing is applied here)."""
