@@ -1,4 +1,5 @@
-"""The paper's Tables 1-2 in closed loop with the planners' compute time charged (issue 15).
+"""The paper's Tables 1-2 in closed loop with the planners' compute time charged, and Table 4's
+disturbance suppression with the ADO on and off (issue 15).
 
     .venv/bin/python bench/reproduce.py                    # 10 seeds, O and V, both plants,
                                                            # both charges (~1.5 h here)
@@ -13,6 +14,12 @@ after its solve time; an overrun keeps the previous plan). ``--charges``: ``meas
 each solve's wall time on this machine, ``iterations`` the solve's iteration count times a
 fixed cost per iteration of the planner (``pipeline.ITERATION_COST_S``), which makes a run
 repeat to the digit for a seed.
+
+Table 4 (``--tables 4``; ``contiro_bringup.disturbance``): the arm held at a bent pose under a
+sinusoidal tip force of each ``--frequencies`` and a step, ADO-RITSMC with each observer gain of
+``--gains`` and with the ADO's compensation off, on each plant (position actuation; on the CC
+plant torque actuation too): the estimate's and the closed loop's suppression, beside the
+first-order bound of the observer and the paper's "> 90 %".
 
 Writes ``OUT/reproduction.md`` (each table beside the paper's, mean and 95 % interval over the
 seeds), ``OUT/results.json`` (every run's figures), ``OUT/manifest.json`` (arguments, git
@@ -44,6 +51,14 @@ from typing import Any
 
 import numpy as np
 
+from contiro_bringup.disturbance import (
+    DisturbanceConfig,
+    DisturbanceRun,
+    closed_loop_suppression,
+    estimate_suppression,
+    first_order_estimate_suppression,
+    run_disturbance,
+)
 from contiro_bringup.pipeline import (
     CHARGES,
     ITERATION_COST_S,
@@ -190,7 +205,96 @@ def plot_paths(results: list[PipelineResult], physics: str, task: str, out: Path
     return path
 
 
-def report(results: list[PipelineResult], args: argparse.Namespace, info: dict[str, Any]) -> str:
+def ado_grid(
+    physics_list: Sequence[str], frequencies: Sequence[float], gains: Sequence[float]
+) -> list[dict[str, Any]]:
+    """Table 4's cells: per plant, actuation, disturbance and gain the two suppressions."""
+    rig = load_rig()
+    cells: list[dict[str, Any]] = []
+    setups = [
+        (p, a) for p in physics_list for a in ('position', 'torque') if p == 'cc' or a == 'position'
+    ]
+    for physics, actuation in setups:
+
+        def run(setup: tuple[str, str] = (physics, actuation), **kw: Any) -> DisturbanceRun:
+            config = DisturbanceConfig(physics=setup[0], actuation=setup[1], **kw)
+            return run_disturbance(config, rig)
+
+        quiet_off = run(kind='none', lambda_a=0.0)
+        quiet_on = {g: run(kind='none', observer_gain_per_s=g) for g in gains}
+        disturbances = [('sine', f) for f in frequencies] + [('step', 0.0)]
+        for kind, f in disturbances:
+            extra = {'frequency_hz': f} if kind == 'sine' else {}
+            off = run(kind=kind, lambda_a=0.0, **extra)
+            for g in gains:
+                on = run(kind=kind, observer_gain_per_s=g, **extra)
+                closed, d_on, d_off = closed_loop_suppression(on, quiet_on[g], off, quiet_off)
+                cells.append(
+                    {
+                        'physics': physics,
+                        'actuation': actuation,
+                        'kind': kind,
+                        'frequency_hz': f,
+                        'gain_per_s': g,
+                        'estimate_suppression': estimate_suppression(on, quiet_on[g]),
+                        'first_order_bound': (
+                            first_order_estimate_suppression(f, g) if kind == 'sine' else 1.0
+                        ),
+                        'closed_loop_suppression': closed,
+                        'deviation_on_mm': 1e3 * d_on,
+                        'deviation_off_mm': 1e3 * d_off,
+                    }
+                )
+            print(
+                f'[table 4] {physics} {actuation} {kind} {f:g} Hz done', file=sys.stderr, flush=True
+            )
+    return cells
+
+
+def table4(cells: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        '## Table 4: disturbance suppression, ADO on and off',
+        '',
+        'Each cell: estimate suppression / closed-loop suppression [%] (first-order bound of the '
+        "estimate's in brackets); the paper reports > 90 % for ADO-RITSMC and < 75 % for FNTSMC "
+        '(its definition is not given). Tip deviation caused by the disturbance without the ADO '
+        'in the last column.',
+        '',
+    ]
+    for physics, actuation in dict.fromkeys((c['physics'], c['actuation']) for c in cells):
+        sub = [c for c in cells if (c['physics'], c['actuation']) == (physics, actuation)]
+        gains = list(dict.fromkeys(c['gain_per_s'] for c in sub))
+        lines += [
+            f'### {physics} plant, {actuation} actuation',
+            '',
+            '| disturbance | '
+            + ' | '.join(f'G = {g:g} 1/s' for g in gains)
+            + ' | D without ADO [mm] |',
+            '|---|' + '---|' * len(gains) + '---|',
+        ]
+        for kind, f in dict.fromkeys((c['kind'], c['frequency_hz']) for c in sub):
+            row = [c for c in sub if (c['kind'], c['frequency_hz']) == (kind, f)]
+            name = f'0.3 N sine, {f:g} Hz' if kind == 'sine' else '0.3 N step'
+            cols = []
+            for c in row:
+                bound = f' ({100 * c["first_order_bound"]:.0f})' if kind == 'sine' else ''
+                cols.append(
+                    f'{100 * c["estimate_suppression"]:.0f}{bound} / '
+                    f'{100 * c["closed_loop_suppression"]:.0f}'
+                )
+            lines.append(
+                f'| {name} | ' + ' | '.join(cols) + f' | {row[0]["deviation_off_mm"]:.2f} |'
+            )
+        lines.append('')
+    return lines
+
+
+def report(
+    results: list[PipelineResult],
+    cells: list[dict[str, Any]],
+    args: argparse.Namespace,
+    info: dict[str, Any],
+) -> str:
     lines = [
         '# Tables 1-2 in closed loop, compute time charged',
         '',
@@ -205,10 +309,15 @@ def report(results: list[PipelineResult], args: argparse.Namespace, info: dict[s
         + '.',
         '',
     ]
+    if results:
+        lines += ['## Tables 1-2: planning pipelines in closed loop', '']
     for physics in args.physics:
         for task in args.tasks:
             for charge in args.charges:
-                lines += table(results, physics, task, charge)
+                if results:
+                    lines += table(results, physics, task, charge)
+    if cells:
+        lines += table4(cells)
     return '\n'.join(lines)
 
 
@@ -221,8 +330,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--physics', default='cc,mujoco', help='comma list of cc, mujoco')
     parser.add_argument('--charges', default='measured,iterations', help='comma list')
     parser.add_argument('--planners', default=','.join(PIPELINES), help='pipelines')
+    parser.add_argument('--tables', default='2,4', help='comma list: 2 (Tables 1-2), 4')
+    parser.add_argument('--frequencies', default=None, help='Table 4 sine frequencies [Hz]')
+    parser.add_argument('--gains', default=None, help='Table 4 observer gains G [1/s]')
     parser.add_argument('--out', type=Path, default=None)
     args = parser.parse_args(argv)
+    args.tables = args.tables.split(',')
+    args.frequencies = [
+        float(v)
+        for v in (args.frequencies or ('0.5,2' if args.quick else '0.2,0.5,1,2,4')).split(',')
+    ]
+    args.gains = [
+        float(v) for v in (args.gains or ('10' if args.quick else '5,10,20,40')).split(',')
+    ]
     args.seeds = args.seeds if args.seeds is not None else (2 if args.quick else 10)
     args.seconds = args.seconds if args.seconds is not None else (8.0 if args.quick else 24.0)
     args.tasks = (args.tasks or ('o' if args.quick else 'o,v')).split(',')
@@ -234,6 +354,7 @@ def main(argv: list[str] | None = None) -> int:
         ('--physics', args.physics, PHYSICS),
         ('--charges', args.charges, CHARGES),
         ('--planners', args.planners, tuple(PIPELINES)),
+        ('--tables', args.tables, ('2', '4')),
     ):
         bad = [v for v in values if v not in allowed]
         if bad:
@@ -260,6 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         for charge in args.charges
         for planner in args.planners
         for seed in range(args.seeds)
+        if '2' in args.tables
     ]
     rig = load_rig()
     results: list[PipelineResult] = []
@@ -278,7 +400,8 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
             flush=True,
         )
-    text = report(results, args, info)
+    cells = ado_grid(args.physics, args.frequencies, args.gains) if '4' in args.tables else []
+    text = report(results, cells, args, info)
     figures_paths = [
         plot_paths([r for r in results if r.config.charge == charge], physics, task, out)
         for physics in args.physics
@@ -288,6 +411,7 @@ def main(argv: list[str] | None = None) -> int:
     text += '\n' + '\n'.join(f'![tip paths]({p.name})' for p in figures_paths if p) + '\n'
     (out / 'reproduction.md').write_text(text, encoding='utf-8')
     (out / 'manifest.json').write_text(json.dumps(info, indent=2), encoding='utf-8')
+    (out / 'table4.json').write_text(json.dumps(cells, indent=2), encoding='utf-8')
     (out / 'results.json').write_text(
         json.dumps(
             [

@@ -128,7 +128,8 @@ def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
     code = reproduce.main(
         [
             '--seeds', '2', '--seconds', '3', '--tasks', 'o', '--physics', 'cc',
-            '--charges', 'iterations', '--out', str(tmp_path),
+            '--charges', 'iterations', '--frequencies', '1', '--gains', '10',
+            '--out', str(tmp_path),
         ]
     )  # fmt: skip
     assert code == 0
@@ -145,3 +146,13 @@ def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
     assert (tmp_path / 'tip_paths_o_cc.png').stat().st_size > 1000
     # the reported interval is over the two seeds
     assert ' ± ' in text
+    # Table 4: one sine and the step, for position and torque actuation on the CC plant
+    cells = json.loads((tmp_path / 'table4.json').read_text())
+    assert {(c['actuation'], c['kind']) for c in cells} == {
+        ('position', 'sine'),
+        ('position', 'step'),
+        ('torque', 'sine'),
+        ('torque', 'step'),
+    }
+    assert all(math.isfinite(c['closed_loop_suppression']) for c in cells)
+    assert '## Table 4' in text and '| 0.3 N sine, 1 Hz |' in text

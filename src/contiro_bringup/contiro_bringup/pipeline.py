@@ -75,6 +75,7 @@ __all__ = [
     'ITERATION_COST_S',
     'PHYSICS',
     'PIPELINES',
+    'EncoderArmState',
     'PipelineConfig',
     'PipelineResult',
     'run_pipeline',
@@ -249,6 +250,25 @@ def _mock_rig(config: PipelineConfig, rig: RigParameters) -> MockRig:
     return MockRig(rig, scenario, serial=False, physics=config.physics, seed=config.seed)
 
 
+class EncoderArmState:
+    """The observer's ``ArmStateEstimator`` on the mock's cable encoders, quantised to the
+    rig's encoder resolution (ROS-free, as the graph's /arm/state)."""
+
+    def __init__(self, mock: MockRig, rig: RigParameters, observer_params: Mapping[str, Any]):
+        self._mock = mock
+        self._estimator = ArmStateEstimator(rig, **arm_tuning(observer_params))
+        self._step_rad = 2.0 * math.pi / 2**rig.encoder_bits
+
+    def sample(self, t_s: float) -> tuple[FloatArray, FloatArray]:
+        """Read the encoders at ``t_s`` [s]: the estimate ``(u, du)`` [rad, rad/s] (copies)."""
+        angles = self._mock.encoder_angles_rad()
+        quantised = np.round(angles / self._step_rad) * self._step_rad
+        self._estimator.update_encoder_angles(t_s, quantised)
+        self._estimator.predict(t_s)
+        u, du = self._estimator.state
+        return u.copy(), du.copy()
+
+
 class _CameraObserver:
     """The observer's obstacle estimators fed with mock camera frames (ROS-free): one
     estimator per obstacle, static ones with the static tuning."""
@@ -356,16 +376,7 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
     )
     state_filter = StateFilter('lowpass', 15.0, 1.0 / math.sqrt(2.0), config.control_rate_hz)
 
-    arm = ArmStateEstimator(rig, **arm_tuning(observer_params))
-    encoder_step_rad = 2.0 * math.pi / 2**rig.encoder_bits
-
-    def arm_state(t_s: float) -> tuple[FloatArray, FloatArray]:
-        angles = mock.encoder_angles_rad()
-        arm.update_encoder_angles(t_s, np.round(angles / encoder_step_rad) * encoder_step_rad)
-        arm.predict(t_s)
-        u, du = arm.state
-        return u.copy(), du.copy()
-
+    arm_state = EncoderArmState(mock, rig, observer_params)
     u0 = plant.u.copy()
     task = task_reference({'task.kind': config.task}, rig)
     blended = blend_from(u0, task, float(replanner_params['blend_s']), rig)
@@ -395,7 +406,7 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
     for k in range(steps):
         t = k * dt_control
         observer.observe(t)
-        u_now, du_now = arm_state(t)
+        u_now, du_now = arm_state.sample(t)
         if pending is not None and t >= pending[0]:
             shifted = shift_plan(pending[1], t)
             if shifted is not None:

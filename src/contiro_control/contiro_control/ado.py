@@ -44,8 +44,9 @@ torque of eq. (14) becomes
 
     eps_do = -lambda_a d^ - psi(s) phi^,     psi(s) = kappa Q^ s / |s|   (outside the layer)
 
-(``lambda_a`` in (0, 1] is the paper's compensation coefficient, default 1 = full
-compensation; ``kappa <= 1`` is the discretisation factor of the reaching law, see ``ritsmc``).
+(``lambda_a`` in [0, 1] is the paper's compensation coefficient, default 1 = full
+compensation, 0 = none: the ablation of issue 15; ``kappa <= 1`` is the discretisation factor
+of the reaching law, see ``ritsmc``).
 The printed law ``phi^dot = -delta |psi^T E~|`` decreases ``phi^`` for ever (it is not even
 sign-definite in the Lyapunov derivative of eq. (17)); the correct gradient law that cancels the
 cross term in the Lyapunov function ``V = s^T s / 2 + (phi^ - phi*)^2 / (2 delta)`` is

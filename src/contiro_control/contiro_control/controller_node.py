@@ -368,7 +368,9 @@ PARAMS = (
     _gain('gains.ado_ritsmc.adapt_step', _RG.adapt_step, 'delta [1/s^2]', 0.0, 1e4),
     _gain('gains.ado_ritsmc.adapt_leakage_per_s', _RG.adapt_leakage_per_s, 'sigma', 0.0, 1e3),
     _gain('gains.ado_ritsmc.phi_max', _RG.phi_max, 'phi_max [rad/s^2]', 0.0, 1e5),
-    _gain('gains.ado_ritsmc.lambda_a', _RG.lambda_a, 'observer compensation', 0.001, 1.0),
+    _gain(
+        'gains.ado_ritsmc.lambda_a', _RG.lambda_a, 'observer compensation (0: ADO off)', 0.0, 1.0
+    ),
     _gain(
         'gains.ado_ritsmc.reaching_horizon_s',
         float(_RG.reaching_horizon_s or -1.0),

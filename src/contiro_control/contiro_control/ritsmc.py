@@ -112,9 +112,10 @@ class RitsmcGains:
     ``k2`` (rad/s)^(1-a2)/s, ``reaching_linear_gain`` K1 1/s, ``sliding_gain`` K2 rad/s^2
     (None = ``rig.ritsmc_sliding_gain``), ``observer_gain`` G 1/s (None =
     ``rig.ado_observer_gain``), ``adapt_step`` delta 1/s^2, ``adapt_leakage_per_s`` sigma,
-    ``phi_max`` rad/s^2, ``lambda_a`` (0, 1], ``reaching_horizon_s`` T_r (None = 2 dt_s),
-    ``vibration_damping_n_s_per_m`` c_v, ``vibration_highpass_hz`` / ``vibration_integrator_hz``
-    the band-pass corners, ``integral_limit_rad_s`` bound on the surface's integral state."""
+    ``phi_max`` rad/s^2, ``lambda_a`` [0, 1] (0: ADO off), ``reaching_horizon_s`` T_r
+    (None = 2 dt_s), ``vibration_damping_n_s_per_m`` c_v, ``vibration_highpass_hz`` /
+    ``vibration_integrator_hz`` the band-pass corners, ``integral_limit_rad_s`` bound on the
+    surface's integral state."""
 
     c1: float = 400.0
     c2: float = 40.0
@@ -170,8 +171,9 @@ class RitsmcGains:
                 raise ValueError(f'RitsmcGains.{name} must be None or finite >= 0')
         if self.reaching_horizon_s is not None and self.reaching_horizon_s <= 0.0:
             raise ValueError('RitsmcGains.reaching_horizon_s must be > 0')
-        if not 0.0 < self.lambda_a <= 1.0:
-            raise ValueError(f'RitsmcGains.lambda_a must be in (0, 1], got {self.lambda_a!r}')
+        # 0 switches the ADO's compensation off (the ablation; the estimate is still computed)
+        if not 0.0 <= self.lambda_a <= 1.0:
+            raise ValueError(f'RitsmcGains.lambda_a must be in [0, 1], got {self.lambda_a!r}')
         terminal_exponents(self.terminal_ratio)
 
 
