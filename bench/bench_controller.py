@@ -2,11 +2,16 @@
 
     .venv/bin/python bench/bench_controller.py            # 3 seeds, 5 s legs (~6-10 min)
     .venv/bin/python bench/bench_controller.py --quick    # 1 seed, 2.5 s legs
+    .venv/bin/python bench/bench_controller.py --physics mujoco   # on the MuJoCo chain
 
 Set-up (ROS-free, the controller node's actuation path): 100 Hz control, measured ``u, du``
-(plant truth) through the 15 Hz measurement low-pass, tip IMU specific force to the vibration
-term, servos in position mode (``allocation.servo_commands``), plant at 1 kHz with the flexible
-mode on and a random generalized torque (Ornstein-Uhlenbeck, 0.005 N m, 5 Hz; the seed). The
+(``--state encoders``, the default: the observer's arm-state estimator on the 12-bit cable
+encoders, as the graph's /arm/state; ``--state truth``: the plant's) through the 15 Hz
+measurement low-pass, tip IMU specific force to the vibration
+term, servos in position mode (``allocation.servo_commands``), plant at 1 kHz (``--physics
+cc``: the constant-curvature plant, its flexible mode on; ``--physics mujoco``: the disk chain,
+whose bending modes the cables drive) and a random generalized torque (Ornstein-Uhlenbeck,
+0.005 N m, 5 Hz; the seed). The
 reference is the default V path (``references.v_trajectory``) after a 0.5 s hold. Both
 controllers use the same path; ADO-RITSMC with ``RitsmcGains.conservative()``, FNTSMC with its
 defaults. Column "spring at u_ref": ADO-RITSMC with the servo angles computed at the reference
@@ -45,25 +50,32 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
+from contiro_bringup.pipeline import EncoderArmState
 from contiro_control.allocation import TensionAllocator, position_commands, servo_commands
 from contiro_control.controller import StateFilter
 from contiro_control.fntsmc import FntsmcController
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
 from contiro_mock_hardware.disturbances import ImpulseEvent, SinusoidalForce
-from contiro_mock_hardware.plant import Plant, PlantConfig
+from contiro_mock_hardware.plant import Plant, PlantBase, PlantConfig
 from contiro_model import metrics
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.kinematics import tip_position
 from contiro_model.references import v_trajectory
-from contiro_model.rig import load_rig
+from contiro_model.rig import load_rig, read_ros_params_yaml
 
 H = 0.01
 LEAD = 0.5
 RIG = load_rig()
+OBSERVER_PARAMS = read_ros_params_yaml(
+    Path(__file__).resolve().parents[1] / 'config' / 'observer.yaml'
+)
+#: set from the command line: 'cc' | 'mujoco', and the measurement 'encoders' | 'truth'
+SETUP = {'physics': 'cc', 'state': 'encoders'}
 
 
 @dataclass
@@ -81,11 +93,17 @@ class Record:
         return {k: np.asarray(v) for k, v in self.__dict__.items()}
 
 
-def make_plant(seed: int, disturbed: bool, ref, impulse_t: float, sin_window) -> Plant:  # type: ignore[no-untyped-def]
+def make_plant(seed: int, disturbed: bool, ref, impulse_t: float, sin_window) -> PlantBase:  # type: ignore[no-untyped-def]
     cfg = PlantConfig.from_rig(
         RIG, disturbance_torque_std_nm=0.005, disturbance_torque_bandwidth_hz=5.0
     )
-    plant = Plant(cfg, seed=seed)
+    plant: PlantBase
+    if SETUP['physics'] == 'mujoco':
+        from contiro_mock_hardware.mujoco_plant import MujocoPlant
+
+        plant = MujocoPlant(cfg, seed=seed)
+    else:
+        plant = Plant(cfg, seed=seed)
     if disturbed:
         plant.add_disturbance(ImpulseEvent(impulse_t, (0.02, 0.0, 0.0), 0.005))
         plant.add_disturbance(SinusoidalForce(sin_window[0], sin_window[1], (0.0, 0.3, 0.0), 1.0))
@@ -98,6 +116,7 @@ def run(kind: str, seed: int, disturbed: bool, ref, impulse_t: float, sin_window
     t_end = LEAD + ref.duration_s + 1.5
     rec = Record()
     filt = StateFilter('lowpass', 15.0, 1.0 / math.sqrt(2.0), 1.0 / H)
+    encoders = EncoderArmState(plant, RIG, OBSERVER_PARAMS)
     anchor_ref = kind.endswith('_ref')
     if kind.startswith('ado_ritsmc'):
         law: AdoRitsmcController | FntsmcController | None = AdoRitsmcController(
@@ -118,7 +137,8 @@ def run(kind: str, seed: int, disturbed: bool, ref, impulse_t: float, sin_window
             q = position_commands(ur, RIG, tensions, installed_tension_n=RIG.cable_pretension_n)
             torque = np.zeros(2)
         else:
-            um, dum = filt.apply(plant.u, plant.du)
+            measured = encoders.sample(t) if SETUP['state'] == 'encoders' else (plant.u, plant.du)
+            um, dum = filt.apply(*measured)
             if k == 0:
                 law.reset(um, dum)
             specific, _ = plant.imu_reading()
@@ -159,7 +179,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true', help='1 seed, 2.5 s legs')
     parser.add_argument('--seeds', type=int, default=None)
+    parser.add_argument('--physics', choices=('cc', 'mujoco'), default='cc')
+    parser.add_argument('--state', choices=('encoders', 'truth'), default='encoders')
     args = parser.parse_args(argv)
+    SETUP.update(physics=args.physics, state=args.state)
     leg = 2.5 if args.quick else 5.0
     seeds = list(range(args.seeds if args.seeds else (1 if args.quick else 3)))
     ref = v_trajectory(rig=RIG, leg_duration_s=leg)
@@ -222,8 +245,8 @@ def main(argv: list[str] | None = None) -> int:
 
     print()
     print(
-        f'ADO-RITSMC vs FNTSMC on the mock plant (V path, {leg:g} s legs, flexible mode on, '
-        f'seeds {seeds}, mean ± std over seeds)'
+        f'ADO-RITSMC vs FNTSMC on the mock plant ({args.physics}, state from {args.state}; '
+        f'V path, {leg:g} s legs, seeds {seeds}, mean ± std over seeds)'
     )
     print(
         '| metric | paper ADO-RITSMC | paper FNTSMC | ADO-RITSMC | ADO-RITSMC (spring at '

@@ -169,7 +169,7 @@ def run_disturbance(config: DisturbanceConfig, rig: RigParameters | None = None)
     dt = 1.0 / config.control_rate_hz
     plant_steps = max(1, round(dt / plant.config.dt_s))
     state_filter = StateFilter('lowpass', 15.0, 1.0 / math.sqrt(2.0), config.control_rate_hz)
-    arm_state = EncoderArmState(mock, rig, observer_params)
+    arm_state = EncoderArmState(plant, rig, observer_params)
     u_ref = np.asarray(config.hold_u, dtype=np.float64)
     zero = np.zeros(2)
     steps = round(config.duration_s / dt)

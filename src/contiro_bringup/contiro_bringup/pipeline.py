@@ -57,7 +57,7 @@ from contiro_control.fntsmc import FntsmcController
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
 from contiro_mock_hardware.mock_rig import MockRig, parse_scenario
 from contiro_mock_hardware.plant import PlantBase
-from contiro_model import kinematics
+from contiro_model import cables, kinematics
 from contiro_model.references import blend_from
 from contiro_model.rig import RigParameters, load_rig, read_ros_params_yaml
 from contiro_perception.arm_state import ArmStateEstimator, arm_tuning
@@ -251,17 +251,19 @@ def _mock_rig(config: PipelineConfig, rig: RigParameters) -> MockRig:
 
 
 class EncoderArmState:
-    """The observer's ``ArmStateEstimator`` on the mock's cable encoders, quantised to the
-    rig's encoder resolution (ROS-free, as the graph's /arm/state)."""
+    """The observer's ``ArmStateEstimator`` on a plant's cable encoders (what the mock's encoder
+    board reports: the cable map of the true bending), quantised to the rig's encoder
+    resolution; ROS-free, as the graph's /arm/state."""
 
-    def __init__(self, mock: MockRig, rig: RigParameters, observer_params: Mapping[str, Any]):
-        self._mock = mock
+    def __init__(self, plant: PlantBase, rig: RigParameters, observer_params: Mapping[str, Any]):
+        self._plant = plant
+        self._rig = rig
         self._estimator = ArmStateEstimator(rig, **arm_tuning(observer_params))
         self._step_rad = 2.0 * math.pi / 2**rig.encoder_bits
 
     def sample(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         """Read the encoders at ``t_s`` [s]: the estimate ``(u, du)`` [rad, rad/s] (copies)."""
-        angles = self._mock.encoder_angles_rad()
+        angles = np.asarray(cables.servo_angles_from_bending_vector(self._plant.u, self._rig))
         quantised = np.round(angles / self._step_rad) * self._step_rad
         self._estimator.update_encoder_angles(t_s, quantised)
         self._estimator.predict(t_s)
@@ -376,7 +378,7 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
     )
     state_filter = StateFilter('lowpass', 15.0, 1.0 / math.sqrt(2.0), config.control_rate_hz)
 
-    arm_state = EncoderArmState(mock, rig, observer_params)
+    arm_state = EncoderArmState(plant, rig, observer_params)
     u0 = plant.u.copy()
     task = task_reference({'task.kind': config.task}, rig)
     blended = blend_from(u0, task, float(replanner_params['blend_s']), rig)
