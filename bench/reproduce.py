@@ -86,6 +86,13 @@ PAPER_TABLE2_MM = {
     'apf_mpc': (3.72, 2.98, 8.13),
 }
 PAPER_TABLE1_PEAK_S = {'sto_mpc': 0.13, 'go_mpc': 0.14, 'apf_mpc': 0.17}
+#: The paper's Table 3 (velocity estimation RMSE [m/s], convergence time [s], steady-state
+#: error [m/s]); Table 1 repeats the last two (0.50 s for STO-MPC).
+PAPER_TABLE3 = {
+    'sto_mpc': (0.0032, 0.48, 0.0015),
+    'go_mpc': (0.0045, 0.62, 0.0021),
+    'apf_mpc': (0.0068, 0.95, 0.0034),
+}
 PACKAGES = ('numpy', 'scipy', 'numba', 'casadi', 'mujoco')
 
 
@@ -147,8 +154,9 @@ def table(results: list[PipelineResult], physics: str, task: str, charge: str) -
         '',
         '| pipeline | tip vs plan RMSE / MAE / MaxAE [mm] | paper (Table 2) | tip vs task '
         'RMSE [mm] | min clearance [mm] | contact steps | solve p50 / p99 / peak [ms] | '
-        'paper peak (Table 1) | plans / overruns / infeasible |',
-        '|---|---|---|---|---|---|---|---|---|',
+        'paper peak (Table 1) | plans / overruns / infeasible | slider velocity estimate: '
+        'RMSE [mm/s] / convergence [s] / steady [mm/s] | paper (Table 3) |',
+        '|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for kind in PIPELINES:
         rows = [
@@ -171,7 +179,12 @@ def table(results: list[PipelineResult], physics: str, task: str, charge: str) -
             f'{col("task_rmse_mm")} | {col("min_clearance_mm")} | {col("contact_steps", 0)} | '
             f'{col("solve_p50_ms", 2)} / {col("solve_p99_ms", 1)} / {col("solve_max_ms", 1)} | '
             f'{1e3 * PAPER_TABLE1_PEAK_S[base]:.0f} ms | {col("plans", 0)} / '
-            f'{col("overruns", 0)} / {col("infeasible_plans", 0)} |'
+            f'{col("overruns", 0)} / {col("infeasible_plans", 0)} | '
+            f'{fmt([1e3 * r["velocity_rmse_m_s"] for r in rows])} / '
+            f'{col("velocity_convergence_s", 2)} / '
+            f'{fmt([1e3 * r["velocity_steady_m_s"] for r in rows])} | '
+            f'{1e3 * PAPER_TABLE3[base][0]:g} / {PAPER_TABLE3[base][1]:g} / '
+            f'{1e3 * PAPER_TABLE3[base][2]:g} |'
         )
     return [*lines, '']
 

@@ -92,6 +92,19 @@ def test_a_solve_longer_than_the_period_costs_the_ticks_it_overlaps() -> None:
     assert fast.plans == ticks
 
 
+def test_the_obstacle_velocity_estimate_converges() -> None:
+    result = run_pipeline(_sto(4.0))
+    error = result.obstacle_velocity_error_m_s
+    assert error.shape == result.time_s.shape
+    assert error[0] > 0.05  # the estimate starts at rest, the slider moves at 0.1 m/s
+    rmse, convergence_s, steady_m_s = result.velocity_figures()
+    assert 0.0 < rmse < 0.1
+    assert 0.0 < convergence_s < 2.0  # 0.76 s measured
+    assert steady_m_s < 0.015  # 0.0098 m/s measured
+    # a band nothing reaches: no convergence time rather than a made-up one
+    assert math.isnan(result.velocity_figures(band_m_s=1e-6)[1])
+
+
 def test_a_plan_that_never_finishes_never_reaches_the_controller() -> None:
     never = run_pipeline(_sto(2.0, cost_s=100.0))
     assert never.plans == 1  # every later tick is an overrun
@@ -141,6 +154,10 @@ def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
     assert len(results) == 2 * len(PIPELINES)
     assert {r['planner'] for r in results} == set(PIPELINES)
     assert all(math.isfinite(r['plan_rmse_mm']) for r in results)
+    # every pipeline has the same obstacle observer on the same camera frames
+    for seed in (0, 1):
+        velocity = {r['velocity_rmse_m_s'] for r in results if r['seed'] == seed}
+        assert len(velocity) == 1 and 0.0 < velocity.pop() < 0.1
     info = json.loads((tmp_path / 'manifest.json').read_text())
     assert info['git_revision'] and info['packages']['numpy'] != 'not installed'
     assert (tmp_path / 'tip_paths_o_cc.png').stat().st_size > 1000

@@ -29,8 +29,9 @@ The obstacles reach the planner through the observer's obstacle estimator
 obstacle), fed the mock camera's measurements: truth plus Gaussian noise of ``camera_noise_m``
 at ``camera_rate_hz`` (config/mock_hardware.yaml), drawn from the run's seed. Every pipeline
 gets the same measurements for a seed, so what differs comes from the planner (its plans and
-its compute time). Left out against the graph: the sonar, and the observer's projection of the
-slider onto its rail. The seed also seeds STO-MPC's sampling.
+its compute time). As in the observer node, a slider's measurements are projected onto its rail
+(``obstacles.rail_values``). Left out against the graph: the sonar. The seed also seeds
+STO-MPC's sampling.
 
 Figures (:class:`PipelineResult`): tip against the plan the controller had (the controller's
 reference tip) and against the task path, each as RMSE / MAE / MaxAE [m] of the 3-D error
@@ -62,6 +63,11 @@ from contiro_model.references import blend_from
 from contiro_model.rig import RigParameters, load_rig, read_ros_params_yaml
 from contiro_perception.arm_state import ArmStateEstimator, arm_tuning
 from contiro_perception.obstacle_estimator import estimator_tuning, make_estimator
+from contiro_perception.obstacle_measurement import (
+    RailLine,
+    project_covariance_onto_line,
+    project_onto_line,
+)
 from contiro_planner.planner import ObstaclePrediction, Plan, Planner, make_planner
 from contiro_planner.problem import TabulatedReference
 from contiro_planner.receding import cylinder_as_spheres, plan_start, shift_plan
@@ -180,6 +186,27 @@ class PipelineResult:
     tip_m: FloatArray  # (T, 3) true tip
     plan_tip_m: FloatArray  # (T, 3) the controller's reference tip
     task_tip_m: FloatArray  # (T, 3) the task path's tip
+    #: (T,) |estimated - true velocity| [m/s] of the dynamic obstacle(s) (the largest)
+    obstacle_velocity_error_m_s: FloatArray
+
+    def velocity_figures(
+        self, window_s: float = 0.5, band_m_s: float = 0.01
+    ) -> tuple[float, float, float]:
+        """The obstacle-velocity estimate's RMSE [m/s] over the run, its convergence time [s]:
+        the end of the first ``window_s`` window whose RMS error is within ``band_m_s`` (a
+        windowed RMS, so single noise excursions do not set it; nan if never), and its
+        steady-state error [m/s]: the median of the error after that."""
+        e = self.obstacle_velocity_error_m_s
+        if e.size == 0:
+            return math.nan, math.nan, math.nan
+        rmse = float(np.sqrt(np.mean(e * e)))
+        n = max(1, round(window_s / float(np.median(np.diff(self.time_s)))))
+        windowed = np.sqrt(np.convolve(e * e, np.ones(n) / n, mode='valid'))
+        inside = np.flatnonzero(windowed <= band_m_s)
+        if inside.size == 0:
+            return rmse, math.nan, math.nan
+        end = int(inside[0]) + n - 1
+        return rmse, float(self.time_s[end]), float(np.median(e[end:]))
 
     def figures(self) -> dict[str, float]:
         """The scalar figures, named with their units."""
@@ -200,6 +227,13 @@ class PipelineResult:
             'plans': float(self.plans),
             'overruns': float(self.overruns),
             'infeasible_plans': float(self.infeasible_plans),
+            **dict(
+                zip(
+                    ('velocity_rmse_m_s', 'velocity_convergence_s', 'velocity_steady_m_s'),
+                    self.velocity_figures(),
+                    strict=True,
+                )
+            ),
         }
 
 
@@ -290,6 +324,31 @@ class _CameraObserver:
         self._variance = np.full(3, camera_noise_m**2)
         self._rng = rng
         self._next_s = 0.0
+        # the sliders' rails, in the order of the dynamic obstacles (observer.yaml)
+        dynamic_ids = [
+            i
+            for i, moving in zip(
+                observer_params['obstacles.ids'], observer_params['obstacles.dynamic'], strict=True
+            )
+            if moving
+        ]
+        values = [float(v) for v in observer_params['obstacles.rail_values']]
+        floor = float(observer_params['obstacles.rail_floor_variance_m2'])
+        self._rails: dict[str, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        for k, obstacle_id in enumerate(dynamic_ids):
+            rail = RailLine(
+                tuple(values[6 * k : 6 * k + 3]),  # type: ignore[arg-type]
+                tuple(values[6 * k + 3 : 6 * k + 6]),  # type: ignore[arg-type]
+                floor,
+            )
+            variance = np.diag(
+                project_covariance_onto_line(np.eye(3) * camera_noise_m**2, rail.direction, floor)
+            )
+            self._rails[obstacle_id] = (
+                np.asarray(rail.point_m),
+                np.asarray(rail.direction),
+                variance,
+            )
         self.estimators = {
             snap.obstacle_id: make_estimator(
                 kind,  # type: ignore[arg-type]
@@ -306,8 +365,25 @@ class _CameraObserver:
                 if snap.kind == 'cylinder':
                     position[2] = snap.z_min_m  # the post at its axis foot, as the node has it
                 position += self._rng.normal(0.0, self._noise_m, 3)
-                self.estimators[snap.obstacle_id].update(self._next_s, position, self._variance)
+                variance = self._variance
+                rail = self._rails.get(snap.obstacle_id)
+                if rail is not None:
+                    position = project_onto_line(position, rail[0], rail[1])
+                    variance = rail[2]
+                self.estimators[snap.obstacle_id].update(self._next_s, position, variance)
             self._next_s += self._period_s
+
+    def velocity_error_m_s(self, t_s: float) -> float:
+        """The largest |estimated - true velocity| [m/s] over the dynamic obstacles at ``t_s``
+        (0 without one)."""
+        worst = 0.0
+        for snap in self._plant.obstacle_field.snapshots(t_s):
+            if snap.dynamic:
+                estimator = self.estimators[snap.obstacle_id]
+                estimator.predict(t_s)
+                error = estimator.state.velocity_m_s - snap.velocity_m_s
+                worst = max(worst, float(np.linalg.norm(error)))
+        return worst
 
     def predictions(
         self, t_s: float, tip_z_m: float, cylinder_height_m: float
@@ -402,6 +478,7 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
     plan_tips: list[FloatArray] = []
     task_tips: list[FloatArray] = []
     min_clearance = math.inf
+    velocity_errors: list[float] = []
     contact_steps = 0
 
     steps = round(config.duration_s / dt_control)
@@ -469,6 +546,7 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
             least = min(clearances.values())
             min_clearance = min(min_clearance, least)
             contact_steps += int(least < 0.0)
+        velocity_errors.append(observer.velocity_error_m_s(plant.time_s))
 
     time_s = np.asarray(times)
     tip_m = np.asarray(tips)
@@ -494,4 +572,5 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
         tip_m,
         plan_tip_m,
         task_tip_m,
+        np.asarray(velocity_errors),
     )
