@@ -105,3 +105,23 @@ class _Hold:
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         z = np.zeros((*np.shape(t), 2))
         return z, z.copy(), z.copy()
+
+
+def test_planner_parameters_from_replanner_yaml(rig: RigParameters) -> None:
+    from pathlib import Path
+
+    from contiro_model.rig import read_ros_params_yaml
+    from contiro_planner.planner import planner_parameters
+
+    yaml = Path(__file__).resolve().parents[2] / 'config' / 'replanner.yaml'
+    p = read_ros_params_yaml(yaml)
+    sto = planner_parameters('sto_mpc', p)
+    assert sto['num_samples'] == p['samples'] and sto['seed'] == p['seed']
+    assert sto['safety_distance_m'] == p['safety_distance_m']
+    go = planner_parameters('go_mpc', p)
+    assert 'num_samples' not in go and 'seed' not in go
+    # 0 means "the default": not passed on
+    defaults = planner_parameters('go_mpc', {**p, 'horizon_steps': 0, 'step_s': 0.0})
+    assert 'horizon_steps' not in defaults and 'step_s' not in defaults
+    for kind in PLANNER_KINDS:  # every keyword is one make_planner accepts
+        make_planner(kind, rig, **{**planner_parameters(kind, p), 'horizon_steps': 5})

@@ -68,7 +68,13 @@ from contiro_perception.obstacle_measurement import (
     project_covariance_onto_line,
     project_onto_line,
 )
-from contiro_planner.planner import ObstaclePrediction, Plan, Planner, make_planner
+from contiro_planner.planner import (
+    ObstaclePrediction,
+    Plan,
+    Planner,
+    make_planner,
+    planner_parameters,
+)
 from contiro_planner.problem import TabulatedReference
 from contiro_planner.receding import cylinder_as_spheres, plan_start, shift_plan
 from contiro_planner.tasks import ShiftedReference, task_reference
@@ -248,22 +254,8 @@ def _planner_from_yaml(
     """The planner as the replanner node builds it from config/replanner.yaml (+ overrides),
     and the flattened file."""
     p = read_ros_params_yaml(_config_path(config, 'replanner.yaml'))
-    params: dict[str, Any] = {
-        'confidence': p['confidence'],
-        'safety_distance_m': p['safety_distance_m'],
-        'tip_accel_limit_m_s2': p['tip_accel_limit_m_s2'],
-    }
-    if p['joint_speed_limit_rad_s'] > 0.0:
-        params['joint_speed_limit_rad_s'] = p['joint_speed_limit_rad_s']
-    if p['horizon_steps'] > 0:
-        params['horizon_steps'] = p['horizon_steps']
-    if p['step_s'] > 0.0:
-        params['step_s'] = p['step_s']
     kind, pipeline_params = PIPELINES[config.planner]
-    if kind == 'sto_mpc':
-        params.update(
-            num_samples=p['samples'], seed=config.seed, noise_std_rad_s2=p['noise_std_rad_s2']
-        )
+    params = planner_parameters(kind, {**p, 'seed': config.seed})
     params.update(pipeline_params)
     params.update(config.planner_overrides)
     return make_planner(kind, rig, **params), p

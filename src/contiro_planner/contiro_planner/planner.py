@@ -8,6 +8,7 @@ the :class:`~contiro_planner.problem.Planner` protocol:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 from contiro_model.rig import RigParameters
@@ -28,6 +29,7 @@ __all__ = [
     'Planner',
     'PlannerConfig',
     'make_planner',
+    'planner_parameters',
 ]
 
 PLANNER_KINDS = ('sto_mpc', 'go_mpc', 'apf_mpc')
@@ -56,3 +58,26 @@ def make_planner(kind: str, rig: RigParameters | None = None, **params: Any) -> 
         config_value_error(ApfMpcConfig, params)
         return ApfMpc(ApfMpcConfig(**params), rig)
     raise ValueError(f'unknown planner kind {kind!r}; expected one of {PLANNER_KINDS}')
+
+
+def planner_parameters(kind: str, p: Mapping[str, Any]) -> dict[str, Any]:
+    """:func:`make_planner` keywords for ``kind`` from replanner parameters ``p``
+    (config/replanner.yaml's names: ``confidence``, ``safety_distance_m``, ``horizon_steps``
+    (0 = the default), ``samples``, ``seed``, ...). The replanner node and the ROS-free
+    pipeline of the reproduction both build their planner from it."""
+    params: dict[str, Any] = {
+        'confidence': p['confidence'],
+        'safety_distance_m': p['safety_distance_m'],
+        'tip_accel_limit_m_s2': p['tip_accel_limit_m_s2'],
+    }
+    if p['joint_speed_limit_rad_s'] > 0.0:
+        params['joint_speed_limit_rad_s'] = p['joint_speed_limit_rad_s']
+    if p['horizon_steps'] > 0:
+        params['horizon_steps'] = p['horizon_steps']
+    if p['step_s'] > 0.0:
+        params['step_s'] = p['step_s']
+    if kind == 'sto_mpc':
+        params.update(
+            num_samples=p['samples'], seed=p['seed'], noise_std_rad_s2=p['noise_std_rad_s2']
+        )
+    return params

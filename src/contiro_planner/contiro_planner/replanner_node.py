@@ -45,7 +45,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 from contiro_model import kinematics
 from contiro_model.references import blend_from
 from contiro_planner.anytime import AnytimeBudget, AnytimeConfig
-from contiro_planner.planner import PLANNER_KINDS, ObstaclePrediction, Plan, make_planner
+from contiro_planner.planner import (
+    PLANNER_KINDS,
+    ObstaclePrediction,
+    Plan,
+    make_planner,
+    planner_parameters,
+)
 from contiro_planner.problem import TabulatedReference
 from contiro_planner.receding import cylinder_as_spheres, plan_start, shift_plan
 from contiro_planner.rejoin import RejoinPolicy
@@ -258,21 +264,7 @@ class ReplannerNode(Node):
             self.task = None if p['path_topic'] else task_reference(p, self.rig)
         except ValueError as error:
             raise StartupError(f'task reference refused: {error}') from None
-        planner_params: dict[str, Any] = {
-            'confidence': p['confidence'],
-            'safety_distance_m': p['safety_distance_m'],
-            'tip_accel_limit_m_s2': p['tip_accel_limit_m_s2'],
-        }
-        if p['joint_speed_limit_rad_s'] > 0.0:
-            planner_params['joint_speed_limit_rad_s'] = p['joint_speed_limit_rad_s']
-        if p['horizon_steps'] > 0:
-            planner_params['horizon_steps'] = p['horizon_steps']
-        if p['step_s'] > 0.0:
-            planner_params['step_s'] = p['step_s']
-        if p['planner'] == 'sto_mpc':
-            planner_params.update(
-                num_samples=p['samples'], seed=p['seed'], noise_std_rad_s2=p['noise_std_rad_s2']
-            )
+        planner_params = planner_parameters(p['planner'], p)
         try:
             self.planner = make_planner(p['planner'], self.rig, **planner_params)
         except ValueError as error:
