@@ -16,6 +16,7 @@ replanner:
       kinds: [cylinder, sphere] # the post is a vertical cylinder (odom gives its axis foot)
       cylinder_height_m: 0.6
     samples: 1024               # K (nominal)
+    nlp_solver: ipopt           # go_mpc / apf_mpc: ipopt | sqp_rti (one qpOASES QP per cycle)
     min_samples: 128            # anytime budget: K shrinks towards this when solves run long
     solve_budget_fraction: 0.5  # ... to keep a solve within this fraction of the period
     horizon_steps: 20           # 1 s at dt = 0.05 s: sees the 0.1 m/s slider early enough to

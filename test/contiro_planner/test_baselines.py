@@ -120,6 +120,8 @@ def test_planner_parameters_from_replanner_yaml(rig: RigParameters) -> None:
     assert sto['safety_distance_m'] == p['safety_distance_m']
     go = planner_parameters('go_mpc', p)
     assert 'num_samples' not in go and 'seed' not in go
+    assert go['solver'] == p['nlp_solver']
+    assert planner_parameters('apf_mpc', {**p, 'nlp_solver': 'sqp_rti'})['solver'] == 'sqp_rti'
     # 0 means "the default": not passed on
     defaults = planner_parameters('go_mpc', {**p, 'horizon_steps': 0, 'step_s': 0.0})
     assert 'horizon_steps' not in defaults and 'step_s' not in defaults

@@ -48,6 +48,7 @@ from numpy.typing import ArrayLike
 
 from contiro_model.rig import RigParameters, load_rig
 from contiro_planner.problem import (
+    NLP_SOLVERS,
     SIGMA_EQ11_M2,
     FloatArray,
     ObstaclePrediction,
@@ -66,8 +67,6 @@ from contiro_planner.problem import (
 )
 
 __all__ = ['NLP_SOLVERS', 'CasadiMpc', 'GoMpc', 'GoMpcConfig']
-
-NLP_SOLVERS = ('ipopt', 'sqp_rti')
 
 _SERIES_TERMS = 12
 _PARKED_M = 100.0  # where unused obstacle slots sit

@@ -80,4 +80,6 @@ def planner_parameters(kind: str, p: Mapping[str, Any]) -> dict[str, Any]:
         params.update(
             num_samples=p['samples'], seed=p['seed'], noise_std_rad_s2=p['noise_std_rad_s2']
         )
+    elif 'nlp_solver' in p:
+        params['solver'] = p['nlp_solver']
     return params

@@ -58,6 +58,7 @@ BoolArray = NDArray[np.bool_]
 
 __all__ = [
     'MAX_HORIZON_S',
+    'NLP_SOLVERS',
     'ObstaclePrediction',
     'Plan',
     'PlanStats',
@@ -87,6 +88,10 @@ SIGMA_EQ11_M2 = 0.06
 """sigma of paper eq. (10)-(11) [m^2] (the paper's value)."""
 
 _THETA_GUARD_RAD = 1e-9
+
+#: Solvers of the NLP baselines (GO-MPC, APF-MPC; ``go_mpc.GoMpcConfig.solver``): here so that
+#: the replanner node can name them without importing CasADi.
+NLP_SOLVERS = ('ipopt', 'sqp_rti')
 
 
 # --------------------------------------------------------------------------- inputs

@@ -52,7 +52,7 @@ from contiro_planner.planner import (
     make_planner,
     planner_parameters,
 )
-from contiro_planner.problem import TabulatedReference
+from contiro_planner.problem import NLP_SOLVERS, TabulatedReference
 from contiro_planner.receding import cylinder_as_spheres, plan_start, shift_plan
 from contiro_planner.rejoin import RejoinPolicy
 from contiro_planner.sto_mpc import StoMpc
@@ -157,6 +157,12 @@ PARAMS = (
         live=True,
     ),
     ParamSpec('samples', 1024, 'STO-MPC: sampled control sequences K', 8, 65536),
+    ParamSpec(
+        'nlp_solver',
+        'ipopt',
+        'GO-MPC / APF-MPC: ipopt (to convergence) | sqp_rti (one QP per cycle)',
+        choices=NLP_SOLVERS,
+    ),
     ParamSpec(
         'min_samples',
         128,
