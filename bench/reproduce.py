@@ -215,6 +215,20 @@ def plot_paths(results: list[PipelineResult], physics: str, task: str, out: Path
     path = out / f'tip_paths_{task}_{physics}.png'
     fig.savefig(path, dpi=110, bbox_inches='tight')
     plt.close(fig)
+    # the paper's Figs. 10-11 kind: tracking error and the slider velocity estimate's error
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
+    for r in chosen:
+        error_mm = 1e3 * np.linalg.norm(r.tip_m - r.plan_tip_m, axis=1)
+        top.plot(r.time_s, error_mm, lw=0.8, label=LABELS[r.config.planner])
+    bottom.plot(chosen[0].time_s, 1e3 * chosen[0].obstacle_velocity_error_m_s, 'k', lw=0.8)
+    top.set_ylabel('tip vs plan [mm]')
+    top.legend(fontsize=7, ncol=2)
+    bottom.set_ylabel('slider velocity\nestimate error [mm/s]')
+    bottom.set_xlabel('time [s]')
+    top.set_title(f'{task.upper()} path, {physics} plant, seed 0 ({chosen[0].config.charge})')
+    errors = out / f'errors_{task}_{physics}.png'
+    fig.savefig(errors, dpi=110, bbox_inches='tight')
+    plt.close(fig)
     return path
 
 
@@ -421,7 +435,12 @@ def main(argv: list[str] | None = None) -> int:
         for task in args.tasks
         for charge in args.charges[:1]
     ]
-    text += '\n' + '\n'.join(f'![tip paths]({p.name})' for p in figures_paths if p) + '\n'
+    text += '\n' + '\n'.join(
+        f'![tip paths]({p.name})\n![errors]({p.name.replace("tip_paths", "errors")})'
+        for p in figures_paths
+        if p
+    )
+    text += '\n'
     (out / 'reproduction.md').write_text(text, encoding='utf-8')
     (out / 'manifest.json').write_text(json.dumps(info, indent=2), encoding='utf-8')
     (out / 'table4.json').write_text(json.dumps(cells, indent=2), encoding='utf-8')

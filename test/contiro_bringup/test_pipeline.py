@@ -161,6 +161,7 @@ def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
     info = json.loads((tmp_path / 'manifest.json').read_text())
     assert info['git_revision'] and info['packages']['numpy'] != 'not installed'
     assert (tmp_path / 'tip_paths_o_cc.png').stat().st_size > 1000
+    assert (tmp_path / 'errors_o_cc.png').stat().st_size > 1000
     # the reported interval is over the two seeds
     assert ' ± ' in text
     # Table 4: one sine and the step, for position and torque actuation on the CC plant
