@@ -413,8 +413,17 @@ def main(argv: list[str] | None = None) -> int:
     rig = load_rig()
     results: list[PipelineResult] = []
     began = time.monotonic()
+    failures: list[str] = []
     for index, config in enumerate(configs, 1):
-        result = run_pipeline(config, rig)
+        try:
+            result = run_pipeline(config, rig)
+        except (ValueError, RuntimeError) as error:  # a run that fails is reported, not fatal
+            failures.append(
+                f'{config.planner} {config.physics} {config.task} {config.charge} seed '
+                f'{config.seed}: {type(error).__name__}: {error}'
+            )
+            print(f'[{index}/{len(configs)}] FAILED {failures[-1]}', file=sys.stderr, flush=True)
+            continue
         results.append(result)
         elapsed = time.monotonic() - began
         remaining = elapsed / index * (len(configs) - index)
@@ -441,6 +450,10 @@ def main(argv: list[str] | None = None) -> int:
         if p
     )
     text += '\n'
+    if failures:
+        text += '\n## Runs that failed (left out of the tables)\n\n' + ''.join(
+            f'- {f}\n' for f in failures
+        )
     (out / 'reproduction.md').write_text(text, encoding='utf-8')
     (out / 'manifest.json').write_text(json.dumps(info, indent=2), encoding='utf-8')
     (out / 'table4.json').write_text(json.dumps(cells, indent=2), encoding='utf-8')
@@ -463,7 +476,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(text)
     print(f'written: {out}', file=sys.stderr)
-    return 0
+    return 1 if failures else 0
 
 
 if __name__ == '__main__':
