@@ -154,8 +154,8 @@ def table(results: list[PipelineResult], physics: str, task: str, charge: str) -
         '',
         '| pipeline | tip vs plan RMSE / MAE / MaxAE [mm] | paper (Table 2) | tip vs task '
         'RMSE [mm] | min clearance [mm] | contact steps | solve p50 / p99 / peak [ms] | '
-        'paper peak (Table 1) | plans / overruns / infeasible | slider velocity estimate: '
-        'RMSE [mm/s] / convergence [s] / steady [mm/s] | paper (Table 3) |',
+        'paper peak (Table 1) | plans / overruns / infeasible / refused | slider velocity '
+        'estimate: RMSE [mm/s] / convergence [s] / steady [mm/s] | paper (Table 3) |',
         '|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for kind in PIPELINES:
@@ -179,7 +179,7 @@ def table(results: list[PipelineResult], physics: str, task: str, charge: str) -
             f'{col("task_rmse_mm")} | {col("min_clearance_mm")} | {col("contact_steps", 0)} | '
             f'{col("solve_p50_ms", 2)} / {col("solve_p99_ms", 1)} / {col("solve_max_ms", 1)} | '
             f'{1e3 * PAPER_TABLE1_PEAK_S[base]:.0f} ms | {col("plans", 0)} / '
-            f'{col("overruns", 0)} / {col("infeasible_plans", 0)} | '
+            f'{col("overruns", 0)} / {col("infeasible_plans", 0)} / {col("plan_errors", 0)} | '
             f'{fmt([1e3 * r["velocity_rmse_m_s"] for r in rows])} / '
             f'{col("velocity_convergence_s", 2)} / '
             f'{fmt([1e3 * r["velocity_steady_m_s"] for r in rows])} | '

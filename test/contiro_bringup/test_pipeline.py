@@ -174,3 +174,26 @@ def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
     }
     assert all(math.isfinite(c['closed_loop_suppression']) for c in cells)
     assert '## Table 4' in text and '| 0.3 N sine, 1 Hz |' in text
+
+
+def test_a_refused_state_is_counted_and_the_previous_plan_kept(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from contiro_planner.sto_mpc import StoMpc
+
+    original = StoMpc.plan
+    calls = {'n': 0}
+
+    def sometimes_refuse(self: StoMpc, *args: object, **kwargs: object) -> object:
+        calls['n'] += 1
+        if calls['n'] > 5 and calls['n'] % 2 == 0:  # as for a state past the bending limit
+            raise ValueError('state |u| = 1.64 rad exceeds the bending limit 1.5708 rad')
+        return original(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(StoMpc, 'plan', sometimes_refuse)
+    result = run_pipeline(_sto(2.0))
+    assert len(result.plan_errors) > 5
+    assert 'bending limit' in result.plan_errors[0]
+    assert result.figures()['plan_errors'] == len(result.plan_errors)
+    assert result.plans == len(result.solve_s)  # refused solves still took their time
+    assert result.plan_rmse_m < 0.02  # the controller kept following the plans it had

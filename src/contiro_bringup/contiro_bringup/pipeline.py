@@ -188,6 +188,8 @@ class PipelineResult:
     plans: int
     overruns: int
     infeasible_plans: int
+    #: solves the planner refused (ValueError, e.g. a state past the bending limit), with times
+    plan_errors: tuple[str, ...]
     time_s: FloatArray  # control instants
     tip_m: FloatArray  # (T, 3) true tip
     plan_tip_m: FloatArray  # (T, 3) the controller's reference tip
@@ -233,6 +235,7 @@ class PipelineResult:
             'plans': float(self.plans),
             'overruns': float(self.overruns),
             'infeasible_plans': float(self.infeasible_plans),
+            'plan_errors': float(len(self.plan_errors)),
             **dict(
                 zip(
                     ('velocity_rmse_m_s', 'velocity_convergence_s', 'velocity_steady_m_s'),
@@ -457,13 +460,15 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
     reference: Any = hold
 
     last_plan: Plan | None = None
-    pending: tuple[float, Plan] | None = None  # (time it takes effect, plan)
+    # (time it takes effect, plan; None: the planner refused the state and publishes nothing)
+    pending: tuple[float, Plan | None] | None = None
     next_tick_s = config.start_s
     solves: list[float] = []
     charged: list[float] = []
     iterations: list[int] = []
     overruns = 0
     infeasible = 0
+    plan_errors: list[str] = []
 
     times: list[float] = []
     tips: list[FloatArray] = []
@@ -479,10 +484,12 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
         observer.observe(t)
         u_now, du_now = arm_state.sample(t)
         if pending is not None and t >= pending[0]:
-            shifted = shift_plan(pending[1], t)
-            if shifted is not None:
-                reference = _reference_from(shifted)
-            last_plan = pending[1]
+            done = pending[1]
+            if done is not None:
+                shifted = shift_plan(done, t)
+                if shifted is not None:
+                    reference = _reference_from(shifted)
+                last_plan = done
             pending = None
         if t >= next_tick_s - 1e-9:
             tick = next_tick_s
@@ -494,26 +501,27 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
                 tip_z = float(kinematics.tip_position(start_u, rig.arm_length_m)[2])
                 obstacles = observer.predictions(t, tip_z, cylinder_height)
                 began = time.perf_counter()
-                plan = planner.plan(t, start_u, start_du, task_path, obstacles)
+                plan: Plan | None
+                try:
+                    plan = planner.plan(t, start_u, start_du, task_path, obstacles)
+                except ValueError as error:
+                    # the node logs it, publishes nothing and the controller keeps its plan
+                    # (replanner_node._solve): e.g. the arm pushed past the bending limit
+                    plan = None
+                    plan_errors.append(f't = {t:.2f} s: {error}')
                 solve = time.perf_counter() - began
                 solves.append(solve)
-                iterations.append(plan.stats.iterations)
+                count = plan.stats.iterations if plan is not None else 0
+                iterations.append(count)
                 delay = (
                     solve
                     if config.charge == 'measured'
-                    else config.iteration_cost_s[config.planner] * max(1, plan.stats.iterations)
+                    else config.iteration_cost_s[config.planner] * max(1, count)
                 )
                 charged.append(delay)
-                infeasible += int(not plan.feasible)
+                infeasible += int(plan is not None and not plan.feasible)
                 # a late solve is published late: it takes effect at the control cycle after
-                ready = tick + delay
-                pending = (ready, plan)
-                if ready <= t:
-                    shifted = shift_plan(plan, t)
-                    if shifted is not None:
-                        reference = _reference_from(shifted)
-                    last_plan = plan
-                    pending = None
+                pending = (tick + delay, plan)
         u_meas, du_meas = state_filter.apply(u_now, du_now)
         ur, dur, ddur = reference.sample(t)
         if k == 0:
@@ -560,6 +568,7 @@ def run_pipeline(config: PipelineConfig, rig: RigParameters | None = None) -> Pi
         len(solves),
         overruns,
         infeasible,
+        tuple(plan_errors),
         time_s,
         tip_m,
         plan_tip_m,
