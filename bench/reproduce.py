@@ -189,6 +189,57 @@ def table(results: list[PipelineResult], physics: str, task: str, charge: str) -
     return [*lines, '']
 
 
+def summary(rows: list[dict[str, Any]]) -> list[str]:
+    """The compact tables of docs/reproduction.md from ``results.json`` rows: per plant and
+    task, each pipeline's tracking, clearance, contact and compute figures."""
+    lines: list[str] = []
+    for physics, task, charge in dict.fromkeys(
+        (r['physics'], r['task'], r['charge']) for r in rows
+    ):
+        sub = [r for r in rows if (r['physics'], r['task'], r['charge']) == (physics, task, charge)]
+        seeds = len({r['seed'] for r in sub})
+        lines += [
+            f'**{task.upper()} path, {physics} plant** ({seeds} seeds, charge: {charge})',
+            '',
+            '| pipeline | tip vs plan RMSE [mm] (paper) | MaxAE [mm] | tip vs task RMSE [mm] | '
+            'min clearance [mm] | runs with contact | solve p99 / peak [ms] | overruns of '
+            'the ticks |',
+            '|---|---|---|---|---|---|---|---|',
+        ]
+        for kind in PIPELINES:
+            runs = [r for r in sub if r['planner'] == kind]
+            if not runs:
+                continue
+
+            def col(name: str, digits: int = 1, runs: list[dict[str, Any]] = runs) -> str:
+                return fmt([r[name] for r in runs], digits)
+
+            contact = sum(1 for r in runs if r['contact_steps'] > 0)
+            ticks = runs[0]['plans'] + runs[0]['overruns']
+            lines.append(
+                f'| {LABELS[kind]} | {col("plan_rmse_mm")} '
+                f'({PAPER_TABLE2_MM[PIPELINES[kind][0]][0]}) | {col("plan_max_mm")} | '
+                f'{col("task_rmse_mm")} | {col("min_clearance_mm")} | {contact} of {len(runs)} | '
+                f'{col("solve_p99_ms")} / {col("solve_max_ms", 0)} | '
+                f'{col("overruns", 0)} of {ticks:.0f} |'
+            )
+        lines.append('')
+    return lines
+
+
+def _row(r: PipelineResult) -> dict[str, Any]:
+    """One run's line of results.json."""
+    c = r.config
+    return {
+        'planner': c.planner,
+        'physics': c.physics,
+        'task': c.task,
+        'charge': c.charge,
+        'seed': c.seed,
+        **r.figures(),
+    }
+
+
 def plot_paths(results: list[PipelineResult], physics: str, task: str, out: Path) -> Path | None:
     import matplotlib
 
@@ -338,6 +389,8 @@ def report(
     ]
     if results:
         lines += ['## Tables 1-2: planning pipelines in closed loop', '']
+        lines += summary([_row(r) for r in results])
+        lines += ['Every figure:', '']
     for physics in args.physics:
         for task in args.tasks:
             for charge in args.charges:
@@ -361,7 +414,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--frequencies', default=None, help='Table 4 sine frequencies [Hz]')
     parser.add_argument('--gains', default=None, help='Table 4 observer gains G [1/s]')
     parser.add_argument('--out', type=Path, default=None)
+    parser.add_argument(
+        '--summarize', type=Path, default=None, help='print the compact tables of a results.json'
+    )
     args = parser.parse_args(argv)
+    if args.summarize is not None:
+        print('\n'.join(summary(json.loads(args.summarize.read_text()))))
+        return 0
     args.tables = args.tables.split(',')
     args.frequencies = [
         float(v)
@@ -457,23 +516,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / 'reproduction.md').write_text(text, encoding='utf-8')
     (out / 'manifest.json').write_text(json.dumps(info, indent=2), encoding='utf-8')
     (out / 'table4.json').write_text(json.dumps(cells, indent=2), encoding='utf-8')
-    (out / 'results.json').write_text(
-        json.dumps(
-            [
-                {
-                    'planner': r.config.planner,
-                    'physics': r.config.physics,
-                    'task': r.config.task,
-                    'charge': r.config.charge,
-                    'seed': r.config.seed,
-                    **r.figures(),
-                }
-                for r in results
-            ],
-            indent=2,
-        ),
-        encoding='utf-8',
-    )
+    (out / 'results.json').write_text(json.dumps([_row(r) for r in results], indent=2), 'utf-8')
     print(text)
     print(f'written: {out}', file=sys.stderr)
     return 1 if failures else 0

@@ -133,7 +133,9 @@ def test_estimator_tuning_picks_the_static_or_dynamic_values() -> None:
 
 
 @pytest.mark.slow
-def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
+def test_the_reproduction_report_is_written(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     spec = importlib.util.spec_from_file_location('reproduce', REPO / 'bench' / 'reproduce.py')
     assert spec is not None and spec.loader is not None
     reproduce = importlib.util.module_from_spec(spec)
@@ -174,6 +176,12 @@ def test_the_reproduction_report_is_written(tmp_path: Path) -> None:
     }
     assert all(math.isfinite(c['closed_loop_suppression']) for c in cells)
     assert '## Table 4' in text and '| 0.3 N sine, 1 Hz |' in text
+    # the compact tables again from the saved figures, without rerunning anything
+    capsys.readouterr()
+    assert reproduce.main(['--summarize', str(tmp_path / 'results.json')]) == 0
+    compact = capsys.readouterr().out
+    assert '**O path, cc plant** (2 seeds, charge: iterations)' in compact
+    assert compact.count('| STO-MPC |') == 1 and '(2.35)' in compact
 
 
 def test_a_refused_state_is_counted_and_the_previous_plan_kept(
