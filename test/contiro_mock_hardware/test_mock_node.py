@@ -173,7 +173,15 @@ def test_fault_events_and_servo_outputs_topics(launcher, probe, tmp_path: Path) 
     first = outputs.last()
     assert list(first.name) == ['servo_0', 'servo_1', 'servo_2', 'servo_3']
     assert list(first.position) == [0.0] * 4 and list(first.effort) == [0.0] * 4
-    _, times = outputs.snapshot()
+    # the rate from live messages only: a late match receives the latched history in one burst
+    # (a run saw 29 messages within 0.7 ms), so skip the first 0.5 s after the first arrival
+    first_s = outputs.snapshot()[1][0]
+
+    def live() -> list[float]:
+        return [t for t in outputs.snapshot()[1] if t > first_s + 0.5]
+
+    assert wait_until(lambda: len(live()) >= 10, timeout_s=30.0)
+    times = live()
     assert 5.0 < (len(times) - 1) / (times[-1] - times[0]) < 20.0, 'the 10 Hz state'
 
     port = sdk.PortHandler(str(device_dir / 'dynamixel'))

@@ -5,8 +5,9 @@ static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutd
 22 s per path and checks, from the recorded bag:
 - they come up, publish every topic at a sane rate, publish only finite values, never command
   the arm into its 90 deg stop, all exit 0 on SIGINT and leave no process behind. Rates are
-  checked at >= 60 % of nominal (runs pinned to one core see 80-96 % of the commands), since
-  best-effort streams lose samples when the graph is starved;
+  checked at >= 60 % of nominal per second of the mock's sim clock (runs pinned to one core
+  see 80-96 % of the commands), since best-effort streams lose samples when the graph is
+  starved, and the mock must average >= 0.3 x real time;
 - the acceptance bounds of issue 12, with the whole graph and the recorder pinned to ONE core
   (a 2x margin for a slower 2-core computer): no contact with either obstacle, tip RMSE
   against the plan <= 10 mm and peak lateral vibration <= 2 g; and on the O path, on the
@@ -54,6 +55,8 @@ MAX_PEAK_VIBRATION_G = 2.0
 # Beside two busy loops: 10 of 10 bench runs within 2 g (0.93-1.29 g), one CI run at 2.32 g
 # (6.3 mm, no contact); the bound there leaves room for that (docs/status.md).
 MAX_PEAK_VIBRATION_BUSY_G = 3.0
+# Below this mean real-time factor of the mock a run says nothing about the graph.
+MIN_MOCK_REAL_TIME_FACTOR = 0.3
 
 
 def run_graph_and_record(
@@ -98,6 +101,24 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops
     )
     assert not leftovers, f'processes left behind: {leftovers}'
     assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n{logs}'
+    # Device streams run on the mock's sim clock: when the machine cannot run the simulated rig
+    # in real time the mock slows its clock and every stream with it. Pinned to one core, graph
+    # and mock need about the whole core; on this VM at a time when it ran ~1.5x slower than
+    # usual (host contention) the mock's clock fell from 1.0 to 0.37 x over one run and
+    # /tip/imu to 56 Hz of wall time, while tracking stayed within its bounds. The graph is
+    # judged on keeping up with the rig as simulated, so rates are per simulated second; the
+    # real-time margin itself is measured by bench/bench_closed_loop.py (lockstep, issue 16,
+    # is the way to take machine speed out of these tests).
+    from contiro_bringup.closed_loop import mock_real_time_factors
+
+    factors = mock_real_time_factors(bag)
+    assert factors.size >= 0.5 * RUN_S, f'{factors.size} real-time factor reports'
+    real_time_factor = float(np.mean(factors))
+    assert real_time_factor >= MIN_MOCK_REAL_TIME_FACTOR, (
+        f'the mock ran at {real_time_factor:.2f} x real time: this machine cannot run the '
+        'simulated rig, the run would not mean anything'
+    )
+    sim_s = RUN_S * min(1.0, real_time_factor)
     for topic, nominal_hz in (
         ('/tip/imu', 100.0),
         ('/servo/joint_states', 100.0),
@@ -108,8 +129,11 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops
         ('/obstacles/odom', 2 * 20.0),
         ('/tip/range', 1 / 0.06),
     ):
-        rate = counts.get(topic, 0) / RUN_S
-        assert rate >= 0.6 * nominal_hz, f'{topic}: {rate:.1f} Hz, counts {counts}'
+        rate = counts.get(topic, 0) / sim_s
+        assert rate >= 0.6 * nominal_hz, (
+            f'{topic}: {rate:.1f} Hz of sim time (mock at {real_time_factor:.2f} x real time), '
+            f'counts {counts}'
+        )
     assert series.tip_xyz.size and np.all(np.isfinite(series.tip_xyz))
     arm = np.array([m.position for _, _, m in read_messages(bag, ['/mock/arm_state'])])
     assert np.max(np.hypot(arm[:, 0], arm[:, 1])) < load_rig().max_bending_rad + 0.02
@@ -133,7 +157,8 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops
         f'{1e3 * summary["min_clearance_m"]:.1f} mm, contacts {summary["contact_samples"]}, '
         f'state-to-command latency p50 {1e3 * np.percentile(latency, 50):.1f} / '
         f'p99 {1e3 * np.percentile(latency, 99):.1f} ms, peak vibration '
-        f'{summary.get("peak_vibration_g", math.nan):.2f} g'
+        f'{summary.get("peak_vibration_g", math.nan):.2f} g, mock at {real_time_factor:.2f} x '
+        'real time'
     )
     assert summary['contact_samples'] == 0, summary
     assert summary['min_clearance_m'] > 0.0, summary

@@ -19,7 +19,13 @@ import numpy as np
 from contiro_bringup.launcher import GraphRunner
 from contiro_bringup.starve import starved
 
-__all__ = ['RecordedRun', 'command_latencies_s', 'record_run', 'summarize_run']
+__all__ = [
+    'RecordedRun',
+    'command_latencies_s',
+    'mock_real_time_factors',
+    'record_run',
+    'summarize_run',
+]
 
 
 @dataclass
@@ -95,3 +101,20 @@ def command_latencies_s(bag: Path) -> np.ndarray:
         elif math.isfinite(latest_state_stamp):
             latencies.append(stamp - latest_state_stamp)
     return np.array(latencies)
+
+
+def mock_real_time_factors(bag: Path) -> np.ndarray:
+    """The mock's measured real-time factors (sim seconds per wall second, one per /diagnostics
+    report of the mock, ~1 Hz) in ``bag``. Below 1 the machine could not run the simulated rig
+    in real time and the mock slowed its clock (``pacing.SimPacer``): every device stream then
+    slows with it."""
+    from contiro_bringup.bag import read_messages
+
+    values = [
+        float(kv.value)
+        for _, _, message in read_messages(bag, ['/diagnostics'])
+        for status in message.status
+        for kv in status.values
+        if kv.key == 'real_time_factor'
+    ]
+    return np.array(values)
