@@ -103,9 +103,10 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops
     assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n{logs}'
     # Device streams run on the mock's sim clock: when the machine cannot run the simulated rig
     # in real time the mock slows its clock and every stream with it. Pinned to one core, graph
-    # and mock need about the whole core; on this VM at a time when it ran ~1.5x slower than
-    # usual (host contention) the mock's clock fell from 1.0 to 0.37 x over one run and
-    # /tip/imu to 56 Hz of wall time, while tracking stayed within its bounds. The graph is
+    # and mock need about the whole core; on this VM, in an hour when even the code that had
+    # passed four fresh-clone runs in a row failed here (3-4 % steal time), the mock's clock
+    # fell from 1.0 to 0.37 x over one run and /tip/imu to 56 Hz of wall time, while tracking
+    # stayed within its bounds. The graph is
     # judged on keeping up with the rig as simulated, so rates are per simulated second; the
     # real-time margin itself is measured by bench/bench_closed_loop.py (lockstep, issue 16,
     # is the way to take machine speed out of these tests).
