@@ -8,6 +8,7 @@ leaves the machine. Fixtures start node executables as real processes and stop t
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -73,8 +74,15 @@ def launcher(
 ) -> Iterator[Launcher]:
     launch = Launcher(ros_env, tmp_path / 'logs')
     yield launch
-    codes = launch.stop_all()
     failed = getattr(request.node, 'rep_call', None)
+    if failed is not None and failed.failed:
+        # where each node still running is, in its log (node_main.enable_stack_dump)
+        from contiro_ros_common.node_main import STACK_DUMP_SIGNAL
+
+        for process in launch.processes:
+            process.signal(STACK_DUMP_SIGNAL)
+        time.sleep(0.5)
+    codes = launch.stop_all()
     if failed is not None and failed.failed:
         for process in launch.processes:
             print(f'\n----- output of {process.name} (exit {codes[process.name]}) -----')

@@ -101,3 +101,34 @@ def test_the_stop_request_raises_in_start_up_flags_while_spinning_and_ignores_wh
     stop.phase = 'stopping'
     stop(signal.SIGINT, None)  # the safe stop is not cut short
     assert stop.signals_received == 4
+
+
+def test_sigusr1_writes_every_thread_stack_and_the_process_carries_on(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+
+    # a thread stuck on a lock, the case the dump is for
+    script = (
+        'import threading, time\n'
+        'from contiro_ros_common.node_main import enable_stack_dump\n'
+        'assert enable_stack_dump()\n'
+        'lock = threading.Lock(); lock.acquire()\n'
+        'def stuck_on_the_lock(): lock.acquire()\n'
+        'threading.Thread(target=stuck_on_the_lock, daemon=True).start()\n'
+        'print("ready", flush=True)\n'
+        'time.sleep(30)\n'
+    )
+    log = tmp_path / 'out.log'
+    with open(log, 'wb') as out:
+        child = subprocess.Popen([sys.executable, '-c', script], stdout=out, stderr=out)
+        try:
+            assert wait_until(lambda: 'ready' in log.read_text(), timeout_s=20.0), log.read_text()
+            child.send_signal(signal.SIGUSR1)
+            assert wait_until(lambda: 'stuck_on_the_lock' in log.read_text(), timeout_s=5.0), (
+                log.read_text()
+            )
+            time.sleep(0.2)
+            assert child.poll() is None, 'the dump ended the process'
+        finally:
+            child.kill()
+            child.wait()

@@ -29,6 +29,17 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
             terminalreporter.write_line(line)
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    """A failed case on a running graph gets every node's thread stacks in its report: a node
+    that stopped answering shows where it is stuck."""
+    report = yield
+    session = getattr(item, 'funcargs', {}).get('session')
+    if report.when == 'call' and report.failed and isinstance(session, GraphSession):
+        report.sections.append(('node stacks at the failure', session.dump_stacks()))
+    return report
+
+
 def start_session(
     tmp_path_factory: pytest.TempPathFactory,
     name: str,

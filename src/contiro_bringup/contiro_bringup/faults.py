@@ -319,6 +319,22 @@ class GraphSession:
             for name, process in self.runner.processes.items()
         )
 
+    def dump_stacks(self, settle_s: float = 0.5) -> str:
+        """Every running node's Python thread stacks, as each wrote them to its log on
+        SIGUSR1 (``node_main.enable_stack_dump``): what a node was doing when a test gave up
+        on it (a stuck lock shows as a thread waiting in ``acquire``)."""
+        from contiro_ros_common.node_main import STACK_DUMP_SIGNAL
+
+        running = {n: p for n, p in self.runner.processes.items() if p.is_running()}
+        before = {n: len(p.output()) for n, p in running.items()}
+        for process in running.values():
+            process.signal(STACK_DUMP_SIGNAL)
+        time.sleep(settle_s)
+        return '\n'.join(
+            f'----- {name} (pid {process.pid}) -----\n{process.output()[before[name] :]}'
+            for name, process in running.items()
+        )
+
     # --- time ------------------------------------------------------------------------------
     def now(self) -> float:
         return time.monotonic()

@@ -62,6 +62,22 @@ EXIT_STARTUP_FAILURE = 2
 #: node's log) and exits with code 1, within the launcher's 10 s SIGINT grace.
 TEARDOWN_BOUND_S = 5.0
 
+#: ``kill -USR1 <pid>`` writes every thread's Python stack to the node's stderr (its log) and
+#: the node carries on: faulthandler does it from the signal handler in C, so it works while
+#: the interpreter is deadlocked (a thread stuck on a lock), which is when it is needed.
+STACK_DUMP_SIGNAL = signal.SIGUSR1
+
+
+def enable_stack_dump(signum: int = STACK_DUMP_SIGNAL) -> bool:
+    """Register the stack dump on ``signum``; False when stderr has no file descriptor (a
+    captured stderr in a test), where it cannot write."""
+    try:
+        faulthandler.register(signum, file=sys.stderr, all_threads=True, chain=False)
+    except (io.UnsupportedOperation, AttributeError, ValueError):
+        return False
+    return True
+
+
 #: Environment variable choosing the executor of a single-threaded node: ``events`` (default,
 #: rclpy's C++ EventsExecutor) or ``classic`` (rclpy's Python SingleThreadedExecutor).
 EXECUTOR_ENV = 'CONTIRO_EXECUTOR'
@@ -190,6 +206,7 @@ def run_node(
         signal_handler_options=SignalHandlerOptions.NO,
     )
     stop.install()
+    enable_stack_dump()
     node: Node | None = None
     executor: Executor | None = None
     try:
