@@ -40,6 +40,7 @@ CYCLE_S = 0.010  # the bridge's bus cycle (cycle_rate_hz 100)
 TORQUE_OFF_BOUND_S = 0.05  # event -> every servo off, end to end on a loaded machine
 REARM_BOUND_S = 1.0  # enable / reset -> torque on again with the controller's commands
 LATCH_CHECK_S = 1.0
+STAMP_SLACK_S = 0.005  # receive (monotonic) and stamp (system) clocks, mapped at session start
 BUS_DETECT_BOUND_S = 0.5  # bus_error_tolerance_s 0.2 + one 1 Hz-or-on-change report
 RECONNECT_BOUND_S = 1.5  # reconnect_period_s 0.25, SDK ping and set-up
 
@@ -67,9 +68,12 @@ def _off_within_one_cycle(
     """Stamp at which the last servo went off (after ``since_s``); asserts that all four did,
     the ones the bridge switched off (all but the ``alarmed`` servo index, which switches itself
     off as the MX-64 does on an alarm) with stamps no more than one cycle apart."""
-    found = session.wait_torque(False, since_s, timeout_s=3.0)
+    # Only changes after since_s: a state DDS delivers again (latched history, re-matched
+    # subscription) carries its old stamp.
+    changed_after = session.wall(since_s) - STAMP_SLACK_S
+    found = session.wait_torque(False, since_s, timeout_s=3.0, stamped_after_s=changed_after)
     assert found is not None, f'{what}: torque not off on every servo within 3 s'
-    states = [s for s in session.torque_states(since_s) if s[0] <= found[0] + 1e-6]
+    states = [s for s in session.torque_states(since_s) if changed_after <= s[0] <= found[0] + 1e-6]
     # The stamp at which each servo was first reported off.
     first_off: dict[int, float] = {}
     for stamp, _received, enabled, _errors in states:
@@ -83,9 +87,23 @@ def _off_within_one_cycle(
     return found[0]
 
 
-def _stays_off(session: GraphSession, since_s: float, duration_s: float, what: str) -> None:
+def _stamp(state: tuple[float, float, list[float], list[float]]) -> float:
+    return state[0]
+
+
+def _stays_off(
+    session: GraphSession, since_s: float, duration_s: float, what: str, off_stamp_s: float
+) -> None:
+    """No servo's torque on again after it went off at ``off_stamp_s``. Judged by stamps: a
+    torque that comes on is a change, stamped when it happened; a message stamped before the
+    torque went off (one of the latched history DDS delivers again when the probe's
+    subscription re-matches, as a loaded run showed) says nothing about what came after."""
     session.sleep(duration_s)
-    on = [s for s in session.torque_states(since_s) if any(v != 0.0 for v in s[2])]
+    on = [
+        s
+        for s in session.torque_states(since_s)
+        if s[0] > off_stamp_s and any(v != 0.0 for v in s[2])
+    ]
     assert not on, f'{what}: torque came back on by itself: {on[:3]}'
 
 
@@ -100,14 +118,16 @@ def test_estop_torque_off_and_explicit_rearm(session: GraphSession) -> None:
         's',
         f'<= {TORQUE_OFF_BOUND_S} s',
     )
-    _stays_off(session, since + 0.2, 0.5, 'estop true')
+    _stays_off(session, since + 0.2, 0.5, 'estop true', off_at)
     released = session.now()
     session.estop(False)
-    _stays_off(session, released, LATCH_CHECK_S, 'estop false without enable')
+    _stays_off(session, released, LATCH_CHECK_S, 'estop false without enable', off_at)
     enabled = session.now()
     enable_wall = session.wall(enabled)
     assert session.enable_torque(True).success
-    back = session.wait_torque(True, enabled, timeout_s=3.0)
+    back = session.wait_torque(
+        True, enabled, timeout_s=3.0, stamped_after_s=enable_wall - STAMP_SLACK_S
+    )
     assert back is not None, 'torque not back within 3 s of ~/enable_torque true'
     figure(
         'case6 ~/enable_torque true -> torque on',
@@ -133,14 +153,16 @@ def test_servo_alarm_torque_off_latched_until_reset(session: GraphSession, alarm
         's',
         f'<= {TORQUE_OFF_BOUND_S} s, from {source}',
     )
-    _stays_off(session, since + 0.2, LATCH_CHECK_S, f'{alarm} latched')
+    _stays_off(session, since + 0.2, LATCH_CHECK_S, f'{alarm} latched', off_at)
     errors = [d for d in session.diagnostics('dynamixel_bridge', since) if d[2] == 2]
     assert errors, f'{alarm}: no ERROR from the bridge on /diagnostics'
     figure(f'case3 {alarm} -> bridge ERROR on /diagnostics', errors[0][0] - raised_at, 's')
     reset = session.now()
     reply = session.reset_fault()
     assert reply.success, f'reset_fault refused: {reply.message}'
-    back = session.wait_torque(True, reset, timeout_s=3.0)
+    back = session.wait_torque(
+        True, reset, timeout_s=3.0, stamped_after_s=session.wall(reset) - STAMP_SLACK_S
+    )
     assert back is not None, f'{alarm}: torque not back within 3 s of ~/reset_fault'
     figure(
         f'case3 {alarm} ~/reset_fault -> torque on',
@@ -196,13 +218,17 @@ def test_bus_lost_reconnects_and_resumes_only_on_fresh_commands(session: GraphSe
             f'<= {RECONNECT_BOUND_S} s',
         )
         session.sleep(1.0, check=False)
-        final = session.torque_states(states[1])[-1:] or session.torque_states()[-1:]
+        # the newest state by its stamp (a message delivered again carries an older one)
+        latest = sorted(session.torque_states(states[1]) or session.torque_states(), key=_stamp)
+        final = latest[-1:]
     finally:
         resumed = session.thaw('controller')
     assert final and all(v == 0.0 for v in final[0][2]), (
         f'after the reconnect with no fresh command the servos are not in the safe state: {final}'
     )
-    back = session.wait_torque(True, resumed, timeout_s=3.0)
+    back = session.wait_torque(
+        True, resumed, timeout_s=3.0, stamped_after_s=session.wall(resumed) - STAMP_SLACK_S
+    )
     assert back is not None, 'torque not back within 3 s of the commands resuming'
     figure(
         'case2 controller running again -> torque on',

@@ -330,9 +330,13 @@ class GraphSession:
         for process in running.values():
             process.signal(STACK_DUMP_SIGNAL)
         time.sleep(settle_s)
+        probe_errors = self.probe.errors if self.probe is not None else []
         return '\n'.join(
-            f'----- {name} (pid {process.pid}) -----\n{process.output()[before[name] :]}'
-            for name, process in running.items()
+            [
+                f'----- {name} (pid {process.pid}) -----\n{process.output()[before[name] :]}'
+                for name, process in running.items()
+            ]
+            + [f'----- probe: {len(probe_errors)} spin errors -----', *probe_errors[-5:]]
         )
 
     # --- time ------------------------------------------------------------------------------
@@ -574,21 +578,31 @@ class GraphSession:
         ]
 
     def wait_torque(
-        self, enabled: bool, since_s: float, timeout_s: float
+        self,
+        enabled: bool,
+        since_s: float,
+        timeout_s: float,
+        stamped_after_s: float = -math.inf,
     ) -> tuple[float, float] | None:
-        """First ``(stamp_s, receive_s)`` at or after ``since_s`` where every servo's Torque
-        Enable is ``enabled`` (all on / all off); None when it did not happen in time."""
+        """First ``(stamp_s, receive_s)`` received at or after ``since_s`` where every servo's
+        Torque Enable is ``enabled`` (all on / all off) and the state is stamped (changed) at
+        or after ``stamped_after_s`` (system time; default: any stamp, so a state that has not
+        changed for a while counts); None when it did not happen in time."""
+        from contiro_ros_common.conversions import stamp_to_s
+
         want = 1.0 if enabled else 0.0
         found = self.wait_for(
             '/mock/servo_torque_enable',
-            lambda m: len(m.position) >= 4 and all(v == want for v in m.position),
+            lambda m: (
+                len(m.position) >= 4
+                and all(v == want for v in m.position)
+                and stamp_to_s(m.header.stamp) >= stamped_after_s
+            ),
             since_s=since_s,
             timeout_s=timeout_s,
         )
         if found is None:
             return None
-        from contiro_ros_common.conversions import stamp_to_s
-
         return stamp_to_s(found[0].header.stamp), found[1]
 
     # --- shared checks ---------------------------------------------------------------------

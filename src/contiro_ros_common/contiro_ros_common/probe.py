@@ -55,14 +55,22 @@ class RosProbe:
         self.node = rclpy.create_node(name, context=self.context)
         self._executor = make_executor(context=self.context)
         self._executor.add_node(self.node)
+        self.errors: list[str] = []  # exceptions the spinning thread met (and survived)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
-        try:
-            spin_until_shutdown(self._executor, self.context)
-        except Exception:  # the context was shut down under us: the probe is closing
-            pass
+        # An exception out of a callback must not end the recordings in silence (every topic
+        # would then look stalled): it is kept in ``errors`` and the spinning goes on. Once the
+        # context is shut down the probe is closing and the loop ends.
+        while self.context.ok():
+            try:
+                spin_until_shutdown(self._executor, self.context)
+            except Exception as error:
+                if not self.context.ok():
+                    return
+                self.errors.append(f'{type(error).__name__}: {error}')
+                print(f'[probe] spin error, spinning on: {self.errors[-1]}', flush=True)
 
     def record(self, topic: str, message_type: Any, qos: QoSProfile | None = None) -> Recording:
         recording = Recording(topic)
