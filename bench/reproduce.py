@@ -1,5 +1,5 @@
-"""The paper's Tables 1-2 in closed loop with the planners' compute time charged, and Table 4's
-disturbance suppression with the ADO on and off (issue 15).
+"""The paper's Tables 1-2 in closed loop with the planners' compute time charged, an estimator
+extension of Table 3, and Table 4's disturbance suppression with the ADO on and off (issue 15).
 
     .venv/bin/python bench/reproduce.py                    # 10 seeds, O and V, both plants,
                                                            # both charges (~1.5 h here)
@@ -14,6 +14,11 @@ after its solve time; an overrun keeps the previous plan). ``--charges``: ``meas
 each solve's wall time on this machine, ``iterations`` the solve's iteration count times a
 fixed cost per iteration of the planner (``pipeline.ITERATION_COST_S``), which makes a run
 repeat to the digit for a seed.
+
+Table 3, extension (``--tables 3x``; ``contiro_bringup.estimation``): not a paper table. The
+obstacle estimators (super-twisting in both discretisations, Kalman, finite difference) on a
+Monte-Carlo set of slider manoeuvres, camera and sonar-like streams, every estimator's prior
+from one acceleration bound and tuned on held-out seeds, with and without the gate.
 
 Table 4 (``--tables 4``; ``contiro_bringup.disturbance``): the arm held at a bent pose under a
 sinusoidal tip force of each ``--frequencies`` and a step, ADO-RITSMC with each observer gain of
@@ -367,12 +372,75 @@ def table4(cells: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def table3x(cells: list[Any], tuning: dict[str, Any], seeds: int, seconds: float) -> list[str]:
+    """The estimator comparison (contiro_bringup.estimation), one table per sensor."""
+    from contiro_bringup import estimation
+
+    lines = [
+        '## Table 3, extension: the obstacle estimators on manoeuvres (not a paper table)',
+        '',
+        f'Seeds 0-{seeds - 1}, {seconds:g} s per run; knobs tuned on seeds '
+        f'{estimation.TUNING_SEED_OFFSET}+ (never reported), each from the prior set by the one '
+        f'acceleration bound {estimation.A_MAX_M_S2:g} m/s^2. Each motion cell: along-rail '
+        'velocity RMSE [mm/s], mean ± 95 % interval, and in brackets the peak of its '
+        f'{estimation.SETTLING_WINDOW_S:g} s windowed RMS after the first second. Settling: '
+        f'the windowed RMS inside {1e3 * estimation.SETTLING_BAND_M_S:g} mm/s for good, '
+        'constant motion (runs settled / runs, mean time of those).',
+        '',
+    ]
+    for sensor in dict.fromkeys(c.sensor for c in cells):
+        lines += [
+            f'### {sensor}',
+            '',
+            '| estimator | setting | knob | '
+            + ' | '.join(estimation.MOTIONS)
+            + ' | settling (constant) | gate rejections |',
+            '|---|---|---|' + '---|' * len(estimation.MOTIONS) + '---|---|',
+        ]
+        rows = [c for c in cells if c.sensor == sensor]
+        for estimator, setting in dict.fromkeys((c.estimator, c.setting) for c in rows):
+            group = {c.motion: c for c in rows if (c.estimator, c.setting) == (estimator, setting)}
+            cols = []
+            for motion in estimation.MOTIONS:
+                runs = group[motion].runs
+                peak = float(np.mean([r['peak_window_rms_mm_s'] for r in runs]))
+                cols.append(f'{fmt([r["rmse_mm_s"] for r in runs])} ({peak:.0f})')
+            constant = group['constant'].runs
+            settled = [r['settling_s'] for r in constant if math.isfinite(r['settling_s'])]
+            settling = f'{len(settled)}/{len(constant)}' + (
+                f', {np.mean(settled):.2f} s' if settled else ''
+            )
+            rejected = np.mean([r['rejected'] for c in group.values() for r in c.runs])
+            knob = group['constant'].knob
+            lines.append(
+                f'| {estimator} | {setting} | {knob:.3g} | '
+                + ' | '.join(cols)
+                + f' | {settling} | {rejected:.1f} |'
+            )
+        lines.append('')
+    lines += [
+        'Knobs: super-twisting L [m/s^2], Kalman q [m^2/s^3], finite difference cut-off [Hz]. '
+        'Tuning scores (mean RMSE relative to the prior, per factor on the prior):',
+        '',
+    ]
+    for name, record in tuning.items():
+        scores = ', '.join(f'{f:g}: {v:.2f}' for f, v in record['scores'].items())
+        lines.append(
+            f'- {name}: prior {record["prior"]:.3g}, tuned {record["tuned"]:.3g} ({scores})'
+        )
+    lines.append('')
+    return lines
+
+
 def report(
     results: list[PipelineResult],
     cells: list[dict[str, Any]],
     args: argparse.Namespace,
     info: dict[str, Any],
+    estimator_cells: list[Any] | None = None,
+    tuning: dict[str, Any] | None = None,
 ) -> str:
+    tuning = tuning or {}
     lines = [
         '# Tables 1-2 in closed loop, compute time charged',
         '',
@@ -398,6 +466,8 @@ def report(
                     lines += table(results, physics, task, charge)
     if cells:
         lines += table4(cells)
+    if estimator_cells:
+        lines += table3x(estimator_cells, tuning, args.estimator_seeds, args.estimator_seconds)
     return '\n'.join(lines)
 
 
@@ -410,7 +480,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--physics', default='cc,mujoco', help='comma list of cc, mujoco')
     parser.add_argument('--charges', default='measured,iterations', help='comma list')
     parser.add_argument('--planners', default=','.join(PIPELINES), help='pipelines')
-    parser.add_argument('--tables', default='2,4', help='comma list: 2 (Tables 1-2), 4')
+    parser.add_argument(
+        '--tables',
+        default='2,3x,4',
+        help='comma list: 2 (Tables 1-2), 3x (the estimator extension of Table 3), 4',
+    )
+    parser.add_argument('--estimator-seeds', type=int, default=None, help='3x: seeds')
+    parser.add_argument('--estimator-seconds', type=float, default=None, help='3x: run [s]')
     parser.add_argument('--frequencies', default=None, help='Table 4 sine frequencies [Hz]')
     parser.add_argument('--gains', default=None, help='Table 4 observer gains G [1/s]')
     parser.add_argument('--out', type=Path, default=None)
@@ -431,6 +507,11 @@ def main(argv: list[str] | None = None) -> int:
     ]
     args.seeds = args.seeds if args.seeds is not None else (2 if args.quick else 10)
     args.seconds = args.seconds if args.seconds is not None else (8.0 if args.quick else 24.0)
+    # the estimator extension: its own seed count and run length (cheap: no planner, no plant)
+    if args.estimator_seeds is None:
+        args.estimator_seeds = 3 if args.quick else 10
+    if args.estimator_seconds is None:
+        args.estimator_seconds = 4.0 if args.quick else 8.0
     args.tasks = (args.tasks or ('o' if args.quick else 'o,v')).split(',')
     args.physics = args.physics.split(',')
     args.charges = args.charges.split(',')
@@ -440,13 +521,15 @@ def main(argv: list[str] | None = None) -> int:
         ('--physics', args.physics, PHYSICS),
         ('--charges', args.charges, CHARGES),
         ('--planners', args.planners, tuple(PIPELINES)),
-        ('--tables', args.tables, ('2', '4')),
+        ('--tables', args.tables, ('2', '3x', '4')),
     ):
         bad = [v for v in values if v not in allowed]
         if bad:
             parser.error(f'{name}: {bad} not in {allowed}')
     if args.seeds < 1 or not args.seconds > 0.0:
         parser.error('--seeds must be >= 1 and --seconds > 0')
+    if args.estimator_seeds < 2 or not args.estimator_seconds >= 2.0:
+        parser.error('--estimator-seeds must be >= 2 and --estimator-seconds >= 2')
     stamp = datetime.datetime.now(datetime.UTC).strftime('%Y%m%dT%H%M%SZ')
     out = args.out or REPO / 'runs' / f'reproduce-{stamp}'
     out.mkdir(parents=True, exist_ok=True)
@@ -496,7 +579,24 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
     cells = ado_grid(args.physics, args.frequencies, args.gains) if '4' in args.tables else []
-    text = report(results, cells, args, info)
+    estimator_cells: list[Any] = []
+    tuning: dict[str, Any] = {}
+    if '3x' in args.tables:
+        from contiro_bringup import estimation
+
+        estimator_cells, tuning = estimation.study(
+            seeds=args.estimator_seeds,
+            duration_s=args.estimator_seconds,
+            tuning_seeds=2 if args.quick else 5,
+            factors=(0.25, 1.0, 4.0) if args.quick else estimation.TUNING_FACTORS,
+            progress=lambda c: print(
+                f'[3x] {c.sensor} {c.estimator} {c.setting} {c.motion}: RMSE '
+                f'{np.mean([r["rmse_mm_s"] for r in c.runs]):.1f} mm/s',
+                file=sys.stderr,
+                flush=True,
+            ),
+        )
+    text = report(results, cells, args, info, estimator_cells, tuning)
     figures_paths = [
         plot_paths([r for r in results if r.config.charge == charge], physics, task, out)
         for physics in args.physics
@@ -516,6 +616,13 @@ def main(argv: list[str] | None = None) -> int:
     (out / 'reproduction.md').write_text(text, encoding='utf-8')
     (out / 'manifest.json').write_text(json.dumps(info, indent=2), encoding='utf-8')
     (out / 'table4.json').write_text(json.dumps(cells, indent=2), encoding='utf-8')
+    if estimator_cells:
+        from contiro_bringup.estimation import cell_means
+
+        (out / 'table3x.json').write_text(
+            json.dumps({'cells': cell_means(estimator_cells), 'tuning': tuning}, indent=2),
+            encoding='utf-8',
+        )
     (out / 'results.json').write_text(json.dumps([_row(r) for r in results], indent=2), 'utf-8')
     print(text)
     print(f'written: {out}', file=sys.stderr)

@@ -144,7 +144,7 @@ def test_the_reproduction_report_is_written(
         [
             '--seeds', '2', '--seconds', '3', '--tasks', 'o', '--physics', 'cc',
             '--charges', 'iterations', '--frequencies', '1', '--gains', '10',
-            '--out', str(tmp_path),
+            '--tables', '2,4', '--out', str(tmp_path),
         ]
     )  # fmt: skip
     assert code == 0
