@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from contiro_bringup.disturbance import (
+    APPLIED_TORQUES,
     DisturbanceConfig,
     DisturbanceRun,
     closed_loop_suppression,
@@ -294,13 +295,18 @@ def ado_grid(
     """Table 4's cells: per plant, actuation, disturbance and gain the two suppressions."""
     rig = load_rig()
     cells: list[dict[str, Any]] = []
-    setups = [
-        (p, a) for p in physics_list for a in ('position', 'torque') if p == 'cc' or a == 'position'
-    ]
-    for physics, actuation in setups:
+    # position actuation with the ADO fed the commanded torque and the measured one (the servo
+    # loop modelled); torque actuation (CC plant only: it limit-cycles) with the commanded one
+    setups = [(p, 'position', a) for p in physics_list for a in APPLIED_TORQUES]
+    setups += [(p, 'torque', 'commanded') for p in physics_list if p == 'cc']
+    for physics, actuation, applied in setups:
 
-        def run(setup: tuple[str, str] = (physics, actuation), **kw: Any) -> DisturbanceRun:
-            config = DisturbanceConfig(physics=setup[0], actuation=setup[1], **kw)
+        def run(
+            setup: tuple[str, str, str] = (physics, actuation, applied), **kw: Any
+        ) -> DisturbanceRun:
+            config = DisturbanceConfig(
+                physics=setup[0], actuation=setup[1], applied_torque=setup[2], **kw
+            )
             return run_disturbance(config, rig)
 
         quiet_off = run(kind='none', lambda_a=0.0)
@@ -316,6 +322,7 @@ def ado_grid(
                     {
                         'physics': physics,
                         'actuation': actuation,
+                        'applied_torque': applied,
                         'kind': kind,
                         'frequency_hz': f,
                         'gain_per_s': g,
@@ -329,7 +336,9 @@ def ado_grid(
                     }
                 )
             print(
-                f'[table 4] {physics} {actuation} {kind} {f:g} Hz done', file=sys.stderr, flush=True
+                f'[table 4] {physics} {actuation} ({applied} torque) {kind} {f:g} Hz done',
+                file=sys.stderr,
+                flush=True,
             )
     return cells
 
@@ -344,11 +353,15 @@ def table4(cells: list[dict[str, Any]]) -> list[str]:
         'in the last column.',
         '',
     ]
-    for physics, actuation in dict.fromkeys((c['physics'], c['actuation']) for c in cells):
-        sub = [c for c in cells if (c['physics'], c['actuation']) == (physics, actuation)]
+
+    def setup(c: dict[str, Any]) -> tuple[str, str, str]:
+        return c['physics'], c['actuation'], c.get('applied_torque', 'commanded')
+
+    for physics, actuation, applied in dict.fromkeys(setup(c) for c in cells):
+        sub = [c for c in cells if setup(c) == (physics, actuation, applied)]
         gains = list(dict.fromkeys(c['gain_per_s'] for c in sub))
         lines += [
-            f'### {physics} plant, {actuation} actuation',
+            f'### {physics} plant, {actuation} actuation, ADO on the {applied} torque',
             '',
             '| disturbance | '
             + ' | '.join(f'G = {g:g} 1/s' for g in gains)

@@ -92,3 +92,22 @@ def test_the_ado_estimates_and_cancels_a_slow_tip_force_on_the_cc_plant() -> Non
     ratio, d_on, d_off = closed_loop_suppression(on, on_quiet, off, off_quiet)
     assert ratio > 0.35, (ratio, d_on, d_off)
     assert d_off > 1e-3  # the disturbance moves the uncompensated tip by millimetres
+
+
+def test_the_ado_on_the_measured_torque_comes_closer_to_its_bound() -> None:
+    """Position actuation: fed the torque the cables exert (servo present positions against the
+    cable encoders) the ADO no longer reads the servo loop's lag as disturbance (1 Hz, G = 10,
+    CC plant: 43 % against 35 % on the commanded torque, bound 47 %)."""
+    estimates = {}
+    for applied in ('commanded', 'measured'):
+        config = DisturbanceConfig(
+            physics='cc', kind='sine', frequency_hz=1.0, observer_gain_per_s=10.0,
+            applied_torque=applied, duration_s=5.0,
+        )  # fmt: skip
+        estimates[applied] = estimate_suppression(
+            run_disturbance(config), run_disturbance(config.undisturbed())
+        )
+    bound = first_order_estimate_suppression(1.0, 10.0)
+    assert estimates['commanded'] + 0.04 < estimates['measured'] <= bound + 0.02, estimates
+    with pytest.raises(ValueError, match='applied_torque'):
+        DisturbanceConfig(applied_torque='guessed')

@@ -119,3 +119,43 @@ def test_position_commands() -> None:
     np.testing.assert_allclose(q_mock, cables.servo_angles_from_bending_vector(u, RIG))
     with pytest.raises(ValueError, match='installed_tension_n'):
         position_commands(u, RIG, installed_tension_n=-1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(-0.6, 0.6),
+    st.floats(-0.6, 0.6),
+    st.lists(st.floats(0.0, 30.0), min_size=4, max_size=4),
+)
+def test_measured_torque_inverts_the_position_commands(ux: float, uy: float, t: list[float]):
+    """Servo shafts where position_commands puts them, cable encoders at the bending: the
+    measured torque is the generalized force of the commanded tensions."""
+    from contiro_control.allocation import measured_generalized_torque, position_commands
+    from contiro_model.cables import (
+        generalized_force_from_tensions,
+        servo_angles_from_bending_vector,
+    )
+
+    rig = load_rig()
+    u = np.array([ux, uy])
+    tensions = np.array(t)
+    q_servo = position_commands(u, rig, tensions, installed_tension_n=rig.cable_pretension_n)
+    q_cable = servo_angles_from_bending_vector(u, rig)
+    tau = measured_generalized_torque(
+        q_servo, q_cable, rig, installed_tension_n=rig.cable_pretension_n
+    )
+    np.testing.assert_allclose(tau, generalized_force_from_tensions(tensions, rig), atol=1e-9)
+
+
+def test_measured_torque_slack_cables_pull_nothing_and_bad_input_is_refused() -> None:
+    from contiro_control.allocation import measured_generalized_torque
+
+    rig = load_rig()
+    slack = measured_generalized_torque(
+        np.full(4, -1.0), np.zeros(4), rig, installed_tension_n=rig.cable_pretension_n
+    )
+    assert np.all(slack == 0.0)
+    with pytest.raises(ValueError, match='finite'):
+        measured_generalized_torque(np.full(4, np.nan), np.zeros(4), rig, installed_tension_n=1.0)
+    with pytest.raises(ValueError, match='arrays'):
+        measured_generalized_torque(np.zeros(3), np.zeros(4), rig, installed_tension_n=1.0)

@@ -326,3 +326,27 @@ def test_conservative_preset_is_valid_and_converges_slower() -> None:
     run = simulate(AdoRitsmcController(RIG, gains), U_REF + np.array([0.1, 0.0]), hold, 1.2)
     tc = metrics.convergence_time(run['t'], run['e'], 2e-3)
     assert 0.5 < tc < 1.0, tc
+
+
+def test_a_measured_applied_torque_replaces_the_command_in_the_observer() -> None:
+    """set_applied_torque: the next ADO update uses the given torque, in the kernel and in the
+    numpy reference alike; without it the law's own command is used."""
+    rig = load_rig()
+    u, du, zero = np.array([0.3, -0.1]), np.array([0.05, 0.0]), np.zeros(2)
+    dt = rig.control_period_s
+
+    def run(compiled: bool, applied: np.ndarray | None) -> np.ndarray:
+        law = AdoRitsmcController(rig, compiled=compiled)
+        law.reset(u, du)
+        law.step(0.0, u, du, u, zero, zero, None, dt)
+        if applied is not None:
+            law.set_applied_torque(applied)
+        out = law.step(dt, u + dt * du, du, u, zero, zero, None, dt)
+        return np.asarray(out.debug['disturbance_estimate'], dtype=np.float64)
+
+    measured = np.array([0.4, -0.3])
+    for compiled in (True, False):
+        assert not np.allclose(run(compiled, measured), run(compiled, None))
+    np.testing.assert_allclose(run(True, measured), run(False, measured), rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError):
+        AdoRitsmcController(rig).set_applied_torque([math.nan, 0.0])

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from contiro_bringup.pipeline import EncoderArmState
-from contiro_control.allocation import servo_commands
+from contiro_control.allocation import measured_generalized_torque, servo_commands
 from contiro_control.controller import StateFilter
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
 from contiro_mock_hardware.disturbances import ForceWindow, SinusoidalForce
@@ -41,6 +41,7 @@ from contiro_model.rig import RigParameters, load_rig, read_ros_params_yaml
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    'APPLIED_TORQUES',
     'DisturbanceConfig',
     'DisturbanceRun',
     'closed_loop_suppression',
@@ -50,15 +51,22 @@ __all__ = [
 ]
 
 KINDS = ('sine', 'step', 'none')
+#: What the ADO takes as the torque applied over the last period: the law's own command, or the
+#: one the cables exerted as the rig measures it (``allocation.measured_generalized_torque``
+#: from the servos' present positions and the cable encoders), which models the servo loop.
+APPLIED_TORQUES = ('commanded', 'measured')
+SERVO_STEP_RAD = 2.0 * math.pi / 4096  # MX-64 present position: 4096 steps per turn
 
 
 @dataclass(frozen=True)
 class DisturbanceConfig:
     """One run. ``kind`` in KINDS; ``observer_gain_per_s`` G [1/s] (None: the rig's);
-    ``lambda_a`` the ADO compensation (1 on, 0 off); times [s], force [N], pose [rad]."""
+    ``lambda_a`` the ADO compensation (1 on, 0 off); ``applied_torque`` in APPLIED_TORQUES; times
+    [s], force [N], pose [rad]."""
 
     physics: str = 'cc'
     actuation: str = 'position'
+    applied_torque: str = 'commanded'
     lambda_a: float = 1.0
     observer_gain_per_s: float | None = None
     kind: str = 'sine'
@@ -78,6 +86,10 @@ class DisturbanceConfig:
             raise ValueError(f"physics must be 'cc' or 'mujoco', got {self.physics!r}")
         if self.actuation not in ('position', 'torque'):
             raise ValueError(f"actuation must be 'position' or 'torque', got {self.actuation!r}")
+        if self.applied_torque not in APPLIED_TORQUES:
+            raise ValueError(
+                f'applied_torque must be one of {APPLIED_TORQUES}, got {self.applied_torque!r}'
+            )
         if not self.duration_s > self.disturbance_start_s >= 0.0:
             raise ValueError('need duration_s > disturbance_start_s >= 0')
         for name in ('frequency_hz', 'amplitude_n', 'control_rate_hz'):
@@ -183,6 +195,16 @@ def run_disturbance(config: DisturbanceConfig, rig: RigParameters | None = None)
         u_meas, du_meas = state_filter.apply(u_now, du_now)
         if k == 0:
             law.reset(u_meas, du_meas)
+        elif config.applied_torque == 'measured':
+            servo = np.array([m[0] for m in plant.servo_measurements()])
+            law.set_applied_torque(
+                measured_generalized_torque(
+                    np.round(servo / SERVO_STEP_RAD) * SERVO_STEP_RAD,
+                    arm_state.last_angles_rad,
+                    rig,
+                    installed_tension_n=rig.cable_pretension_n,
+                )
+            )
         out = law.step(t, u_meas, du_meas, u_ref, zero, zero, plant.imu_reading()[0], dt)
         goals = servo_commands(
             config.actuation,

@@ -289,11 +289,13 @@ class EncoderArmState:
         self._rig = rig
         self._estimator = ArmStateEstimator(rig, **arm_tuning(observer_params))
         self._step_rad = 2.0 * math.pi / 2**rig.encoder_bits
+        self.last_angles_rad = np.zeros(4)  # the last encoder reading (quantised) [rad]
 
     def sample(self, t_s: float) -> tuple[FloatArray, FloatArray]:
         """Read the encoders at ``t_s`` [s]: the estimate ``(u, du)`` [rad, rad/s] (copies)."""
         angles = np.asarray(cables.servo_angles_from_bending_vector(self._plant.u, self._rig))
         quantised = np.round(angles / self._step_rad) * self._step_rad
+        self.last_angles_rad = quantised
         self._estimator.update_encoder_angles(t_s, quantised)
         self._estimator.predict(t_s)
         u, du = self._estimator.state

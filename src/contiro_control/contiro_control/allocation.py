@@ -247,3 +247,27 @@ def servo_commands(
     if theta > rig.max_bending_rad:
         u = u * (rig.max_bending_rad / theta)
     return position_commands(u, rig, t, installed_tension_n=installed_tension_n)
+
+
+def measured_generalized_torque(
+    servo_angles_rad: ArrayLike,
+    cable_angles_rad: ArrayLike,
+    rig: RigParameters,
+    *,
+    installed_tension_n: float,
+) -> FloatArray:
+    """The generalized torque (2,) [N m] the cables apply, from what the rig measures: each
+    cable's stretch is ``r_p (q_servo - q_cable)`` (the servo's present position against the
+    cable encoder's reading of the same cable, both in servo-shaft angle), so its tension is
+    ``T_i = max(0, T_0 + k_cable r_p (q_servo_i - q_cable_i))`` (the inverse of
+    :func:`position_commands`), and ``tau = psi(T)`` (paper eq. (2)-(4)). ValueError for
+    non-finite input."""
+    q_servo = np.asarray(servo_angles_rad, dtype=np.float64)
+    q_cable = np.asarray(cable_angles_rad, dtype=np.float64)
+    if q_servo.shape != (4,) or q_cable.shape != (4,):
+        raise ValueError('servo_angles_rad and cable_angles_rad must be (4,) arrays')
+    if not (np.all(np.isfinite(q_servo)) and np.all(np.isfinite(q_cable))):
+        raise ValueError('measured angles must be finite')
+    stretch_m = rig.pulley_radius_m * (q_servo - q_cable)
+    tensions = np.maximum(0.0, installed_tension_n + rig.cable_stiffness_n_per_m * stretch_m)
+    return generalized_force_from_tensions(tensions, rig)

@@ -417,6 +417,18 @@ class AdoRitsmcController:
             self._gains_k, self._state_k, fr, ms, par,
         )  # fmt: skip
 
+    def set_applied_torque(self, torque_nm: ArrayLike) -> None:
+        """The generalized torque (2,) [N m] actually applied over the period that just ended,
+        where the rig measures it (cable tensions from the servo and the cable encoders, see
+        ``allocation.measured_generalized_torque``): the ADO's next update (eq. ADO-2) uses it
+        instead of the torque this law commanded, so the servo loop's lag and the cables'
+        spring action between samples are not read as disturbance. Call it before
+        :meth:`step`; the step then records its own command again. ValueError unless finite."""
+        tau = as_vector(torque_nm, 'torque_nm')
+        self._tau_applied = tau.copy()
+        self._state_k[k.RS_TAU_APPLIED] = tau[0]
+        self._state_k[k.RS_TAU_APPLIED + 1] = tau[1]
+
     def step(
         self,
         t_s: float,
