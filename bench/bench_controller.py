@@ -3,6 +3,7 @@
     .venv/bin/python bench/bench_controller.py            # 3 seeds, 5 s legs (~6-10 min)
     .venv/bin/python bench/bench_controller.py --quick    # 1 seed, 2.5 s legs
     .venv/bin/python bench/bench_controller.py --physics mujoco   # on the MuJoCo chain
+    .venv/bin/python bench/bench_controller.py --plot vibration.png  # and the vibration figure
 
 Set-up (ROS-free, the controller node's actuation path): 100 Hz control, measured ``u, du``
 (``--state encoders``, the default: the observer's arm-state estimator on the 12-bit cable
@@ -167,12 +168,42 @@ def run(kind: str, seed: int, disturbed: bool, ref, impulse_t: float, sin_window
     return rec
 
 
-def vibration_peak_g(rec: dict[str, np.ndarray], t0: float, t1: float) -> float:
+def lateral_vibration_g(rec: dict[str, np.ndarray]) -> np.ndarray:
+    """The lateral tip specific force (T, 2) above 2 Hz [g]: what the vibration figures show."""
     sos = butter(2, 2.0, btype='highpass', fs=1.0 / H, output='sos')
-    hp = sosfiltfilt(sos, rec['lateral'], axis=0)
+    out: np.ndarray = sosfiltfilt(sos, rec['lateral'], axis=0) / metrics.STANDARD_GRAVITY_M_S2
+    return out
+
+
+def vibration_peak_g(rec: dict[str, np.ndarray], t0: float, t1: float) -> float:
+    hp = lateral_vibration_g(rec) * metrics.STANDARD_GRAVITY_M_S2
     window = (rec['t'] >= t0) & (rec['t'] < t1)
     peaks = [metrics.peak_vibration_g(hp[window, axis]) for axis in (0, 1)]
     return max(peaks, key=abs)
+
+
+def plot_vibration(records: dict[str, dict[str, np.ndarray]], impulse_t: float, path: Path) -> None:
+    """The paper's vibration figure: each law's lateral tip acceleration around the tap."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    for name, rec in records.items():
+        g = lateral_vibration_g(rec)
+        window = (rec['t'] >= impulse_t - 0.5) & (rec['t'] < impulse_t + 2.0)
+        for axis, ax in enumerate(axes):
+            ax.plot(rec['t'][window] - impulse_t, g[window, axis], lw=0.9, label=name)
+    for axis, ax in enumerate(axes):
+        ax.set_ylabel(f'tip {"xy"[axis]} accel. [g]')
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc='upper right', fontsize=8)
+    axes[1].set_xlabel('time after the 0.02 N s tap [s]')
+    axes[0].set_title(f'lateral tip vibration, V path vertex ({SETUP["physics"]} plant, seed 0)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -181,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--seeds', type=int, default=None)
     parser.add_argument('--physics', choices=('cc', 'mujoco'), default='cc')
     parser.add_argument('--state', choices=('encoders', 'truth'), default='encoders')
+    parser.add_argument('--plot', type=Path, default=None, help='vibration figure (PNG), seed 0')
     args = parser.parse_args(argv)
     SETUP.update(physics=args.physics, state=args.state)
     leg = 2.5 if args.quick else 5.0
@@ -199,9 +231,11 @@ def main(argv: list[str] | None = None) -> int:
         d_ol = open_d['tip'] - open_c['tip']
         du_ol = open_d['u'] - open_c['u']
         peaks = {}
+        disturbed: dict[str, dict[str, np.ndarray]] = {}
         for kind in laws:
             clean = run(kind, seed, False, ref, impulse_t, sin_window).arrays()
             dist = run(kind, seed, True, ref, impulse_t, sin_window).arrays()
+            disturbed[kind] = dist
             r = rows[kind]
             tw = (clean['t'] >= v_window[0]) & (clean['t'] <= v_window[1])
             rmse_mm = 1e3 * metrics.rmse(clean['tip'][tw] - clean['tip_ref'][tw])
@@ -229,6 +263,11 @@ def main(argv: list[str] | None = None) -> int:
                 f'RMSE {rmse_mm:6.2f} mm  TV(tau) {r["tv_torque"][-1]:7.2f} N m',
                 flush=True,
             )
+        if args.plot is not None and seed == seeds[0]:
+            plotted = {'servos held open loop': open_d}
+            plotted.update({kind: disturbed[kind] for kind in ('ado_ritsmc', 'fntsmc')})
+            plot_vibration(plotted, impulse_t, args.plot)
+            print(f'  vibration figure: {args.plot}', flush=True)
         ol_peak = vibration_peak_g(open_d, impulse_t, impulse_t + 1.5)
         for kind in ('ado_ritsmc', 'ado_ritsmc_ref'):
             rows[kind].setdefault('reduction', []).append(

@@ -445,6 +445,42 @@ def table3x(cells: list[Any], tuning: dict[str, Any], seeds: int, seconds: float
     return lines
 
 
+def plot_estimators(tuning: dict[str, Any], seconds: float, out: Path) -> list[Path]:
+    """The paper's Fig. 10 kind for the 3x extension: each estimator's velocity estimate (tuned
+    knob, gate on) against the truth, seed 0, per sensor, on the reversals motion."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from contiro_bringup import estimation
+
+    paths = []
+    for sensor in estimation.SENSORS:
+        truth, stream = estimation.case('reversals', sensor, 0, seconds)
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        ax.plot(truth.t_s, 1e3 * truth.v_m_s, 'k', lw=1.5, label='true')
+        for name in estimation.ESTIMATORS:
+            record = tuning.get(f'{name}/{sensor}')
+            if record is None:
+                continue
+            estimator = estimation.make(name, record['tuned'], stream.told_variance_m2)
+            run = estimation.run(estimator, truth, stream)
+            true_v = np.interp(run.t_s, truth.t_s, truth.v_m_s)
+            ax.plot(run.t_s, 1e3 * (true_v + run.error_m_s), lw=0.8, label=name)
+        ax.set_xlabel('time [s]')
+        ax.set_ylabel('slider velocity [mm/s]')
+        ax.set_title(f'velocity estimates, reversals, {sensor}, seed 0 (tuned knobs)')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=3)
+        fig.tight_layout()
+        path = out / f'estimators_{sensor}.png'
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
 def report(
     results: list[PipelineResult],
     cells: list[dict[str, Any]],
@@ -621,6 +657,11 @@ def main(argv: list[str] | None = None) -> int:
         for p in figures_paths
         if p
     )
+    if estimator_cells:
+        text += '\n' + '\n'.join(
+            f'![velocity estimates]({p.name})'
+            for p in plot_estimators(tuning, args.estimator_seconds, out)
+        )
     text += '\n'
     if failures:
         text += '\n## Runs that failed (left out of the tables)\n\n' + ''.join(

@@ -205,3 +205,29 @@ def test_a_refused_state_is_counted_and_the_previous_plan_kept(
     assert result.figures()['plan_errors'] == len(result.plan_errors)
     assert result.plans == len(result.solve_s)  # refused solves still took their time
     assert result.plan_rmse_m < 0.02  # the controller kept following the plans it had
+
+
+@pytest.mark.slow
+def test_the_estimator_extension_is_written(tmp_path: Path) -> None:
+    spec = importlib.util.spec_from_file_location('reproduce', REPO / 'bench' / 'reproduce.py')
+    assert spec is not None and spec.loader is not None
+    reproduce = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reproduce)
+    code = reproduce.main(
+        [
+            '--tables', '3x', '--estimator-seeds', '2', '--estimator-seconds', '2',
+            '--out', str(tmp_path),
+        ]
+    )  # fmt: skip
+    assert code == 0
+    text = (tmp_path / 'reproduction.md').read_text()
+    assert '## Table 3, extension' in text
+    for name in ('super_twisting', 'super_twisting_explicit', 'kalman', 'finite_difference'):
+        assert f'| {name} | tuned, no gate |' in text
+    saved = json.loads((tmp_path / 'table3x.json').read_text())
+    assert len(saved['cells']) == 2 * 4 * 3 * 4  # sensors x estimators x settings x motions
+    from contiro_bringup.estimation import ESTIMATORS
+
+    assert set(saved['tuning']) == {f'{e}/{s}' for e in ESTIMATORS for s in ('camera', 'sonar')}
+    for sensor in ('camera', 'sonar'):
+        assert (tmp_path / f'estimators_{sensor}.png').stat().st_size > 1000
