@@ -45,10 +45,29 @@ RECONNECT_BOUND_S = 1.5  # bus_error_tolerance_s 0.2 + reconnect_period_s 0.25 +
 FIRST_COMMAND_OFFSET_BOUND_RAD = 0.15
 PEAK_SPEED_BOUND_RAD_S = 2.5
 # After the restart the arm rejoins the task: its bending in the 4.5 s after torque on stays
-# within this of its peak on the task in the 2 s before the kill (the O path: ~0.70 rad). A
-# planner aiming straight at the task's present point overshot to 1.02-1.24 rad after an
-# observer restart (before its rejoin, replanner_node rejoin_gap_s).
+# within this of the larger of the task's own peak bending (the O path: 0.694 rad) and the
+# arm's peak in the 2 s before the kill. A planner aiming straight at the task's present point
+# overshot to 1.02-1.24 rad after an observer restart (before its rejoin, replanner_node
+# rejoin_gap_s), a law wound up on slack cables by 0.10-0.17 rad. The task's peak is part of
+# the bound because the arm on the chain tracks up to ~50 mrad inside or outside the plan: in
+# one CI run it had tracked 0.656 rad in the 2 s before the kill and 0.720 rad (26 mrad above
+# the task) after it, which against the 2 s window alone read as a 64 mrad overshoot.
 OVERSHOOT_BOUND_RAD = 0.05
+
+
+def _task_peak_bending_rad() -> float:
+    """The peak bending [rad] of the task the module's replanner runs (one O period)."""
+    from contiro_bringup.faults import MOVING_O_PATH
+    from contiro_model.rig import load_rig, read_ros_params_yaml
+    from contiro_planner.tasks import task_reference
+    from contiro_ros_common.process import config_dir
+
+    values = dict(read_ros_params_yaml(config_dir() / 'replanner.yaml'))
+    values.update(MOVING_O_PATH['replanner'])
+    task = task_reference(values, load_rig())
+    u, _, _ = task.sample(np.linspace(0.0, float(values['task.o_period_s']), 2001))
+    return float(np.max(np.hypot(u[:, 0], u[:, 1])))
+
 
 GRAPH_OVERRIDES = parked_slider_overrides()
 
@@ -182,12 +201,13 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     bending = np.array([math.hypot(m.position[0], m.position[1]) for m in truth])
     bending_before = float(bending[np.asarray(truth_times) < killed].max())
     bending_after = session.max_bending_rad(on[1])
+    task_peak = _task_peak_bending_rad()
     figure(
         f'case4 {node} restart: peak bending in the 4.5 s after torque on '
-        '- peak in the 2 s before the kill',
-        bending_after - bending_before,
+        '- max(peak in the 2 s before the kill, task peak)',
+        bending_after - max(bending_before, task_peak),
         'rad',
-        f'<= {OVERSHOOT_BOUND_RAD} rad',
+        f'<= {OVERSHOOT_BOUND_RAD} rad (before {bending_before:.3f}, task {task_peak:.3f})',
     )
     times, error = session.tracking_error(on[1])
     tail = error[(times >= on[1] + 3.0) & (times <= on[1] + 4.5)]
@@ -219,8 +239,9 @@ def test_kill_safe_state_then_bumpless_restart(session: GraphSession, node: str)
     # and that swing may still be on when the torque returns
     speed_bound = max(PEAK_SPEED_BOUND_RAD_S, speed_before)
     assert peak_speed <= speed_bound, f'the arm jumped at {peak_speed:.2f} rad/s'
-    assert bending_after <= bending_before + OVERSHOOT_BOUND_RAD, (
-        f'the arm overshot the task: {bending_after:.3f} rad after, {bending_before:.3f} before'
+    assert bending_after <= max(bending_before, task_peak) + OVERSHOOT_BOUND_RAD, (
+        f'the arm overshot the task: {bending_after:.3f} rad after, {bending_before:.3f} '
+        f'before, task peak {task_peak:.3f}'
     )
     assert np.isfinite(tail).sum() > 50, 'the controller is not tracking after the restart'
     session.assert_invariants(
