@@ -55,7 +55,7 @@ from numpy.typing import NDArray
 from contiro_model import cables, metrics
 from contiro_model.rig import load_rig
 from contiro_perception.arm_state import ArmStateEstimator
-from contiro_perception.obstacle_estimator import EstimatorKind, make_estimator
+from contiro_perception.obstacle_estimator import EstimatorKind, make_estimator, velocities_at
 
 FloatArray = NDArray[np.float64]
 
@@ -140,14 +140,7 @@ def run(
     v0 = SPEED_M_S * RAIL_DIR + INITIAL_VELOCITY_ERROR_M_S * RAIL_DIR
     est = make_estimator(kind, initial_velocity_m_s=v0, **(params or {}))
     tq = np.arange(0.0, duration_s + 1e-9, 1.0 / QUERY_RATE_HZ)
-    out = np.zeros((tq.size, 3))
-    j = 0
-    for i, t in enumerate(tq):
-        while j < stream.t_s.size and stream.t_s[j] <= t + 1e-12:
-            est.update(float(stream.t_s[j]), stream.z_m[j])
-            j += 1
-        est.predict(float(t))
-        out[i] = est.state.velocity_m_s
+    out = velocities_at(est, stream.t_s, stream.z_m, tq)
     return tq, out, est.stats.rejected_gate
 
 

@@ -35,7 +35,11 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from contiro_perception.obstacle_estimator import CHI2_3DOF_99_99, make_estimator
+from contiro_perception.obstacle_estimator import (
+    CHI2_3DOF_99_99,
+    make_estimator,
+    velocities_at,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -326,14 +330,7 @@ def make(estimator: str, knob: float, told_variance_m2: float, gate: bool = True
 def run(estimator: Any, truth: Trajectory, stream: Measurements) -> Run:
     """Feed ``stream`` and read the velocity at the query rate, as the planner would."""
     t_query = np.arange(0.0, float(truth.t_s[-1]) + 1e-9, 1.0 / QUERY_RATE_HZ)
-    estimate = np.empty(t_query.size)
-    j = 0
-    for i, t in enumerate(t_query):
-        while j < stream.t_s.size and stream.t_s[j] <= t + 1e-12:
-            estimator.update(float(stream.t_s[j]), stream.z_m[j])
-            j += 1
-        estimator.predict(float(t))
-        estimate[i] = float(estimator.state.velocity_m_s @ AXIS)
+    estimate = velocities_at(estimator, stream.t_s, stream.z_m, t_query) @ AXIS
     error = estimate - np.interp(t_query, truth.t_s, truth.v_m_s)
     stats = estimator.stats
     return Run(t_query, error, int(stats.rejected_gate), int(stats.reinitialised))

@@ -71,6 +71,7 @@ __all__ = [
     'constant_velocity_transition',
     'make_estimator',
     'retune_residuals',
+    'velocities_at',
     'white_acceleration_noise',
 ]
 
@@ -730,6 +731,26 @@ def make_estimator(kind: EstimatorKind, **params: Any) -> BaseObstacleEstimator:
         f"unknown estimator kind {kind!r}; expected 'super_twisting', 'kalman' or "
         "'finite_difference'"
     )
+
+
+def velocities_at(
+    estimator: ObstacleEstimator,
+    sample_times_s: FloatArray,
+    positions_m: FloatArray,
+    query_times_s: FloatArray,
+) -> FloatArray:
+    """Feed a recorded stream (sample times (N,) [s], positions (N, 3) [m]) to ``estimator``
+    and read its velocity (Q, 3) [m/s] at each query time (Q,), as a consumer polling at its own
+    rate does: every sample up to a query time is applied before that query."""
+    out = np.empty((query_times_s.size, 3))
+    j = 0
+    for i, t in enumerate(query_times_s):
+        while j < sample_times_s.size and sample_times_s[j] <= t + 1e-12:
+            estimator.update(float(sample_times_s[j]), positions_m[j])
+            j += 1
+        estimator.predict(float(t))
+        out[i] = estimator.state.velocity_m_s
+    return out
 
 
 def estimator_tuning(kind: EstimatorKind, p: Mapping[str, Any], static: bool) -> dict[str, Any]:
