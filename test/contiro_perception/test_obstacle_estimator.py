@@ -20,6 +20,7 @@ from contiro_perception.obstacle_estimator import (
     ObstacleEstimator,
     constant_velocity_covariance,
     make_estimator,
+    velocities_at,
     white_acceleration_noise,
 )
 from contiro_perception.super_twisting import SuperTwistingObstacleEstimator
@@ -33,15 +34,25 @@ def run_on_grid(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Feed the stream, query at 100 Hz; return (t_grid, velocity (T, 3))."""
     tq = np.arange(0.0, duration_s + 1e-9, 0.01)
-    out = np.zeros((tq.size, 3))
-    j = 0
-    for i, t in enumerate(tq):
-        while j < t_meas.size and t_meas[j] <= t + 1e-12:
-            est.update(float(t_meas[j]), z[j])
-            j += 1
-        est.predict(float(t))
-        out[i] = est.state.velocity_m_s
-    return tq, out
+    return tq, velocities_at(est, t_meas, z, tq)
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_velocities_at_applies_exactly_the_samples_up_to_each_query(kind: EstimatorKind) -> None:
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.45])
+    z = np.outer(SPEED * t, [1.0, 0.0, 0.0])
+    est = make_estimator(kind)
+    out = velocities_at(est, t, z, np.array([0.0, 0.2, 0.25]))
+    assert out.shape == (3, 3) and np.all(np.isfinite(out))
+    # offered: the three samples up to 0.25 s, not 0.3 and 0.45 (accepted or gated)
+    assert est.stats.accepted + est.stats.rejected == 3
+    assert est.t_s == pytest.approx(0.25)
+    # the same estimator fed by hand gives the same last velocity
+    manual = make_estimator(kind)
+    for time_s, position in zip(t[:3], z[:3], strict=True):
+        manual.update(float(time_s), position)
+    manual.predict(0.25)
+    np.testing.assert_array_equal(out[-1], manual.state.velocity_m_s)
 
 
 def test_factory_builds_each_kind_and_rejects_unknown() -> None:
