@@ -8,9 +8,11 @@ to ``--cpus``, with ``--busy-loops`` spinning processes on the whole machine bes
 a session of its own, as a program started from another terminal; ``--same-session`` puts them
 in this one, where the kernel's session autogrouping does not shield the graph), records
 ``--seconds`` after start-up and summarises the bag like ``contiro demo``'s report. Printed per
-run and over all runs: tip vs plan RMSE (target <= 10 mm), contact samples (target 0), minimum
-clearance, peak lateral vibration (target <= 2 g), planner solve p99, command rate and
-state-to-command latency p50 / p99.
+run and over all runs: tip vs plan RMSE and its bending part, contact samples (target 0),
+minimum clearance, peak lateral vibration, planner solve p99, command rate and
+state-to-command latency p50 / p99; "ok" when a run meets the integration test's bounds
+(``closed_loop.acceptance_bounds``: bending <= 10 mm, tip <= 15 mm on the MuJoCo chain and
+10 mm on the CC plant, vibration <= 2 g, no contact).
 """
 
 from __future__ import annotations
@@ -25,11 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from contiro_bringup.closed_loop import command_latencies_s, record_run, summarize_run
+from contiro_bringup.closed_loop import (
+    acceptance_bounds,
+    command_latencies_s,
+    record_run,
+    summarize_run,
+)
 from contiro_bringup.starve import parse_cpus
-
-RMSE_TARGET_M = 0.010
-VIBRATION_TARGET_G = 2.0
 
 
 def main() -> int:
@@ -47,13 +51,17 @@ def main() -> int:
     parser.add_argument('--json', type=Path, default=None)
     args = parser.parse_args()
     cpus = None if args.cpus == 'all' else parse_cpus(args.cpus)
+    bounds = acceptance_bounds()  # the integration test's, for the mock's configured plant
     rows = []
     print(
         f'closed loop, task {args.task}, graph pinned to CPUs {args.cpus}, '
         f'{args.busy_loops} busy loops ({"same" if args.same_session else "own"} session), '
         f'{args.seconds:.0f} s per run'
     )
-    header = 'run  rmse_mm  contacts  clear_mm  vib_g  solve_p99_ms  cmd_hz  lat_p50  lat_p99  ok'
+    header = (
+        'run  rmse_mm  bend_mm  contacts  clear_mm  vib_g  solve_p99_ms  cmd_hz  lat_p50  '
+        'lat_p99  ok'
+    )
     print(header)
     for k in range(args.runs):
         work = Path(tempfile.mkdtemp(prefix='contiro-closed-loop-'))
@@ -73,6 +81,7 @@ def main() -> int:
             shutil.rmtree(work, ignore_errors=True)
         row = {
             'tracking_rmse_mm': 1e3 * summary['tracking_rmse_m'],
+            'bending_rmse_mm': 1e3 * summary['bending_rmse_m'],
             'contact_samples': int(summary['contact_samples']),
             'min_clearance_mm': 1e3 * summary['min_clearance_m'],
             'peak_vibration_g': float(summary.get('peak_vibration_g', math.nan)),
@@ -83,13 +92,15 @@ def main() -> int:
             'exit_codes': run.codes,
         }
         row['met'] = bool(
-            row['tracking_rmse_mm'] <= 1e3 * RMSE_TARGET_M
+            row['tracking_rmse_mm'] <= 1e3 * bounds.tip_rmse_m
+            and row['bending_rmse_mm'] <= 1e3 * bounds.bending_rmse_m
             and row['contact_samples'] == 0
-            and row['peak_vibration_g'] <= VIBRATION_TARGET_G
+            and row['peak_vibration_g'] <= bounds.peak_vibration_g
         )
         rows.append(row)
         print(
-            f'{k:3d}  {row["tracking_rmse_mm"]:7.2f}  {row["contact_samples"]:8d}  '
+            f'{k:3d}  {row["tracking_rmse_mm"]:7.2f}  {row["bending_rmse_mm"]:7.2f}  '
+            f'{row["contact_samples"]:8d}  '
             f'{row["min_clearance_mm"]:8.1f}  {row["peak_vibration_g"]:5.2f}  '
             f'{row["solve_p99_ms"]:12.1f}  {row["command_rate_hz"]:6.1f}  '
             f'{row["latency_p50_ms"] or math.nan:7.1f}  {row["latency_p99_ms"] or math.nan:7.1f}  '
@@ -97,12 +108,15 @@ def main() -> int:
             flush=True,
         )
     rmse = np.array([r['tracking_rmse_mm'] for r in rows])
+    bending = np.array([r['bending_rmse_mm'] for r in rows])
     vib = np.array([r['peak_vibration_g'] for r in rows])
     met = sum(r['met'] for r in rows)
     print(
         f'over {len(rows)} runs: tip vs plan RMSE {rmse.min():.2f}-{rmse.max():.2f} mm '
-        f'(median {np.median(rmse):.2f}; target <= {1e3 * RMSE_TARGET_M:.0f}), peak vibration '
-        f'{vib.min():.2f}-{vib.max():.2f} g (target <= {VIBRATION_TARGET_G:.0f}), runs with '
+        f'(median {np.median(rmse):.2f}; target <= {1e3 * bounds.tip_rmse_m:.0f}), bending part '
+        f'{bending.min():.2f}-{bending.max():.2f} mm (target <= '
+        f'{1e3 * bounds.bending_rmse_m:.0f}), peak vibration '
+        f'{vib.min():.2f}-{vib.max():.2f} g (target <= {bounds.peak_vibration_g:.0f}), runs with '
         f'contact {sum(r["contact_samples"] > 0 for r in rows)}; all targets met in {met}'
     )
     if args.json is not None:

@@ -32,23 +32,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
+from contiro_bringup.closed_loop import acceptance_bounds
 from contiro_model.rig import load_rig
 
 RUN_S = 22.0
-# Acceptance bounds of issue 12, on what the bending control makes: the CC
-# tip of the true bending against the plan (report.bending_tracking_error).
-MAX_TRACKING_RMSE_M = 0.010
-# The true tip against the plan adds the arm's flexible deflection, which the CC-model
-# controllers cannot see through the encoders: on the CC plant (the graph's default) within
-# the same 10 mm (5-8 mm measured); on the MuJoCo chain (`physics: mujoco`, issue 14: first
-# bending mode 2.76 Hz where the CC plant's is set to 6 Hz) pinned runs measured 9.5-11.6 mm
-# (bending part 4.9-5.5 mm), so 15 mm there.
-_MOCK_YAML = Path(__file__).resolve().parents[2] / 'config' / 'mock_hardware.yaml'
-PHYSICS = yaml.safe_load(_MOCK_YAML.read_text())['mock_hardware']['ros__parameters']['physics']
-MAX_TIP_RMSE_M = 0.015 if PHYSICS == 'mujoco' else 0.010
-MAX_PEAK_VIBRATION_G = 2.0
+# Acceptance bounds of issue 12 (contiro_bringup.closed_loop.acceptance_bounds, shared with
+# bench/bench_closed_loop.py): the bending control's RMSE against the plan, the true tip's
+# (15 mm on the MuJoCo chain, 10 mm on the CC plant) and the peak vibration.
+_BOUNDS = acceptance_bounds()
+MAX_TRACKING_RMSE_M = _BOUNDS.bending_rmse_m
+MAX_TIP_RMSE_M = _BOUNDS.tip_rmse_m
+MAX_PEAK_VIBRATION_G = _BOUNDS.peak_vibration_g
 # Beside two busy loops: 10 of 10 bench runs within 2 g (0.93-1.29 g), one CI run at 2.32 g
 # (6.3 mm, no contact); the bound there leaves room for that (docs/status.md).
 MAX_PEAK_VIBRATION_BUSY_G = 3.0

@@ -37,6 +37,31 @@ class RecordedRun:
     runner: GraphRunner
 
 
+@dataclass(frozen=True)
+class AcceptanceBounds:
+    """Issue 12's closed-loop targets for the mock's plant: the bending control's RMSE against
+    the plan (the CC tip of the true bending) [m], the true tip's [m], the peak lateral
+    vibration [g]. The true tip adds the plant's flexible deflection, which the CC-model
+    controllers cannot see through the encoders: within 10 mm on the CC plant, 15 mm on the
+    MuJoCo chain (pinned runs measured 9.5-11.6 mm there, bending part 4.9-5.5 mm)."""
+
+    bending_rmse_m: float
+    tip_rmse_m: float
+    peak_vibration_g: float
+
+
+def acceptance_bounds(physics: str | None = None) -> AcceptanceBounds:
+    """The bounds for ``physics`` (default: config/mock_hardware.yaml's)."""
+    if physics is None:
+        from contiro_model.rig import read_ros_params_yaml
+        from contiro_ros_common.process import config_dir
+
+        physics = str(read_ros_params_yaml(config_dir() / 'mock_hardware.yaml')['physics'])
+    if physics not in ('mujoco', 'cc'):
+        raise ValueError(f"physics must be 'mujoco' or 'cc', got {physics!r}")
+    return AcceptanceBounds(0.010, 0.015 if physics == 'mujoco' else 0.010, 2.0)
+
+
 def record_run(
     work_dir: Path,
     task_kind: str,
