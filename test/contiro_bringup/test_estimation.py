@@ -154,3 +154,9 @@ def test_a_small_study_has_every_cell() -> None:
     assert set(tuning) == {'super_twisting/camera', 'finite_difference/camera'}
     rows = est.cell_means(cells)
     assert all(math.isfinite(r['rmse_mm_s']) and r['n'] == 2 for r in rows)
+
+
+def test_an_unknown_sensor_is_refused_by_name() -> None:
+    truth = est.trajectory('constant', 0, 1.0)
+    with pytest.raises(ValueError, match='unknown sensor'):
+        est.measurements(truth, 'lidar', 0)  # type: ignore[arg-type]

@@ -150,17 +150,6 @@ def settling_time(t_s: FloatArray, window_rms: FloatArray, band: float) -> float
 
 
 # ------------------------------------------------------------------ motions
-def _track(v_target: FloatArray, dt: float, accel: float) -> FloatArray:
-    """Velocity following ``v_target`` with |dv/dt| <= ``accel``."""
-    v = np.empty_like(v_target)
-    current = float(v_target[0])
-    step = accel * dt
-    for k, target in enumerate(v_target):
-        current += min(step, max(-step, float(target) - current))
-        v[k] = current
-    return v
-
-
 def _turn_at_travel_end(s: float, v: float) -> bool:
     """Heading out past ``TRAVEL_M``: the slider must turn round."""
     return abs(s) > TRAVEL_M and s * v > 0.0
@@ -235,10 +224,10 @@ def _sample_times(rng: np.random.Generator, period_s: float, jitter_s: float, en
 
 def measurements(truth: Trajectory, sensor: Sensor, seed: int) -> Measurements:
     """What ``sensor`` reports of the obstacle on ``truth`` (3-D centre, world frame)."""
-    rng = np.random.default_rng([seed, 100 + SENSORS.index(sensor)])
-    end = float(truth.t_s[-1])
     if sensor not in SENSORS:
         raise ValueError(f'unknown sensor {sensor!r}; expected one of {SENSORS}')
+    rng = np.random.default_rng([seed, 100 + SENSORS.index(sensor)])
+    end = float(truth.t_s[-1])
     if sensor == 'camera':
         t = _sample_times(rng, 1.0 / CAMERA_RATE_HZ, CAMERA_JITTER_S, end)
         t = t[rng.uniform(size=t.size) > CAMERA_DROPOUT_P]
@@ -249,27 +238,25 @@ def measurements(truth: Trajectory, sensor: Sensor, seed: int) -> Measurements:
             -CAMERA_OUTLIER_HALF_WIDTH_M, CAMERA_OUTLIER_HALF_WIDTH_M, (int(outlier.sum()), 3)
         )
         return Measurements(t, z, CAMERA_NOISE_M**2)
-    else:  # sonar
-        t = _sample_times(rng, SONAR_PERIOD_S, SONAR_JITTER_S, end)
-        # centre along the beam: the run's nearest point SONAR_NEAREST_M from the sensor
-        offset = SONAR_NEAREST_M - float(np.min(truth.s_m))
-        d = offset + np.interp(t, truth.t_s, truth.s_m)
-        h = SONAR_LATERAL_OFFSET_M
-        # the nearest surface point; an obstacle outside the cone or at the sensor gives no echo
-        visible = (d > OBSTACLE_RADIUS_M) & (
-            np.arctan2(h, np.maximum(d, 1e-9)) <= SONAR_HALF_CONE_RAD
-        )
-        visible &= rng.uniform(size=t.size) > SONAR_DROPOUT_P
-        t, d = t[visible], d[visible]
-        rng_m = np.hypot(d, h) - OBSTACLE_RADIUS_M
-        rng_m += rng.uniform(-SONAR_NOISE_HALF_WIDTH_M, SONAR_NOISE_HALF_WIDTH_M, t.size)
-        stray = rng.uniform(size=t.size) < SONAR_OUTLIER_P
-        rng_m[stray] = rng.uniform(0.02, 2.0, int(stray.sum()))
-        rng_m = SONAR_STEP_M * np.round(rng_m / SONAR_STEP_M)
-        # the observer puts the centre on the beam axis one radius behind the echo
-        along = rng_m + OBSTACLE_RADIUS_M - offset
-        z = along[:, None] * AXIS[None, :]
-        return Measurements(t, z, SONAR_NOISE_HALF_WIDTH_M**2 / 3.0)
+    # sonar
+    t = _sample_times(rng, SONAR_PERIOD_S, SONAR_JITTER_S, end)
+    # centre along the beam: the run's nearest point SONAR_NEAREST_M from the sensor
+    offset = SONAR_NEAREST_M - float(np.min(truth.s_m))
+    d = offset + np.interp(t, truth.t_s, truth.s_m)
+    h = SONAR_LATERAL_OFFSET_M
+    # the nearest surface point; an obstacle outside the cone or at the sensor gives no echo
+    visible = (d > OBSTACLE_RADIUS_M) & (np.arctan2(h, np.maximum(d, 1e-9)) <= SONAR_HALF_CONE_RAD)
+    visible &= rng.uniform(size=t.size) > SONAR_DROPOUT_P
+    t, d = t[visible], d[visible]
+    rng_m = np.hypot(d, h) - OBSTACLE_RADIUS_M
+    rng_m += rng.uniform(-SONAR_NOISE_HALF_WIDTH_M, SONAR_NOISE_HALF_WIDTH_M, t.size)
+    stray = rng.uniform(size=t.size) < SONAR_OUTLIER_P
+    rng_m[stray] = rng.uniform(0.02, 2.0, int(stray.sum()))
+    rng_m = SONAR_STEP_M * np.round(rng_m / SONAR_STEP_M)
+    # the observer puts the centre on the beam axis one radius behind the echo
+    along = rng_m + OBSTACLE_RADIUS_M - offset
+    z = along[:, None] * AXIS[None, :]
+    return Measurements(t, z, SONAR_NOISE_HALF_WIDTH_M**2 / 3.0)
 
 
 # ------------------------------------------------------------------ estimators
