@@ -32,6 +32,7 @@ def test_record_info_play_round_trip(launcher, probe, tmp_path: Path) -> None:
     info = metadata['rosbag2_bagfile_information']
     assert info['version'] == 9
     assert info['storage_identifier'] == 'mcap'
+    assert info['ros_distro'] == 'jazzy'  # as rosbag2 on Jazzy writes it (bag_format)
     (topic,) = info['topics_with_message_count']
     assert topic['topic_metadata']['type'] == 'std_msgs/msg/String'
     assert topic['topic_metadata']['offered_qos_profiles'], 'QoS offers must be recorded'

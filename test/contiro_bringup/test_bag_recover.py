@@ -190,6 +190,32 @@ def test_reindex_rewrites_a_cut_bag_that_both_readers_open(
         assert offer.depth == 1
 
 
+def test_a_reindexed_bag_names_jazzy_and_its_channels_type_hashes(
+    flushed_bag, tmp_path: Path
+) -> None:
+    import yaml
+    from mcap.reader import make_reader
+
+    from contiro_bringup.bag import _TYPESTORE
+
+    source_bag, flushes, _ = flushed_bag
+    source = (source_bag / f'{source_bag.name}.mcap').read_bytes()
+    bag = tmp_path / 'killed'
+    bag.mkdir()
+    (bag / 'killed.mcap').write_bytes(source[: flushes[3][0] + 10])
+    assert reindex_bag(bag).rewritten
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['ros_distro'] == 'jazzy'
+    with (bag / 'killed.mcap').open('rb') as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    hashes = {c.topic: c.metadata['topic_type_hash'] for c in summary.channels.values()}
+    assert hashes == {
+        '/t/text': _TYPESTORE.hash_rihs01('std_msgs/msg/String'),
+        '/t/value': _TYPESTORE.hash_rihs01('std_msgs/msg/Float64'),
+    }
+
+
 def test_a_complete_bag_is_left_alone_unless_forced(flushed_bag) -> None:
     bag, _, written = flushed_bag
     before = {p.name: p.read_bytes() for p in bag.iterdir()}

@@ -55,12 +55,13 @@ from rosbags.interfaces import (
     QosReliability,
     QosTime,
 )
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 
+from contiro_bringup.bag_format import open_writer
 from contiro_ros_common.node_main import make_executor, spin_until_shutdown
 from contiro_ros_common.qos import qos_for_topic
 
@@ -140,8 +141,7 @@ class BagRecorder:
             raise ValueError(f'flush_interval_s must be finite and >= 0 s, got {flush_interval_s}')
         plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
         self.path = Path(output)
-        self._writer = Writer(self.path, version=9, storage_plugin=plugin)
-        self._writer.open()
+        self._writer = open_writer(self.path, plugin)
         self._wanted = set(topics) if topics is not None else None
         self._lock = threading.Lock()
         self._connections: dict[str, Any] = {}

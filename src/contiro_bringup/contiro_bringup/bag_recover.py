@@ -23,9 +23,11 @@ from pathlib import Path
 
 import yaml
 from rosbags.interfaces import Connection, Qos
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore
+
+from contiro_bringup.bag_format import open_writer
 
 MAGIC = b'\x89MCAP0\r\n'
 
@@ -363,8 +365,7 @@ def reindex_bag(bag: str | Path, force: bool = False) -> ReindexResult:
     shutil.rmtree(staging_root, ignore_errors=True)
     staging_root.mkdir()
     staged = staging_root / bag.name
-    writer = Writer(staged, version=9, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
+    writer = open_writer(staged, StoragePlugin.MCAP)
     scans: list[ScanResult] = []
     counts: dict[str, int] = {}
     try:

@@ -36,6 +36,7 @@ RECORDED_TOPICS = [
     '/servo/joint_states',
     '/tip/imu',
     '/tip/range',
+    '/camera/obstacles',  # an observer input: replay needs it (contiro_bringup.replay)
     '/encoders/joint_states',
     '/controller/debug',
     '/diagnostics',
