@@ -16,8 +16,9 @@ from contiro_mock_hardware.mock_rig import (
     SliderObstacle,
     StaticObstacle,
     parse_scenario,
+    scenario_from_params,
 )
-from contiro_model.rig import load_rig
+from contiro_model.rig import load_rig, read_ros_params_yaml
 
 SCENARIO = Scenario(
     static=(StaticObstacle('static_0', 'cylinder', (0.26, 0.0, 0.0), 0.05),),
@@ -140,3 +141,15 @@ def test_parse_scenario_checks_array_sizes() -> None:
         parse_scenario(['a'], ['sphere'], [0.1, 0.2], [0.05], [], [], [], [0.0, 0.0])
     with pytest.raises(ValueError):
         parse_scenario([], [], [], [], ['s'], [0.0] * 10, ['constant'], [0.0, 0.0])
+
+
+def test_the_scenario_of_the_mock_config_reads_as_the_node_reads_it() -> None:
+    from contiro_ros_common.process import config_dir
+
+    p = read_ros_params_yaml(config_dir() / 'mock_hardware.yaml')
+    scenario = scenario_from_params(p)
+    assert [o.obstacle_id for o in scenario.static] == list(p['scenario.static_ids'])
+    assert [s.obstacle_id for s in scenario.sliders] == list(p['scenario.slider_ids'])
+    assert scenario.initial_u == tuple(p['scenario.initial_u'])
+    with pytest.raises(ValueError):
+        scenario_from_params({**p, 'scenario.static_positions_m': [0.1, 0.2]})

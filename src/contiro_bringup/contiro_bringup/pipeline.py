@@ -56,7 +56,7 @@ from contiro_control.allocation import servo_commands
 from contiro_control.controller import SampledReference, StateFilter
 from contiro_control.fntsmc import FntsmcController
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
-from contiro_mock_hardware.mock_rig import MockRig, parse_scenario
+from contiro_mock_hardware.mock_rig import MockRig, scenario_from_params
 from contiro_mock_hardware.plant import PlantBase
 from contiro_model import cables, kinematics
 from contiro_model.references import blend_from
@@ -266,16 +266,7 @@ def _planner_from_yaml(
 
 def _mock_rig(config: PipelineConfig, rig: RigParameters) -> MockRig:
     p = read_ros_params_yaml(_config_path(config, 'mock_hardware.yaml'))
-    scenario = parse_scenario(
-        p['scenario.static_ids'],
-        p['scenario.static_kinds'],
-        p['scenario.static_positions_m'],
-        p['scenario.static_diameters_m'],
-        p['scenario.slider_ids'],
-        p['scenario.slider_values'],
-        p['scenario.slider_profiles'],
-        p['scenario.initial_u'],
-    )
+    scenario = scenario_from_params(p)
     return MockRig(rig, scenario, serial=False, physics=config.physics, seed=config.seed)
 
 

@@ -52,7 +52,7 @@ from contiro_mock_hardware.mock_rig import (
     FaultEvent,
     MockRig,
     ServoOutputs,
-    parse_scenario,
+    scenario_from_params,
 )
 from contiro_mock_hardware.pacing import SimPacer
 from contiro_mock_hardware.plant import GroundTruth, ServoMode
@@ -173,16 +173,7 @@ class MockHardwareNode(Node):
         p = declare_node_parameters(self, PARAMS, apply=self._apply_parameters)
         self.params = p
         try:
-            scenario = parse_scenario(
-                p['scenario.static_ids'],
-                p['scenario.static_kinds'],
-                p['scenario.static_positions_m'],
-                p['scenario.static_diameters_m'],
-                p['scenario.slider_ids'],
-                p['scenario.slider_values'],
-                p['scenario.slider_profiles'],
-                p['scenario.initial_u'],
-            )
+            scenario = scenario_from_params(p)
         except ValueError as error:
             raise StartupError(f'parameter scenario.*: {error}') from None
         self.serial = p['interface'] == 'serial'

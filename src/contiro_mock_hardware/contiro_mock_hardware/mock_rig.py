@@ -29,6 +29,7 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -633,6 +634,21 @@ def rotation_to_wxyz(rotation: np.ndarray) -> np.ndarray:
 
     x, y, z, w = rotation_to_quaternion_xyzw(rotation)
     return np.array([w, x, y, z])
+
+
+def scenario_from_params(p: Mapping[str, Any]) -> Scenario:
+    """:func:`parse_scenario` of the mock's ``scenario.*`` parameters (config/mock_hardware.yaml's
+    names, flattened as ``read_ros_params_yaml`` and the node's parameters give them)."""
+    return parse_scenario(
+        p['scenario.static_ids'],
+        p['scenario.static_kinds'],
+        p['scenario.static_positions_m'],
+        p['scenario.static_diameters_m'],
+        p['scenario.slider_ids'],
+        p['scenario.slider_values'],
+        p['scenario.slider_profiles'],
+        p['scenario.initial_u'],
+    )
 
 
 def parse_scenario(
