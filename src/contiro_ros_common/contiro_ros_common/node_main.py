@@ -238,6 +238,8 @@ def run_node(
             _stop_node(node, executor, waits_for_workers=threads > 1)
         finally:
             stop.restore()
+            # the stack dump belongs to the running node; the interpreter's exit runs without it
+            faulthandler.unregister(STACK_DUMP_SIGNAL)
     return 0
 
 
