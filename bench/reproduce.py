@@ -27,9 +27,11 @@ plant torque actuation too): the estimate's and the closed loop's suppression, b
 first-order bound of the observer and the paper's "> 90 %".
 
 Writes ``OUT/reproduction.md`` (each table beside the paper's, mean and 95 % interval over the
-seeds), ``OUT/results.json`` (every run's figures), ``OUT/manifest.json`` (arguments, git
-revision, machine, package versions) and ``OUT/tip_paths_<task>_<physics>.png`` (seed 0);
-``OUT`` defaults to ``runs/reproduce-<UTC time>``. Progress goes to stderr.
+seeds), ``OUT/results.json``, ``OUT/table4.json`` and ``OUT/table3x.json`` (every run's
+figures), ``OUT/manifest.json`` (arguments, git revision, machine, package versions),
+``OUT/tip_paths_<task>_<physics>.png`` and ``errors_*.png`` (seed 0) and
+``OUT/estimators_<sensor>.png`` (3x); ``OUT`` defaults to ``runs/reproduce-<UTC time>``.
+Progress goes to stderr.
 """
 
 from __future__ import annotations
