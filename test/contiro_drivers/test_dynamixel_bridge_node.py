@@ -397,7 +397,15 @@ def test_hold_safe_state_keeps_the_pose(launcher: Any, probe: Any, tmp_path: Pat
             'mock_hardware',
             'mock_hardware_node',
             MOCK_PARAMS,
-            {'interface': 'serial', 'device_dir': str(device_dir), 'camera_rate_hz': 0.0},
+            {
+                'interface': 'serial',
+                'device_dir': str(device_dir),
+                'camera_rate_hz': 0.0,
+                # a rigid CC arm, as above: the bridge's hold is under test, and the chain's
+                # lightly damped bending kept one CI run from ever reading "settled" in 30 s
+                'physics': 'cc',
+                'flex_mode': False,
+            },
         )
         port = device_dir / 'dynamixel'
         assert wait_until(port.exists, 30.0)
@@ -414,7 +422,9 @@ def test_hold_safe_state_keeps_the_pose(launcher: Any, probe: Any, tmp_path: Pat
         )
         assert wait_until(lambda: graph.states.count() > 20, 40.0), bridge.output()
         graph.stream(BEND)
-        assert wait_until(lambda: graph.bend_x() > 0.2 and graph.settled(), 30.0)
+        assert wait_until(lambda: graph.bend_x() > 0.2 and graph.settled(), 30.0), (
+            f'bend_x {graph.bend_x():.3f}, settled {graph.settled()}'
+        )
         bent = graph.bend_x()
         graph.stream(None)
         assert wait_until(lambda: graph.value('output') == 'hold (timeout)', 5.0)
