@@ -794,3 +794,33 @@ def test_plant_thread_and_sdk_concurrently(p2: Rig) -> None:
         stop.set()
         th.join()
     assert p2.emu.errors == 0
+
+
+@pytest.mark.parametrize('protocol', [1, 2])
+def test_host_cycles_count_a_write_then_a_read(protocol: int) -> None:
+    """The lockstep mock steps on these: only a write followed by a read is a host cycle (a
+    read alone, a second read, a ping or a corrupt write are not)."""
+    bus = DynamixelBus(310 if protocol == 1 else 311, IDS, return_delay_time=0)
+    if protocol == 1:
+        write = encode_p1(1, 0x03, bytes([P1_GOAL_POS, 0x00, 0x08]))
+        read = encode_p1(1, 0x02, bytes([P1_PRES_POS, 2]))
+    else:
+        write = encode_p2_instruction(1, 0x03, bytes([P2_GOAL_POS, 0, 0, 8, 0, 0]))
+        read = encode_p2_instruction(1, 0x02, bytes([P2_PRES_POS, 0, 4, 0]))
+    corrupt = bytearray(write)
+    corrupt[-1] ^= 0x5A
+    for data, cycles in [
+        (read, 0),
+        (write, 0),
+        (_ping(protocol, 1), 0),
+        (read, 1),
+        (read, 1),
+        (bytes(corrupt), 1),
+        (read, 1),
+        (write, 1),
+        (write, 1),
+        (read, 2),
+    ]:
+        bus.handle_bytes(data, now_s=0.0)
+        assert bus.host_cycles == cycles
+    assert bus.host_cycle_event.is_set()

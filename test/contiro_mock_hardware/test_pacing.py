@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from contiro_mock_hardware.mock_rig import MockRig, Scenario
-from contiro_mock_hardware.pacing import SimPacer
+from contiro_mock_hardware.pacing import LockstepPacer, SimPacer
 from contiro_model.rig import load_rig
 
 
@@ -128,3 +128,75 @@ def test_slow_machine_keeps_every_sensor_frame_due_on_the_sim_clock(tmp_path: Pa
         assert abs(imu.frames_sent - sim * imu.rate_hz) <= 1.5
     finally:
         mock.close()
+
+
+# ---------------------------------------------------------------------------- lockstep
+
+
+def _lockstep(clock: FakeClock, timeout_s: float = 10.0) -> LockstepPacer:
+    return LockstepPacer(
+        clock, SimPacer(clock, max_step_s=0.05), period_s=0.01, timeout_s=timeout_s
+    )
+
+
+def test_lockstep_runs_free_until_the_first_host_cycle() -> None:
+    clock = FakeClock()
+    lockstep = _lockstep(clock)
+    for _ in range(250):
+        clock.t += 0.001
+        assert lockstep.target(0) is not None
+    assert not lockstep.locked
+    assert lockstep.sim_time_s == pytest.approx(0.25, abs=1e-9)
+
+
+def test_lockstep_steps_one_period_per_cycle_and_waits_between() -> None:
+    clock = FakeClock()
+    lockstep = _lockstep(clock)
+    clock.t += 0.0234
+    lockstep.target(0)  # free-running to 23.4 ms
+    # the first cycle finishes the period the sim clock is in, each later one a whole period
+    assert lockstep.target(1) == pytest.approx(0.03, abs=1e-12)
+    assert lockstep.locked
+    for cycle in range(2, 50):
+        clock.t += 0.2  # a slow stack: 200 ms of wall time per control period
+        assert lockstep.target(cycle - 1) is None  # nothing new: wait
+        assert lockstep.target(cycle) == pytest.approx(0.01 * (cycle + 2), abs=1e-9)
+    assert lockstep.locked_steps == 49 and lockstep.timeouts == 0
+    # 10 ms of sim per 200 ms of wall
+    assert lockstep.measured_real_time_factor == pytest.approx(0.05, rel=0.05)
+
+
+def test_lockstep_runs_faster_than_real_time_when_the_stack_does() -> None:
+    clock = FakeClock()
+    lockstep = _lockstep(clock)
+    for cycle in range(1, 1001):
+        clock.t += 0.002  # 2 ms per cycle
+        lockstep.target(cycle)
+    assert lockstep.sim_time_s == pytest.approx(10.0, abs=1e-6)
+    assert lockstep.measured_real_time_factor == pytest.approx(5.0, rel=0.01)
+
+
+def test_lockstep_steps_once_per_timeout_without_a_cycle_and_stays_locked() -> None:
+    clock = FakeClock()
+    lockstep = _lockstep(clock, timeout_s=0.5)
+    lockstep.target(1)
+    assert lockstep.locked and lockstep.sim_time_s == pytest.approx(0.01)
+    clock.t += 0.3
+    assert lockstep.target(1) is None
+    assert lockstep.wait_s() == pytest.approx(0.2, abs=1e-9)
+    clock.t += 0.2
+    # no cycle for the timeout: one period anyway, and the wait starts again
+    assert lockstep.target(1) == pytest.approx(0.02, abs=1e-9)
+    assert lockstep.locked and lockstep.timeouts == 1
+    assert lockstep.target(1) is None
+    assert lockstep.wait_s() == pytest.approx(0.5, abs=1e-9)
+    assert lockstep.target(2) == pytest.approx(0.03, abs=1e-9)  # the next cycle: a step
+    assert lockstep.timeouts == 1 and lockstep.locked_steps == 2
+
+
+@pytest.mark.parametrize(('name', 'value'), [('period_s', 0.0), ('timeout_s', math.nan)])
+def test_lockstep_rejects_bad_settings(name: str, value: float) -> None:
+    clock = FakeClock()
+    settings = {'period_s': 0.01, 'timeout_s': 0.5, name: value}
+    with pytest.raises(ValueError, match=name):
+        LockstepPacer(clock, SimPacer(clock), **settings)

@@ -957,6 +957,12 @@ class DynamixelBus:
         )
         self.packets_handled = 0
         self.bad_packets = 0
+        #: host control cycles seen: a write instruction followed by a read (the bridge writes
+        #: the goals, then reads the present state); the lockstep mock advances one control
+        #: period per cycle, and waits on :attr:`host_cycle_event` for the next one
+        self.host_cycles = 0
+        self.host_cycle_event = threading.Event()
+        self._written_since_read = False
 
     # ------------------------------------------------------------- servos
     @property
@@ -1031,7 +1037,16 @@ class DynamixelBus:
                     for s in self._targets(pkt.dxl_id, broadcast_ok=False)
                     if s.replies_to(pkt.code)
                 ]
-            return handler(self, pkt)
+            replies = handler(self, pkt)
+            # counted after the handler, with the lock still held: a lockstep advance woken by
+            # the event cannot sync the registers under a read that is being answered
+            if pkt.code in _WRITE_INSTRUCTIONS:
+                self._written_since_read = True
+            elif pkt.code in _READ_INSTRUCTIONS and self._written_since_read:
+                self._written_since_read = False
+                self.host_cycles += 1
+                self.host_cycle_event.set()
+            return replies
 
     # ------------------------------------------------------------- helpers
     def _targets(self, dxl_id: int, *, broadcast_ok: bool) -> list[EmulatedServo]:
@@ -1253,6 +1268,18 @@ class DynamixelBus:
         Instruction.BULK_READ: _on_bulk_read,
         Instruction.BULK_WRITE: _on_bulk_write,
     }
+
+
+_WRITE_INSTRUCTIONS = frozenset(
+    {
+        Instruction.WRITE,
+        Instruction.REG_WRITE,
+        Instruction.ACTION,
+        Instruction.SYNC_WRITE,
+        Instruction.BULK_WRITE,
+    }
+)
+_READ_INSTRUCTIONS = frozenset({Instruction.READ, Instruction.SYNC_READ, Instruction.BULK_READ})
 
 
 class _IndexedWatcher:

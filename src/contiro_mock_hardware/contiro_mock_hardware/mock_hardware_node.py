@@ -54,7 +54,7 @@ from contiro_mock_hardware.mock_rig import (
     ServoOutputs,
     scenario_from_params,
 )
-from contiro_mock_hardware.pacing import SimPacer
+from contiro_mock_hardware.pacing import LockstepPacer, SimPacer
 from contiro_mock_hardware.plant import GroundTruth, ServoMode
 from contiro_ros_common import diagnostics as diag
 from contiro_ros_common.conversions import (
@@ -107,6 +107,20 @@ PARAMS = (
         1.0,
     ),
     ParamSpec('publish_clock', False, 'publish /clock (run the graph on sim time)'),
+    ParamSpec(
+        'lockstep',
+        False,
+        'advance one control period per bridge write-then-read cycle (serial interface, '
+        'publish_clock; see pacing.LockstepPacer)',
+    ),
+    ParamSpec('lockstep_period_s', 0.01, 'lockstep: sim time per host cycle [s]', 0.001, 0.1),
+    ParamSpec(
+        'lockstep_timeout_s',
+        0.1,
+        'lockstep: wall time without a host cycle before the sim clock steps anyway [s]',
+        0.01,
+        10.0,
+    ),
     ParamSpec(
         'physics',
         'mujoco',
@@ -177,6 +191,11 @@ class MockHardwareNode(Node):
         except ValueError as error:
             raise StartupError(f'parameter scenario.*: {error}') from None
         self.serial = p['interface'] == 'serial'
+        if p['lockstep'] and not (self.serial and p['publish_clock']):
+            raise StartupError(
+                'parameter lockstep: needs interface serial (the bus cycle it waits for) and '
+                'publish_clock true (the clock it steps)'
+            )
         clock = self.get_clock()
         self.mock = MockRig(
             self.rig,
@@ -251,7 +270,19 @@ class MockHardwareNode(Node):
             slow_below=p['slow_real_time_fraction'],
             recover_above=min(1.0, 0.5 * (1.0 + p['slow_real_time_fraction'])),
         )
-        self._physics = threading.Thread(target=self._run_physics, daemon=True)
+        self._lockstep: LockstepPacer | None = None
+        if p['lockstep']:
+            self._lockstep = LockstepPacer(
+                time.monotonic,
+                self._pacer,
+                period_s=p['lockstep_period_s'],
+                timeout_s=p['lockstep_timeout_s'],
+            )
+            self.diagnostics.set_value('lockstep', 'waiting for the first bus cycle')
+        self._physics = threading.Thread(
+            target=self._run_physics if self._lockstep is None else self._run_lockstep,
+            daemon=True,
+        )
         self._physics.start()
         self._outputs_thread: threading.Thread | None = None
         if self.serial:
@@ -298,8 +329,64 @@ class MockHardwareNode(Node):
             # at most _MAX_SLEEP_S, so a stop is seen promptly
             sleep(min(_MAX_SLEEP_S, max(2e-4, pacer.wall_until(due_s))))
 
+    def _run_lockstep(self) -> None:
+        """Lockstep physics thread: one control period per bus cycle of the bridge (see
+        ``LockstepPacer``, one period anyway after a wall timeout without one); free-running
+        (as ``_run_physics``) until the first cycle.
+
+        A locked step publishes /clock for its end *before* it advances the plant: the sensor
+        frames of the step reach the drivers after their clocks read the step's end, so every
+        sample is stamped with the end of the step it was taken in (as a real driver stamps
+        on receipt: after the sample), not with the previous step's end on some runs and
+        this one's on others, which made the stamps of two steps collide."""
+        lockstep = self._lockstep
+        assert lockstep is not None and self.mock.emulators is not None and self.pub_clock
+        bus = self.mock.emulators.bus
+        cycle = bus.host_cycle_event
+        mock = self.mock
+        stop = self._stop
+        clock = Clock()
+        published_s = -1.0
+        while not stop.is_set():
+            cycle.clear()  # before reading the count: a cycle after this wakes the wait
+            target = lockstep.target(bus.host_cycles)
+            if target is None:
+                cycle.wait(min(_MAX_SLEEP_S, lockstep.wait_s()))
+                continue
+            locked = lockstep.locked
+            if locked or target >= published_s + 1e-3:
+                published_s = target
+                clock.clock = s_to_stamp(target)
+                try:
+                    self.pub_clock.publish(clock)
+                except Exception:
+                    return  # the context is gone (shutdown)
+            try:
+                mock.advance_to(target)
+            except Exception as error:
+                if stop.is_set():
+                    return
+                self.diagnostics.error(f'physics: {error}')
+                self.diagnostics.set_status(diag.ERROR, f'physics error: {error}')
+                time.sleep(0.01)
+            if not locked:
+                due_s = min(mock.next_due_s(), published_s + 1e-3)
+                time.sleep(min(_MAX_SLEEP_S, max(2e-4, self._pacer.wall_until(due_s))))
+
     def _report_pacing(self) -> None:
         """Real-time factor on /diagnostics; a log line when it falls below / recovers."""
+        lockstep = self._lockstep
+        if lockstep is not None:
+            # the sim clock waits for the stack: a factor below 1 is not a fault here
+            self.diagnostics.set_value(
+                'real_time_factor', f'{lockstep.measured_real_time_factor:.3f}'
+            )
+            self.diagnostics.set_value(
+                'lockstep', 'locked' if lockstep.locked else 'free-running (no bus cycle yet)'
+            )
+            self.diagnostics.set_value('lockstep_steps', str(lockstep.locked_steps))
+            self.diagnostics.set_value('lockstep_timeouts', str(lockstep.timeouts))
+            return
         pacer = self._pacer
         rtf = pacer.measured_real_time_factor
         self.diagnostics.set_value('real_time_factor', f'{rtf:.3f}')

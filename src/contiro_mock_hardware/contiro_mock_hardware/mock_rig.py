@@ -372,13 +372,16 @@ class MockRig:
 
         ``now`` is the time asked for, not the plant's: the plant moves in whole 1 ms steps, and
         judging due frames by its clock put up to a step of jitter on frames a real board's
-        clock sends evenly; the state is the newest step's (at most half a step old).
+        clock sends evenly; the state is the newest step's (at most half a step old). A frame
+        due at ``now`` to within ``_DUE_SLACK_S`` is due: the due times are sums of periods,
+        and a frame due exactly at the end of a lockstep step must fall in that step on every
+        run, not in the next one when the sum rounds up.
         """
         emulators = self.emulators
         assert emulators is not None
         due = self._next_due_s
         served = self.frames_served
-        if now >= due['gy95t']:
+        if now >= due['gy95t'] - _DUE_SLACK_S:
             specific, rate, rotation = self.plant.imu_frame()
             self._last_imu = ImuPhysicalState(
                 specific_force_m_s2=tuple(specific),
@@ -388,7 +391,7 @@ class MockRig:
             emulators.imu.step(now, self._last_imu)
             served['gy95t'] += 1
             due['gy95t'] = _next(due['gy95t'], now, 1.0 / emulators.imu_emulator.rate_hz)
-        if now >= due['sonar']:
+        if now >= due['sonar'] - _DUE_SLACK_S:
             distance = self.plant.sonar_range_m()
             self._last_sonar = SonarPhysicalState(
                 distance_m=math.inf if distance is None else distance
@@ -396,14 +399,14 @@ class MockRig:
             emulators.sonar.step(now, self._last_sonar)
             served['sonar'] += 1
             due['sonar'] = _next(due['sonar'], now, emulators.sonar_emulator.period_s)
-        if now >= due['encoders']:
+        if now >= due['encoders'] - _DUE_SLACK_S:
             self._last_encoders = EncoderPhysicalState(angles_rad=tuple(self.encoder_angles_rad()))
             emulators.encoders.step(now, self._last_encoders)
             served['encoders'] += 1
             due['encoders'] = _next(due['encoders'], now, emulators.encoder_emulator.period_s)
         # Host commands (rate changes, SET_PERIOD, IMU queries) are answered between frames
         # too, with the last physical state (at most one poll period old).
-        if now >= due['poll']:
+        if now >= due['poll'] - _DUE_SLACK_S:
             emulators.imu.step(now, self._last_imu)
             emulators.sonar.step(now, self._last_sonar)
             emulators.encoders.step(now, self._last_encoders)
@@ -620,6 +623,9 @@ def _number(text: str, what: str) -> float:
     if not math.isfinite(value):
         raise ValueError(f'{what} must be finite, got {text!r}')
     return value
+
+
+_DUE_SLACK_S = 1e-9  # rounding of summed periods, far below any device period
 
 
 def _next(due_s: float, now_s: float, period_s: float) -> float:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-__all__ = ['SimPacer']
+__all__ = ['LockstepPacer', 'SimPacer']
 
 
 class SimPacer:
@@ -123,6 +123,108 @@ class SimPacer:
         self._transition = False
         return changed
 
+    def resync(self, sim_time_s: float) -> None:
+        """Continue from ``sim_time_s`` now (after the sim clock was advanced by someone else:
+        a lockstep pass); the measurement window restarts."""
+        self._sim_s = float(sim_time_s)
+        self._wall_s = self._clock()
+        self._window_wall_s = self._wall_s
+        self._window_sim_s = self._sim_s
+
     def wall_until(self, sim_time_s: float) -> float:
         """Wall seconds from the last pass until the sim clock would reach ``sim_time_s``."""
         return max(0.0, (sim_time_s - self._sim_s) / self.real_time_factor)
+
+
+class LockstepPacer:
+    """Sim clock advanced one control period per host control cycle (lockstep), ROS-free.
+
+    The host's cycle is the bridge's write of the goals followed by its read of the present
+    state (``DynamixelBus.host_cycles``). Once the first cycle has come, each cycle moves the
+    sim clock to the next multiple of ``period_s`` and the clock then waits for the next one,
+    however long the control stack takes: the simulated rig sees the same timing on a fast
+    and on a slow machine. A wait is bounded: after ``timeout_s`` of wall time without a cycle
+    the clock steps one period anyway (counted in :attr:`timeouts`; the servos then hold their
+    goal for one more period, as on a rig whose controller missed a deadline), so a stopped
+    node slows the simulation down instead of freezing it. Until the first cycle (start-up:
+    no controller yet) the clock runs free on ``free_run`` (a :class:`SimPacer`) so the sensor
+    streams and the nodes' start-up go on.
+    """
+
+    def __init__(
+        self,
+        clock: Callable[[], float],
+        free_run: SimPacer,
+        *,
+        period_s: float = 0.01,
+        timeout_s: float = 0.1,
+        window_s: float = 1.0,
+    ) -> None:
+        for name, value in (('period_s', period_s), ('timeout_s', timeout_s)):
+            if not math.isfinite(value) or value <= 0.0:
+                raise ValueError(f'{name} must be finite and > 0, got {value!r}')
+        self._clock = clock
+        self.free_run = free_run
+        self.period_s = float(period_s)
+        self.timeout_s = float(timeout_s)
+        self.window_s = float(window_s)
+        self._locked = False
+        self._cycles_seen = 0
+        self._sim_s = free_run.sim_time_s
+        self._last_step_wall_s = clock()
+        self._window_wall_s = self._last_step_wall_s
+        self._window_sim_s = self._sim_s
+        self._measured = 0.0
+        self.locked_steps = 0
+        self.timeouts = 0
+
+    @property
+    def locked(self) -> bool:
+        """Whether the sim clock steps with the host's cycles (False: free-running, before the
+        first cycle)."""
+        return self._locked
+
+    @property
+    def sim_time_s(self) -> float:
+        return self._sim_s
+
+    @property
+    def measured_real_time_factor(self) -> float:
+        """Sim seconds per wall second over the last complete window."""
+        return self._measured
+
+    def target(self, host_cycles: int) -> float | None:
+        """The sim time [s] to advance to now, given the host's cycle count, or None: wait for
+        the next cycle (call again when it comes, or after :meth:`wait_s`)."""
+        wall = self._clock()
+        if host_cycles != self._cycles_seen:
+            self._cycles_seen = host_cycles
+            self._locked = True
+            self.locked_steps += 1
+        elif self._locked and wall - self._last_step_wall_s >= self.timeout_s:
+            self.timeouts += 1
+        elif self._locked:
+            self._measure(wall)
+            return None
+        else:
+            self._sim_s = self.free_run.target()
+            self._measure(wall)
+            return self._sim_s
+        # the next multiple of the period: the first locked step may be a partial one
+        self._sim_s = (math.floor(self._sim_s / self.period_s + 1e-6) + 1) * self.period_s
+        self._last_step_wall_s = wall
+        self._measure(wall)
+        return self._sim_s
+
+    def wait_s(self) -> float:
+        """Wall seconds until a locked clock steps without a cycle (0 when free-running)."""
+        if not self._locked:
+            return 0.0
+        return max(0.0, self._last_step_wall_s + self.timeout_s - self._clock())
+
+    def _measure(self, wall: float) -> None:
+        elapsed = wall - self._window_wall_s
+        if elapsed >= self.window_s:
+            self._measured = (self._sim_s - self._window_sim_s) / elapsed
+            self._window_wall_s = wall
+            self._window_sim_s = self._sim_s
