@@ -21,5 +21,7 @@ dynamixel_bridge:
     reconnect_period_s: 0.25     # live; reopen attempts while the port is gone
     enable_on_start: true        # operator enable at start (torque still waits for a command);
                                  # after an e-stop release only ~/enable_torque re-arms
+    lockstep: false              # true in sim_lockstep.yaml: each command written once, at once,
+                                 # and command ages on the node (sim) clock
     torque_constant_nm_per_a: 1.4634146341463414   # derived: 6.0 N m / 4.1 A (stall, 12 V)
     latency_timer_ms: -1.0       # < 0: read the ttyUSB latency_timer (SDK 16 ms when none)

@@ -15,6 +15,7 @@ encoder:
     read_rate_hz: 250.0               # port polling rate when read_on_data is false;
                                       # with the watcher: a backstop timer at min(this, 25 Hz)
     read_on_data: true                # read the moment bytes arrive (watcher thread)
+    stamp_source: receipt             # or board_clock: the frame's board counter on the node clock
     reconnect_min_backoff_s: 0.05
     reconnect_max_backoff_s: 0.5
     stale_timeout_s: 0.2

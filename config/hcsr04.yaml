@@ -15,6 +15,7 @@ hcsr04:
     read_rate_hz: 100.0               # port polling rate when read_on_data is false;
                                       # with the watcher: a backstop timer at min(this, 25 Hz)
     read_on_data: true                # read the moment bytes arrive (watcher thread)
+    stamp_source: receipt             # or board_clock: the frame's board counter on the node clock
     reconnect_min_backoff_s: 0.05     # first retry after an unplug/failed open
     reconnect_max_backoff_s: 0.5      # backoff cap (doubling); a reappearing port is retried at once
     stale_timeout_s: 0.5              # no valid frame this long -> diagnostics WARN

@@ -82,6 +82,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -174,6 +175,12 @@ PARAMS = (
     ),
     ParamSpec('enable_on_start', True, 'operator enable at start (torque waits for a command)'),
     ParamSpec(
+        'lockstep',
+        False,
+        'write each /servo/command once, in a bus cycle run as soon as it arrives (the '
+        'lockstep mock steps one control period per write-then-read cycle)',
+    ),
+    ParamSpec(
         'torque_constant_nm_per_a',
         du.TORQUE_CONSTANT_NM_PER_A,
         'output torque per motor current [N m/A] (derived 6.0 N m / 4.1 A)',
@@ -233,11 +240,18 @@ class DynamixelBridgeNode(Node):
             latency_timer_ms=None if latency < 0.0 else latency,
         )
         self.budget = ErrorBudget(float(p['bus_error_tolerance_s']))
+        self._lockstep = bool(p['lockstep'])
+        # Command ages: wall seconds, or in lockstep seconds of the node's (sim) clock, which
+        # stands still while the mock waits for the stack: a slow machine is no command gap.
+        self._command_clock: Callable[[], float] = (
+            self._ros_seconds if self._lockstep else time.monotonic
+        )
         self.output = BridgeOutput(
             command_timeout_s=float(p['command_timeout_s']),
             keep_last_goal_s=float(p['keep_last_goal_s']),
             safe_state=str(p['safe_state']),
             enabled=bool(p['enable_on_start']),
+            clock=self._command_clock,
         )
         self._lock = threading.RLock()  # the bus and the output state
         # The newest command: handed over under a lock of its own that is never held over bus
@@ -252,7 +266,10 @@ class DynamixelBridgeNode(Node):
         self._keeping = False  # in the keep stage (bridge_output rule 3)
         self._fault: dict[int, int] = {}
         self._command: np.ndarray | None = None
-        self._command_time_s: float | None = None
+        self._command_time_s: float | None = None  # on _command_clock
+        self._command_wall_s: float | None = None  # time.monotonic: the latency figures
+        self._command_seq = 0  # commands accepted; lockstep writes each one once
+        self._written_seq = 0
         self._command_order = NewestStampGate()  # only commands newer than the held one
         self._last_reading: ServoReading | None = None
         self._slow_return_delay: dict[int, int] = {}
@@ -418,6 +435,10 @@ class DynamixelBridgeNode(Node):
             return
         self.diag.count('reconnects')
 
+    def _ros_seconds(self) -> float:
+        """The node's ROS clock [s] (sim time under use_sim_time)."""
+        return float(self.get_clock().now().nanoseconds) * 1e-9
+
     # ------------------------------------------------------------------ bus thread
     def _run(self) -> None:
         next_s = time.monotonic()
@@ -439,7 +460,7 @@ class DynamixelBridgeNode(Node):
                 self.diag.count('overruns')
                 next_s = now
             wait_s = max(next_s - now, 0.0)
-            expiry_s = self._timeout_expiry_s(now)
+            expiry_s = self._timeout_expiry_s(self._command_clock())
             at_expiry = expiry_s is not None and expiry_s < wait_s
             early = self._wake.wait(expiry_s if at_expiry and expiry_s is not None else wait_s)
             if early:
@@ -488,7 +509,7 @@ class DynamixelBridgeNode(Node):
             self._try_reconnect(now)
             if not self._connected:
                 return
-        self._apply_output(now)
+        self._apply_output(self._command_clock())
         self._publish_output_state()  # at the write (or the safe state), before the read
         if not self._connected:
             return
@@ -515,6 +536,7 @@ class DynamixelBridgeNode(Node):
     def _apply_output(self, now: float) -> None:
         with self._command_lock:
             command, command_time_s = self._command, self._command_time_s
+            command_wall_s, command_seq = self._command_wall_s, self._command_seq
         decision = self.output.decide(
             command_time_s if command is not None else None,
             torque_on=self._torque_on is True,
@@ -535,7 +557,7 @@ class DynamixelBridgeNode(Node):
         self._keeping = False
         if action is not Action.WRITE and self._active and reason == 'timeout':
             self._active = False
-            self._note_timeout(command_time_s)
+            self._note_timeout(command_wall_s)
         if action is Action.TORQUE_OFF:
             self._active = False
             if reason in ('no command', 'timeout'):
@@ -547,13 +569,17 @@ class DynamixelBridgeNode(Node):
             self._enter_hold()
             self.diag.set_value('output', f'hold ({reason})')
             return
+        if self._lockstep and self._active and command_seq == self._written_seq:
+            return  # written once already: the servos hold it until the next command
+        self._written_seq = command_seq
         self._write_goal(command)
 
-    def _note_timeout(self, command_time_s: float | None) -> None:
-        """Record newest command -> safe state: set when the safe-state write has left."""
-        if command_time_s is None:
+    def _note_timeout(self, command_wall_s: float | None) -> None:
+        """Record newest command -> safe state (wall clock): set when the safe-state write
+        has left."""
+        if command_wall_s is None:
             return
-        self._timeout_command_s = command_time_s
+        self._timeout_command_s = command_wall_s
 
     def _write_goal(self, command: np.ndarray | None) -> None:
         client = self.client
@@ -745,8 +771,12 @@ class DynamixelBridgeNode(Node):
             return
         with self._command_lock:  # never the bus lock: that one is held over bus I/O
             self._command = values
-            self._command_time_s = time.monotonic()
+            self._command_time_s = self._command_clock()
+            self._command_wall_s = time.monotonic()
+            self._command_seq += 1
         self.diag.count('commands')
+        if self._lockstep:
+            self._wake.set()
 
     def _validate(self, message: JointState) -> np.ndarray:
         position, _velocity, effort = read_joint_state(message, SERVO_JOINTS)

@@ -41,6 +41,7 @@ from contiro_drivers.board_protocol import (
 )
 from contiro_drivers.encoder import COUNTS_PER_REV, EncoderUnwrapper
 from contiro_drivers.ros_serial_driver import (
+    STAMP_SOURCE_SPEC,
     SerialDriverNode,
     link_parameter_specs,
     port_parameter_specs,
@@ -69,6 +70,7 @@ def parameter_specs() -> list[ParamSpec]:
             COUNTS_PER_REV - 1,
         ),
         ParamSpec('directions', [1] * N_CHANNELS, '+1 or -1 per channel enc_0..enc_3', -1, 1),
+        STAMP_SOURCE_SPEC,
         *link_parameter_specs(stale_timeout_s=0.2),
     ]
 
@@ -98,6 +100,7 @@ class EncoderNode(SerialDriverNode):
         # change; publish serialises at once, so reusing the message is safe.
         self._message = joint_state(ENCODER_JOINTS, Time())
         self._stamp = self._message.header.stamp
+        self.use_board_clock(p)
         self.start_driver(
             p,
             hardware='encoder board',
@@ -129,7 +132,9 @@ class EncoderNode(SerialDriverNode):
         for frame in frames:
             try:
                 if frame.frame_type == TYPE_ENCODERS:
-                    self._on_encoders(decode_encoders(frame), next(stamps), now_s)
+                    reading = decode_encoders(frame)
+                    stamp_ns = self.frame_stamp_ns(reading.board_time_us, next(stamps))
+                    self._on_encoders(reading, stamp_ns, now_s)
                 elif frame.frame_type == TYPE_HEARTBEAT:
                     heartbeat = decode_heartbeat(frame)
                     self._diag.count('heartbeats')

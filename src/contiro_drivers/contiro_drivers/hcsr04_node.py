@@ -42,6 +42,7 @@ from contiro_drivers.board_protocol import (
     range_for_message,
 )
 from contiro_drivers.ros_serial_driver import (
+    STAMP_SOURCE_SPEC,
     SerialDriverNode,
     link_parameter_specs,
     port_parameter_specs,
@@ -71,6 +72,7 @@ def parameter_specs(default_period_ms: int) -> list[ParamSpec]:
             "use the board's air temperature for the speed of sound (else 343.0 m/s)",
         ),
         ParamSpec('frame_id', 'tip_sonar', 'frame_id of the Range messages'),
+        STAMP_SOURCE_SPEC,
         *link_parameter_specs(stale_timeout_s=0.5),
     ]
 
@@ -100,6 +102,7 @@ class Hcsr04Node(SerialDriverNode):
         self._message = message
         self._stamp = message.header.stamp
         self._temperature_c: float | None = None
+        self.use_board_clock(p)
         self.start_driver(
             p,
             hardware='hc-sr04 board',
@@ -132,7 +135,9 @@ class Hcsr04Node(SerialDriverNode):
         for frame in frames:
             try:
                 if frame.frame_type == TYPE_RANGE:
-                    self._publish_range(decode_range(frame), next(stamps), now_s)
+                    reading = decode_range(frame)
+                    stamp_ns = self.frame_stamp_ns(reading.board_time_us, next(stamps))
+                    self._publish_range(reading, stamp_ns, now_s)
                 elif frame.frame_type == TYPE_HEARTBEAT:
                     self._on_heartbeat(decode_heartbeat(frame))
                 else:

@@ -33,6 +33,7 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
 
+from contiro_drivers.board_clock import BoardClock
 from contiro_drivers.serial_link import LinkHealth, PortWatcher, SerialLink, receipt_stamps_ns
 from contiro_ros_common.diagnostics import ERROR, OK, WARN, DiagnosticsReporter
 from contiro_ros_common.node_main import StartupError
@@ -93,6 +94,17 @@ def link_parameter_specs(stale_timeout_s: float) -> tuple[ParamSpec, ...]:
     )
 
 
+#: The sensor boards' ``stamp_source`` (their frames carry the board's microsecond counter).
+STAMP_SOURCE_SPEC = ParamSpec(
+    'stamp_source',
+    'receipt',
+    'receipt: the node clock when the bytes were read; board_clock: the board counter in each '
+    'frame mapped onto the node clock (board_clock.BoardClock: no read jitter, and on sim '
+    'time no dependence on when /clock was taken)',
+    choices=('receipt', 'board_clock'),
+)
+
+
 def set_stamp(stamp: Time, ns: int) -> None:
     """Write ``ns`` [ns] into the Time message ``stamp`` in place."""
     stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
@@ -107,6 +119,7 @@ class SerialDriverNode(Node):
         self.rig = declare_rig_parameters(self)
         self._frame_period_ns = 1
         self._last_ns: int | None = None
+        self._board_clock: BoardClock | None = None
 
     # ------------------------------------------------------------------ set-up
     def declare_driver_parameters(self, specs: Sequence[ParamSpec]) -> dict[str, Any]:
@@ -233,6 +246,8 @@ class SerialDriverNode(Node):
 
     # ------------------------------------------------------------------ link events
     def _on_disconnect(self, reason: str) -> None:
+        if self._board_clock is not None:
+            self._board_clock.reset()  # the board may come back rebooted
         self._diag.error(reason)
         self.on_disconnected(reason)
         self.get_logger().warning(f'lost {self._link.path}: {reason}; reconnecting')
@@ -269,6 +284,20 @@ class SerialDriverNode(Node):
         if stamps:
             self._last_ns = stamps[-1]
         return stamps
+
+    def use_board_clock(self, p: Mapping[str, Any]) -> None:
+        """Stamp frames from the board's clock when ``p['stamp_source']`` says so (see
+        :meth:`frame_stamp_ns`)."""
+        if p['stamp_source'] == 'board_clock':
+            self._board_clock = BoardClock()
+
+    def frame_stamp_ns(self, board_time_us: int, receipt_ns: int) -> int:
+        """A frame's stamp [ns]: ``receipt_ns`` (from :meth:`receipt_stamps_ns`), or with
+        ``stamp_source: board_clock`` the frame's board time on the node clock."""
+        board_clock = self._board_clock
+        if board_clock is None:
+            return receipt_ns
+        return board_clock.stamp_ns(board_time_us, receipt_ns)
 
     def receipt_stamps(self, count: int) -> list[Time]:
         """:meth:`receipt_stamps_ns` as Time messages."""
