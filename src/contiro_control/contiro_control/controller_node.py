@@ -552,6 +552,7 @@ class ControllerNode(Node):
         self.imu_buffer = np.zeros(3)
         self.law_tensions = self.law_out[kernels.OUT_TENSIONS : kernels.OUT_TENSIONS + 4]
         self.law_servo = self.law_out[kernels.OUT_SERVO : kernels.OUT_SERVO + 4]
+        self._last_command_ns = -(2**62)  # the newest /servo/command stamp [ns]
         self.msg_position = JointState()
         self.msg_position.name = list(SERVO_JOINTS)
         self.msg_position.position = array.array('d', bytes(8 * 4))
@@ -886,6 +887,13 @@ class ControllerNode(Node):
         if values is not view:
             view[:] = values
         ns = self.get_clock().now().nanoseconds
+        # Stamps strictly increase: on sim time two cycles can run on one /clock reading (the
+        # state's bytes beat the clock update), and the bridge drops a command not newer
+        # than the last; a jump back of more than 1 s is a new time base (a bag looping).
+        last_ns = self._last_command_ns
+        if last_ns - 1_000_000_000 < ns <= last_ns:
+            ns = last_ns + 1
+        self._last_command_ns = ns
         if kind == 'torque':
             np.clip(view, -self.torque_limit_nm, self.torque_limit_nm, out=view)
         else:
