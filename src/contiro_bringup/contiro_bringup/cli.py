@@ -160,7 +160,8 @@ def _bag_info(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from contiro_bringup.demo import run_demo
 
-    return run_demo(duration_s=args.duration, output_root=Path(args.output))
+    graph = 'sim_lockstep' if args.lockstep else args.graph
+    return run_demo(duration_s=args.duration, output_root=Path(args.output), graph_name=graph)
 
 
 def _non_negative(text: str) -> float:
@@ -221,8 +222,16 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_bag_info)
 
     demo = commands.add_parser('demo', help='the main job: run the mock rig and report')
-    demo.add_argument('--duration', type=float, default=20.0)
+    demo.add_argument(
+        '--duration', type=float, default=20.0, help='seconds (of /clock on a sim-time graph)'
+    )
     demo.add_argument('--output', default='runs')
+    demo.add_argument('--graph', default='sim', help='graph to run (default %(default)s)')
+    demo.add_argument(
+        '--lockstep',
+        action='store_true',
+        help='run the sim_lockstep graph: the mock waits for every control cycle',
+    )
     demo.set_defaults(func=_demo)
     return parser
 

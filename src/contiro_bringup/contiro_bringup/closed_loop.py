@@ -71,13 +71,15 @@ def record_run(
     busy_loops: int = 0,
     busy_own_session: bool = True,
 ) -> RecordedRun:
-    """Run ``graph_name`` on task ``task_kind`` for ``duration_s`` [s] after it is up, recorded
-    to ``work_dir/bag``; the graph (and this process) pinned to ``cpus`` with ``busy_loops``
-    spinning processes beside it (each in a session of its own unless ``busy_own_session`` is
-    False; see :func:`contiro_bringup.starve.starved`)."""
+    """Run ``graph_name`` on task ``task_kind`` for ``duration_s`` [s; of /clock on a graph
+    on sim time] after it is up, recorded to ``work_dir/bag``; the graph (and this process)
+    pinned to ``cpus`` with ``busy_loops`` spinning processes beside it (each in a session of
+    its own unless ``busy_own_session`` is False; see :func:`contiro_bringup.starve.starved`)."""
     from contiro_bringup.bag import BagRecorder
     from contiro_bringup.demo import RECORDED_TOPICS, port_overrides
     from contiro_bringup.launcher import load_graph
+    from contiro_bringup.run_clock import RunClock, publishes_clock
+    from contiro_ros_common.probe import RosProbe
 
     graph = load_graph(graph_name)
     device_dir = work_dir / 'dev'
@@ -85,16 +87,22 @@ def record_run(
     overrides.setdefault('replanner', {})['task.kind'] = task_kind
     runner = GraphRunner(graph, work_dir / 'logs', overrides=overrides)
     recorder = None
+    probe = None
     with starved(cpus, busy_loops, busy_own_session):
         try:
             runner.start()
             runner.wait_ready(timeout_s=90.0)
             recorder = BagRecorder(work_dir / 'bag', topics=RECORDED_TOPICS)
-            deadline = time.monotonic() + duration_s
-            while time.monotonic() < deadline:
+            if publishes_clock(graph):
+                probe = RosProbe('contiro_run_clock')
+            run_clock = RunClock(probe)
+            run_clock.start()
+            while run_clock.elapsed_s() < duration_s:
                 runner.check_alive()
                 time.sleep(0.2)
         finally:
+            if probe is not None:
+                probe.close()
             counts = recorder.close() if recorder is not None else {}
             codes = runner.stop()
     leftovers = [name for name, p in runner.processes.items() if p.is_running()]

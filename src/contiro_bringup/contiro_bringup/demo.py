@@ -16,6 +16,7 @@ from datetime import datetime
 from pathlib import Path
 
 from contiro_bringup.launcher import GraphRunner, NodeDied, load_graph
+from contiro_bringup.run_clock import RunClock, publishes_clock
 from contiro_model.rig import load_rig
 
 RECORDED_TOPICS = [
@@ -72,6 +73,8 @@ def task_reference(rig: object) -> object:
 def run_demo(
     duration_s: float = 20.0, output_root: Path = Path('runs'), graph_name: str = 'sim'
 ) -> int:
+    """``duration_s``: of wall time, or of /clock on a graph that runs on sim time (the
+    lockstep graph)."""
     from std_msgs.msg import Float64
 
     from contiro_bringup.bag import BagRecorder
@@ -92,6 +95,7 @@ def run_demo(
     code = 0
     recorder = None
     probe = None
+    notes: list[str] = []
     try:
         runner.start()
         ready_s = runner.wait_ready(timeout_s=90.0)
@@ -99,19 +103,28 @@ def run_demo(
         recorder = BagRecorder(run_dir / 'bag', topics=RECORDED_TOPICS)
         probe = RosProbe('contiro_demo_status')
         clearance = probe.record('/mock/min_clearance', Float64)
-        started = time.monotonic()
-        while (elapsed := time.monotonic() - started) < duration_s:
+        run_clock = RunClock(probe if publishes_clock(graph) else None)
+        run_clock.start()
+        wall_started_s = time.monotonic()
+        while (elapsed := run_clock.elapsed_s()) < duration_s:
             runner.check_alive()
             last = clearance.last()
             shown = f'{1e3 * last.data:6.1f} mm' if last is not None else '   n/a'
             done = int(30 * elapsed / duration_s)
             sys.stdout.write(
-                f'\r[{"#" * done}{"." * (30 - done)}] {elapsed:5.1f}/{duration_s:.0f} s  '
+                f'\r[{"#" * done}{"." * (30 - done)}] {elapsed:5.1f}/{duration_s:.0f} s'
+                f'{" sim" if run_clock.sim_time else ""}  '
                 f'clearance {shown}  messages {sum(recorder.counts.values()):7d}'
             )
             sys.stdout.flush()
             time.sleep(0.25)
         print()
+        wall_s = time.monotonic() - wall_started_s
+        if run_clock.sim_time:
+            notes.append(
+                f'sim time: {duration_s:.0f} s of /clock in {wall_s:.1f} s of wall time '
+                f'(real-time factor {duration_s / wall_s:.2f})'
+            )
     except NodeDied as died:
         print(f'\n[contiro] {died}; last output:\n{died.tail}', file=sys.stderr)
         code = 1
@@ -137,6 +150,7 @@ def run_demo(
         notes=[
             f'node exit codes after the stop: {exit_codes}',
             f'graph came up in {ready_s:.1f} s',
+            *notes,
         ],
     )
     print(f'[contiro] report: {report}')
