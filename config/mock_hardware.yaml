@@ -12,7 +12,8 @@ mock_hardware:
     publish_clock: false
     lockstep: false              # true in sim_lockstep.yaml: one 10 ms step per bridge bus cycle
     lockstep_period_s: 0.01      # sim time per bus cycle (the control period)
-    lockstep_timeout_s: 0.1      # wall time a step waits for the cycle before it goes anyway
+    lockstep_timeout_s: 0.5      # wall time a step waits for the cycle before it goes anyway
+                                 # (a slow or busy machine must never reach it)
     physics: mujoco              # mujoco: the 12-disk chain with tendons and contacts (the graph's
                                  # default since stop 24, docs/mock_hardware.md §7.5); cc: the
                                  # constant-curvature plant (the controllers' own model)

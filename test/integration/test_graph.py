@@ -49,6 +49,9 @@ MAX_PEAK_VIBRATION_G = _BOUNDS.peak_vibration_g
 MAX_PEAK_VIBRATION_BUSY_G = 3.0
 # Below this mean real-time factor of the mock a run says nothing about the graph.
 MIN_MOCK_REAL_TIME_FACTOR = 0.3
+# Lockstep: the steps the mock may take on its wall timeout, not on a bus cycle (measured 1-7
+# of ~2000 per 20 s run here, at start-up, pinned beside a busy loop or not).
+MAX_LOCKSTEP_TIMEOUT_FRACTION = 0.01
 
 
 def run_graph_and_record(
@@ -64,10 +67,12 @@ def run_graph_and_record(
     return run.bag, run.counts, run.codes, run.leftovers, run.runner
 
 
-def _run_and_summarize(tmp_path: Path, task_kind: str, cpus: set[int] | None, busy_loops: int):
+def _run_and_summarize(
+    tmp_path: Path, task_kind: str, cpus: set[int] | None, busy_loops: int, graph_name: str
+):
     from contiro_bringup.closed_loop import record_run, summarize_run
 
-    run = record_run(tmp_path, task_kind, RUN_S, cpus=cpus, busy_loops=busy_loops)
+    run = record_run(tmp_path, task_kind, RUN_S, graph_name, cpus=cpus, busy_loops=busy_loops)
     logs = {n: p.output()[-2000:] for n, p in run.runner.processes.items()}
     series, summary = summarize_run(run, task_kind)
     return run.bag, run.counts, run.codes, run.leftovers, logs, series, summary
@@ -76,22 +81,27 @@ def _run_and_summarize(tmp_path: Path, task_kind: str, cpus: set[int] | None, bu
 @pytest.mark.ros
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ('task_kind', 'busy_loops'),
+    ('graph_name', 'task_kind', 'cpus', 'busy_loops'),
     [
-        ('o', 0),
-        ('v', 0),
-        ('o', 2),
+        ('sim_lockstep', 'o', {0}, 1),
+        ('sim_lockstep', 'v', {0}, 1),
+        ('sim', 'o', None, 0),
+        ('sim', 'o', None, 2),
     ],
-    ids=['o', 'v', 'o-busy'],
+    ids=['lockstep-o-pinned-busy', 'lockstep-v-pinned-busy', 'o', 'o-busy'],
 )
-def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops: int) -> None:
+def test_closed_loop_against_the_mock(
+    tmp_path: Path, graph_name: str, task_kind: str, cpus: set[int] | None, busy_loops: int
+) -> None:
     from contiro_bringup.bag import read_messages
+    from contiro_bringup.closed_loop import lockstep_steps
 
     bag, counts, codes, leftovers, logs, series, summary = _run_and_summarize(
-        tmp_path, task_kind, None, busy_loops
+        tmp_path, task_kind, cpus, busy_loops, graph_name
     )
     assert not leftovers, f'processes left behind: {leftovers}'
     assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n{logs}'
+    lockstep = graph_name == 'sim_lockstep'
     # Device streams run on the mock's sim clock: when the machine cannot run the simulated rig
     # in real time the mock slows its clock and every stream with it (pinned to one core of this
     # VM in a bad hour it fell to 0.37 x over one run while tracking stayed within bounds). The
@@ -101,13 +111,23 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops
     from contiro_bringup.closed_loop import mock_real_time_factors
 
     factors = mock_real_time_factors(bag)
-    assert factors.size >= 0.5 * RUN_S, f'{factors.size} real-time factor reports'
+    # ~1 report per wall second; a lockstep run may take less wall time than RUN_S
+    assert factors.size >= (5 if lockstep else 0.5 * RUN_S), f'{factors.size} factor reports'
     real_time_factor = float(np.mean(factors))
-    assert real_time_factor >= MIN_MOCK_REAL_TIME_FACTOR, (
-        f'the mock ran at {real_time_factor:.2f} x real time: this machine cannot run the '
-        'simulated rig, the run would not mean anything'
-    )
-    sim_s = RUN_S * min(1.0, real_time_factor)
+    if lockstep:
+        # the run lasted RUN_S of /clock, at whatever pace the pinned, loaded machine allowed;
+        # nearly every step must have waited for the stack's bus cycle (a step taken on the
+        # wall timeout is a missed control period: start-up has a few)
+        steps, timeouts = lockstep_steps(bag)
+        assert steps >= 0.9 * RUN_S / 0.01, f'{steps} lockstep steps in {RUN_S} s'
+        assert timeouts <= MAX_LOCKSTEP_TIMEOUT_FRACTION * steps, (steps, timeouts)
+        sim_s = RUN_S
+    else:
+        assert real_time_factor >= MIN_MOCK_REAL_TIME_FACTOR, (
+            f'the mock ran at {real_time_factor:.2f} x real time: this machine cannot run the '
+            'simulated rig, the run would not mean anything'
+        )
+        sim_s = RUN_S * min(1.0, real_time_factor)
     for topic, nominal_hz in (
         ('/tip/imu', 100.0),
         ('/servo/joint_states', 100.0),
@@ -139,15 +159,20 @@ def test_closed_loop_against_the_mock(tmp_path: Path, task_kind: str, busy_loops
 
     latency = command_latencies_s(bag)
     assert latency.size > 0.6 * 100.0 * RUN_S and np.all(np.isfinite(latency))
+    lockstep_text = ''
+    if lockstep:
+        steps, timeouts = lockstep_steps(bag)
+        lockstep_text = f', lockstep {steps} steps ({timeouts} on the wall timeout)'
     print(
-        f'\n[{task_kind}] tip vs plan RMSE {1e3 * summary["tracking_rmse_m"]:.1f} mm (bending '
-        f'part {1e3 * summary["bending_rmse_m"]:.1f} mm), '
+        f'\n[{graph_name} {task_kind}] tip vs plan RMSE '
+        f'{1e3 * summary["tracking_rmse_m"]:.1f} mm (bending part '
+        f'{1e3 * summary["bending_rmse_m"]:.1f} mm), '
         f'vs task {1e3 * summary["task_rmse_m"]:.1f} mm, min clearance '
         f'{1e3 * summary["min_clearance_m"]:.1f} mm, contacts {summary["contact_samples"]}, '
         f'state-to-command latency p50 {1e3 * np.percentile(latency, 50):.1f} / '
         f'p99 {1e3 * np.percentile(latency, 99):.1f} ms, peak vibration '
         f'{summary.get("peak_vibration_g", math.nan):.2f} g, mock at {real_time_factor:.2f} x '
-        'real time'
+        f'real time{lockstep_text}'
     )
     assert summary['contact_samples'] == 0, summary
     assert summary['min_clearance_m'] > 0.0, summary

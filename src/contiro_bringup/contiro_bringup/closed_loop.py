@@ -22,6 +22,7 @@ from contiro_bringup.starve import starved
 __all__ = [
     'RecordedRun',
     'command_latencies_s',
+    'lockstep_steps',
     'mock_real_time_factors',
     'record_run',
     'summarize_run',
@@ -151,3 +152,19 @@ def mock_real_time_factors(bag: Path) -> np.ndarray:
         if kv.key == 'real_time_factor'
     ]
     return np.array(values)
+
+
+def lockstep_steps(bag: Path) -> tuple[int, int]:
+    """``(steps, timeouts)`` of a lockstep mock in ``bag``: its sim steps taken on a bus cycle
+    of the bridge and those taken after a wall timeout without one (the newest /diagnostics
+    report; ``(0, 0)`` without a lockstep mock)."""
+    from contiro_bringup.bag import read_messages
+
+    steps = timeouts = 0
+    for _, _, message in read_messages(bag, ['/diagnostics']):
+        for status in message.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if 'lockstep_steps' in values:
+                steps = int(values['lockstep_steps'])
+                timeouts = int(values['lockstep_timeouts'])
+    return steps, timeouts

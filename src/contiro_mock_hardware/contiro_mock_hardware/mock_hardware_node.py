@@ -116,7 +116,7 @@ PARAMS = (
     ParamSpec('lockstep_period_s', 0.01, 'lockstep: sim time per host cycle [s]', 0.001, 0.1),
     ParamSpec(
         'lockstep_timeout_s',
-        0.1,
+        0.5,
         'lockstep: wall time without a host cycle before the sim clock steps anyway [s]',
         0.01,
         10.0,

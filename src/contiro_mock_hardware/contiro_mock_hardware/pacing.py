@@ -157,7 +157,7 @@ class LockstepPacer:
         free_run: SimPacer,
         *,
         period_s: float = 0.01,
-        timeout_s: float = 0.1,
+        timeout_s: float = 0.5,
         window_s: float = 1.0,
     ) -> None:
         for name, value in (('period_s', period_s), ('timeout_s', timeout_s)):
