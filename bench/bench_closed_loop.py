@@ -1,9 +1,12 @@
 """Closed loop on a starved machine, repeated: the figures of issue 12's part 5.
 
     .venv/bin/python bench/bench_closed_loop.py [--runs 10] [--cpus 0] [--busy-loops 2]
-        [--task o] [--seconds 20] [--json PATH]
+        [--task o] [--seconds 20] [--graph sim|sim_lockstep] [--json PATH]
 
-Each run starts the `sim` graph (the demo's graph) with it and this process's recorder pinned
+Each run starts the ``--graph`` (default ``sim``, the demo's graph; ``sim_lockstep``: the mock
+waits for every control cycle, ``--seconds`` then count on /clock, and the mock's real-time
+factor and its steps on the wall timeout are printed too) with it and this process's recorder
+pinned
 to ``--cpus``, with ``--busy-loops`` spinning processes on the whole machine beside it (each in
 a session of its own, as a program started from another terminal; ``--same-session`` puts them
 in this one, where the kernel's session autogrouping does not shield the graph), records
@@ -30,6 +33,8 @@ import numpy as np
 from contiro_bringup.closed_loop import (
     acceptance_bounds,
     command_latencies_s,
+    lockstep_steps,
+    mock_real_time_factors,
     record_run,
     summarize_run,
 )
@@ -48,19 +53,20 @@ def main() -> int:
     )
     parser.add_argument('--task', default='o', choices=['o', 'v'])
     parser.add_argument('--seconds', type=float, default=20.0)
+    parser.add_argument('--graph', default='sim', help='graph to run (default %(default)s)')
     parser.add_argument('--json', type=Path, default=None)
     args = parser.parse_args()
     cpus = None if args.cpus == 'all' else parse_cpus(args.cpus)
     bounds = acceptance_bounds()  # the integration test's, for the mock's configured plant
     rows = []
     print(
-        f'closed loop, task {args.task}, graph pinned to CPUs {args.cpus}, '
+        f'closed loop, graph {args.graph}, task {args.task}, pinned to CPUs {args.cpus}, '
         f'{args.busy_loops} busy loops ({"same" if args.same_session else "own"} session), '
         f'{args.seconds:.0f} s per run'
     )
     header = (
         'run  rmse_mm  bend_mm  contacts  clear_mm  vib_g  solve_p99_ms  cmd_hz  lat_p50  '
-        'lat_p99  ok'
+        'lat_p99  rtf   timeouts  ok'
     )
     print(header)
     for k in range(args.runs):
@@ -70,6 +76,7 @@ def main() -> int:
                 work,
                 args.task,
                 args.seconds,
+                args.graph,
                 cpus=cpus,
                 busy_loops=args.busy_loops,
                 busy_own_session=not args.same_session,
@@ -77,6 +84,8 @@ def main() -> int:
             _, summary = summarize_run(run, args.task)
             latency = command_latencies_s(run.bag)
             commands = run.counts.get('/servo/command', 0)
+            factors = mock_real_time_factors(run.bag)
+            steps, timeouts = lockstep_steps(run.bag)
         finally:
             shutil.rmtree(work, ignore_errors=True)
         row = {
@@ -90,6 +99,9 @@ def main() -> int:
             'latency_p50_ms': float(1e3 * np.percentile(latency, 50)) if latency.size else None,
             'latency_p99_ms': float(1e3 * np.percentile(latency, 99)) if latency.size else None,
             'exit_codes': run.codes,
+            'mock_real_time_factor': float(np.mean(factors)) if factors.size else None,
+            'lockstep_steps': steps,
+            'lockstep_timeouts': timeouts,
         }
         row['met'] = bool(
             row['tracking_rmse_mm'] <= 1e3 * bounds.tip_rmse_m
@@ -104,6 +116,7 @@ def main() -> int:
             f'{row["min_clearance_mm"]:8.1f}  {row["peak_vibration_g"]:5.2f}  '
             f'{row["solve_p99_ms"]:12.1f}  {row["command_rate_hz"]:6.1f}  '
             f'{row["latency_p50_ms"] or math.nan:7.1f}  {row["latency_p99_ms"] or math.nan:7.1f}  '
+            f'{row["mock_real_time_factor"] or math.nan:4.2f}  {timeouts:8d}  '
             f'{"yes" if row["met"] else "NO"}',
             flush=True,
         )
@@ -123,6 +136,7 @@ def main() -> int:
         args.json.write_text(
             json.dumps(
                 {
+                    'graph': args.graph,
                     'task': args.task,
                     'cpus': args.cpus,
                     'busy_loops': args.busy_loops,

@@ -216,8 +216,27 @@ def test_receipt_stamps_examples() -> None:
     assert receipt_stamps_ns(1000, 0, 10, previous_ns=5) == []
 
 
+def test_receipt_stamps_after_a_clock_that_did_not_move_are_a_period_apart() -> None:
+    """On sim time a frame can be read before the driver has taken the newest /clock: the
+    reading equals the previous stamp."""
+    assert receipt_stamps_ns(1000, 1, 10, previous_ns=1000) == [1010]
+    assert receipt_stamps_ns(1000, 2, 10, previous_ns=1000) == [1010, 1020]
+    # a lockstep run: fresh (the step's end) and stale (the step before) readings mixed, one
+    # frame per 10-unit step; the stamps stay on the step ends
+    previous = None
+    stamps = []
+    for step, stale in enumerate([False, True, True, False, True, False, False], start=1):
+        read = (step - 1 if stale else step) * 10
+        (stamp,) = receipt_stamps_ns(read, 1, 10, previous)
+        stamps.append(stamp)
+        previous = stamp
+    assert stamps == [10, 20, 30, 40, 50, 60, 70]
+
+
 def test_receipt_stamps_ignore_a_clock_that_jumped_back() -> None:
     assert receipt_stamps_ns(1000, 2, 10, previous_ns=5000) == [990, 1000]  # clock jumped back
+    # a reading behind a stamp that ran ahead of a stopped clock: the clock's again
+    assert receipt_stamps_ns(1000, 1, 10, previous_ns=1010) == [1000]
     with pytest.raises(ValueError, match='period_ns'):
         receipt_stamps_ns(1000, 2, 0)
     with pytest.raises(ValueError, match='count'):

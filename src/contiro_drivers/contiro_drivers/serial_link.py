@@ -428,12 +428,21 @@ def receipt_stamps_ns(
     (``previous_ns``, ``read_ns``] instead. So stamps strictly increase and never lie in the
     future; a consumer never sees two samples at one time or time running backwards (unless
     the clock itself jumped back, ``read_ns < previous_ns``: then ``previous_ns`` is ignored).
-    Raises ValueError for a negative count or a non-positive period.
+
+    A clock that reads exactly the previous stamp has not moved since that frame (on sim time,
+    a lockstep step's frame read before the driver has taken the step's /clock): the frames
+    are stamped a nominal period apart after it, the one case where a stamp lies ahead of
+    ``read_ns`` (by at most those periods: the next reading that differs ends it). Stamped 1 ns
+    after the previous one instead, two samples a period apart shared a stamp and the next
+    pair were two periods apart. Raises ValueError for a negative count or a non-positive
+    period.
     """
     if count < 0:
         raise ValueError(f'count must be >= 0, got {count}')
     if period_ns <= 0:
         raise ValueError(f'period_ns must be > 0, got {period_ns}')
+    if read_ns == previous_ns:
+        return [previous_ns + (k + 1) * period_ns for k in range(count)]
     stamps = [read_ns - (count - 1 - k) * period_ns for k in range(count)]
     if previous_ns is None or previous_ns > read_ns or not stamps or stamps[0] > previous_ns:
         return stamps
