@@ -194,9 +194,31 @@ def test_lockstep_steps_once_per_timeout_without_a_cycle_and_stays_locked() -> N
     assert lockstep.timeouts == 1 and lockstep.locked_steps == 2
 
 
-@pytest.mark.parametrize(('name', 'value'), [('period_s', 0.0), ('timeout_s', math.nan)])
+def test_lockstep_runs_free_after_two_timeouts_in_a_row_until_the_next_cycle() -> None:
+    clock = FakeClock()
+    lockstep = _lockstep(clock, timeout_s=0.5)
+    lockstep.target(1)  # 0.01
+    clock.t += 0.5
+    assert lockstep.target(1) == pytest.approx(0.02, abs=1e-9)  # first timeout: one step
+    clock.t += 0.5
+    assert lockstep.target(1) == pytest.approx(0.02, abs=1e-9)  # second: free from here
+    assert not lockstep.locked and lockstep.timeouts == 2
+    for _ in range(10):
+        clock.t += 0.01
+        free = lockstep.target(1)
+    assert free == pytest.approx(0.12, abs=1e-9)  # wall-paced
+    assert lockstep.target(2) == pytest.approx(0.13, abs=1e-9)  # a cycle locks it again
+    assert lockstep.locked
+    clock.t += 0.5
+    assert lockstep.target(2) == pytest.approx(0.14, abs=1e-9)  # the count restarted
+    assert lockstep.locked
+
+
+@pytest.mark.parametrize(
+    ('name', 'value'), [('period_s', 0.0), ('timeout_s', math.nan), ('free_after_timeouts', 0)]
+)
 def test_lockstep_rejects_bad_settings(name: str, value: float) -> None:
     clock = FakeClock()
-    settings = {'period_s': 0.01, 'timeout_s': 0.5, name: value}
+    settings = {'period_s': 0.01, 'timeout_s': 0.5, 'free_after_timeouts': 2, name: value}
     with pytest.raises(ValueError, match=name):
         LockstepPacer(clock, SimPacer(clock), **settings)

@@ -1,8 +1,13 @@
 """The whole graph against the mock, as real processes: closed loop on the O and V paths with a
 static and a dynamic obstacle; topic rates; latency; bag round trip; clean shutdown.
 
-``test_closed_loop_against_the_mock`` runs the eight processes of config/graphs/sim.yaml for
-22 s per path and checks, from the recorded bag:
+``test_closed_loop_against_the_mock`` runs the eight processes of config/graphs/sim_lockstep.yaml
+(the mock steps its clock once per control cycle, docs/mock_hardware.md §8) for 22 s of /clock
+on the O and V paths, pinned to one core beside a busy loop: the tracking there does not depend
+on the machine's speed, a slow machine only takes longer (at most 1 % of the steps may be
+taken on the mock's wall timeout). The real-time graph (config/graphs/sim.yaml) runs the O
+path on the whole machine, quiet and beside two busy loops, as the timing check. Each run is
+checked, from the recorded bag:
 - they come up, publish every topic at a sane rate, publish only finite values, never command
   the arm into its 90 deg stop, all exit 0 on SIGINT and leave no process behind. Rates are
   checked at >= 60 % of nominal per second of the mock's sim clock (runs pinned to one core

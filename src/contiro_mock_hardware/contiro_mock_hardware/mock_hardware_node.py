@@ -331,8 +331,8 @@ class MockHardwareNode(Node):
 
     def _run_lockstep(self) -> None:
         """Lockstep physics thread: one control period per bus cycle of the bridge (see
-        ``LockstepPacer``, one period anyway after a wall timeout without one); free-running
-        (as ``_run_physics``) until the first cycle.
+        ``LockstepPacer``: one period anyway after a wall timeout without one); free-running
+        (as ``_run_physics``) until the first cycle and after two timeouts in a row.
 
         A locked step publishes /clock for its end *before* it advances the plant: the sensor
         frames of the step reach the drivers after their clocks read the step's end, so every
@@ -382,7 +382,7 @@ class MockHardwareNode(Node):
                 'real_time_factor', f'{lockstep.measured_real_time_factor:.3f}'
             )
             self.diagnostics.set_value(
-                'lockstep', 'locked' if lockstep.locked else 'free-running (no bus cycle yet)'
+                'lockstep', 'locked' if lockstep.locked else 'free-running (no bus cycle)'
             )
             self.diagnostics.set_value('lockstep_steps', str(lockstep.locked_steps))
             self.diagnostics.set_value('lockstep_timeouts', str(lockstep.timeouts))

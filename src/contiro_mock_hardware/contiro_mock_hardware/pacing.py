@@ -145,10 +145,11 @@ class LockstepPacer:
     however long the control stack takes: the simulated rig sees the same timing on a fast
     and on a slow machine. A wait is bounded: after ``timeout_s`` of wall time without a cycle
     the clock steps one period anyway (counted in :attr:`timeouts`; the servos then hold their
-    goal for one more period, as on a rig whose controller missed a deadline), so a stopped
-    node slows the simulation down instead of freezing it. Until the first cycle (start-up:
-    no controller yet) the clock runs free on ``free_run`` (a :class:`SimPacer`) so the sensor
-    streams and the nodes' start-up go on.
+    goal for one more period, as on a rig whose controller missed a deadline). Until the first
+    cycle, and from the ``free_after_timeouts``-th timeout in a row until the next cycle, the
+    clock runs free on ``free_run`` (a :class:`SimPacer`): at start-up the bridge's set-up
+    writes and reads count as a cycle before any controller commands, and a stopped node
+    leaves the rig running in real time, as the real-time graph does.
     """
 
     def __init__(
@@ -158,6 +159,7 @@ class LockstepPacer:
         *,
         period_s: float = 0.01,
         timeout_s: float = 0.5,
+        free_after_timeouts: int = 2,
         window_s: float = 1.0,
     ) -> None:
         for name, value in (('period_s', period_s), ('timeout_s', timeout_s)):
@@ -165,8 +167,12 @@ class LockstepPacer:
                 raise ValueError(f'{name} must be finite and > 0, got {value!r}')
         self._clock = clock
         self.free_run = free_run
+        if free_after_timeouts < 1:
+            raise ValueError(f'free_after_timeouts must be >= 1, got {free_after_timeouts!r}')
         self.period_s = float(period_s)
         self.timeout_s = float(timeout_s)
+        self.free_after_timeouts = int(free_after_timeouts)
+        self._timeouts_in_row = 0
         self.window_s = float(window_s)
         self._locked = False
         self._cycles_seen = 0
@@ -180,8 +186,7 @@ class LockstepPacer:
 
     @property
     def locked(self) -> bool:
-        """Whether the sim clock steps with the host's cycles (False: free-running, before the
-        first cycle)."""
+        """Whether the sim clock steps with the host's cycles (False: free-running)."""
         return self._locked
 
     @property
@@ -200,9 +205,16 @@ class LockstepPacer:
         if host_cycles != self._cycles_seen:
             self._cycles_seen = host_cycles
             self._locked = True
+            self._timeouts_in_row = 0
             self.locked_steps += 1
         elif self._locked and wall - self._last_step_wall_s >= self.timeout_s:
             self.timeouts += 1
+            self._timeouts_in_row += 1
+            if self._timeouts_in_row >= self.free_after_timeouts:
+                self._locked = False
+                self.free_run.resync(self._sim_s)
+                self._measure(wall)
+                return self._sim_s
         elif self._locked:
             self._measure(wall)
             return None
