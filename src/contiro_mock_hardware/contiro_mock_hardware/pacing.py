@@ -25,6 +25,28 @@ from collections.abc import Callable
 __all__ = ['LockstepPacer', 'SimPacer']
 
 
+class _RateWindow:
+    """Sim seconds per wall second over windows of ``window_s`` wall seconds."""
+
+    def __init__(self, window_s: float, wall_s: float, sim_s: float, initial: float) -> None:
+        self.window_s = window_s
+        self.measured = initial
+        self.restart(wall_s, sim_s)
+
+    def restart(self, wall_s: float, sim_s: float) -> None:
+        self._wall_s = wall_s
+        self._sim_s = sim_s
+
+    def update(self, wall_s: float, sim_s: float) -> bool:
+        """True when a window completed (and :attr:`measured` was renewed)."""
+        elapsed = wall_s - self._wall_s
+        if elapsed < self.window_s:
+            return False
+        self.measured = (sim_s - self._sim_s) / elapsed
+        self.restart(wall_s, sim_s)
+        return True
+
+
 class SimPacer:
     """Sim clock that follows ``clock`` (wall seconds) x ``real_time_factor``, at most
     ``max_step_s`` of sim time per :meth:`target` call."""
@@ -57,9 +79,7 @@ class SimPacer:
         self.recover_above = float(recover_above)
         self._sim_s = float(sim_start_s)
         self._wall_s = clock()
-        self._window_wall_s = self._wall_s
-        self._window_sim_s = self._sim_s
-        self._measured = self.real_time_factor
+        self._window = _RateWindow(self.window_s, self._wall_s, self._sim_s, real_time_factor)
         self._dropped_s = 0.0
         self._slow = False
         self._transition = False
@@ -73,7 +93,7 @@ class SimPacer:
     @property
     def measured_real_time_factor(self) -> float:
         """Sim seconds per wall second over the last complete window."""
-        return self._measured
+        return self._window.measured
 
     @property
     def dropped_s(self) -> float:
@@ -103,12 +123,8 @@ class SimPacer:
         elif step < 0.0:
             step = 0.0
         self._sim_s += step
-        elapsed = wall - self._window_wall_s
-        if elapsed >= self.window_s:
-            self._measured = (self._sim_s - self._window_sim_s) / elapsed
-            self._window_wall_s = wall
-            self._window_sim_s = self._sim_s
-            ratio = self._measured / self.real_time_factor
+        if self._window.update(wall, self._sim_s):
+            ratio = self._window.measured / self.real_time_factor
             if not self._slow and ratio < self.slow_below:
                 self._slow = True
                 self._transition = True
@@ -128,8 +144,7 @@ class SimPacer:
         a lockstep pass); the measurement window restarts."""
         self._sim_s = float(sim_time_s)
         self._wall_s = self._clock()
-        self._window_wall_s = self._wall_s
-        self._window_sim_s = self._sim_s
+        self._window.restart(self._wall_s, self._sim_s)
 
     def wall_until(self, sim_time_s: float) -> float:
         """Wall seconds from the last pass until the sim clock would reach ``sim_time_s``."""
@@ -178,9 +193,7 @@ class LockstepPacer:
         self._cycles_seen = 0
         self._sim_s = free_run.sim_time_s
         self._last_step_wall_s = clock()
-        self._window_wall_s = self._last_step_wall_s
-        self._window_sim_s = self._sim_s
-        self._measured = 0.0
+        self._window = _RateWindow(self.window_s, self._last_step_wall_s, self._sim_s, 0.0)
         self.locked_steps = 0
         self.timeouts = 0
 
@@ -196,7 +209,7 @@ class LockstepPacer:
     @property
     def measured_real_time_factor(self) -> float:
         """Sim seconds per wall second over the last complete window."""
-        return self._measured
+        return self._window.measured
 
     def target(self, host_cycles: int) -> float | None:
         """The sim time [s] to advance to now, given the host's cycle count, or None: wait for
@@ -235,8 +248,4 @@ class LockstepPacer:
         return max(0.0, self._last_step_wall_s + self.timeout_s - self._clock())
 
     def _measure(self, wall: float) -> None:
-        elapsed = wall - self._window_wall_s
-        if elapsed >= self.window_s:
-            self._measured = (self._sim_s - self._window_sim_s) / elapsed
-            self._window_wall_s = wall
-            self._window_sim_s = self._sim_s
+        self._window.update(wall, self._sim_s)
