@@ -45,14 +45,16 @@ def start_session(
     name: str,
     overrides: dict[str, dict[str, Any]],
     topics: tuple[str, ...] | None = None,
+    graph_name: str = 'sim',
 ) -> GraphSession:
     merged = {k: dict(v) for k, v in MOVING_O_PATH.items()}
     for node, values in overrides.items():
         merged.setdefault(node, {}).update(values)
+    work_dir = tmp_path_factory.mktemp(name)
     if topics is None:
-        session = GraphSession(tmp_path_factory.mktemp(name), overrides=merged)
+        session = GraphSession(work_dir, graph_name, overrides=merged)
     else:
-        session = GraphSession(tmp_path_factory.mktemp(name), overrides=merged, topics=topics)
+        session = GraphSession(work_dir, graph_name, overrides=merged, topics=topics)
     try:
         startup_s = session.start()
         # The arm is moving once the planner has blended onto the path (start delay 1 s +
@@ -83,12 +85,13 @@ def start_session(
 def session(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[GraphSession]:
-    """The module's graph run; overrides from the module's ``GRAPH_OVERRIDES``, the topics
-    recorded from its ``RECORDED_TOPICS`` (default: all of them)."""
+    """The module's graph run: the module's ``GRAPH_NAME`` (default ``sim``), overrides from
+    its ``GRAPH_OVERRIDES``, the topics recorded from its ``RECORDED_TOPICS`` (default: all)."""
     overrides = getattr(request.module, 'GRAPH_OVERRIDES', {})
     topics = getattr(request.module, 'RECORDED_TOPICS', None)
+    graph_name = getattr(request.module, 'GRAPH_NAME', 'sim')
     name = request.module.__name__.rsplit('.', 1)[-1]
-    running = start_session(tmp_path_factory, name, overrides, topics)
+    running = start_session(tmp_path_factory, name, overrides, topics, graph_name)
     try:
         yield running
     finally:
