@@ -198,3 +198,14 @@ def test_the_shipped_config_needs_nothing_else(launcher, tmp_path: Path) -> None
     process = launcher.start('mock_hardware', 'mock_hardware_node', (RIG, path))
     assert wait_until((tmp_path / 'dev' / 'dynamixel').exists, 30.0), process.output()
     assert process.is_running()
+
+
+def test_lockstep_without_the_clock_refuses_to_start(launcher, tmp_path: Path) -> None:
+    """lockstep steps the /clock it publishes: without publish_clock it would step nothing."""
+    device_dir = tmp_path / 'dev'
+    path = _yaml_with(tmp_path, {'device_dir': str(device_dir), 'lockstep': True})
+    process = launcher.start('mock_hardware', 'mock_hardware_node', (RIG, path))
+    assert process.wait(timeout_s=30.0) == 2, process.output()
+    refusal = [line for line in process.output().splitlines() if '[contiro]' in line]
+    assert refusal and 'lockstep' in refusal[0] and 'publish_clock' in refusal[0], refusal
+    assert not device_dir.exists()
