@@ -418,6 +418,9 @@ def test_hold_safe_state_keeps_the_pose(launcher: Any, probe: Any, tmp_path: Pat
                 'rig.servo_actuation': 'torque',
                 'safe_state': 'hold',
                 'command_timeout_s': COMMAND_TIMEOUT_S,
+                # a VM stall of the mock's bus thread (0.24 s in one CI run) must not drop the
+                # bus here: the hold on a command timeout is under test, not the bus loss
+                'bus_error_tolerance_s': 2.0,
             },
         )
         assert wait_until(lambda: graph.states.count() > 20, 40.0), bridge.output()
