@@ -97,14 +97,12 @@ def test_closed_loop_against_the_mock(
     tmp_path: Path, graph_name: str, task_kind: str, cpus: set[int] | None, busy_loops: int
 ) -> None:
     from contiro_bringup.bag import read_messages
-    from contiro_bringup.closed_loop import lockstep_steps
 
     bag, counts, codes, leftovers, logs, series, summary = _run_and_summarize(
         tmp_path, task_kind, cpus, busy_loops, graph_name
     )
     assert not leftovers, f'processes left behind: {leftovers}'
     assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n{logs}'
-    lockstep = graph_name == 'sim_lockstep'
     # Device streams run on the mock's sim clock: when the machine cannot run the simulated rig
     # in real time the mock slows its clock and every stream with it (pinned to one core of this
     # VM in a bad hour it fell to 0.37 x over one run while tracking stayed within bounds). The
@@ -114,23 +112,13 @@ def test_closed_loop_against_the_mock(
     from contiro_bringup.closed_loop import mock_real_time_factors
 
     factors = mock_real_time_factors(bag)
-    # ~1 report per wall second; a lockstep run may take less wall time than RUN_S
-    assert factors.size >= (5 if lockstep else 0.5 * RUN_S), f'{factors.size} factor reports'
+    assert factors.size >= 0.5 * RUN_S, f'{factors.size} real-time factor reports'
     real_time_factor = float(np.mean(factors))
-    if lockstep:
-        # the run lasted RUN_S of /clock, at whatever pace the pinned, loaded machine allowed;
-        # nearly every step must have waited for the stack's bus cycle (a step taken on the
-        # wall timeout is a missed control period: start-up has a few)
-        steps, timeouts = lockstep_steps(bag)
-        assert steps >= 0.9 * RUN_S / 0.01, f'{steps} lockstep steps in {RUN_S} s'
-        assert timeouts <= MAX_LOCKSTEP_TIMEOUT_FRACTION * steps, (steps, timeouts)
-        sim_s = RUN_S
-    else:
-        assert real_time_factor >= MIN_MOCK_REAL_TIME_FACTOR, (
-            f'the mock ran at {real_time_factor:.2f} x real time: this machine cannot run the '
-            'simulated rig, the run would not mean anything'
-        )
-        sim_s = RUN_S * min(1.0, real_time_factor)
+    assert real_time_factor >= MIN_MOCK_REAL_TIME_FACTOR, (
+        f'the mock ran at {real_time_factor:.2f} x real time: this machine cannot run the '
+        'simulated rig, the run would not mean anything'
+    )
+    sim_s = RUN_S * min(1.0, real_time_factor)
     for topic, nominal_hz in (
         ('/tip/imu', 100.0),
         ('/servo/joint_states', 100.0),
@@ -162,10 +150,6 @@ def test_closed_loop_against_the_mock(
 
     latency = command_latencies_s(bag)
     assert latency.size > 0.6 * 100.0 * RUN_S and np.all(np.isfinite(latency))
-    lockstep_text = ''
-    if lockstep:
-        steps, timeouts = lockstep_steps(bag)
-        lockstep_text = f', lockstep {steps} steps ({timeouts} on the wall timeout)'
     print(
         f'\n[{graph_name} {task_kind}] tip vs plan RMSE '
         f'{1e3 * summary["tracking_rmse_m"]:.1f} mm (bending part '
@@ -175,7 +159,7 @@ def test_closed_loop_against_the_mock(
         f'state-to-command latency p50 {1e3 * np.percentile(latency, 50):.1f} / '
         f'p99 {1e3 * np.percentile(latency, 99):.1f} ms, peak vibration '
         f'{summary.get("peak_vibration_g", math.nan):.2f} g, mock at {real_time_factor:.2f} x '
-        f'real time{lockstep_text}'
+        'real time'
     )
     assert summary['contact_samples'] == 0, summary
     assert summary['min_clearance_m'] > 0.0, summary
