@@ -34,7 +34,7 @@ MOCK = {
 }
 
 
-@pytest.mark.parametrize('name', ['sim', 'sim_topics', 'real_rig'])
+@pytest.mark.parametrize('name', ['sim', 'sim_topics', 'real_rig', 'sim_split'])
 def test_shipped_graphs_load(name: str) -> None:
     graph = load_graph(name)
     assert graph.nodes
@@ -96,8 +96,66 @@ def test_sim_rt_is_sim_with_priorities() -> None:
     ]
 
 
+def test_sim_split_is_sim_on_two_hosts() -> None:
+    """The split graph cannot drift from the sim graph: the same nodes, settings and start
+    order on each host; the 100 Hz path and everything on the rig's ports on the rig."""
+    sim, split = load_graph('sim'), load_graph('sim_split')
+    assert split.hosts == ('rig', 'workstation')
+    by_name = {s.name: s for s in sim.nodes}
+    assert sorted(by_name) == sorted(s.name for s in split.nodes)
+    for spec in split.nodes:
+        assert replace(spec, host='') == by_name[spec.name], spec.name
+    rig = [s.name for s in split.for_host('rig').nodes]
+    assert rig == [n for n in by_name if n != 'replanner']
+    assert [s.name for s in split.for_host('workstation').nodes] == ['replanner']
+    assert split.for_host('rig').name == 'sim_split@rig'
+
+
+def test_hosts_of_a_split_graph_are_all_or_none(tmp_path: Path) -> None:
+    both = [dict(MOCK, host='rig'), dict(MOCK, name='other', host='desk')]
+    graph = load_graph(write_graph(tmp_path, both))
+    assert graph.hosts == ('rig', 'desk')
+    assert [s.name for s in graph.for_host('desk').nodes] == ['other']
+    with pytest.raises(ValueError, match="no host 'lab'"):
+        graph.for_host('lab')
+    with pytest.raises(ValueError, match='names no hosts'):
+        load_graph(write_graph(tmp_path, [MOCK])).for_host('rig')
+    with pytest.raises(ValueError, match=r"not for \['other'\]"):
+        load_graph(write_graph(tmp_path, [dict(MOCK, host='rig'), dict(MOCK, name='other')]))
+    with pytest.raises(ValueError, match='"host" must be a name'):
+        load_graph(write_graph(tmp_path, [dict(MOCK, host='rig 2')]))
+
+
+def test_up_set_overrides_parse_values_as_yaml() -> None:
+    from contiro_bringup.cli import parse_overrides
+
+    nodes = ['replanner', 'controller']
+    assert parse_overrides(
+        ['replanner.task.kind=v', 'controller.rate_hz=50.0', 'controller.use_imu=false'], nodes
+    ) == {'replanner': {'task.kind': 'v'}, 'controller': {'rate_hz': 50.0, 'use_imu': False}}
+    for bad, words in (
+        ('controller', 'NODE.PARAM=VALUE'),
+        ('controller=1', 'NODE.PARAM=VALUE'),
+        ('planner.x=1', "no node 'planner'"),
+        ('controller.x=[1,', 'controller.x'),
+    ):
+        with pytest.raises(ValueError, match=words):
+            parse_overrides([bad], nodes)
+
+
+def test_up_host_needs_a_chosen_domain(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """Each host would otherwise reserve a free domain of its own and never meet the other."""
+    from contiro_bringup import cli
+
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    with pytest.raises(SystemExit) as stopped:
+        cli.main(['up', 'sim_split', '--host', 'rig'])
+    assert stopped.value.code == 2
+    assert 'ROS_DOMAIN_ID' in capsys.readouterr().err
+
+
 def test_the_replanner_is_the_niced_node_of_the_shipped_graphs() -> None:
-    for name in ('sim', 'sim_rt', 'sim_topics', 'real_rig'):
+    for name in ('sim', 'sim_rt', 'sim_topics', 'real_rig', 'sim_split'):
         graph = load_graph(name)
         assert {s.name: s.nice for s in graph.nodes if s.nice} == {'replanner': 10}, name
 
@@ -259,9 +317,11 @@ def _fake_launch_modules(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
     return created
 
 
-@pytest.mark.parametrize('graph_name', ['sim', 'real_rig'])
+@pytest.mark.parametrize(
+    ('graph_name', 'host'), [('sim', ''), ('real_rig', ''), ('sim_split', 'workstation')]
+)
 def test_launch_file_builds_the_graph_nodes(
-    monkeypatch: pytest.MonkeyPatch, graph_name: str
+    monkeypatch: pytest.MonkeyPatch, graph_name: str, host: str
 ) -> None:
     created = _fake_launch_modules(monkeypatch)
     path = REPO / 'src' / 'contiro_bringup' / 'launch' / 'graph.launch.py'
@@ -270,8 +330,10 @@ def test_launch_file_builds_the_graph_nodes(
     spec.loader.exec_module(module)
     description = module.generate_launch_description()
     opaque = next(e for e in description if e[0] == 'opaque')
-    nodes = opaque[1]({'graph': graph_name})
+    nodes = opaque[1]({'graph': graph_name, 'host': host})
     graph = load_graph(graph_name)
+    if host:
+        graph = graph.for_host(host)
     assert [n['name'] for n in created] == [s.name for s in graph.nodes]
     for spec_, built in zip(graph.nodes, nodes, strict=True):
         assert built == launch_arguments(spec_, REPO / 'config')

@@ -1,6 +1,8 @@
 """The ``contiro`` command: run graphs, record and replay bags, run the demo.
 
 contiro up GRAPH [--duration S]       start a graph (config/graphs/GRAPH.yaml)
+           [--host NAME] [--peer ADDR]  ... one host's part of a split graph, its peer's address
+           [--set NODE.PARAM=VALUE]     ... with a parameter overridden (repeatable)
 contiro graph GRAPH                   print what a graph starts
 contiro bag record OUT [TOPIC ...]    record topics (all when none) until SIGINT/SIGTERM
                  [--flush-interval S] [--verbose]
@@ -27,12 +29,47 @@ from contiro_ros_common.process import reserve_domain_id
 DEFAULT_FLUSH_INTERVAL_S = 1.0
 
 
+def parse_overrides(items: list[str], node_names: list[str]) -> dict[str, dict[str, object]]:
+    """``NODE.PARAM=VALUE`` items as launcher overrides; VALUE is read as YAML (``1.0`` a
+    float, ``true`` a bool, ``[1, 2]`` a list, anything else a string)."""
+    import yaml
+
+    overrides: dict[str, dict[str, object]] = {}
+    for item in items:
+        key, sep, text = item.partition('=')
+        node, dot, name = key.partition('.')
+        if not sep or not dot or not node or not name:
+            raise ValueError(f'--set {item!r}: expected NODE.PARAM=VALUE')
+        if node not in node_names:
+            raise ValueError(f'--set {item!r}: no node {node!r} (nodes: {", ".join(node_names)})')
+        try:
+            value = yaml.safe_load(text) if text else ''
+        except yaml.YAMLError as error:
+            raise ValueError(f'--set {item!r}: {error}') from None
+        overrides.setdefault(node, {})[name] = value
+    return overrides
+
+
 def _up(args: argparse.Namespace) -> int:
+    import os
+
     from contiro_bringup.launcher import load_graph, run_graph
 
     graph = load_graph(args.graph)
+    try:
+        overrides = parse_overrides(args.set, [n.name for n in graph.nodes])
+        if args.host:
+            graph = graph.for_host(args.host)
+    except ValueError as error:
+        print(f'contiro up: {error}', file=sys.stderr)
+        return 2
+    if args.peer:
+        # unicast discovery of the other host; loopback discovery stays as it is (launcher)
+        os.environ['ROS_STATIC_PEERS'] = ';'.join(args.peer)
     log_dir = Path(args.log_dir or f'runs/{datetime.now():%Y%m%d-%H%M%S}-{graph.name}/logs')
-    return run_graph(graph, log_dir, args.duration, echo=None if args.quiet else print)
+    return run_graph(
+        graph, log_dir, args.duration, echo=None if args.quiet else print, overrides=overrides
+    )
 
 
 def _graph(args: argparse.Namespace) -> int:
@@ -182,6 +219,25 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument('--duration', type=float, default=None, help='stop after S seconds')
     up.add_argument('--log-dir', default=None)
     up.add_argument('--quiet', action='store_true', help='do not echo node output')
+    up.add_argument(
+        '--host',
+        default='',
+        help="a split graph: start this host's nodes only (needs ROS_DOMAIN_ID)",
+    )
+    up.add_argument(
+        '--peer',
+        action='append',
+        default=[],
+        metavar='ADDR',
+        help='the other host (IP or name) for DDS discovery (ROS_STATIC_PEERS); repeatable',
+    )
+    up.add_argument(
+        '--set',
+        action='append',
+        default=[],
+        metavar='NODE.PARAM=VALUE',
+        help='override a node parameter (VALUE as YAML); repeatable',
+    )
     up.set_defaults(func=_up)
 
     graph = commands.add_parser('graph', help='print the nodes of a graph')
@@ -241,8 +297,19 @@ def main(argv: list[str] | None = None) -> None:
     # A command that talks DDS holds its own domain unless the caller chose one.
     import os
 
+    if getattr(args, 'host', '') and 'ROS_DOMAIN_ID' not in os.environ:
+        # each host would take a free domain of its own, and the halves would never meet
+        print(
+            'contiro up --host: set ROS_DOMAIN_ID (the same value on every host of the graph)',
+            file=sys.stderr,
+        )
+        sys.exit(2)
     if 'ROS_DOMAIN_ID' not in os.environ:
         reservation = reserve_domain_id()
         os.environ['ROS_DOMAIN_ID'] = str(reservation.domain_id)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     sys.exit(args.func(args))
+
+
+if __name__ == '__main__':
+    main()

@@ -13,6 +13,11 @@ A graph file (config/graphs/*.yaml) lists nodes in start order::
         safe_stop: false                         # stopped first on shutdown (the bridge)
         nice: 0                                  # 0..19: raise for nodes off the control path
         rt_priority: 0                           # 1..99: SCHED_FIFO when permitted (see below)
+        host: rig                                # a split graph: the computer it runs on
+
+A graph split over computers names a ``host`` for every node (all or none); ``contiro up GRAPH
+--host NAME`` starts that host's nodes only (:meth:`Graph.for_host`). docs/architecture.md,
+"Two computers", has the network set-up.
 
 ``ros2 launch contiro_bringup graph.launch.py graph:=sim`` reads the same file, so the two
 ways of starting the graph cannot drift apart.
@@ -59,6 +64,8 @@ class NodeSpec:
     #: CAP_SYS_NICE or an rtprio limit (``/etc/security/limits.conf``); where the kernel refuses
     #: it the node runs on the normal scheduler and the launcher says so once.
     rt_priority: int = 0
+    #: The computer this node runs on in a split graph ('' = the graph is not split).
+    host: str = ''
 
     def prefixed(self, command: Sequence[str], realtime_allowed: bool = True) -> list[str]:
         """``command`` under ``chrt -f`` (real-time priority) or ``nice -n`` as configured."""
@@ -91,6 +98,25 @@ class Graph:
             if spec.name == name:
                 return spec
         raise KeyError(name)
+
+    @property
+    def hosts(self) -> tuple[str, ...]:
+        """The hosts of a split graph in order of first appearance (empty if not split)."""
+        return tuple(dict.fromkeys(s.host for s in self.nodes if s.host))
+
+    def for_host(self, host: str) -> Graph:
+        """The part of a split graph that runs on ``host``, as a graph of its own."""
+        if not self.hosts:
+            raise ValueError(f'graph {self.name!r} names no hosts: it runs on one computer')
+        if host not in self.hosts:
+            raise ValueError(
+                f'graph {self.name!r} has no host {host!r} (hosts: {", ".join(self.hosts)})'
+            )
+        return Graph(
+            name=f'{self.name}@{host}',
+            nodes=tuple(s for s in self.nodes if s.host == host),
+            description=self.description,
+        )
 
 
 def graph_path(name_or_path: str | Path) -> Path:
@@ -129,6 +155,7 @@ def load_graph(name_or_path: str | Path) -> Graph:
             'safe_stop',
             'nice',
             'rt_priority',
+            'host',
         }
         if unknown:
             raise ValueError(f'{where}: unknown key(s) {sorted(unknown)}')
@@ -139,6 +166,9 @@ def load_graph(name_or_path: str | Path) -> Graph:
         rt_priority = _int_in_range(entry, 'rt_priority', 0, 99, where)
         if rt_priority and nice:
             raise ValueError(f'{where}: give either "nice" or "rt_priority", not both')
+        host = entry.get('host', '')
+        if not isinstance(host, str) or (host and not host.replace('_', '').isalnum()):
+            raise ValueError(f'{where}: "host" must be a name (letters, digits, _), got {host!r}')
         for params_file in entry.get('params', []):
             if not (config_dir() / params_file).is_file():
                 raise ValueError(f'{where}: params file {params_file!r} not in {config_dir()}')
@@ -153,8 +183,13 @@ def load_graph(name_or_path: str | Path) -> Graph:
                 safe_stop=bool(entry.get('safe_stop', False)),
                 nice=nice,
                 rt_priority=rt_priority,
+                host=host,
             )
         )
+    named = [spec.name for spec in nodes if spec.host]
+    if named and len(named) != len(nodes):
+        unnamed = [spec.name for spec in nodes if not spec.host]
+        raise ValueError(f'{path}: a split graph names a "host" for every node; not for {unnamed}')
     return Graph(
         name=str(document.get('name', path.stem)),
         nodes=tuple(nodes),
@@ -385,6 +420,11 @@ def run_graph(
         except TimeoutError as error:
             print(f'[contiro] {error}', file=sys.stderr)
             return 2
+        print(
+            f'[contiro] graph {graph.name} up: {len(graph.nodes)} nodes, '
+            f'ROS_DOMAIN_ID {runner.domain_id}',
+            flush=True,
+        )
         if on_ready is not None:
             on_ready(runner)
         started = time.monotonic()
@@ -435,4 +475,8 @@ def launch_arguments(
 
 
 def describe(graph: Graph) -> Sequence[str]:
-    return [f'{s.name}: {s.package}/{s.executable} {" ".join(s.params)}' for s in graph.nodes]
+    return [
+        f'{s.name}: {s.package}/{s.executable} {" ".join(s.params)}'
+        + (f'  (host {s.host})' if s.host else '')
+        for s in graph.nodes
+    ]
