@@ -17,6 +17,9 @@ controller:
     reference_timeout_s: 0.5       # last /planner/reference older than this -> safe hold: 10
                                    # missed 20 Hz replans, while the 1 s plan still has 0.5 s
                                    # left (replanner horizon_steps 20 x 0.05 s); 0 = never
+    reference_clock: shared        # shared: plans sampled at their stamps (one host, or hosts in
+                                   # sync); estimated: a split graph on unsynchronised clocks
+    clock_skew_warn_s: 0.02        # WARN when the plans' stamps look this far off this clock [s]
     input_loss_stop_s: 0.5         # held this long for stale /arm/state or /planner/reference:
                                    # stop /servo/command (the bridge's command timeout takes over)
     imu_timeout_s: 0.05            # older tip IMU samples are not fed to the vibration term

@@ -619,3 +619,71 @@ def test_with_the_bridge_an_estop_release_waits_for_the_enable_and_resumes_bumpl
     assert step <= SLEW_RAD_S * 0.1, f'the enable stepped the servo command by {step:.4f} rad'
     # and the blend then takes the arm to the plan that moved on
     assert wait_until(lambda: np.linalg.norm(relay.u() - target2) < 0.02, 20.0), relay.u()
+
+
+def _restamped(plan, stamp_ns: int, dropped_s: float):  # type: ignore[no-untyped-def]
+    """``plan`` as a planner that replans every 50 ms sends it: stamped ``stamp_ns``, the
+    points before ``dropped_s`` into the move gone, the others' times from that stamp."""
+    from builtin_interfaces.msg import Duration, Time
+    from trajectory_msgs.msg import JointTrajectory
+
+    message = JointTrajectory()
+    message.joint_names = list(plan.joint_names)
+    message.header.stamp = Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+    for point in plan.points:
+        t = stamp_to_s(point.time_from_start) - dropped_s
+        if t < -1e-9:
+            continue
+        t = max(t, 0.0)
+        point.time_from_start = Duration(sec=math.floor(t), nanosec=round((t % 1.0) * 1e9))
+        message.points.append(point)
+    return message
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('reference_clock', ['shared', 'estimated'])
+def test_a_planner_clock_ahead_is_reported_or_mapped(
+    launcher, probe, tmp_path: Path, reference_clock: str
+) -> None:
+    """A planner on another host whose clock is 2 s ahead (a split graph without clock sync):
+    with ``reference_clock: shared`` its plans run 2 s late and /diagnostics says why; with
+    ``estimated`` they are mapped onto the controller's clock and run on time."""
+    import copy
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    from contiro_bringup.faults import debug_value
+
+    skew_s = 2.0
+    relay = Relay(launcher, probe)
+    debug = probe.record('/controller/debug', Float64MultiArray)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    reference = probe.publisher('/planner/reference', JointTrajectory)
+    start_graph(launcher, tmp_path, reference_clock=reference_clock)
+    assert wait_until(lambda: last_mode(debug) == 1.0, 40.0)
+    assert wait_until(lambda: probe.node.count_subscribers('/planner/reference') > 0, 10.0)
+    u0 = relay.u()
+    target = u0 + np.array([0.3, 0.0])
+    plan = min_jerk_reference(u0, target, 4.0, 10.0)
+    started_ns = probe.node.get_clock().now().nanoseconds
+    for k in range(12):  # 12 plans at 20 Hz: a verdict needs 10
+        sent_ns = started_ns + round(0.05e9 * k)
+        reference.publish(_restamped(copy.deepcopy(plan), sent_ns + round(skew_s * 1e9), 0.05 * k))
+        time.sleep(max(0.0, (sent_ns + 0.05e9 - probe.node.get_clock().now().nanoseconds) / 1e9))
+    # 1.5 s into the move on this clock: min-jerk s(1.5 / 4) = 0.3, 0.09 rad along
+    time.sleep(max(0.0, 1.5 - (probe.node.get_clock().now().nanoseconds - started_ns) / 1e9))
+    moved = abs(debug_value(debug.last(), 'reference_x_rad') - u0[0])
+    assert wait_until(lambda: 'reference_delay_min_ms' in controller_diagnostics(diagnostics), 5.0)
+    diag = controller_diagnostics(diagnostics)
+    print(f'{reference_clock}: reference moved {moved:.3f} rad at 1.5 s; diagnostics {diag}')
+    assert float(diag['reference_delay_min_ms']) == pytest.approx(-1e3 * skew_s, abs=100.0)
+    if reference_clock == 'shared':
+        assert moved < 0.01, 'the plan should start 2 s late on the planner clock'
+        said = lambda: controller_diagnostics(diagnostics).get('reference_clock', '')  # noqa: E731
+        assert wait_until(lambda: 'ahead of this clock' in said(), 5.0), said()
+    else:
+        assert 0.05 < moved < 0.15, 'the mapped plan should be 1.5 s into its move'
+        assert 'reference_clock' not in diag or diag['reference_clock'] == 'ok', diag

@@ -187,6 +187,18 @@ def _controller_said(bag: Path, after_s: float, before_s: float) -> list[str]:
     return said
 
 
+def _diagnostic_values(bag: Path, node: str) -> dict[str, str]:
+    """The newest value of each key ``node`` reported on /diagnostics in ``bag``."""
+    from contiro_bringup.bag import read_messages
+
+    values: dict[str, str] = {}
+    for _, _, message in read_messages(bag, ['/diagnostics']):
+        for status in message.status:
+            if status.name == f'/{node}':
+                values.update({kv.key: kv.value for kv in status.values})
+    return values
+
+
 def _torque_changes(bag: Path) -> list[tuple[float, bool]]:
     """``(stamp_s, all_on)`` per /mock/servo_torque_enable message (Torque Enable of every
     servo as the mock's bus sees it)."""
@@ -215,10 +227,6 @@ def _check_outage(bag: Path, outage: Outage, series: object, rig: object) -> dic
         f'{outage.name}: commands stopped {stop_s:.2f} s after the loss, before the reference '
         f'timeout ({REFERENCE_TIMEOUT_S} s): the last plan was not followed'
     )
-    said = _controller_said(bag, outage.lost_s, outage.back_s)
-    assert any('reference' in text or 'inputs lost' in text for text in said), (
-        f'{outage.name}: the controller did not report the lost reference: {said}'
-    )
     torque = _torque_changes(bag)
     off = [t for t, on in torque if not on and last_s - 0.05 <= t <= outage.back_s + 1.0]
     assert off, f'{outage.name}: the servos were not turned off after the commands stopped'
@@ -227,6 +235,11 @@ def _check_outage(bag: Path, outage: Outage, series: object, rig: object) -> dic
     after = stamps[stamps > outage.back_s]
     assert after.size, f'{outage.name}: no command after the workstation came back'
     resume_s = float(after.min()) - outage.back_s
+    # what /diagnostics said from the loss until the commands came back
+    said = _controller_said(bag, outage.lost_s, float(after.min()))
+    assert any('reference' in text or 'inputs lost' in text for text in said), (
+        f'{outage.name}: the controller did not report the lost reference: {said}'
+    )
     on = [t for t, on in torque if on and t >= outage.back_s]
     assert on, f'{outage.name}: the torque did not come back'
     times, error = bending_tracking_error(series, rig)  # type: ignore[arg-type]
@@ -247,66 +260,101 @@ def _check_outage(bag: Path, outage: Outage, series: object, rig: object) -> dic
     }
 
 
+class SplitRun:
+    """sim_split's two halves started as a user starts them, one per namespace; recorders on
+    the rig. Every process is stopped by :meth:`stop` (the workstation first, then the rig,
+    whose launcher stops the bridge first)."""
+
+    def __init__(self, hosts: TwoHosts, work_dir: Path, rig_sets: list[str]) -> None:
+        from contiro_bringup.demo import PORT_PARAMETERS
+
+        self.hosts = hosts
+        self.work_dir = work_dir
+        self.env = dict(os.environ, PYTHONUNBUFFERED='1')
+        self.device_dir = work_dir / 'dev'
+        sets = ['--set', f'mock_hardware.device_dir={self.device_dir}', *rig_sets]
+        for node, device in PORT_PARAMETERS.items():
+            sets += ['--set', f'{node}.port={self.device_dir / device}']
+        self.rig = self._process(
+            'rig',
+            hosts.rig,
+            *_contiro('up', 'sim_split', '--host', 'rig', '--peer', hosts.workstation_ip),
+            *sets,
+            '--log-dir',
+            str(work_dir / 'rig_logs'),
+        )
+        self.running = [self.rig]
+        self.workstation_runs = 0
+        self.workstation = self.start_workstation()
+
+    def _process(self, name: str, namespace: str, *argv: str) -> NodeProcess:
+        return NodeProcess(name, self.hosts.command(namespace, *argv), self.env, self.work_dir)
+
+    def start_workstation(self) -> NodeProcess:
+        self.workstation_runs += 1
+        run = self.workstation_runs
+        self.workstation = self._process(
+            f'workstation{run}',
+            self.hosts.workstation,
+            *_contiro('up', 'sim_split', '--host', 'workstation', '--peer', self.hosts.rig_ip),
+            '--log-dir',
+            str(self.work_dir / f'workstation_logs{run}'),
+        )
+        self.running.append(self.workstation)
+        return self.workstation
+
+    def wait_up(self, timeout_s: float = 120.0) -> None:
+        _wait_for_line(self.rig, 'graph sim_split@rig up', timeout_s)
+        _wait_for_line(self.workstation, 'graph sim_split@workstation up', timeout_s)
+
+    def stop_workstation(self) -> int:
+        self.running.remove(self.workstation)
+        return self.workstation.stop()
+
+    def recorder(self, name: str, duration_s: float | None = None) -> NodeProcess:
+        from contiro_bringup.demo import RECORDED_TOPICS
+
+        extra = [] if duration_s is None else ['--duration', str(duration_s)]
+        process = self._process(
+            name,
+            self.hosts.rig,
+            *_contiro('bag', 'record', str(self.work_dir / name), *RECORDED_TOPICS, *extra),
+        )
+        self.running.append(process)
+        _wait_for_line(process, 'recording to', 30.0)
+        return process
+
+    def stop(self) -> dict[str, int]:
+        codes = {p.name: p.stop() for p in reversed(self.running)}
+        self.running.clear()
+        return codes
+
+    def check_clean_stop(self, codes: dict[str, int]) -> None:
+        assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n' + '\n'.join(
+            p.output()[-3000:] for p in (self.rig, self.workstation)
+        )
+        leftovers = subprocess.run(
+            ['pgrep', '-f', str(self.device_dir)], capture_output=True, text=True, check=False
+        ).stdout.split()
+        assert not leftovers, f'processes left behind: {leftovers}'
+
+
 @pytest.mark.ros
 @pytest.mark.slow
-def test_split_graph_on_two_hosts(hosts: TwoHosts, tmp_path: Path) -> None:
+def test_split_graph_tracks_as_on_one_host(hosts: TwoHosts, tmp_path: Path) -> None:
+    """Normal running across the link, the moving slider on: test_graph.py's rates and bounds;
+    the graph unseen from outside the namespaces; a clean stop of both halves."""
     from contiro_bringup.bag import read_messages
     from contiro_bringup.closed_loop import command_latencies_s
-    from contiro_bringup.demo import PORT_PARAMETERS, RECORDED_TOPICS
+    from contiro_bringup.demo import RECORDED_TOPICS
     from contiro_bringup.report import load_series, summarize
     from contiro_model.rig import load_rig
     from contiro_planner.tasks import task_reference
     from contiro_ros_common.probe import RosProbe
 
-    env = dict(os.environ)
-    env['PYTHONUNBUFFERED'] = '1'
-    device_dir = tmp_path / 'dev'
-    sets = ['--set', f'mock_hardware.device_dir={device_dir}']
-    for node, device in PORT_PARAMETERS.items():
-        sets += ['--set', f'{node}.port={device_dir / device}']
-    rig_half = NodeProcess(
-        'rig',
-        hosts.command(
-            hosts.rig,
-            *_contiro('up', 'sim_split', '--host', 'rig', '--peer', hosts.workstation_ip),
-            *sets,
-            '--log-dir',
-            str(tmp_path / 'rig_logs'),
-        ),
-        env,
-        tmp_path,
-    )
-
-    def workstation_half(run: int) -> NodeProcess:
-        return NodeProcess(
-            f'workstation{run}',
-            hosts.command(
-                hosts.workstation,
-                *_contiro('up', 'sim_split', '--host', 'workstation', '--peer', hosts.rig_ip),
-                '--log-dir',
-                str(tmp_path / f'workstation_logs{run}'),
-            ),
-            env,
-            tmp_path,
-        )
-
-    def recorder(name: str, *extra: str) -> NodeProcess:
-        return NodeProcess(
-            name,
-            hosts.command(
-                hosts.rig, *_contiro('bag', 'record', str(tmp_path / name), *RECORDED_TOPICS)
-            )
-            + list(extra),
-            env,
-            tmp_path,
-        )
-
-    workstation = workstation_half(1)
-    halves = [rig_half, workstation]
-    outages: list[Outage] = []
+    run = SplitRun(hosts, tmp_path, [])
     try:
-        _wait_for_line(rig_half, 'graph sim_split@rig up', 120.0)
-        _wait_for_line(workstation, 'graph sim_split@workstation up', 120.0)
+        run.wait_up()
         # The graph is invisible from outside the namespaces (same domain, loopback here).
         probe = RosProbe('contiro_outside_probe')
         try:
@@ -315,44 +363,12 @@ def test_split_graph_on_two_hosts(hosts: TwoHosts, tmp_path: Path) -> None:
         finally:
             probe.close()
         assert outside == {'/servo/command': 0, '/arm/state': 0}, outside
-        normal = recorder('normal', '--duration', str(RUN_S))
+        normal = run.recorder('normal', RUN_S)
         assert normal.wait(RUN_S + 60.0) == 0, normal.output()
-        outage_bag = recorder('outages')
-        halves.append(outage_bag)
-        _wait_for_line(outage_bag, 'recording to', 30.0)
-        time.sleep(3.0)
-        lost = time.time()
-        hosts.set_link(False)
-        time.sleep(LINK_DOWN_S)
-        back = time.time()
-        hosts.set_link(True)
-        outages.append(Outage('link down', lost, back))
-        time.sleep(10.0)
-        lost = time.time()
-        assert workstation.stop() == 0, workstation.output()
-        halves.remove(workstation)
-        time.sleep(1.0)
-        workstation = workstation_half(2)
-        halves.append(workstation)
-        back = time.time()
-        _wait_for_line(workstation, 'graph sim_split@workstation up', RESTART_BOUND_S)
-        outages.append(Outage('workstation restarted', lost, back))
-        time.sleep(10.0)
-        assert outage_bag.stop() == 0, outage_bag.output()
-        halves.remove(outage_bag)
     finally:
-        codes = {}
-        for process in reversed(halves):  # the workstation first, then the rig (bridge first)
-            codes[process.name] = process.stop()
-    assert all(code == 0 for code in codes.values()), f'exit codes {codes}\n' + '\n'.join(
-        p.output()[-3000:] for p in (rig_half, workstation)
-    )
-    leftovers = subprocess.run(
-        ['pgrep', '-f', str(device_dir)], capture_output=True, text=True, check=False
-    ).stdout.split()
-    assert not leftovers, f'processes left behind: {leftovers}'
+        codes = run.stop()
+    run.check_clean_stop(codes)
 
-    # 1. normal running across the link: the one-host test's rates and bounds
     rig = load_rig()
     bag = tmp_path / 'normal'
     counts: dict[str, int] = {}
@@ -377,12 +393,70 @@ def test_split_graph_on_two_hosts(hosts: TwoHosts, tmp_path: Path) -> None:
         f'latency p50 {1e3 * np.percentile(latency, 50):.1f} ms, plans '
         f'{counts.get("/planner/reference", 0) / RUN_S:.1f} Hz'
     )
+    # one clock here (namespaces share it): the link's delay is all the stamps show
+    controller = _diagnostic_values(bag, 'controller')
+    planner = _diagnostic_values(bag, 'replanner')
+    print(
+        f'[two hosts] plans received {controller.get("reference_delay_min_ms")} ms (fastest) / '
+        f'{controller.get("reference_delay_p50_ms")} ms (p50) after their stamps, /arm/state '
+        f'{planner.get("state_delay_min_ms")} ms (fastest)'
+    )
+    assert 0.0 <= float(controller['reference_delay_min_ms']) < 20.0, controller
+    assert 0.0 <= float(planner['state_delay_min_ms']) < 20.0, planner
+    assert controller.get('reference_clock', 'ok') == 'ok', controller
     assert summary['contact_samples'] == 0, summary
     assert summary['bending_rmse_m'] <= _BOUNDS.bending_rmse_m, summary
     assert summary['tracking_rmse_m'] <= _BOUNDS.tip_rmse_m, summary
     assert summary['peak_vibration_g'] <= MAX_PEAK_VIBRATION_G, summary
 
-    # 2., 3. the workstation lost and back, from the rig's bag
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_workstation_lost_keeps_the_arm_safe(hosts: TwoHosts, tmp_path: Path) -> None:
+    """The link set down for LINK_DOWN_S, then the workstation half stopped and started again.
+    The slider is parked (contiro_bringup.faults.parked_slider_overrides, as in the safety
+    suite): without a planner nothing steers the arm clear of an obstacle that drives into it
+    (with the slider moving, one run's held arm was reached by it 0.6 s into the outage)."""
+    import yaml
+
+    from contiro_bringup.bag import read_messages
+    from contiro_bringup.faults import parked_slider_overrides
+    from contiro_bringup.report import load_series
+    from contiro_model.rig import load_rig
+
+    parked = parked_slider_overrides()['mock_hardware']
+    sets = []
+    for name, value in parked.items():
+        text = yaml.safe_dump(value, default_flow_style=True).strip()
+        sets += ['--set', f'mock_hardware.{name}={text}']
+    run = SplitRun(hosts, tmp_path, sets)
+    outages: list[Outage] = []
+    try:
+        run.wait_up()
+        recording = run.recorder('outages')
+        time.sleep(3.0)
+        lost = time.time()
+        hosts.set_link(False)
+        time.sleep(LINK_DOWN_S)
+        back = time.time()
+        hosts.set_link(True)
+        outages.append(Outage('link down', lost, back))
+        time.sleep(10.0)
+        lost = time.time()
+        assert run.stop_workstation() == 0, run.workstation.output()
+        time.sleep(1.0)
+        back = time.time()
+        run.start_workstation()
+        _wait_for_line(run.workstation, 'graph sim_split@workstation up', RESTART_BOUND_S)
+        outages.append(Outage('workstation restarted', lost, back))
+        time.sleep(10.0)
+        assert recording.stop() == 0, recording.output()
+        run.running.remove(recording)
+    finally:
+        codes = run.stop()
+    run.check_clean_stop(codes)
+
+    rig = load_rig()
     bag = tmp_path / 'outages'
     series = load_series(bag)
     assert series.contact_samples == 0, f'{series.contact_samples} contact samples'

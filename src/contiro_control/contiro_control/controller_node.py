@@ -105,6 +105,7 @@ from contiro_control.supervision import InputLossSupervisor, OutputGate, TakeUpT
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.references import min_jerk
 from contiro_ros_common import diagnostics as diag
+from contiro_ros_common.clock_offset import StampDelayWindow
 from contiro_ros_common.conversions import (
     ARM_JOINTS,
     SERVO_JOINTS,
@@ -209,6 +210,23 @@ PARAMS = (
         'last /planner/reference older than this -> safe hold [s] (0 = never stale)',
         0.0,
         3600.0,
+        live=True,
+    ),
+    ParamSpec(
+        'reference_clock',
+        'shared',
+        "the planner's clock: shared (one host, or hosts in sync: plans are sampled at their "
+        'stamps) | estimated (hosts not in sync: stamps mapped onto this clock by the fastest '
+        "plan's receipt - stamp; contiro_ros_common.clock_offset)",
+        choices=('shared', 'estimated'),
+    ),
+    ParamSpec(
+        'clock_skew_warn_s',
+        0.02,
+        "WARN on /diagnostics when the planner's stamps look this far from this clock [s] "
+        '(the fastest plan of the last 64 arrived before its stamp, or this long after it)',
+        0.001,
+        10.0,
         live=True,
     ),
     ParamSpec(
@@ -488,6 +506,10 @@ class ControllerNode(Node):
         self.state_stamp_s = -math.inf
         self.state_order = NewestStampGate()  # /arm/state: only samples newer than the held one
         self.reference_order = NewestStampGate()  # /planner/reference: the same for plans
+        # receipt - stamp of the plans: the planner host's clock seen from here (two hosts)
+        self.reference_delays = StampDelayWindow()
+        self.reference_clock_estimated = p['reference_clock'] == 'estimated'
+        self.clock_problem = ''
         self.state_seq = 0
         self.imu: np.ndarray | None = None
         self.imu_rx_s = -math.inf
@@ -697,6 +719,7 @@ class ControllerNode(Node):
         )
         self.stale_timeout_s = float(v['stale_timeout_s'])
         self.reference_timeout_s = float(v['reference_timeout_s'])
+        self.clock_skew_warn_s = float(v['clock_skew_warn_s'])
         self.imu_timeout_s = float(v['imu_timeout_s'])
         self.use_imu = bool(v['use_imu'])
         self.latency_compensation = bool(v['latency_compensation'])
@@ -794,10 +817,12 @@ class ControllerNode(Node):
         # A plan not newer than the one held (a duplicate, or one overtaken in delivery) is
         # dropped unparsed: a late copy of an older plan replaced the newer one, and the
         # reference jumped between the two (0.1-0.18 rad apart in the flood case).
-        if not self.reference_order.offer(stamp_to_s(message.header.stamp)):
+        stamp_s = stamp_to_s(message.header.stamp)
+        if not self.reference_order.offer(stamp_s):
             self.diagnostics.count('reference_not_newer')
             return
         now = self._now_s()
+        self.reference_delays.record(stamp_s, now)
         try:
             reference = self._parse_reference(message, now)
         except (MessageError, ValueError) as error:
@@ -823,6 +848,8 @@ class ControllerNode(Node):
         start = stamp_to_s(message.header.stamp)
         if start == 0.0:
             start = now_s
+        elif self.reference_clock_estimated and self.reference_delays.count:
+            start += self.reference_delays.offset_s()  # the planner's clock onto this one
         times, pos, vel, acc = [], [], [], []
         for k, point in enumerate(message.points):
             if len(point.positions) != 2:
@@ -1401,9 +1428,32 @@ class ControllerNode(Node):
         self.diagnostics.set_value('step_time_max_us', f'{np.max(times):.0f}')
         self.diagnostics.set_value('state_age_max_ms', f'{1e3 * self.state_age_max_s:.1f}')
         self.diagnostics.set_value('state_weight_min', f'{self.state_weight_min:.2f}')
+        self._check_reference_clock()
         self.step_count = 0
         self.state_age_max_s = 0.0
         self.state_weight_min = 1.0
+
+    def _check_reference_clock(self) -> None:
+        """The plans' receipt - stamp on /diagnostics (once a second), and a warning when the
+        planner's clock looks out of step with this one (a split graph whose hosts are not in
+        sync: docs/architecture.md, "Two computers")."""
+        delays = self.reference_delays
+        if not delays.count:
+            return
+        self.diagnostics.set_value('reference_delay_min_ms', f'{1e3 * delays.offset_s():.2f}')
+        self.diagnostics.set_value('reference_delay_p50_ms', f'{1e3 * delays.median_s():.2f}')
+        problem = (
+            '' if self.reference_clock_estimated else delays.skew_problem(self.clock_skew_warn_s)
+        )
+        if problem != self.clock_problem:
+            self.clock_problem = problem
+            self.diagnostics.set_value('reference_clock', problem or 'ok')
+            if problem:
+                self.get_logger().warning(
+                    f'/planner/reference {problem}: plans are sampled at their stamps, so they '
+                    'run early or late by that much; synchronise the clocks (chrony) or set '
+                    'reference_clock: estimated'
+                )
 
     def shutdown(self) -> None:
         """Nothing to release: the servos keep their last command (the bridge owns torque-off)."""

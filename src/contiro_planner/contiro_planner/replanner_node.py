@@ -64,6 +64,7 @@ from contiro_planner.tasks import (
     task_reference,
 )
 from contiro_ros_common import diagnostics as diag
+from contiro_ros_common.clock_offset import StampDelayWindow
 from contiro_ros_common.conversions import (
     ARM_JOINTS,
     MessageError,
@@ -121,6 +122,16 @@ PARAMS = (
     ParamSpec('path_topic', '', 'nav_msgs/Path task reference topic ("" = use task.*)'),
     ParamSpec(
         'state_timeout_s', 0.2, '/arm/state older than this: no plan [s]', 0.01, 5.0, live=True
+    ),
+    ParamSpec(
+        'clock_skew_warn_s',
+        0.02,
+        "WARN on /diagnostics when /arm/state's stamps look this far from this clock [s] (the "
+        "fastest of the last 64 arrived before its stamp, or this long after it: the rig's and "
+        "this host's clocks not in sync)",
+        0.001,
+        10.0,
+        live=True,
     ),
     ParamSpec(
         'rejoin_gap_s',
@@ -310,6 +321,9 @@ class ReplannerNode(Node):
         self._obstacles: dict[str, tuple[float, ObstaclePrediction]] = {}
         # only samples newer than the held one (per obstacle id for /obstacles/odom)
         self._state_order = NewestStampGate()
+        # receipt - stamp of /arm/state: the rig host's clock seen from here (two hosts)
+        self._state_delays = StampDelayWindow()
+        self._clock_problem = ''
         self._obstacle_order = KeyedNewestStampGates()
         self._reference: ShiftedReference | None = None
         # the task or path reference before any rejoin: a rejoin blends into this one
@@ -406,6 +420,7 @@ class ReplannerNode(Node):
             self.diagnostics.count('state_rejected')
             return
         now = self._now_s()
+        self._state_delays.record(stamp, now)
         if 0.0 < stamp <= now:
             # its age (at most 30 ms, as the controller: a long age times a noisy rate is worse)
             u = u + min(now - stamp, 0.03) * du
@@ -697,6 +712,7 @@ class ReplannerNode(Node):
         self.diagnostics.set_value('solve_time_p50_ms', f'{1e3 * np.percentile(recent, 50):.2f}')
         self.diagnostics.set_value('solve_time_max_ms', f'{1e3 * max(recent):.2f}')
         self.diagnostics.set_value('min_clearance_m', f'{plan.min_clearance_m:.4f}')
+        self._check_state_clock()
         if self.budget is not None:
             self.diagnostics.set_value('samples', str(stats.num_samples))
             self.diagnostics.set_value('budget_shrinks', str(self.budget.shrinks))
@@ -705,6 +721,23 @@ class ReplannerNode(Node):
         else:
             self.diagnostics.count('infeasible')
             self.diagnostics.set_status(diag.WARN, 'no feasible plan: stopping the arm safely')
+
+    def _check_state_clock(self) -> None:
+        """/arm/state's receipt - stamp on /diagnostics, and a warning when the rig's clock looks
+        out of step with this one (docs/architecture.md, "Two computers")."""
+        delays = self._state_delays
+        if not delays.count:
+            return
+        self.diagnostics.set_value('state_delay_min_ms', f'{1e3 * delays.offset_s():.2f}')
+        problem = delays.skew_problem(float(self.p['clock_skew_warn_s']))
+        if problem != self._clock_problem:
+            self._clock_problem = problem
+            self.diagnostics.set_value('state_clock', problem or 'ok')
+            if problem:
+                self.get_logger().warning(
+                    f'/arm/state {problem}: the plans this host stamps are sampled on the '
+                    "rig's clock; synchronise the clocks (chrony)"
+                )
 
     def shutdown(self) -> None:
         if self._worker is not None:
