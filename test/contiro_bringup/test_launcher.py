@@ -34,7 +34,7 @@ MOCK = {
 }
 
 
-@pytest.mark.parametrize('name', ['sim', 'sim_topics', 'real_rig', 'sim_split'])
+@pytest.mark.parametrize('name', ['sim', 'sim_topics', 'real_rig', 'sim_split', 'real_rig_split'])
 def test_shipped_graphs_load(name: str) -> None:
     graph = load_graph(name)
     assert graph.nodes
@@ -96,10 +96,13 @@ def test_sim_rt_is_sim_with_priorities() -> None:
     ]
 
 
-def test_sim_split_is_sim_on_two_hosts() -> None:
-    """The split graph cannot drift from the sim graph: the same nodes, settings and start
+@pytest.mark.parametrize(
+    ('whole', 'split_name'), [('sim', 'sim_split'), ('real_rig', 'real_rig_split')]
+)
+def test_split_graphs_are_their_graph_on_two_hosts(whole: str, split_name: str) -> None:
+    """A split graph cannot drift from its one-host graph: the same nodes, settings and start
     order on each host; the 100 Hz path and everything on the rig's ports on the rig."""
-    sim, split = load_graph('sim'), load_graph('sim_split')
+    sim, split = load_graph(whole), load_graph(split_name)
     assert split.hosts == ('rig', 'workstation')
     by_name = {s.name: s for s in sim.nodes}
     assert sorted(by_name) == sorted(s.name for s in split.nodes)
@@ -108,7 +111,7 @@ def test_sim_split_is_sim_on_two_hosts() -> None:
     rig = [s.name for s in split.for_host('rig').nodes]
     assert rig == [n for n in by_name if n != 'replanner']
     assert [s.name for s in split.for_host('workstation').nodes] == ['replanner']
-    assert split.for_host('rig').name == 'sim_split@rig'
+    assert split.for_host('rig').name == f'{split.name}@rig'
 
 
 def test_hosts_of_a_split_graph_are_all_or_none(tmp_path: Path) -> None:
@@ -155,7 +158,7 @@ def test_up_host_needs_a_chosen_domain(monkeypatch: pytest.MonkeyPatch, capsys) 
 
 
 def test_the_replanner_is_the_niced_node_of_the_shipped_graphs() -> None:
-    for name in ('sim', 'sim_rt', 'sim_topics', 'real_rig', 'sim_split'):
+    for name in ('sim', 'sim_rt', 'sim_topics', 'real_rig', 'sim_split', 'real_rig_split'):
         graph = load_graph(name)
         assert {s.name: s.nice for s in graph.nodes if s.nice} == {'replanner': 10}, name
 
