@@ -9,12 +9,13 @@ the test's own process (outside both) must not see the graph at all. Checked, in
 
 1. Normal running, recorded on the rig for RUN_S: the one-host test's rates and issue 12's
    closed-loop bounds (test_graph.py), with the references crossing the link.
-2. The link set down for LINK_DOWN_S, then up: the controller follows its last plan up to
-   ``reference_timeout_s``, holds, stops commanding after ``input_loss_stop_s`` and says so
-   on /diagnostics; the bridge turns the torque off; no contact, the arm inside its stop;
-   commands, torque and tracking come back after the link does.
+2. The link set down for LINK_DOWN_S, then up: from the last plan the rig received, the
+   controller follows it up to ``reference_timeout_s``, holds, stops commanding after
+   ``input_loss_stop_s`` and says so on /diagnostics; the bridge turns the torque off; no
+   contact, the arm inside its stop; commands, torque and tracking come back after the link.
 3. The workstation half stopped and started again: the same, with a fresh replanner.
 4. Both halves stop cleanly (exit 0, nothing left behind).
+1 runs with the slider moving, as test_graph.py; 2 and 3 with it parked, as the safety suite.
 
 Needs root and iproute2 (``ip netns``), which CI has. Where they are missing the test fails and
 says why; set CONTIRO_SKIP_NETNS=1 to skip it on purpose instead.
@@ -171,6 +172,13 @@ def _command_stamps(bag: Path) -> np.ndarray:
     return np.array([_stamp_s(m) for _, _, m in read_messages(bag, ['/servo/command'])])
 
 
+def _plan_receipts(bag: Path) -> np.ndarray:
+    """When the rig's recorder received each /planner/reference [s, system time]."""
+    from contiro_bringup.bag import read_messages
+
+    return np.array([1e-9 * ns for _, ns, _ in read_messages(bag, ['/planner/reference'])])
+
+
 def _controller_said(bag: Path, after_s: float, before_s: float) -> list[str]:
     """The controller's /diagnostics messages (level WARN or ERROR) stamped in the window."""
     from contiro_bringup.bag import read_messages
@@ -219,13 +227,17 @@ def _check_outage(bag: Path, outage: Outage, series: object, rig: object) -> dic
     before = stamps[stamps < outage.back_s]
     assert before.size, f'{outage.name}: no command before the workstation came back'
     last_s = float(before.max())
-    stop_s = last_s - outage.lost_s
+    # From the last plan the rig received: a workstation being stopped still plans until its
+    # replanner has gone (0.1-0.2 s), and the controller's timeouts count from that plan.
+    plans = _plan_receipts(bag)
+    last_plan_s = float(plans[plans < outage.back_s].max())
+    stop_s = last_s - last_plan_s
     assert stop_s <= REFERENCE_TIMEOUT_S + INPUT_LOSS_STOP_S + SCHEDULING_S, (
-        f'{outage.name}: commands went on {stop_s:.2f} s after the workstation was lost'
+        f'{outage.name}: commands went on {stop_s:.2f} s after the last plan'
     )
     assert stop_s >= REFERENCE_TIMEOUT_S - SCHEDULING_S, (
-        f'{outage.name}: commands stopped {stop_s:.2f} s after the loss, before the reference '
-        f'timeout ({REFERENCE_TIMEOUT_S} s): the last plan was not followed'
+        f'{outage.name}: commands stopped {stop_s:.2f} s after the last plan, before the '
+        f'reference timeout ({REFERENCE_TIMEOUT_S} s): the last plan was not followed'
     )
     torque = _torque_changes(bag)
     off = [t for t, on in torque if not on and last_s - 0.05 <= t <= outage.back_s + 1.0]
@@ -252,6 +264,7 @@ def _check_outage(bag: Path, outage: Outage, series: object, rig: object) -> dic
         f'{RECOVERED_WINDOW_S[0]}-{RECOVERED_WINDOW_S[1]} s after commands resumed'
     )
     return {
+        'last_plan_s': last_plan_s - outage.lost_s,
         'stop_s': stop_s,
         'off_s': off_s,
         'resume_s': resume_s,
@@ -465,7 +478,8 @@ def test_workstation_lost_keeps_the_arm_safe(hosts: TwoHosts, tmp_path: Path) ->
     for outage in outages:
         figures = _check_outage(bag, outage, series, rig)
         print(
-            f'[two hosts, {outage.name}] last command {figures["stop_s"]:.2f} s after the loss, '
+            f'[two hosts, {outage.name}] last plan {figures["last_plan_s"]:.2f} s after the loss, '
+            f'last command {figures["stop_s"]:.2f} s after it, '
             f'servos off {figures["off_s"]:.2f} s after it; back: commands in '
             f'{figures["resume_s"]:.2f} s, torque on in {figures["torque_on_s"]:.2f} s, bending '
             f'error {figures["recovered_bending_mm"]:.1f} mm RMS {RECOVERED_WINDOW_S[0]}-'
