@@ -7,15 +7,28 @@
   <maintainer email="dev@contiro.invalid">contiro developers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>contiro_model</exec_depend>
-  <exec_depend>contiro_ros_common</exec_depend>
+  <exec_depend>contiro_control</exec_depend>
   <exec_depend>contiro_drivers</exec_depend>
+  <exec_depend>contiro_mock_hardware</exec_depend>
+  <exec_depend>contiro_model</exec_depend>
   <exec_depend>contiro_perception</exec_depend>
   <exec_depend>contiro_planner</exec_depend>
-  <exec_depend>contiro_control</exec_depend>
-  <exec_depend>contiro_mock_hardware</exec_depend>
+  <exec_depend>contiro_ros_common</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>
