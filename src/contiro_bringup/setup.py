@@ -13,8 +13,11 @@ data_files = [
 ]
 
 # The repository-level config/ (rig.yaml, node YAMLs, graphs) is installed with bringup so
-# `ros2 run` users find it under share/contiro_bringup/config.
-_config = os.path.join('..', '..', 'config')  # relative: colcon refuses absolute paths
+# `ros2 run` users find it under share/contiro_bringup/config. It is reached through the
+# package's own config/ (a symlink to ../../config): a data file named outside the package
+# (../../config/...) made `colcon build --symlink-install` write symlinks to <workspace>/config,
+# replacing a user's files there.
+_config = 'config'
 data_files += [
     (os.path.join('share', package_name, 'config'), glob(os.path.join(_config, '*.yaml'))),
     (

@@ -7,6 +7,9 @@ package_name = 'contiro_model'
 data_files = [
     ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
     ('share/' + package_name, ['package.xml']),
+    # rig.yaml with the package that reads it (config/ is a symlink to the repository's), so a
+    # workspace built without contiro_bringup (--packages-select) still finds it
+    ('share/' + package_name + '/config', ['config/rig.yaml']),
 ]
 
 setup(

@@ -253,16 +253,19 @@ def rig_from_mapping(mapping: Mapping[str, Any]) -> RigParameters:
 
 
 def default_rig_path() -> Path:
-    """Where config/rig.yaml is: $CONTIRO_CONFIG_DIR, the source tree, or the installed share."""
+    """Where config/rig.yaml is: $CONTIRO_CONFIG_DIR, the source tree, or the installed share
+    of contiro_bringup (with the node YAMLs and graphs beside it), else of this package (a
+    workspace built without bringup)."""
     env = os.environ.get('CONTIRO_CONFIG_DIR')
     candidates = [Path(env)] if env else []
     candidates.append(Path(__file__).resolve().parents[3] / 'config')
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    for package in ('contiro_bringup', 'contiro_model'):
+        try:
+            from ament_index_python.packages import get_package_share_directory
 
-        candidates.append(Path(get_package_share_directory('contiro_bringup')) / 'config')
-    except Exception:  # not installed with ament: fall through
-        pass
+            candidates.append(Path(get_package_share_directory(package)) / 'config')
+        except Exception:  # no ament index, or that package is not installed
+            continue
     for directory in candidates:
         if (directory / 'rig.yaml').is_file():
             return directory / 'rig.yaml'
