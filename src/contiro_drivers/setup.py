@@ -16,6 +16,9 @@ setup(
     package_data={package_name: ['py.typed']},
     data_files=data_files,
     install_requires=['setuptools'],
+    # colcon test runs pytest in this directory on test/ (a symlink to the repository's
+    # test/<package>); the shared fixtures are in the repository's conftest.py
+    extras_require={'test': ['pytest']},
     zip_safe=False,
     maintainer='contiro developers',
     maintainer_email='dev@contiro.invalid',

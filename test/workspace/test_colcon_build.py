@@ -116,12 +116,12 @@ def _workspace(tmp_path: Path, only: str | None = None) -> Path:
     return ws
 
 
-def _colcon_build(ws: Path, *options: str) -> None:
+def _colcon_build(ws: Path, *options: str, verb: str = 'build') -> None:
     colcon = shutil.which('colcon', path=str(Path(sys.executable).parent)) or shutil.which('colcon')
     assert colcon, 'colcon is not installed in the environment'
     env = dict(os.environ, PATH=f'{Path(sys.executable).parent}:{os.environ["PATH"]}')
     result = subprocess.run(
-        [colcon, 'build', *options, '--event-handlers', 'console_direct-'],
+        [colcon, verb, *options, '--event-handlers', 'console_direct-'],
         cwd=ws,
         env=env,
         capture_output=True,
@@ -152,9 +152,10 @@ def test_symlink_install_writes_nothing_outside_build_and_install(tmp_path: Path
 
 
 @pytest.mark.slow
-def test_rig_yaml_is_found_without_bringup(tmp_path: Path) -> None:
+def test_rig_yaml_is_found_without_bringup_and_colcon_test_runs(tmp_path: Path) -> None:
     """A workspace that builds contiro_model alone (and not contiro_bringup, which installs the
-    node YAMLs): the installed contiro_model finds rig.yaml in its own share."""
+    node YAMLs): the installed contiro_model finds rig.yaml in its own share, and `colcon test`
+    runs its tests."""
     ws = _workspace(tmp_path, only='contiro_model')
     _colcon_build(ws)
     install = ws / 'install' / 'contiro_model'
@@ -184,3 +185,16 @@ def test_rig_yaml_is_found_without_bringup(tmp_path: Path) -> None:
     assert Path(module).is_relative_to(install), f'imported {module}, not the installed copy'
     assert Path(found) == install / 'share' / 'contiro_model' / 'config' / 'rig.yaml'
     assert float(length) == pytest.approx(0.6)
+
+    # colcon test runs the package's own tests (src/contiro_model/test -> test/contiro_model)
+    # against the installed copy
+    _colcon_build(ws, verb='test')
+    import xml.etree.ElementTree as ET
+
+    suite = ET.parse(ws / 'build' / 'contiro_model' / 'pytest.xml').getroot()
+    if suite.tag == 'testsuites':
+        suite = suite[0]
+    counts = {key: int(suite.get(key, '0')) for key in ('tests', 'failures', 'errors')}
+    expected = len(list((REPO / 'test' / 'contiro_model').glob('test_*.py')))
+    assert counts['tests'] >= 10 * expected, counts  # every module's tests, not a stand-in
+    assert counts['failures'] == counts['errors'] == 0, counts

@@ -205,13 +205,10 @@ def node_command(
     """``<exe> --ros-args --params-file ... -p k:=v -r __node:=name`` for a node executable.
 
     The executable is looked up next to the running interpreter first (the project's venv),
-    then on PATH.
+    then on PATH, then where ``ros2 run`` finds it in a sourced colcon workspace
+    (``<prefix>/lib/<package>/<executable>`` for each prefix of ``AMENT_PREFIX_PATH``).
     """
-    import shutil
-    import sys
-
-    local = Path(sys.executable).parent / executable
-    resolved = str(local) if local.exists() else shutil.which(executable)
+    resolved = find_executable(executable)
     if resolved is None:
         raise FileNotFoundError(f'node executable {executable!r} not found')
     command = [resolved, '--ros-args']
@@ -226,6 +223,24 @@ def node_command(
     for old, new in (remaps or {}).items():
         command += ['-r', f'{old}:={new}']
     return command
+
+
+def find_executable(executable: str) -> str | None:
+    """The path of a node executable (see :func:`node_command`), None when there is none."""
+    import shutil
+    import sys
+
+    local = Path(sys.executable).parent / executable
+    if local.exists():
+        return str(local)
+    on_path = shutil.which(executable)
+    if on_path is not None:
+        return on_path
+    for prefix in filter(None, os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)):
+        for candidate in sorted(Path(prefix).glob(f'lib/*/{executable}')):
+            if candidate.is_file() and os.access(candidate, os.X_OK):
+                return str(candidate)
+    return None
 
 
 def _param_literal(value: object) -> str:

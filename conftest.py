@@ -26,7 +26,7 @@ os.environ['ROS_DOMAIN_ID'] = str(_DOMAIN.domain_id)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_LOCALHOST_ONLY', None)
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parent
 CONFIG = REPO / 'config'
 
 
