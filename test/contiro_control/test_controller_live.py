@@ -209,6 +209,7 @@ LIVE: dict[str, tuple[Any, Callable[[ControllerNode], Any]]] = {
     'spring_anchor': ('reference', lambda n: 'reference' if n.anchor_reference else 'measured'),
     'stale_timeout_s': (0.1, lambda n: n.stale_timeout_s),
     'reference_timeout_s': (1.0, lambda n: n.reference_timeout_s),
+    'clock_skew_warn_s': (0.05, lambda n: n.clock_skew_warn_s),
     'input_loss_stop_s': (1.5, lambda n: n.loss.stop_after_s),
     'state_age_soft_periods': (1.0, lambda n: n.age_policy.soft_age_s / n.dt_s),
     'state_age_hard_s': (0.08, lambda n: n.age_policy.hard_age_s),

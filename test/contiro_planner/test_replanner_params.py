@@ -76,6 +76,7 @@ Reader = Callable[[Any], object]
 LIVE: dict[str, tuple[object, Reader]] = {
     'replan_rate_hz': (40.0, lambda n: 1e9 / n._timer.timer_period_ns),
     'state_timeout_s': (0.5, lambda n: n.p['state_timeout_s']),  # read by each tick
+    'clock_skew_warn_s': (0.05, lambda n: n.p['clock_skew_warn_s']),  # read by each check
     'rejoin_gap_s': (1.0, lambda n: n.rejoin.gap_s),
     'obstacle_timeout_s': (2.0, lambda n: n.p['obstacle_timeout_s']),  # read by each solve
     'obstacles.cylinder_height_m': (0.4, lambda n: n.p['obstacles.cylinder_height_m']),
