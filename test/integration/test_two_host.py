@@ -18,7 +18,7 @@ the test's own process (outside both) must not see the graph at all. Checked, in
 1 runs with the slider moving, as test_graph.py; 2 and 3 with it parked, as the safety suite.
 
 Needs root and iproute2 (``ip netns``), which CI has. Where they are missing the test fails and
-says why; set CONTIRO_SKIP_NETNS=1 to skip it on purpose instead.
+says why (the suite never skips at run time); deselect it there with ``-k "not two_host"``.
 """
 
 from __future__ import annotations
@@ -120,12 +120,11 @@ def _ip(*argv: str) -> None:
 @pytest.fixture(scope='module')
 def hosts() -> Iterator[TwoHosts]:
     missing = _netns_unavailable()
-    if missing:
-        if os.environ.get('CONTIRO_SKIP_NETNS') == '1':
-            pytest.skip(f'two-host test skipped on request (CONTIRO_SKIP_NETNS=1): {missing}')
+    if missing:  # fails, never skips (test/safety/test_stream_stalls.py forbids run-time skips)
         pytest.fail(
             f'the two-host test cannot run here: {missing}. It builds two network namespaces '
-            '(ip netns, a veth pair); run it as root, or set CONTIRO_SKIP_NETNS=1 to skip it.'
+            '(ip netns, a veth pair): run it as root with iproute2 installed, or deselect it '
+            '(-k "not two_host").'
         )
     pair = TwoHosts(os.getpid() % 100000)
     pair.create()
