@@ -42,5 +42,10 @@ setup(
     maintainer_email='dev@contiro.invalid',
     description='Graph launcher, rosbag2 record and replay, the demo run and its report',
     license='Apache-2.0',
-    entry_points={'console_scripts': ['contiro = contiro_bringup.cli:main']},
+    entry_points={
+        'console_scripts': [
+            'contiro = contiro_bringup.cli:main',
+            'viewer_node = contiro_bringup.viewer_node:main',
+        ]
+    },
 )

@@ -341,3 +341,15 @@ def test_launch_file_builds_the_graph_nodes(
     for spec_, built in zip(graph.nodes, nodes, strict=True):
         assert built == launch_arguments(spec_, REPO / 'config')
         assert built['parameters'][0].endswith('rig.yaml')
+
+
+def test_with_viewer_adds_the_live_view_node() -> None:
+    sim = load_graph('sim').with_viewer(9000)
+    viewer = sim.node('viewer')
+    assert (viewer.package, viewer.executable) == ('contiro_bringup', 'viewer_node')
+    assert viewer.nice == 10
+    assert viewer.params == ('rig.yaml', 'viewer.yaml') and viewer.parameters == {'port': 9000}
+    assert [s.name for s in sim.nodes[:-1]] == [s.name for s in load_graph('sim').nodes]
+    split = load_graph('sim_split').with_viewer(host='workstation')
+    assert [s.name for s in split.for_host('workstation').nodes] == ['replanner', 'viewer']
+    assert 'viewer' not in [s.name for s in split.for_host('rig').nodes]

@@ -55,6 +55,9 @@ ROSDEP_KEYS = {
 }
 #: Imported inside a try whose except falls back without it: not required at run time.
 OPTIONAL = {('contiro_model', 'ament_index_python')}
+#: No rosdep key exists (rosdistro has none): installed with pip, as docs/architecture.md says.
+#: Only the optional live view (viewer_node) imports it.
+NO_ROSDEP_KEY = {'foxglove': 'foxglove-sdk'}
 
 
 def imported_modules(package: str) -> set[str]:
@@ -81,7 +84,7 @@ def required_keys(package: str) -> set[str]:
     for module in imported_modules(package):
         if module in sys.stdlib_module_names or module == '__future__':
             continue
-        if module == package or (package, module) in OPTIONAL:
+        if module == package or (package, module) in OPTIONAL or module in NO_ROSDEP_KEY:
             continue
         if module in PACKAGES:
             keys.add(module)

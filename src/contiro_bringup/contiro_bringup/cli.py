@@ -3,6 +3,7 @@
 contiro up GRAPH [--duration S]       start a graph (config/graphs/GRAPH.yaml)
            [--host NAME] [--peer ADDR]  ... one host's part of a split graph, its peer's address
            [--set NODE.PARAM=VALUE]     ... with a parameter overridden (repeatable)
+           [--view [--view-port N]]     ... and the live view for Foxglove (ws://127.0.0.1:N)
 contiro graph GRAPH                   print what a graph starts
 contiro bag record OUT [TOPIC ...]    record topics (all when none) until SIGINT/SIGTERM
                  [--flush-interval S] [--verbose]
@@ -56,6 +57,8 @@ def _up(args: argparse.Namespace) -> int:
     from contiro_bringup.launcher import load_graph, run_graph
 
     graph = load_graph(args.graph)
+    if args.view:
+        graph = graph.with_viewer(args.view_port, args.host)
     try:
         overrides = parse_overrides(args.set, [n.name for n in graph.nodes])
         if args.host:
@@ -231,6 +234,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar='ADDR',
         help='the other host (IP or name) for DDS discovery (ROS_STATIC_PEERS); repeatable',
     )
+    up.add_argument(
+        '--view',
+        action='store_true',
+        help='also serve the live view to Foxglove (viewer_node, ws://127.0.0.1:PORT)',
+    )
+    up.add_argument('--view-port', type=int, default=8765, help='its port (default %(default)s)')
     up.add_argument(
         '--set',
         action='append',

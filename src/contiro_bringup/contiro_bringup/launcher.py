@@ -104,6 +104,20 @@ class Graph:
         """The hosts of a split graph in order of first appearance (empty if not split)."""
         return tuple(dict.fromkeys(s.host for s in self.nodes if s.host))
 
+    def with_viewer(self, port: int = 8765, host: str = '') -> Graph:
+        """This graph with the live view (viewer_node, config/viewer.yaml) added; in a split
+        graph on ``host`` (where the viewer's user sits: any host can serve it)."""
+        viewer = NodeSpec(
+            name='viewer',
+            package='contiro_bringup',
+            executable='viewer_node',
+            params=('rig.yaml', 'viewer.yaml'),
+            parameters={'port': port},
+            nice=10,  # off the 100 Hz path, as the replanner
+            host=host if self.hosts else '',
+        )
+        return Graph(name=self.name, nodes=(*self.nodes, viewer), description=self.description)
+
     def for_host(self, host: str) -> Graph:
         """The part of a split graph that runs on ``host``, as a graph of its own."""
         if not self.hosts:
