@@ -8,6 +8,8 @@ replanner:
     path_topic: ''              # a nav_msgs/Path task instead of task.* ('' = use task.*)
     state_timeout_s: 0.2
     clock_skew_warn_s: 0.02          # WARN when /arm/state's stamps look this far off this clock [s]
+    plan_stamp: publish              # publish | measured | fixed: when a plan starts
+    fixed_solve_time_s: 0.01         # plan_stamp fixed: solve time charged to every plan [s]
     rejoin_gap_s: 0.5           # planning resumes after a longer gap: re-approach the task over
                                 # blend_s from the measured pose (the arm sprang back meanwhile)
     obstacle_timeout_s: 5.0

@@ -54,7 +54,9 @@ nodes:
     package: contiro_planner
     executable: replanner_node
     params: [rig.yaml, replanner.yaml]
-    parameters: {use_sim_time: true}
+    # each plan starts 30 ms of sim time after its cycle (the solve charged to the sim clock,
+    # not the wall time it took); the controller follows the previous plan until then
+    parameters: {use_sim_time: true, plan_stamp: fixed, fixed_solve_time_s: 0.03}
     nice: 10  # off the 100 Hz path: the controller follows the last plan while this one waits
     ready: [/planner/reference]
   - name: controller

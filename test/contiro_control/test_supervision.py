@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from contiro_control.supervision import InputLossSupervisor, OutputGate, TakeUpTimer
+from contiro_control.supervision import InputLossSupervisor, OutputGate, PendingPlan, TakeUpTimer
 
 
 class Clock:
@@ -190,3 +190,22 @@ def test_a_take_up_that_times_out_lets_the_law_run_for_the_rest_of_that_ramp() -
 def test_take_up_bound_must_be_positive() -> None:
     with pytest.raises(ValueError, match='max_s'):
         TakeUpTimer(max_s=0.0)
+
+
+def test_a_plan_that_starts_later_waits_for_its_start() -> None:
+    pending: PendingPlan[str] = PendingPlan()
+    assert pending.offer('a', start_s=1.0, now_s=1.0) == 'a'  # starts now: used at once
+    assert pending.offer('b', start_s=1.5, now_s=1.1) is None  # later: kept
+    assert pending.waiting and pending.due(1.49) is None
+    assert pending.offer('c', start_s=1.6, now_s=1.2) is None  # a newer one replaces it
+    assert pending.due(1.55) is None
+    assert pending.due(1.6) == 'c' and not pending.waiting
+    assert pending.due(2.0) is None  # handed out once
+    assert pending.deferred == 2
+
+
+def test_a_plan_that_starts_now_drops_the_one_waiting() -> None:
+    pending: PendingPlan[str] = PendingPlan()
+    assert pending.offer('late', start_s=5.0, now_s=1.0) is None
+    assert pending.offer('now', start_s=1.0, now_s=1.0) == 'now'
+    assert pending.due(10.0) is None

@@ -8,6 +8,7 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from contiro_model.rig import load_rig, read_ros_params_yaml
@@ -124,3 +125,41 @@ def test_a_task_outside_the_workspace_is_refused_at_start(launcher) -> None:
     )
     assert process.wait(timeout_s=30.0) == 2
     assert 'task reference refused' in process.output()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_fixed_plan_stamp_charges_each_plan_its_solve_time(launcher, probe, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """plan_stamp fixed: each plan is stamped its cycle's start + fixed_solve_time_s, ahead of
+    when it is published (the controller follows the previous plan until then)."""
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    charge_s = 0.2
+    state_out = probe.publisher('/arm/state', JointState)
+    obstacles_out = probe.publisher('/obstacles/odom', Odometry)
+    probe.node.create_subscription(JointState, '/mock/arm_state', state_out.publish, 10)
+    probe.node.create_subscription(Odometry, '/mock/obstacles', obstacles_out.publish, 10)
+    references = probe.record('/planner/reference', JointTrajectory)
+    launcher.start(
+        'mock_hardware',
+        'mock_hardware_node',
+        (CONFIG / 'rig.yaml', CONFIG / 'mock_hardware.yaml'),
+        {'interface': 'topics', 'device_dir': str(tmp_path / 'dev')},
+    )
+    launcher.start(
+        'replanner',
+        'replanner_node',
+        (CONFIG / 'rig.yaml', CONFIG / 'replanner.yaml'),
+        {'plan_stamp': 'fixed', 'fixed_solve_time_s': charge_s},
+    )
+    assert wait_until(lambda: references.count() >= 30, timeout_s=60.0)
+    messages, times = references.snapshot()
+    to_system_s = time.time() - time.monotonic()  # the probe's receipt times are monotonic
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in messages])
+    ahead = (stamps - (np.array(times) + to_system_s))[5:]
+    print(f'stamp - receipt: {ahead.min():.3f} .. {ahead.max():.3f} s (charge {charge_s} s)')
+    # ahead by the charge less the solve and the delivery (a few ms), never by more
+    assert np.all(ahead <= charge_s + 0.005), ahead
+    assert np.median(ahead) >= charge_s - 0.05, ahead

@@ -101,7 +101,7 @@ from contiro_control.controller import (
 )
 from contiro_control.fntsmc import FntsmcController, FntsmcGains
 from contiro_control.ritsmc import AdoRitsmcController, RitsmcGains
-from contiro_control.supervision import InputLossSupervisor, OutputGate, TakeUpTimer
+from contiro_control.supervision import InputLossSupervisor, OutputGate, PendingPlan, TakeUpTimer
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.references import min_jerk
 from contiro_ros_common import diagnostics as diag
@@ -508,6 +508,7 @@ class ControllerNode(Node):
         self.reference_order = NewestStampGate()  # /planner/reference: the same for plans
         # receipt - stamp of the plans: the planner host's clock seen from here (two hosts)
         self.reference_delays = StampDelayWindow()
+        self.pending_plan: PendingPlan[SampledReference] = PendingPlan()
         self.reference_clock_estimated = p['reference_clock'] == 'estimated'
         self.clock_problem = ''
         self.state_seq = 0
@@ -823,33 +824,42 @@ class ControllerNode(Node):
             return
         now = self._now_s()
         self.reference_delays.record(stamp_s, now)
+        start = self._plan_start_s(stamp_s, now)
         try:
-            reference = self._parse_reference(message, now)
+            reference = self._parse_reference(message, start)
         except (MessageError, ValueError) as error:
             self.reference = None
+            self.pending_plan.clear()
             self.reference_problem = str(error)
             self.reference_seq += 1
             self.diagnostics.count('reference_rejected')
             self.diagnostics.error(f'/planner/reference: {error}')
             return
-        self.reference = reference
+        # a plan stamped ahead (its solve charged to end then) waits; the last one runs on
+        ready = self.pending_plan.offer(reference, start, now)
+        if ready is not None:
+            self.reference = ready
         self.reference_problem = ''
         self.reference_rx_s = now
         self.reference_seq += 1
         self.diagnostics.tick('reference')
 
-    def _parse_reference(self, message: JointTrajectory, now_s: float) -> SampledReference:
+    def _plan_start_s(self, stamp_s: float, now_s: float) -> float:
+        """When a plan starts on this clock: its stamp (now for an unstamped one), mapped from
+        the planner's clock with ``reference_clock: estimated``."""
+        if stamp_s == 0.0:
+            return now_s
+        if self.reference_clock_estimated and self.reference_delays.count:
+            return stamp_s + self.reference_delays.offset_s()
+        return stamp_s
+
+    def _parse_reference(self, message: JointTrajectory, start: float) -> SampledReference:
         names = list(message.joint_names)
         if sorted(names) != sorted(ARM_JOINTS) or len(names) != 2:
             raise MessageError(f'joint_names must be {list(ARM_JOINTS)}, got {names}')
         order = [names.index(n) for n in ARM_JOINTS]
         if not message.points:
             raise MessageError('no trajectory points')
-        start = stamp_to_s(message.header.stamp)
-        if start == 0.0:
-            start = now_s
-        elif self.reference_clock_estimated and self.reference_delays.count:
-            start += self.reference_delays.offset_s()  # the planner's clock onto this one
         times, pos, vel, acc = [], [], [], []
         for k, point in enumerate(message.points):
             if len(point.positions) != 2:
@@ -1083,6 +1093,10 @@ class ControllerNode(Node):
     def _cycle(self, now: float) -> None:
         self.last_cycle_s = now
         self.diagnostics.tick('cycles')
+        if self.pending_plan.waiting:
+            due = self.pending_plan.due(now)
+            if due is not None:
+                self.reference = due
         if self.estop:
             self._estop_cycle(now)
             return
@@ -1442,6 +1456,7 @@ class ControllerNode(Node):
             return
         self.diagnostics.set_value('reference_delay_min_ms', f'{1e3 * delays.offset_s():.2f}')
         self.diagnostics.set_value('reference_delay_p50_ms', f'{1e3 * delays.median_s():.2f}')
+        self.diagnostics.set_value('plans_deferred', str(self.pending_plan.deferred))
         problem = (
             '' if self.reference_clock_estimated else delays.skew_problem(self.clock_skew_warn_s)
         )

@@ -29,8 +29,13 @@ actuation: while the command limiter's restart ramp runs from the present shaft 
 cables after a torque-off), the controller holds the measured pose and does not step its law,
 for at most ``max_s`` per ramp.
 
+A fourth, :class:`PendingPlan`, holds a plan that arrives before the time it starts (its
+header stamp): the replanner may stamp a plan with the time its solve is charged to end (in
+lockstep, replanner ``plan_stamp``), and the controller keeps following the previous plan until
+then, as the arm would while a real solve ran.
+
 ROS-free; the time comes from the injected ``clock`` (seconds, any monotonic origin), or, for
-:class:`TakeUpTimer`, with each call.
+:class:`TakeUpTimer` and :class:`PendingPlan`, with each call.
 """
 
 from __future__ import annotations
@@ -38,6 +43,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+PlanT = TypeVar('PlanT')
 
 __all__ = [
     'INPUT_LOSS_REASONS',
@@ -46,6 +54,7 @@ __all__ = [
     'InputLossSupervisor',
     'OutputGate',
     'OutputGateDecision',
+    'PendingPlan',
     'TakeUpTimer',
 ]
 
@@ -287,3 +296,42 @@ class TakeUpTimer:
             self.timed_out += 1
             return False
         return True
+
+
+class PendingPlan(Generic[PlanT]):
+    """The newest plan received before its start time [s], until that time comes.
+
+    ``offer(plan, start_s, now_s)`` returns the plan when it starts now or earlier (use it at
+    once; any plan still waiting is dropped: this one is newer), else keeps it and returns None.
+    ``due(now_s)`` returns the kept plan once ``now_s`` reaches its start, once. A newer plan
+    offered while one waits replaces it (plans arrive in stamp order).
+    """
+
+    __slots__ = ('_plan', '_start_s', 'deferred')
+
+    def __init__(self) -> None:
+        self._plan: PlanT | None = None
+        self._start_s = math.inf
+        self.deferred = 0  # plans that had to wait for their start
+
+    @property
+    def waiting(self) -> bool:
+        return self._plan is not None
+
+    def offer(self, plan: PlanT, start_s: float, now_s: float) -> PlanT | None:
+        if start_s <= now_s:
+            self.clear()
+            return plan
+        self._plan, self._start_s = plan, start_s
+        self.deferred += 1
+        return None
+
+    def due(self, now_s: float) -> PlanT | None:
+        plan = self._plan
+        if plan is None or now_s < self._start_s:
+            return None
+        self.clear()
+        return plan
+
+    def clear(self) -> None:
+        self._plan, self._start_s = None, math.inf

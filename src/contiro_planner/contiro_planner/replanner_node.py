@@ -124,6 +124,23 @@ PARAMS = (
         'state_timeout_s', 0.2, '/arm/state older than this: no plan [s]', 0.01, 5.0, live=True
     ),
     ParamSpec(
+        'plan_stamp',
+        'publish',
+        'when a plan starts (its stamp): publish = when it is published (a real-time graph: the '
+        'solve took that long); measured = cycle start + measured solve time; fixed = cycle start '
+        '+ fixed_solve_time_s. On sim time (lockstep) the clock does not follow the solve, so '
+        'measured or fixed charge its compute time to the sim clock; the controller follows the '
+        'previous plan until a plan starts',
+        choices=('publish', 'measured', 'fixed'),
+    ),
+    ParamSpec(
+        'fixed_solve_time_s',
+        0.01,
+        'plan_stamp fixed: the solve time charged to every plan [s]',
+        0.0,
+        1.0,
+    ),
+    ParamSpec(
         'clock_skew_warn_s',
         0.02,
         "WARN on /diagnostics when /arm/state's stamps look this far from this clock [s] (the "
@@ -587,12 +604,22 @@ class ReplannerNode(Node):
             if self.budget is not None:
                 self.budget.record(solve_s)
         self._last_plan = plan
-        # Published from the publish time on: the controller then never receives a reference
-        # older than one already sent (an overrun cycle may have sent a shifted plan meanwhile).
-        shifted = shift_plan(plan, max(self._now_s(), self._last_published_s))
+        # Published from its start on (plan_stamp), never before a plan already sent: the
+        # controller then never receives a reference older than one already sent (an overrun
+        # cycle may have sent a shifted plan meanwhile).
+        shifted = shift_plan(plan, max(self._plan_stamp_s(now, solve_s), self._last_published_s))
         if shifted is not None:
             self._publish_reference(*shifted)
         self._publish_extras(now, plan, solve_s)
+
+    def _plan_stamp_s(self, started_s: float, solve_s: float) -> float:
+        """When the plan of a cycle started at ``started_s`` starts (``plan_stamp``)."""
+        mode = self.p['plan_stamp']
+        if mode == 'measured':
+            return started_s + solve_s
+        if mode == 'fixed':
+            return started_s + float(self.p['fixed_solve_time_s'])
+        return self._now_s()
 
     def _planner_obstacles(
         self, obstacles: list[ObstaclePrediction], u: np.ndarray
