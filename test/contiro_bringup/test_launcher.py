@@ -296,7 +296,10 @@ def _fake_launch_modules(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
     actions = types.ModuleType('launch.actions')
     actions.DeclareLaunchArgument = lambda name, **kw: ('arg', name, kw)
     actions.OpaqueFunction = lambda function: ('opaque', function)
+    actions.SetEnvironmentVariable = lambda name, value: ('env', name, value)
+    actions.Shutdown = lambda **kw: ('shutdown', kw)
     substitutions = types.ModuleType('launch.substitutions')
+    substitutions.EnvironmentVariable = lambda name, **kw: ('environment', name, kw)
 
     class LaunchConfiguration:
         def __init__(self, name: str) -> None:
@@ -339,8 +342,19 @@ def test_launch_file_builds_the_graph_nodes(
         graph = graph.for_host(host)
     assert [n['name'] for n in created] == [s.name for s in graph.nodes]
     for spec_, built in zip(graph.nodes, nodes, strict=True):
+        on_exit = built.pop('on_exit')  # any node that exits stops the graph, naming it
+        reason = f'node {spec_.name} exited: the graph is stopped'
+        assert on_exit == ('shutdown', {'reason': reason})
         assert built == launch_arguments(spec_, REPO / 'config')
         assert built['parameters'][0].endswith('rig.yaml')
+    # as contiro up: loopback discovery, a chosen domain set before any node starts
+    environment = [e[1:] for e in description if e[0] == 'env']
+    assert ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST') in environment
+    assert any(name == 'ROS_DOMAIN_ID' for name, _ in environment)
+    order = [e[0] for e in description]
+    assert order.index('env') < order.index('opaque')
+    arguments = {e[1] for e in description if e[0] == 'arg'}
+    assert arguments == {'graph', 'host', 'domain_id'}
 
 
 def test_with_viewer_adds_the_live_view_node() -> None:
