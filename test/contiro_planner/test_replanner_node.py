@@ -27,17 +27,15 @@ def diagnostics_value(recording, name: str, key: str) -> str | None:
     return None
 
 
-@pytest.mark.ros
-def test_replanner_plans_and_refuses_bad_input(launcher, probe, tmp_path: Path) -> None:
-    from diagnostic_msgs.msg import DiagnosticArray
+def _start_the_mock_as_the_planners_inputs(launcher, probe, tmp_path, relay):  # type: ignore[no-untyped-def]
+    """The topic-mode mock, its truth relayed as the planner's inputs: /mock/arm_state as
+    /arm/state while ``relay['on']``, /mock/obstacles as /obstacles/odom. Returns the
+    /arm/state publisher (for the test's own messages)."""
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
-    from trajectory_msgs.msg import JointTrajectory
 
     state_out = probe.publisher('/arm/state', JointState)
     obstacles_out = probe.publisher('/obstacles/odom', Odometry)
-    relay = {'on': True}
 
     def forward_state(message: JointState) -> None:
         if relay['on']:
@@ -45,15 +43,27 @@ def test_replanner_plans_and_refuses_bad_input(launcher, probe, tmp_path: Path) 
 
     probe.node.create_subscription(JointState, '/mock/arm_state', forward_state, 10)
     probe.node.create_subscription(Odometry, '/mock/obstacles', obstacles_out.publish, 10)
-    references = probe.record('/planner/reference', JointTrajectory)
-    stats = probe.record('/planner/stats', Float64MultiArray)
-    diagnostics = probe.record('/diagnostics', DiagnosticArray)
     launcher.start(
         'mock_hardware',
         'mock_hardware_node',
         (CONFIG / 'rig.yaml', CONFIG / 'mock_hardware.yaml'),
         {'interface': 'topics', 'device_dir': str(tmp_path / 'dev')},
     )
+    return state_out
+
+
+@pytest.mark.ros
+def test_replanner_plans_and_refuses_bad_input(launcher, probe, tmp_path: Path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    relay = {'on': True}
+    references = probe.record('/planner/reference', JointTrajectory)
+    stats = probe.record('/planner/stats', Float64MultiArray)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    state_out = _start_the_mock_as_the_planners_inputs(launcher, probe, tmp_path, relay)
     launcher.start('replanner', 'replanner_node', (CONFIG / 'rig.yaml', CONFIG / 'replanner.yaml'))
     assert wait_until(lambda: references.count() >= 40, timeout_s=60.0)
     messages, times = references.snapshot()
@@ -132,22 +142,11 @@ def test_a_task_outside_the_workspace_is_refused_at_start(launcher) -> None:
 def test_a_fixed_plan_stamp_charges_each_plan_its_solve_time(launcher, probe, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """plan_stamp fixed: each plan is stamped its cycle's start + fixed_solve_time_s, ahead of
     when it is published (the controller follows the previous plan until then)."""
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
     charge_s = 0.2
-    state_out = probe.publisher('/arm/state', JointState)
-    obstacles_out = probe.publisher('/obstacles/odom', Odometry)
-    probe.node.create_subscription(JointState, '/mock/arm_state', state_out.publish, 10)
-    probe.node.create_subscription(Odometry, '/mock/obstacles', obstacles_out.publish, 10)
     references = probe.record('/planner/reference', JointTrajectory)
-    launcher.start(
-        'mock_hardware',
-        'mock_hardware_node',
-        (CONFIG / 'rig.yaml', CONFIG / 'mock_hardware.yaml'),
-        {'interface': 'topics', 'device_dir': str(tmp_path / 'dev')},
-    )
+    _start_the_mock_as_the_planners_inputs(launcher, probe, tmp_path, {'on': True})
     launcher.start(
         'replanner',
         'replanner_node',

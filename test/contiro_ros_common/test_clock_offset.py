@@ -75,3 +75,17 @@ def test_old_samples_leave_the_window() -> None:
 def test_bad_window_is_refused(window: int) -> None:
     with pytest.raises(ValueError, match='window'):
         StampDelayWindow(window)
+
+
+def test_a_problem_is_reported_when_it_appears_changes_or_clears() -> None:
+    window = StampDelayWindow(10)
+    assert window.changed_problem(0.02) is None  # nothing to say yet
+    for k in range(1, 11):
+        window.record(float(k), k - 1.0)  # stamps 1 s ahead
+    first = window.changed_problem(0.02)
+    assert first is not None and 'ahead' in first
+    assert window.changed_problem(0.02) is None  # unchanged: said once
+    for k in range(11, 21):
+        window.record(float(k), k + 0.001)
+    assert window.changed_problem(0.02) == ''  # cleared
+    assert window.changed_problem(0.02) is None

@@ -54,31 +54,18 @@ def test_every_package_declares_its_executables() -> None:
 
 @pytest.mark.slow
 def test_colcon_build_installs_every_executable(tmp_path: Path) -> None:
-    colcon = shutil.which('colcon', path=str(Path(sys.executable).parent)) or shutil.which('colcon')
-    assert colcon, 'colcon is not installed in the environment'
-    env = dict(os.environ, PATH=f'{Path(sys.executable).parent}:{os.environ["PATH"]}')
-    result = subprocess.run(
-        [
-            colcon,
-            '--log-base',
-            str(tmp_path / 'log'),
-            'build',
-            '--base-paths',
-            str(REPO / 'src'),
-            '--build-base',
-            str(tmp_path / 'build'),
-            '--install-base',
-            str(tmp_path / 'install'),
-            '--event-handlers',
-            'console_direct-',
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
+    _colcon(
+        tmp_path,
+        '--log-base',
+        str(tmp_path / 'log'),
+        'build',
+        '--base-paths',
+        str(REPO / 'src'),
+        '--build-base',
+        str(tmp_path / 'build'),
+        '--install-base',
+        str(tmp_path / 'install'),
     )
-    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-4000:]
     for package in PACKAGES:
         install = tmp_path / 'install' / package.name
         marker = install / 'share' / 'ament_index' / 'resource_index' / 'packages' / package.name
@@ -116,13 +103,14 @@ def _workspace(tmp_path: Path, only: str | None = None) -> Path:
     return ws
 
 
-def _colcon_build(ws: Path, *options: str, verb: str = 'build') -> None:
+def _colcon(cwd: Path, *arguments: str) -> None:
+    """Run ``colcon ARGUMENTS`` (the verb among them) in ``cwd``; fail with its output."""
     colcon = shutil.which('colcon', path=str(Path(sys.executable).parent)) or shutil.which('colcon')
     assert colcon, 'colcon is not installed in the environment'
     env = dict(os.environ, PATH=f'{Path(sys.executable).parent}:{os.environ["PATH"]}')
     result = subprocess.run(
-        [colcon, verb, *options, '--event-handlers', 'console_direct-'],
-        cwd=ws,
+        [colcon, *arguments, '--event-handlers', 'console_direct-'],
+        cwd=cwd,
         env=env,
         capture_output=True,
         text=True,
@@ -139,7 +127,7 @@ def test_symlink_install_writes_nothing_outside_build_and_install(tmp_path: Path
     installed config links back to the source, so an edit there takes effect."""
     ws = _workspace(tmp_path)
     sources_before = sorted(p.relative_to(ws) for p in (ws / 'src').rglob('*'))
-    _colcon_build(ws, '--symlink-install')
+    _colcon(ws, 'build', '--symlink-install')
     assert sorted(p.name for p in ws.iterdir()) == ['build', 'config', 'install', 'log', 'src']
     assert [p.name for p in (ws / 'config').iterdir()] == ['rig.yaml']
     assert (ws / 'config' / 'rig.yaml').read_text() == "# the user's own file\n"
@@ -157,7 +145,7 @@ def test_rig_yaml_is_found_without_bringup_and_colcon_test_runs(tmp_path: Path) 
     node YAMLs): the installed contiro_model finds rig.yaml in its own share, and `colcon test`
     runs its tests."""
     ws = _workspace(tmp_path, only='contiro_model')
-    _colcon_build(ws)
+    _colcon(ws, 'build')
     install = ws / 'install' / 'contiro_model'
     assert not (ws / 'install' / 'contiro_bringup').exists()
     site = next(install.glob('lib/python3*/site-packages'))
@@ -188,7 +176,7 @@ def test_rig_yaml_is_found_without_bringup_and_colcon_test_runs(tmp_path: Path) 
 
     # colcon test runs the package's own tests (src/contiro_model/test -> test/contiro_model)
     # against the installed copy
-    _colcon_build(ws, verb='test')
+    _colcon(ws, 'test')
     import xml.etree.ElementTree as ET
 
     suite = ET.parse(ws / 'build' / 'contiro_model' / 'pytest.xml').getroot()

@@ -510,7 +510,6 @@ class ControllerNode(Node):
         self.reference_delays = StampDelayWindow()
         self.pending_plan: PendingPlan[SampledReference] = PendingPlan()
         self.reference_clock_estimated = p['reference_clock'] == 'estimated'
-        self.clock_problem = ''
         self.state_seq = 0
         self.imu: np.ndarray | None = None
         self.imu_rx_s = -math.inf
@@ -1457,11 +1456,10 @@ class ControllerNode(Node):
         self.diagnostics.set_value('reference_delay_min_ms', f'{1e3 * delays.offset_s():.2f}')
         self.diagnostics.set_value('reference_delay_p50_ms', f'{1e3 * delays.median_s():.2f}')
         self.diagnostics.set_value('plans_deferred', str(self.pending_plan.deferred))
-        problem = (
-            '' if self.reference_clock_estimated else delays.skew_problem(self.clock_skew_warn_s)
-        )
-        if problem != self.clock_problem:
-            self.clock_problem = problem
+        if self.reference_clock_estimated:
+            return  # mapped onto this clock: an offset is expected, not a problem
+        problem = delays.changed_problem(self.clock_skew_warn_s)
+        if problem is not None:
             self.diagnostics.set_value('reference_clock', problem or 'ok')
             if problem:
                 self.get_logger().warning(

@@ -340,7 +340,6 @@ class ReplannerNode(Node):
         self._state_order = NewestStampGate()
         # receipt - stamp of /arm/state: the rig host's clock seen from here (two hosts)
         self._state_delays = StampDelayWindow()
-        self._clock_problem = ''
         self._obstacle_order = KeyedNewestStampGates()
         self._reference: ShiftedReference | None = None
         # the task or path reference before any rejoin: a rejoin blends into this one
@@ -756,9 +755,8 @@ class ReplannerNode(Node):
         if not delays.count:
             return
         self.diagnostics.set_value('state_delay_min_ms', f'{1e3 * delays.offset_s():.2f}')
-        problem = delays.skew_problem(float(self.p['clock_skew_warn_s']))
-        if problem != self._clock_problem:
-            self._clock_problem = problem
+        problem = delays.changed_problem(float(self.p['clock_skew_warn_s']))
+        if problem is not None:
             self.diagnostics.set_value('state_clock', problem or 'ok')
             if problem:
                 self.get_logger().warning(

@@ -23,7 +23,7 @@ __all__ = ['StampDelayWindow']
 class StampDelayWindow:
     """The last ``window`` values of ``receipt - stamp`` [s] of one stream."""
 
-    __slots__ = ('_count', '_next', '_values', 'window')
+    __slots__ = ('_count', '_next', '_reported', '_values', 'window')
 
     def __init__(self, window: int = 64) -> None:
         if not 1 <= window <= 100_000:
@@ -32,6 +32,7 @@ class StampDelayWindow:
         self._values = np.full(self.window, math.nan)
         self._next = 0
         self._count = 0
+        self._reported = ''
 
     @property
     def count(self) -> int:
@@ -70,3 +71,12 @@ class StampDelayWindow:
                 'or a slow link)'
             )
         return ''
+
+    def changed_problem(self, tolerance_s: float, minimum_count: int = 10) -> str | None:
+        """:meth:`skew_problem` when it differs from the one this returned last ('' once it
+        clears), None while it is unchanged: a node reports it once, not every check."""
+        problem = self.skew_problem(tolerance_s, minimum_count)
+        if problem == self._reported:
+            return None
+        self._reported = problem
+        return problem
