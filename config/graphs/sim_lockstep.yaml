@@ -63,5 +63,6 @@ nodes:
     package: contiro_control
     executable: controller_node
     params: [rig.yaml, controller.yaml]
-    parameters: {use_sim_time: true}
+    # plans come stamped up to the replanner's 30 ms charge ahead: not a clock out of sync
+    parameters: {use_sim_time: true, clock_skew_warn_s: 0.05}
     ready: [/servo/command]

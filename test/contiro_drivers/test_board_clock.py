@@ -111,8 +111,44 @@ def test_stamps_strictly_increase_unless_the_host_clock_jumps_back(
 
 
 @pytest.mark.parametrize(
-    ('settings', 'name'), [({'drift_ppm': -1.0}, 'drift_ppm'), ({'max_gap_s': 0.0}, 'max_gap_s')]
+    ('settings', 'name'),
+    [
+        ({'drift_ppm': -1.0}, 'drift_ppm'),
+        ({'max_gap_s': 0.0}, 'max_gap_s'),
+        ({'max_lag_s': 0.0}, 'max_lag_s'),
+        ({'relock_after_s': 100.0}, 'relock_after_s'),
+    ],
 )
 def test_bad_settings_are_refused(settings: dict[str, float], name: str) -> None:
     with pytest.raises(ValueError, match=name):
         BoardClock(**settings)
+
+
+def test_stamps_from_a_lagging_start_recover_after_the_relock_time() -> None:
+    """On sim time a driver's clock lagged 0.25 s at start-up (its /clock not taken): the first
+    receipts were that early, and the minimum held every later stamp 0.25 s old. Once the
+    stamps have stayed more than max_lag_s behind the receipts for relock_after_s of board
+    time, the mapping starts over: the stamps are the samples' (plus the transport) again."""
+    clock = BoardClock(max_lag_s=0.1, relock_after_s=1.0)
+    stamps, samples = [], []
+    for k in range(500):
+        sample_ns = 1_000_000_000 + k * PERIOD_NS
+        lag_ns = 250_000_000 if k < 50 else 0  # the host clock 0.25 s behind for 0.5 s
+        samples.append(sample_ns)
+        stamps.append(clock.stamp_ns(k * PERIOD_US, sample_ns + 500_000 - lag_ns))
+    old = [s - t for s, t in zip(stamps[50:140], samples[50:140], strict=True)]
+    assert all(-250_000_000 <= d < -249_000_000 for d in old)  # held old until the relock
+    assert clock.relocks == 1
+    recovered = [s - t for s, t in zip(stamps[160:], samples[160:], strict=True)]
+    assert all(0 <= d <= 500_000 for d in recovered)
+    assert all(b > a for a, b in itertools.pairwise(stamps))  # the jump forward keeps order
+
+
+def test_a_short_lag_never_relocks() -> None:
+    """Stale readings of one step (10 ms, as in the sim test above) stay far below max_lag_s."""
+    rng = random.Random(11)
+    clock = BoardClock()
+    for k in range(3000):
+        receipt_ns = (k + 1) * PERIOD_NS - (PERIOD_NS if rng.random() < 0.05 else 0)
+        clock.stamp_ns(k * PERIOD_US, receipt_ns)
+    assert clock.relocks == 0

@@ -85,7 +85,9 @@ def test_a_problem_is_reported_when_it_appears_changes_or_clears() -> None:
     first = window.changed_problem(0.02)
     assert first is not None and 'ahead' in first
     assert window.changed_problem(0.02) is None  # unchanged: said once
-    for k in range(11, 21):
+    window.record(11.0, 9.5)  # further ahead: a new figure, the same problem
+    assert window.changed_problem(0.02) is None
+    for k in range(12, 22):
         window.record(float(k), k + 0.001)
     assert window.changed_problem(0.02) == ''  # cleared
     assert window.changed_problem(0.02) is None

@@ -317,6 +317,9 @@ class SerialDriverNode(Node):
         counters['disconnects'] = link.disconnects
         counters['open_failures'] = link.open_failures
         counters['write_errors'] = link.write_errors
+        if self._board_clock is not None:
+            counters['board_clock_restarts'] = self._board_clock.restarts
+            counters['board_clock_relocks'] = self._board_clock.relocks
         if not self._link.connected:
             self._diag.last_error = link.last_error
         self.before_report()

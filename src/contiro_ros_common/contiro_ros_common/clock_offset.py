@@ -73,10 +73,12 @@ class StampDelayWindow:
         return ''
 
     def changed_problem(self, tolerance_s: float, minimum_count: int = 10) -> str | None:
-        """:meth:`skew_problem` when it differs from the one this returned last ('' once it
-        clears), None while it is unchanged: a node reports it once, not every check."""
+        """:meth:`skew_problem` when its kind (stamps ahead, stamps behind, none) differs from
+        the one this returned last ('' once it clears), None while it is unchanged: a node
+        reports it once, not at every check with a new figure."""
         problem = self.skew_problem(tolerance_s, minimum_count)
-        if problem == self._reported:
+        kind = '' if not problem else ('ahead' if self.offset_s() < 0.0 else 'behind')
+        if kind == self._reported:
             return None
-        self._reported = problem
+        self._reported = kind
         return problem
