@@ -19,11 +19,15 @@ from contiro_mock_hardware.plant import (
     Plant,
     PlantConfig,
     flex_shape,
-    rotation_to_quaternion_xyzw,
 )
 from contiro_model.cables import generalized_force_from_tensions, servo_angles_from_bending_vector
 from contiro_model.dynamics import NominalDynamics
-from contiro_model.kinematics import backbone_point_derivatives, tip_position, tip_rotation
+from contiro_model.kinematics import (
+    backbone_point_derivatives,
+    quaternion_xyzw_from_rotation,
+    tip_position,
+    tip_rotation,
+)
 from contiro_model.rig import load_rig
 
 RIG = load_rig()
@@ -536,7 +540,7 @@ def test_outputs_at_rest() -> None:
     assert state.backbone_points_m.shape == (plant.config.clearance_sample_count, 3)
     assert state.tip_position_m == pytest.approx((0.0, 0.0, RIG.arm_length_m))
     rot = tip_rotation(np.array([0.4, -0.3]), 0.6)
-    q = rotation_to_quaternion_xyzw(rot)
+    q = quaternion_xyzw_from_rotation(rot)
     x, y, z, w = q
     back = np.array(
         [

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from contiro_model.kinematics import (
     backbone_point_derivatives,
@@ -15,6 +16,7 @@ from contiro_model.kinematics import (
     bending_vector_to_config,
     config_to_bending_vector,
     inverse_kinematics,
+    quaternion_xyzw_from_rotation,
     shape_functions,
     tip_jacobian,
     tip_position,
@@ -270,3 +272,37 @@ def test_backbone_points_rejects_bad_input() -> None:
         backbone_points([0.1, 0.0], FRACTIONS, 0.0)
     with pytest.raises(ValueError, match='NaN'):
         tip_rotation([0.0, math.nan], LENGTH_M)
+
+
+# Rotation vectors of every size up to a half turn, so each of Shepperd's four branches is hit
+# (near a half turn about x, y or z the diagonal term of that axis is the largest).
+_rotation_vectors = st.tuples(
+    st.floats(-1.0, 1.0, allow_nan=False),
+    st.floats(-1.0, 1.0, allow_nan=False),
+    st.floats(-1.0, 1.0, allow_nan=False),
+    st.floats(0.0, math.pi, allow_nan=False),
+).filter(lambda v: math.hypot(v[0], v[1], v[2]) > 1e-3)
+
+
+@SETTINGS
+@given(_rotation_vectors)
+def test_quaternion_from_rotation_matches_scipy(vector: tuple[float, float, float, float]) -> None:
+    axis = np.array(vector[:3]) / math.hypot(*vector[:3])
+    rotation = Rotation.from_rotvec(axis * vector[3])
+    q = quaternion_xyzw_from_rotation(rotation.as_matrix())
+    expected = rotation.as_quat(canonical=True)
+    # At w = 0 (a half turn) q and -q are the same rotation and either sign is canonical.
+    assert q[3] >= 0.0
+    assert np.allclose(q, expected, atol=1e-9) or np.allclose(q, -expected, atol=1e-9)
+    assert np.allclose(Rotation.from_quat(q).as_matrix(), rotation.as_matrix(), atol=1e-9)
+
+
+@pytest.mark.parametrize('axis', [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)])
+def test_quaternion_from_rotation_at_a_half_turn(axis: tuple[float, float, float]) -> None:
+    q = quaternion_xyzw_from_rotation(Rotation.from_rotvec(np.array(axis) * math.pi).as_matrix())
+    assert np.allclose(q, (*axis, 0.0), atol=1e-12)
+
+
+def test_quaternion_from_rotation_rejects_a_wrong_shape() -> None:
+    with pytest.raises(ValueError, match='shape'):
+        quaternion_xyzw_from_rotation(np.eye(4))

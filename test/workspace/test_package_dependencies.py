@@ -48,6 +48,7 @@ ROSDEP_KEYS = {
     'rcl_interfaces': 'rcl_interfaces',
     'launch': 'launch',
     'launch_ros': 'launch_ros',
+    'tqdm': 'python3-tqdm',
     # the chunk codecs rosbags installs with itself (bag_recover decompresses with them)
     'lz4': 'python3-rosbags-pip',
     'backports': 'python3-rosbags-pip',  # backports.zstd, before Python 3.14

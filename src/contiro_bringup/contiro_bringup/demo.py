@@ -15,6 +15,8 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from tqdm import tqdm
+
 from contiro_bringup.launcher import GraphRunner, NodeDied, load_graph
 from contiro_bringup.run_clock import RunClock, publishes_clock
 from contiro_model.rig import load_rig
@@ -52,6 +54,18 @@ PORT_PARAMETERS = {
     'hcsr04': 'sonar',
     'encoder': 'encoders',
 }
+
+
+def progress_bar(duration_s: float) -> tqdm:
+    """The run's progress line (tqdm): the caller sets ``bar.n`` in seconds of the run's clock
+    (sim or wall) and the status text as the description."""
+    return tqdm(
+        total=round(duration_s, 1),
+        file=sys.stdout,
+        bar_format='[{bar:30}] {n:5.1f}/{total:.0f} s  {desc}',
+        ascii=' #',
+        dynamic_ncols=False,
+    )
 
 
 def port_overrides(graph_nodes: list[str], device_dir: Path) -> dict[str, dict[str, object]]:
@@ -106,19 +120,19 @@ def run_demo(
         run_clock = RunClock(probe if publishes_clock(graph) else None)
         run_clock.start()
         wall_started_s = time.monotonic()
-        while (elapsed := run_clock.elapsed_s()) < duration_s:
-            runner.check_alive()
-            last = clearance.last()
-            shown = f'{1e3 * last.data:6.1f} mm' if last is not None else '   n/a'
-            done = int(30 * elapsed / duration_s)
-            sys.stdout.write(
-                f'\r[{"#" * done}{"." * (30 - done)}] {elapsed:5.1f}/{duration_s:.0f} s'
-                f'{" sim" if run_clock.sim_time else ""}  '
-                f'clearance {shown}  messages {sum(recorder.counts.values()):7d}'
-            )
-            sys.stdout.flush()
-            time.sleep(0.25)
-        print()
+        with progress_bar(duration_s) as bar:
+            while (elapsed := run_clock.elapsed_s()) < duration_s:
+                runner.check_alive()
+                last = clearance.last()
+                shown = f'{1e3 * last.data:6.1f} mm' if last is not None else '   n/a'
+                bar.n = round(elapsed, 1)
+                bar.set_description_str(
+                    f'{"sim  " if run_clock.sim_time else ""}clearance {shown}  '
+                    f'messages {sum(recorder.counts.values()):7d}',
+                    refresh=False,
+                )
+                bar.refresh()
+                time.sleep(0.25)
         wall_s = time.monotonic() - wall_started_s
         if run_clock.sim_time:
             notes.append(

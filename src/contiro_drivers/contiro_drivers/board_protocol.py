@@ -28,6 +28,7 @@ This module holds
 
 from __future__ import annotations
 
+import binascii
 import functools
 import math
 import struct
@@ -102,29 +103,15 @@ _HEARTBEAT_PAYLOAD = struct.Struct('<IBB')
 _U32 = struct.Struct('<I')
 
 
-def _make_crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE: Final = _make_crc_table()
-
-
 def crc16_ccitt_false(data: bytes | bytearray | memoryview, init: int = 0xFFFF) -> int:
     """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, not reflected, xorout 0.
 
     ``init`` lets a caller continue a running CRC. Check value: ``b'123456789' -> 0x29B1``.
+    The standard library's ``binascii.crc_hqx`` is this CRC, in C (0.2 us for a 20-byte frame
+    against 4.8 us for a table loop in Python); the mock's emulator keeps its own table on
+    purpose, so the two sides are written independently.
     """
-    crc = init & 0xFFFF
-    table = _CRC_TABLE
-    for byte in bytes(data):
-        crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ byte]
-    return crc
+    return binascii.crc_hqx(data, init & 0xFFFF)
 
 
 class FrameDecodeError(ValueError):

@@ -53,6 +53,7 @@ from contiro_mock_hardware.sensor_board_emulator import (
     SonarPhysicalState,
 )
 from contiro_model import cables
+from contiro_model.kinematics import quaternion_xyzw_from_rotation
 from contiro_model.rig import RigParameters
 
 DEVICES = ('dynamixel', 'gy95t', 'sonar', 'encoders')
@@ -636,9 +637,7 @@ def _next(due_s: float, now_s: float, period_s: float) -> float:
 
 def rotation_to_wxyz(rotation: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
-    from contiro_mock_hardware.plant import rotation_to_quaternion_xyzw
-
-    x, y, z, w = rotation_to_quaternion_xyzw(rotation)
+    x, y, z, w = quaternion_xyzw_from_rotation(rotation)
     return np.array([w, x, y, z])
 
 

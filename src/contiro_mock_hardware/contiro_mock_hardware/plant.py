@@ -82,6 +82,7 @@ from contiro_model.cables import cable_matrix, servo_angles_from_bending_vector
 from contiro_model.kinematics import (
     backbone_point_derivatives,
     backbone_points,
+    quaternion_xyzw_from_rotation,
     tip_position,
     tip_rotation,
     validate_bending_vector,
@@ -101,7 +102,6 @@ __all__ = [
     'ServoMode',
     'ServoState',
     'flex_shape',
-    'rotation_to_quaternion_xyzw',
     'servo_constants',
 ]
 
@@ -129,31 +129,6 @@ def flex_shape(arc_fractions: ArrayLike) -> FloatArray:
     """
     f = np.asarray(arc_fractions, dtype=np.float64)
     out: FloatArray = 0.5 * (1.0 - np.cos(np.pi * f))
-    return out
-
-
-def rotation_to_quaternion_xyzw(rot: ArrayLike) -> FloatArray:
-    """Unit quaternion ``[x, y, z, w]`` (w >= 0) of a rotation matrix (3, 3) (Shepperd)."""
-    m = np.asarray(rot, dtype=np.float64)
-    if m.shape != (3, 3):
-        raise ValueError(f'rotation must have shape (3, 3), got {m.shape}')
-    tr = float(m[0, 0] + m[1, 1] + m[2, 2])
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    out = np.asarray(q, dtype=np.float64)
-    out /= np.linalg.norm(out)
-    if out[3] < 0.0:
-        out = -out
     return out
 
 
@@ -763,7 +738,7 @@ class PlantBase:
         out.tip_position_m[:] = points[-1]
         specific, _rate, _jac, rot = self._imu()
         out.imu_specific_force_m_s2[:] = specific
-        out.tip_quaternion_xyzw[:] = rotation_to_quaternion_xyzw(rot)
+        out.tip_quaternion_xyzw[:] = quaternion_xyzw_from_rotation(rot)
         out.cable_tension_n[:] = self._tensions()[0]
         if self._obstacles.obstacles:
             # min over obstacles and points of the signed distance, less the tube radius
@@ -795,7 +770,7 @@ class PlantBase:
             payload_kg=self._params.payload_kg,
             tip_position_m=tip,
             tip_rotation=rot,
-            tip_quaternion_xyzw=rotation_to_quaternion_xyzw(rot),
+            tip_quaternion_xyzw=quaternion_xyzw_from_rotation(rot),
             tip_velocity_m_s=self._tip_velocity(jac, rot),
             backbone_points_m=points,
             imu_specific_force_m_s2=specific,

@@ -38,6 +38,7 @@ __all__ = [
     'bending_vector_to_config',
     'config_to_bending_vector',
     'inverse_kinematics',
+    'quaternion_xyzw_from_rotation',
     'shape_functions',
     'tip_jacobian',
     'tip_position',
@@ -303,6 +304,39 @@ def tip_rotation(u: ArrayLike, length_m: float) -> FloatArray:
     k2 = k_mat @ k_mat
     rot: FloatArray = np.eye(3) + s[..., None, None] * k_mat + c[..., None, None] * k2
     return rot
+
+
+def quaternion_xyzw_from_rotation(rotation: ArrayLike) -> FloatArray:
+    """Unit quaternion ``[x, y, z, w]`` (ROS order, ``w >= 0``) of a rotation matrix (3, 3).
+
+    Shepperd's method: the largest of ``w, x, y, z`` is taken from the diagonal, the others from
+    off-diagonal sums, so no branch divides by a small number. Written out rather than taken
+    from ``scipy.spatial.transform.Rotation.from_matrix`` (the tests' reference), which first
+    projects the matrix onto SO(3) and takes 42 us a call against 3 us; the mock and the nodes
+    call this for every IMU frame and pose they publish.
+    """
+    m = np.asarray(rotation, dtype=np.float64)
+    if m.shape != (3, 3):
+        raise ValueError(f'rotation must have shape (3, 3), got {m.shape}')
+    trace = float(m[0, 0] + m[1, 1] + m[2, 2])
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = (m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1], 0.25 * s * s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = (0.25 * s * s, m[0, 1] + m[1, 0], m[0, 2] + m[2, 0], m[2, 1] - m[1, 2])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = (m[0, 1] + m[1, 0], 0.25 * s * s, m[1, 2] + m[2, 1], m[0, 2] - m[2, 0])
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = (m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 0.25 * s * s, m[1, 0] - m[0, 1])
+    # Every component above is the quaternion times s; normalising removes that factor.
+    out = np.array(q, dtype=np.float64)
+    out /= np.linalg.norm(out)
+    if out[3] < 0.0:
+        out = -out
+    return out
 
 
 def _radial_ratio(theta: FloatArray) -> tuple[FloatArray, FloatArray]:

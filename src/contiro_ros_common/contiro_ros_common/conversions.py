@@ -11,6 +11,8 @@ from geometry_msgs.msg import Pose, Quaternion
 from numpy.typing import NDArray
 from sensor_msgs.msg import JointState
 
+from contiro_model.kinematics import quaternion_xyzw_from_rotation
+
 ARM_JOINTS = ('bend_x', 'bend_y')
 SERVO_JOINTS = ('servo_0', 'servo_1', 'servo_2', 'servo_3')
 ENCODER_JOINTS = ('enc_0', 'enc_1', 'enc_2', 'enc_3')
@@ -83,43 +85,9 @@ def read_joint_state(
 
 
 def rotation_to_quaternion(rotation: NDArray[np.float64]) -> Quaternion:
-    """3x3 rotation matrix -> geometry_msgs/Quaternion (Shepperd's method, w >= 0)."""
-    r = np.asarray(rotation, dtype=np.float64)
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    if trace > 0.0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        w, x, y, z = (
-            0.25 * s,
-            (r[2, 1] - r[1, 2]) / s,
-            (r[0, 2] - r[2, 0]) / s,
-            (r[1, 0] - r[0, 1]) / s,
-        )
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        w, x, y, z = (
-            (r[2, 1] - r[1, 2]) / s,
-            0.25 * s,
-            (r[0, 1] + r[1, 0]) / s,
-            (r[0, 2] + r[2, 0]) / s,
-        )
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        w, x, y, z = (
-            (r[0, 2] - r[2, 0]) / s,
-            (r[0, 1] + r[1, 0]) / s,
-            0.25 * s,
-            (r[1, 2] + r[2, 1]) / s,
-        )
-    else:
-        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        w, x, y, z = (
-            (r[1, 0] - r[0, 1]) / s,
-            (r[0, 2] + r[2, 0]) / s,
-            (r[1, 2] + r[2, 1]) / s,
-            0.25 * s,
-        )
-    sign = 1.0 if w >= 0.0 else -1.0
-    return Quaternion(w=float(sign * w), x=float(sign * x), y=float(sign * y), z=float(sign * z))
+    """3x3 rotation matrix -> geometry_msgs/Quaternion (w >= 0)."""
+    x, y, z, w = (float(v) for v in quaternion_xyzw_from_rotation(rotation))
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 def pose(position: NDArray[np.float64], rotation: NDArray[np.float64]) -> Pose:
