@@ -350,11 +350,10 @@ def node_section(steps: int) -> dict[str, Any]:
     os.environ['ROS_DOMAIN_ID'] = str(reservation.domain_id)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     import rclpy
-    from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import JointState, Range
 
     from contiro_perception.observer_node import ObserverNode
-    from contiro_ros_common.conversions import s_to_stamp
+    from contiro_ros_common.conversions import obstacle_detection, s_to_stamp
 
     config = Path(__file__).resolve().parents[1] / 'config'
     rclpy.init(
@@ -372,8 +371,10 @@ def node_section(steps: int) -> dict[str, Any]:
     node = ObserverNode()
     try:
         enc = JointState(name=['enc_0', 'enc_1', 'enc_2', 'enc_3'], position=[0.0] * 4)
-        cams = [PointStamped(), PointStamped()]
-        cams[0].header.frame_id, cams[1].header.frame_id = 'slider_0', 'static_0'
+        cams = [
+            obstacle_detection(s_to_stamp(0.0), i, (0.0, 0.0, 0.0))
+            for i in ('slider_0', 'static_0')
+        ]
         sonar = Range(
             radiation_type=Range.ULTRASOUND,
             field_of_view=0.2618,
@@ -391,8 +392,9 @@ def node_section(steps: int) -> dict[str, Any]:
             enc.header.stamp = stamp
             enc.position = [1e-3 * math.sin(0.01 * k + i) for i in range(4)]
             cams[0].header.stamp = cams[1].header.stamp = stamp
-            cams[0].point.x, cams[0].point.y, cams[0].point.z = 0.0, rng.normal(0, 1e-3), 0.9
-            cams[1].point.x, cams[1].point.y, cams[1].point.z = 0.26, 0.0, 0.0
+            slider, static = cams[0].transform.translation, cams[1].transform.translation
+            slider.x, slider.y, slider.z = 0.0, float(rng.normal(0, 1e-3)), 0.9
+            static.x, static.y, static.z = 0.26, 0.0, 0.0
             t0 = clock()
             node._on_encoders(enc)
             t1 = clock()

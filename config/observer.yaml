@@ -13,7 +13,7 @@ observer:
     obstacle_timeout_s: 2.0          # WARN on /diagnostics when an obstacle coasts longer
     input_timeout_s: 0.25            # an input silent this long is reported on /diagnostics
     obstacles:                       # the scene: ids, kinds, radii_m and dynamic are required
-      ids: [static_0, slider_0]      # = header.frame_id of /camera/obstacles
+      ids: [static_0, slider_0]      # = child_frame_id of /camera/obstacles
       kinds: [cylinder, sphere]
       radii_m: [0.025, 0.025]
       dynamic: [false, true]
@@ -30,6 +30,9 @@ observer:
       mount_offset_m: [0.0, 0.0, 0.0]
       mount_axis: [0.0, 0.0, 1.0]    # along the backbone tangent at the tip
       association_gate_chi2: 21.107513
+    tf:                              # the frame tree (docs/architecture.md, "Frames")
+      enabled: true                  # on /tf, /tf_static where tf2_msgs is installed
+      rate_hz: 30.0                  # base_link -> tip
     # estimator tuning shared by the kinds
     gate_chi2: 21.107513             # chi^2_3(0.9999)
     max_consecutive_rejections: 5     # re-init quickly after a slider reversal (~0.17 s)

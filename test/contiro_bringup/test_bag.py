@@ -70,3 +70,64 @@ def test_the_recorder_matches_each_topic_but_keeps_a_deep_history(topic: str) ->
     assert recorded.reliability == offered.reliability
     assert recorded.durability == offered.durability
     assert recorded.depth == max(offered.depth, RECORDING_DEPTH) >= 500
+
+
+REPLAY_BAG = Path(__file__).resolve().parents[1] / 'data' / 'replay_bag'
+
+
+def _recorded_camera_points() -> list[tuple[str, tuple[float, float, float]]]:
+    """The shipped bag's /camera/obstacles as it was written (PointStamped, id in frame_id),
+    read with rosbags' own typestore, independent of contiro's reader."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    out = []
+    with Reader(REPLAY_BAG) as reader:
+        (connection,) = [c for c in reader.connections if c.topic == '/camera/obstacles']
+        assert connection.msgtype == 'geometry_msgs/msg/PointStamped', 'a bag from before 2026-12'
+        for c, _, data in reader.messages(connections=[connection]):
+            m = typestore.deserialize_cdr(data, c.msgtype)
+            out.append((m.header.frame_id, (m.point.x, m.point.y, m.point.z)))
+    return out
+
+
+def test_a_bag_from_before_the_camera_format_change_reads_in_todays_format() -> None:
+    from contiro_bringup.bag import read_messages
+
+    recorded = _recorded_camera_points()
+    read = read_messages(REPLAY_BAG, topics=['/camera/obstacles'])
+    assert len(read) == len(recorded) > 100
+    for (_, _, message), (obstacle_id, xyz) in zip(read, recorded, strict=True):
+        assert type(message).__name__ == 'TransformStamped'
+        assert message.header.frame_id == 'world'
+        assert message.child_frame_id == obstacle_id
+        t = message.transform.translation
+        assert (t.x, t.y, t.z) == xyz
+        assert message.transform.rotation.w == 1.0
+    assert {i for i, _ in recorded} == {'static_0', 'slider_0'}
+
+
+@pytest.mark.ros
+def test_a_bag_from_before_the_camera_format_change_plays_in_todays_format(probe) -> None:
+    from geometry_msgs.msg import TransformStamped
+
+    from contiro_bringup.bag import BagPlayer
+
+    recorded = _recorded_camera_points()[:60]
+    played = probe.record('/camera/obstacles', TransformStamped)
+    player = BagPlayer(REPLAY_BAG, rate=4.0, topics=['/camera/obstacles'])
+    try:
+        player.play(should_stop=lambda: player.published >= 60, wait_for_subscribers_s=10.0)
+    finally:
+        player.close()
+    assert wait_until(lambda: played.count() >= 60, timeout_s=5.0), played.count()
+    got = [
+        (
+            m.child_frame_id,
+            (m.transform.translation.x, m.transform.translation.y, m.transform.translation.z),
+        )
+        for m in played.snapshot()[0]
+    ]
+    assert got[:60] == recorded
+    assert {m.header.frame_id for m in played.snapshot()[0]} == {'world'}

@@ -126,6 +126,27 @@ def test_the_scene_holds_every_part_once_it_is_known() -> None:
     assert ellipsoid.size.x == pytest.approx(2 * (0.025 + 3 * 1e-3))
 
 
+def test_the_frame_tree_is_sent_with_the_tip_where_the_kinematics_put_it() -> None:
+    scene = LiveScene(RIG)
+    before = decoded(scene.frame_transforms(7)).transforms
+    assert [(t.parent_frame_id, t.child_frame_id) for t in before] == [
+        ('world', 'base_link'),
+        ('tip', 'tip_imu'),
+        ('tip', 'tip_sonar'),
+    ], 'no tip transform before the first arm state'
+    u = np.array([0.3, -0.2])
+    scene.set_bending(u)
+    transforms = decoded(scene.frame_transforms(7)).transforms
+    tip = transforms[-1]
+    assert (tip.parent_frame_id, tip.child_frame_id) == ('base_link', 'tip')
+    assert (tip.timestamp.seconds, tip.timestamp.nanos) == (0, 7)
+    position = kinematics.tip_position(u, RIG.arm_length_m)
+    assert np.allclose([tip.translation.x, tip.translation.y, tip.translation.z], position)
+    q = [tip.rotation.x, tip.rotation.y, tip.rotation.z, tip.rotation.w]
+    expected = kinematics.tip_rotation(u, RIG.arm_length_m)
+    assert np.allclose(Rotation.from_quat(q).as_matrix(), expected, atol=1e-9)
+
+
 # ---------------------------------------------------------------------- the running viewer
 def _free_port() -> int:
     with socket.socket() as probe:
@@ -156,8 +177,9 @@ def decoded(message):  # type: ignore[no-untyped-def]
     return _message_class(schema.name, bytes(schema.data)).FromString(message.encode())
 
 
-async def _read_view(port: int, seconds: float) -> tuple[dict, list, list]:
-    """``(channels by topic, scene messages, signal dicts)`` read for ``seconds``."""
+async def _read_view(port: int, seconds: float) -> tuple[dict, list, list, list]:
+    """``(channels by topic, scene messages, signal dicts, frame transforms)`` read for
+    ``seconds``."""
     import websockets
 
     url = f'ws://127.0.0.1:{port}'
@@ -167,12 +189,12 @@ async def _read_view(port: int, seconds: float) -> tuple[dict, list, list]:
         assert ws.subprotocol in offered, ws.subprotocol
         channels: dict[str, dict] = {}
         deadline = time.monotonic() + 20.0
-        while not {'/contiro/scene', '/contiro/signals'} <= set(channels):
+        while not {'/contiro/scene', '/contiro/signals', '/tf'} <= set(channels):
             assert time.monotonic() < deadline, f'channels advertised: {sorted(channels)}'
             message = json.loads(await asyncio.wait_for(ws.recv(), 20.0))
             if message['op'] == 'advertise':
                 channels.update({c['topic']: c for c in message['channels']})
-        scene_id, signals_id = 1, 2
+        scene_id, signals_id, frames_id = 1, 2, 3
         await ws.send(
             json.dumps(
                 {
@@ -180,13 +202,16 @@ async def _read_view(port: int, seconds: float) -> tuple[dict, list, list]:
                     'subscriptions': [
                         {'id': scene_id, 'channelId': channels['/contiro/scene']['id']},
                         {'id': signals_id, 'channelId': channels['/contiro/signals']['id']},
+                        {'id': frames_id, 'channelId': channels['/tf']['id']},
                     ],
                 }
             )
         )
         scene = channels['/contiro/scene']
         scene_class = _message_class(scene['schemaName'], base64.b64decode(scene['schema']))
-        scenes, signals = [], []
+        tf = channels['/tf']
+        frames_class = _message_class(tf['schemaName'], base64.b64decode(tf['schema']))
+        scenes, signals, frames = [], [], []
         stop = time.monotonic() + seconds
         while time.monotonic() < stop:
             data = await asyncio.wait_for(ws.recv(), 5.0)
@@ -200,7 +225,9 @@ async def _read_view(port: int, seconds: float) -> tuple[dict, list, list]:
                 scenes.append(scene_class.FromString(payload))
             elif subscription == signals_id:
                 signals.append(json.loads(payload))
-        return channels, scenes, signals
+            elif subscription == frames_id:
+                frames.append(frames_class.FromString(payload))
+        return channels, scenes, signals, frames
 
 
 @pytest.mark.ros
@@ -222,7 +249,7 @@ def test_the_viewer_serves_the_running_graph_to_a_foxglove_client(tmp_path: Path
         runner.start()
         runner.wait_ready(timeout_s=90.0)
         time.sleep(6.0)  # the task starts and plans come
-        channels, scenes, signals = asyncio.run(_read_view(port, 3.0))
+        channels, scenes, signals, frames = asyncio.run(_read_view(port, 3.0))
         runner.check_alive()
     finally:
         codes = runner.stop()
@@ -243,3 +270,9 @@ def test_the_viewer_serves_the_running_graph_to_a_foxglove_client(tmp_path: Path
     keys = set().union(*signals)
     assert {'bending_error_rad', 'solve_time_s', 'tip_lateral_accel_g', 'true_clearance_m'} <= keys
     assert all(math.isfinite(v) for s in signals for v in s.values())
+    assert channels['/tf']['schemaName'] == 'foxglove.FrameTransforms'
+    assert len(frames) >= 20, f'{len(frames)} frame trees in 3 s at 20 Hz'
+    children = [t.child_frame_id for t in frames[-1].transforms]
+    assert children == ['base_link', 'tip_imu', 'tip_sonar', 'tip'], children
+    tip_frame = frames[-1].transforms[3].translation
+    assert 0.3 < tip_frame.z <= RIG.arm_length_m + 1e-9, tip_frame

@@ -51,25 +51,27 @@ class Feeder:
     """Publishes the observer's inputs from the test at fixed rates; sources can be muted."""
 
     def __init__(self, probe: Any) -> None:
-        from geometry_msgs.msg import PointStamped
+        from geometry_msgs.msg import TransformStamped
         from sensor_msgs.msg import JointState, Range
+
+        from contiro_ros_common.conversions import obstacle_detection
 
         self.clock = probe.node.get_clock()
         self.enc = probe.publisher('/encoders/joint_states', JointState)
         self.servo = probe.publisher('/servo/joint_states', JointState)
-        self.cam = probe.publisher('/camera/obstacles', PointStamped)
+        self.cam = probe.publisher('/camera/obstacles', TransformStamped)
         self.sonar = probe.publisher('/tip/range', Range)
         self.on = {'encoders': True, 'servo': True, 'camera': True, 'sonar': True}
         self.last_publish = {name: -math.inf for name in self.on}  # time.monotonic
         self.rng = np.random.default_rng(5)
         self.k = 0
-        self._types = (JointState, PointStamped, Range)
+        self._types = (JointState, obstacle_detection, Range)
 
     def now_s(self) -> float:
         return self.clock.now().nanoseconds * 1e-9
 
     def step(self) -> None:
-        joint_state, point_stamped, range_type = self._types
+        joint_state, detection, range_type = self._types
         t = self.now_s()
         if self.on['encoders']:
             message = joint_state(name=['enc_0', 'enc_1', 'enc_2', 'enc_3'], position=[0.0] * 4)
@@ -85,14 +87,9 @@ class Feeder:
             self.last_publish['servo'] = time.monotonic()
         if self.on['camera'] and self.k % 3 == 0:
             for obstacle_id, xyz in (('slider_0', SLIDER), ('static_0', STATIC)):
-                point = point_stamped()
-                point.header.stamp = _stamp(t)
-                point.header.frame_id = obstacle_id
                 jitter = self.rng.normal(0.0, 0.001, 3)
-                point.point.x, point.point.y, point.point.z = (
-                    float(a + b) for a, b in zip(xyz, jitter, strict=True)
-                )
-                self.cam.publish(point)
+                centre = [float(a + b) for a, b in zip(xyz, jitter, strict=True)]
+                self.cam.publish(detection(_stamp(t), obstacle_id, centre))
             self.last_publish['camera'] = time.monotonic()
         if self.on['sonar'] and self.k % 6 == 1:
             echo = range_type(radiation_type=range_type.ULTRASOUND, field_of_view=0.2618)

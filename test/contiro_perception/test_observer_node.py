@@ -29,13 +29,14 @@ saw (case 11 of issue 13: a stalled live stream is a failure, not a skip).
 
 Bad-input test: the observer alone; the probe publishes encoder states, camera points and sonar
 ranges (the slider's rail moved above the straight arm so the sonar sees it) plus NaN / +-inf /
-stale / future / out-of-order / out-of-gate / unknown-id input, and checks that every rejection
-is counted on /diagnostics, the estimate stays on the good data, the output stays finite and the
-covariance grows while only bad input arrives.
+stale / future / out-of-order / out-of-gate / unknown-id / wrong-frame input, and checks that
+every rejection is counted on /diagnostics, the estimate stays on the good data, the output stays
+finite and the covariance grows while only bad input arrives.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import signal
 import time
@@ -401,9 +402,11 @@ def _diagnostic_values(recording) -> dict[str, str]:  # type: ignore[no-untyped-
 def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
     from builtin_interfaces.msg import Time
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PointStamped
+    from geometry_msgs.msg import TransformStamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState, Range
+
+    from contiro_ros_common.conversions import obstacle_detection
 
     # Straight arm (encoders at zero): tip (0, 0, 0.6), sonar looking up +z. The slider's rail
     # is put above the tip so that a 0.275 m echo of the 25 mm ball puts its centre at z = 0.9.
@@ -414,7 +417,7 @@ def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
     arm = probe.record('/arm/state', JointState)
     diagnostics = probe.record('/diagnostics', DiagnosticArray)
     enc = probe.publisher('/encoders/joint_states', JointState)
-    cam = probe.publisher('/camera/obstacles', PointStamped)
+    cam = probe.publisher('/camera/obstacles', TransformStamped)
     rng_pub = probe.publisher('/tip/range', Range)
     topics = ['/encoders/joint_states', '/camera/obstacles', '/tip/range']
     assert wait_until(
@@ -430,12 +433,8 @@ def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
         sec = math.floor(t_s)
         return Time(sec=sec, nanosec=int((t_s - sec) * 1e9))
 
-    def point(obstacle_id: str, xyz: tuple[float, float, float], t_s: float) -> PointStamped:
-        message = PointStamped()
-        message.header.stamp = stamp(t_s)
-        message.header.frame_id = obstacle_id
-        message.point.x, message.point.y, message.point.z = xyz
-        return message
+    def point(obstacle_id: str, xyz: tuple[float, float, float], t_s: float) -> TransformStamped:
+        return obstacle_detection(stamp(t_s), obstacle_id, xyz)
 
     def sonar(value: float, t_s: float) -> Range:
         message = Range(radiation_type=Range.ULTRASOUND, field_of_view=0.2618)
@@ -459,6 +458,7 @@ def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
         'camera_rejected_future',
         'camera_rejected_out_of_order',
         'camera_rejected_gate',
+        'camera_rejected_wrong_frame',
         'encoders_rejected_nonfinite',
         'sonar_accepted',
         'camera_accepted',
@@ -489,7 +489,7 @@ def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
             # of order whenever the camera's is handled first (the EventsExecutor's order).
             rng_pub.publish(sonar(0.275 + 0.001 * float(noise.normal()), t + 0.001))
         if k % 10 == 5:  # one of each kind of bad input, isolated between good ones
-            j = (k // 10) % 8
+            j = (k // 10) % 9
             if j == 0:
                 cam.publish(point('slider_0', (nan, 0.0, 0.9), t))
             elif j == 1:
@@ -502,6 +502,10 @@ def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
                 cam.publish(point('slider_0', slider, t - 0.05))  # older than the last one
             elif j == 5:
                 cam.publish(point('slider_0', (0.0, 0.2, 0.9), t + 0.001))  # 20 cm jump: gate
+            elif j == 7:
+                wrong = point('slider_0', slider, t + 0.001)
+                wrong.header.frame_id = 'tip'  # a camera on the arm: not usable without /tf
+                cam.publish(wrong)
             elif j == 6:
                 bad = JointState(name=['enc_0', 'enc_1', 'enc_2', 'enc_3'])
                 bad.header.stamp = stamp(t)
@@ -543,6 +547,10 @@ def test_observer_rejects_bad_input_and_stays_finite(launcher, probe) -> None:
     assert np.allclose(arm.last().position, [0.0, 0.0], atol=1e-6)
     values = _diagnostic_values(diagnostics)
     assert values['estimator'] == 'super_twisting'
+    from contiro_ros_common import tf_broadcast
+
+    has_tf2 = importlib.util.find_spec('tf2_msgs') is not None
+    assert values['tf'] == (tf_broadcast.PUBLISHING if has_tf2 else tf_broadcast.NOT_INSTALLED)
     print('\n' + ', '.join(f'{k}={v}' for k, v in sorted(values.items()) if 'rejected' in k))
 
 
@@ -555,15 +563,17 @@ def test_observer_sigint_logs_no_exception(launcher, probe) -> None:
     exception in 'timers' callback. The timers run fast here to make that race likely.
     """
     from builtin_interfaces.msg import Time
-    from geometry_msgs.msg import PointStamped
+    from geometry_msgs.msg import TransformStamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
+
+    from contiro_ros_common.conversions import obstacle_detection
 
     parameters = {**scenario_parameters(), 'publish_rate_hz': 500.0, 'markers_rate_hz': 100.0}
     node = launcher.start('observer', 'observer_node', (RIG, OBSERVER), parameters)
     odom = probe.record('/obstacles/odom', Odometry)
     enc = probe.publisher('/encoders/joint_states', JointState)
-    cam = probe.publisher('/camera/obstacles', PointStamped)
+    cam = probe.publisher('/camera/obstacles', TransformStamped)
     assert wait_until(
         lambda: probe.node.count_subscribers('/encoders/joint_states') > 0, timeout_s=20.0
     ), 'the observer must subscribe to its inputs'
@@ -578,11 +588,7 @@ def test_observer_sigint_logs_no_exception(launcher, probe) -> None:
         message = JointState(name=['enc_0', 'enc_1', 'enc_2', 'enc_3'], position=[0.0] * 4)
         message.header.stamp = stamp()
         enc.publish(message)
-        point = PointStamped()
-        point.header.stamp = message.header.stamp
-        point.header.frame_id = 'static_0'
-        point.point.x = 0.26
-        cam.publish(point)
+        cam.publish(obstacle_detection(message.header.stamp, 'static_0', (0.26, 0.0, 0.0)))
 
     deadline = time.monotonic() + 20.0
     while odom.count() < 50 and time.monotonic() < deadline:

@@ -290,13 +290,15 @@ def test_a_live_rate_and_gate_change_is_seen_on_the_output(launcher: Any, probe:
     """publish_rate_hz 50 -> 10 Hz changes the /obstacles/odom rate; a tight gate_chi2 makes
     the same camera jitter count as gate rejections."""
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PointStamped
+    from geometry_msgs.msg import TransformStamped
     from nav_msgs.msg import Odometry
+
+    from contiro_ros_common.conversions import obstacle_detection
 
     launcher.start('observer', 'observer_node', (RIG, OBSERVER))
     odom = probe.record('/obstacles/odom', Odometry)
     diagnostics = probe.record('/diagnostics', DiagnosticArray)
-    cam = probe.publisher('/camera/obstacles', PointStamped)
+    cam = probe.publisher('/camera/obstacles', TransformStamped)
     assert wait_until(
         lambda: probe.node.count_subscribers('/camera/obstacles') > 0, timeout_s=30.0
     ), 'the observer must subscribe to the camera'
@@ -306,13 +308,10 @@ def test_a_live_rate_and_gate_change_is_seen_on_the_output(launcher: Any, probe:
     def feed(duration_s: float) -> None:
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
-            message = PointStamped()
-            message.header.stamp = _stamp(clock.now().nanoseconds * 1e-9)
-            message.header.frame_id = 'static_0'
-            message.point.x, message.point.y, message.point.z = (
-                0.26 + float(v) for v in rng.normal(0.0, 0.002, 3)
+            centre = [0.26 + float(v) for v in rng.normal(0.0, 0.002, 3)]
+            cam.publish(
+                obstacle_detection(_stamp(clock.now().nanoseconds * 1e-9), 'static_0', centre)
             )
-            cam.publish(message)
             time.sleep(1.0 / 30.0)
 
     def rate_hz(since: float) -> float:

@@ -46,6 +46,7 @@ ROSDEP_KEYS = {
     'diagnostic_msgs': 'diagnostic_msgs',
     'rosgraph_msgs': 'rosgraph_msgs',
     'rcl_interfaces': 'rcl_interfaces',
+    'tf2_msgs': 'tf2_msgs',
     'launch': 'launch',
     'launch_ros': 'launch_ros',
     'tqdm': 'python3-tqdm',

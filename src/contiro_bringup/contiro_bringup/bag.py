@@ -47,6 +47,7 @@ from typing import Any
 
 import rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rosbags.interfaces import (
     Qos,
     QosDurability,
@@ -67,6 +68,23 @@ from contiro_ros_common.qos import qos_for_topic
 
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _ZERO = QosTime(sec=0, nsec=0)
+
+
+def legacy_upgrades() -> dict[tuple[str, str], tuple[str, Callable[[Any], Any]]]:
+    """(topic, recorded type) -> (the type the graph uses now, a function that converts).
+
+    A topic whose message format changed since a bag was recorded is read and played in
+    today's format, so bags from before the change still replay (test/data/replay_bag is one).
+    """
+    from contiro_ros_common.conversions import obstacle_detection_from_point
+
+    return {
+        # 2026-12: the obstacle id moved from header.frame_id to child_frame_id (REP 105).
+        ('/camera/obstacles', 'geometry_msgs/msg/PointStamped'): (
+            'geometry_msgs/msg/TransformStamped',
+            obstacle_detection_from_point,
+        ),
+    }
 
 
 def message_class(type_name: str) -> Any:
@@ -305,22 +323,24 @@ def bag_info(path: str | Path) -> dict[str, Any]:
 def read_messages(
     path: str | Path, topics: Iterable[str] | None = None
 ) -> list[tuple[str, int, Any]]:
-    """Every message of a bag (optionally of some topics) as (topic, stamp_ns, rclpy message)."""
-    from rclpy.serialization import deserialize_message
-
+    """Every message of a bag (optionally of some topics) as (topic, stamp_ns, rclpy message),
+    in today's format (:func:`legacy_upgrades`)."""
     wanted = set(topics) if topics is not None else None
+    upgrades = legacy_upgrades()
     out: list[tuple[str, int, Any]] = []
     with Reader(Path(path)) as reader:
         connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
         classes = {c.topic: message_class(c.msgtype) for c in connections}
+        convert = {
+            c.topic: upgrades[(c.topic, c.msgtype)][1]
+            for c in connections
+            if (c.topic, c.msgtype) in upgrades
+        }
         for connection, stamp_ns, data in reader.messages(connections=connections):
-            out.append(
-                (
-                    connection.topic,
-                    stamp_ns,
-                    deserialize_message(bytes(data), classes[connection.topic]),
-                )
-            )
+            message = deserialize_message(bytes(data), classes[connection.topic])
+            if connection.topic in convert:
+                message = convert[connection.topic](message)
+            out.append((connection.topic, stamp_ns, message))
     return out
 
 
@@ -349,6 +369,9 @@ class BagPlayer:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(node_name, context=self.context)
         self._publishers: dict[str, Any] = {}
+        self._upgrades = legacy_upgrades()
+        # topic -> raw bytes in the recorded format -> the message in today's format
+        self._convert: dict[str, Callable[[bytes], Any]] = {}
         self._clock_publisher = (
             self.node.create_publisher(Clock, '/clock', 10) if publish_clock else None
         )
@@ -357,8 +380,16 @@ class BagPlayer:
     def _publisher_for(self, connection: Any) -> Any:
         if connection.topic not in self._publishers:
             target = self._remap.get(connection.topic, connection.topic)
+            type_name = connection.msgtype
+            upgrade = self._upgrades.get((connection.topic, type_name))
+            if upgrade is not None:
+                old_class = message_class(type_name)
+                type_name, convert = upgrade
+                self._convert[connection.topic] = lambda raw: convert(
+                    deserialize_message(raw, old_class)
+                )
             self._publishers[connection.topic] = self.node.create_publisher(
-                message_class(connection.msgtype),
+                message_class(type_name),
                 target,
                 from_bag_qos(connection.ext.offered_qos_profiles, connection.topic),
             )
@@ -406,7 +437,11 @@ class BagPlayer:
                         clock = Clock()
                         clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
                         self._clock_publisher.publish(clock)
-                    self._publishers[connection.topic].publish(bytes(data))
+                    convert = self._convert.get(connection.topic)
+                    raw = bytes(data)
+                    self._publishers[connection.topic].publish(
+                        raw if convert is None else convert(raw)
+                    )
                     self.published += 1
                 if not self.loop or should_stop():
                     return self.published

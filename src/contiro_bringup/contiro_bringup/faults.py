@@ -109,7 +109,7 @@ BENDING_MARGIN_RAD = 0.02
 def message_types() -> dict[str, Any]:
     """Topic -> message class of everything a session may record."""
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PointStamped
+    from geometry_msgs.msg import TransformStamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Imu, JointState, Range
     from std_msgs.msg import Bool, Float64, Float64MultiArray
@@ -122,7 +122,7 @@ def message_types() -> dict[str, Any]:
         '/encoders/joint_states': JointState,
         '/planner/reference': JointTrajectory,
         '/obstacles/odom': Odometry,
-        '/camera/obstacles': PointStamped,
+        '/camera/obstacles': TransformStamped,
         '/tip/imu': Imu,
         '/tip/range': Range,
         '/controller/debug': Float64MultiArray,

@@ -4,7 +4,9 @@
 Foxglove WebSocket server (foxglove-sdk): a 3-D scene (``foxglove.SceneUpdate``) of the arm's
 estimated backbone and its disks (constant curvature, paper eq. (1)), the obstacles as
 estimated, each with its uncertainty ellipsoid, the planned tip path and the task's tip path
-so far, all in ``world``; and the key signals as one JSON message for Foxglove's Plot panel.
+so far, all in ``world``; the frame tree of contiro_model.frames (``world``, ``base_link``,
+``tip``, ``tip_imu``, ``tip_sonar``) as ``foxglove.FrameTransforms``, so Foxglove shows the tip
+frames without tf2; and the key signals as one JSON message for Foxglove's Plot panel.
 Lengths in m, times in ns, angles in rad.
 """
 
@@ -18,6 +20,8 @@ import numpy as np
 from foxglove.messages import (
     Color,
     CylinderPrimitive,
+    FrameTransform,
+    FrameTransforms,
     LinePrimitive,
     LinePrimitiveLineType,
     Point3,
@@ -31,7 +35,7 @@ from foxglove.messages import (
 )
 from scipy.spatial.transform import Rotation
 
-from contiro_model import kinematics
+from contiro_model import frames, kinematics
 from contiro_model.rig import RigParameters
 
 FRAME = 'world'
@@ -223,6 +227,33 @@ class LiveScene:
                 )
             )
         return entities
+
+    def frame_transforms(self, stamp_ns: int) -> FrameTransforms:
+        """The frame tree at ``stamp_ns``: the static transforms, and base_link -> tip once the
+        arm's state is known (the sonar mount is the observer's default, along the tangent)."""
+        tree = frames.static_transforms()
+        if self.bending_rad is not None:
+            tree.append(frames.tip_transform(self.bending_rad, self.rig.arm_length_m))
+        stamp = _timestamp(stamp_ns)
+        return FrameTransforms(
+            transforms=[
+                FrameTransform(
+                    timestamp=stamp,
+                    parent_frame_id=t.parent,
+                    child_frame_id=t.child,
+                    translation=Vector3(
+                        x=t.translation_m[0], y=t.translation_m[1], z=t.translation_m[2]
+                    ),
+                    rotation=Quaternion(
+                        x=t.quaternion_xyzw[0],
+                        y=t.quaternion_xyzw[1],
+                        z=t.quaternion_xyzw[2],
+                        w=t.quaternion_xyzw[3],
+                    ),
+                )
+                for t in tree
+            ]
+        )
 
     def scene(self, stamp_ns: int) -> SceneUpdate:
         """Everything known at ``stamp_ns`` (entities replace their earlier versions by id)."""

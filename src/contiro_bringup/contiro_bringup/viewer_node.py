@@ -6,6 +6,8 @@ Serves, at ``rate_hz``:
   (/arm/state), the obstacle estimates with their ``uncertainty_sigmas`` ellipsoids
   (/obstacles/odom), the planned tip path (/planner/path), the task's tip path so far
   (/planner/task_tip); see contiro_bringup.live_view;
+- ``/tf`` (``foxglove.FrameTransforms``): world, base_link, tip (from /arm/state), tip_imu,
+  tip_sonar (contiro_model.frames), for the 3-D panel's frame list;
 - ``/contiro/signals`` (JSON, one number per key, for the Plot panel): ``bending_error_rad``
   (/controller/debug), ``planned_clearance_m`` and ``solve_time_s`` (/planner/stats),
   ``tip_lateral_accel_g`` (/tip/imu), and ``true_clearance_m`` (/mock/min_clearance, on the
@@ -72,7 +74,7 @@ class ViewerNode(Node):
         self.radii = dict(zip(p['obstacles.ids'], p['obstacles.radii_m'], strict=True))
         self.scene = LiveScene(self.rig, float(p['uncertainty_sigmas']))
         import foxglove
-        from foxglove.channels import SceneUpdateChannel
+        from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 
         try:
             self.server = foxglove.start_server(
@@ -84,9 +86,10 @@ class ViewerNode(Node):
             ) from None
         self.scene_channel = SceneUpdateChannel('/contiro/scene')
         self.signals_channel = foxglove.Channel('/contiro/signals', message_encoding='json')
+        self.frames_channel = FrameTransformsChannel('/tf')
         self.get_logger().info(
             f'live view: open ws://{p["host"]}:{self.server.port} in Foxglove '
-            '(scene /contiro/scene, plots /contiro/signals)'
+            '(scene /contiro/scene, frames /tf, plots /contiro/signals)'
         )
         self.diagnostics = diag.DiagnosticsReporter(self, hardware_id='foxglove')
         self.diagnostics.set_value('url', f'ws://{p["host"]}:{self.server.port}')
@@ -174,6 +177,7 @@ class ViewerNode(Node):
         self._decode_latest()
         now_ns = self.get_clock().now().nanoseconds
         self.scene_channel.log(self.scene.scene(now_ns), log_time=now_ns)
+        self.frames_channel.log(self.scene.frame_transforms(now_ns), log_time=now_ns)
         if self.scene.signals:
             self.signals_channel.log(dict(self.scene.signals), log_time=now_ns)
         self.sent += 1

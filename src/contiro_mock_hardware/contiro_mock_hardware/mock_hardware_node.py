@@ -5,8 +5,9 @@ interface=serial: the four devices appear as pseudo-terminals under ``device_dir
 interface=topics: no serial layer; the node publishes the driver topics itself and takes
 /servo/command directly (fast tests).
 Always: ground truth under /mock/..., a noisy "camera" position per obstacle on
-/camera/obstacles (the paper's USB camera), fault commands on /mock/fault (std_msgs/String,
-see MockRig.apply_fault), optional /clock for sim time.
+/camera/obstacles (the paper's USB camera; TransformStamped, world -> obstacle id), fault
+commands on /mock/fault (std_msgs/String, see MockRig.apply_fault), optional /clock for sim
+time.
 
 Measurement hooks for the safety tests (both reliable, transient-local, so a late subscriber
 still gets the history; stamps are this node's ROS clock, i.e. system time unless the node
@@ -40,7 +41,7 @@ import time
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
+from geometry_msgs.msg import PoseStamped, TransformStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -63,6 +64,7 @@ from contiro_ros_common.conversions import (
     SERVO_JOINTS,
     MessageError,
     joint_state,
+    obstacle_detection,
     read_joint_state,
     rotation_to_quaternion,
     s_to_stamp,
@@ -228,7 +230,7 @@ class MockHardwareNode(Node):
         self.pub_contact = self.create_publisher(Bool, '/mock/contact', 10)
         self.pub_tensions = self.create_publisher(JointState, '/mock/cable_tensions', 10)
         self.pub_accel = self.create_publisher(Vector3Stamped, '/mock/tip_specific_force', 10)
-        self.pub_camera = self.create_publisher(PointStamped, '/camera/obstacles', STATE_QOS)
+        self.pub_camera = self.create_publisher(TransformStamped, '/camera/obstacles', STATE_QOS)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if self._sim_time else None
         self.pub_fault_events = self.create_publisher(
             DiagnosticArray, '/mock/fault_events', qos_for_topic('/mock/fault_events')
@@ -494,12 +496,8 @@ class MockHardwareNode(Node):
         noise = self._camera_noise_m
         stamp = self._stamp()
         for obstacle in snapshots:
-            point = PointStamped()
-            point.header.stamp = stamp
-            point.header.frame_id = obstacle.obstacle_id
             measured = obstacle.position_m + self._rng.normal(0.0, noise, 3)
-            point.point.x, point.point.y, point.point.z = (float(v) for v in measured)
-            self.pub_camera.publish(point)
+            self.pub_camera.publish(obstacle_detection(stamp, obstacle.obstacle_id, measured))
 
     # ------------------------------------------------------------------ topic interface
     def _publish_sensors(self) -> None:

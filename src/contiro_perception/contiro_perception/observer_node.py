@@ -13,20 +13,21 @@ Thin ROS wrapper around the ROS-free estimators (docs/perception.md):
   is trusted, else /arm/state ends;
 * obstacles: one estimator per configured obstacle (``estimator``: super_twisting | kalman |
   finite_difference, :func:`~contiro_perception.obstacle_estimator.make_estimator`, paper eq. (9)),
-  fed by the external camera (/camera/obstacles, PointStamped, header.frame_id = obstacle id,
-  world coordinates) and by the tip sonar (/tip/range, centre along the beam from the estimated
-  tip pose, associated to the predicted obstacle with the smallest Mahalanobis distance).
-  Sliders (``obstacles.dynamic``) have their measurements projected on their rail. A vertical
-  cylinder's axis has no height: a sonar hit only informs x, y (z is taken from the track).
+  fed by the external camera (/camera/obstacles, TransformStamped: header.frame_id = world,
+  child_frame_id = obstacle id, translation = centre) and by the tip sonar (/tip/range, centre
+  along the beam from the estimated tip pose, associated to the predicted obstacle with the
+  smallest Mahalanobis distance). Sliders (``obstacles.dynamic``) have their measurements
+  projected on their rail. A vertical cylinder's axis has no height: a sonar hit only informs
+  x, y (z is taken from the track).
   -> /obstacles/odom (one Odometry per obstacle, child_frame_id = id, twist in world axes,
   pose/twist covariance from the estimator) at ``publish_rate_hz``, /obstacles/markers.
 
 Bad input (NaN/inf, REP 117 +-inf ranges, stamps older than ``stale_timeout_s`` or in the future,
-out of order, outside the gate, unknown ids) is rejected and counted per source and reason on
-/diagnostics; estimates then coast with growing covariance. Nothing non-finite is published.
-An input with no valid sample for ``input_timeout_s`` is listed in ``silent_inputs`` (status
-WARN) and a switch of the arm stream (``arm_stream``) is reported, both on /diagnostics at once
-(contiro_perception.sources).
+out of order, outside the gate, unknown ids, camera detections not in ``world``) is rejected and
+counted per source and reason on /diagnostics; estimates then coast with growing covariance.
+Nothing non-finite is published. An input with no valid sample for ``input_timeout_s`` is listed
+in ``silent_inputs`` (status WARN) and a switch of the arm stream (``arm_stream``) is reported,
+both on /diagnostics at once (contiro_perception.sources).
 
 Parameters: ``declare_node_parameters``; the ``live`` ones retune the running estimators, the
 arm estimator, the stream selector and the timers in place (``_check`` refuses what they cannot
@@ -47,12 +48,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import Point, PointStamped, PoseStamped
+from geometry_msgs.msg import Point, PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState, Range
 from visualization_msgs.msg import Marker, MarkerArray
 
+from contiro_model import frames
 from contiro_perception import kernels as pk
 from contiro_perception.arm_state import ArmStateEstimator, arm_tuning
 from contiro_perception.obstacle_estimator import (
@@ -79,6 +81,7 @@ from contiro_ros_common.conversions import (
     ARM_JOINTS,
     ENCODER_JOINTS,
     SERVO_JOINTS,
+    WORLD_FRAME,
     MessageError,
     read_joint_state,
     s_to_stamp,
@@ -97,6 +100,7 @@ from contiro_ros_common.qos import (
     STATE_QOS,
     qos_for_topic,
 )
+from contiro_ros_common.tf_broadcast import TfBroadcaster
 
 KINDS = ('super_twisting', 'kalman', 'finite_difference')
 UNKNOWN_ROTATION_VAR = 1.0e6  # Odometry orientation / angular-rate blocks: not estimated
@@ -147,7 +151,10 @@ PARAMS = (
     ),
     # obstacles: the scene, no usable default (a rig user must state it)
     ParamSpec(
-        'obstacles.ids', ['static_0', 'slider_0'], 'obstacle ids (= camera frame_id)', required=True
+        'obstacles.ids',
+        ['static_0', 'slider_0'],
+        'obstacle ids (= camera child_frame_id)',
+        required=True,
     ),
     ParamSpec(
         'obstacles.kinds',
@@ -177,7 +184,7 @@ PARAMS = (
     ),
     # external source
     ParamSpec('camera.enabled', True, 'use the external obstacle positions'),
-    ParamSpec('camera.topic', '/camera/obstacles', 'PointStamped per obstacle (world)'),
+    ParamSpec('camera.topic', '/camera/obstacles', 'TransformStamped per detection (world -> id)'),
     ParamSpec(
         'camera.noise_m',
         0.002,
@@ -190,6 +197,9 @@ PARAMS = (
     ParamSpec('sonar.enabled', True, 'use /tip/range'),
     ParamSpec('sonar.mount_offset_m', [0.0, 0.0, 0.0], 'sonar origin in the tip frame [m]'),
     ParamSpec('sonar.mount_axis', [0.0, 0.0, 1.0], 'sonar beam axis in the tip frame'),
+    # frames (contiro_model.frames): /tf and /tf_static where tf2_msgs is installed
+    ParamSpec('tf.enabled', True, 'publish the frame tree on /tf, /tf_static'),
+    ParamSpec('tf.rate_hz', 30.0, 'rate of base_link -> tip on /tf [Hz]', 1.0, 200.0),
     ParamSpec(
         'sonar.association_gate_chi2',
         CHI2_3DOF_99_99,
@@ -535,12 +545,13 @@ class ObserverNode(Node):
             self.create_subscription(Range, '/tip/range', quiet(self._on_range), SENSOR_QOS)
         if p['camera.enabled']:
             self.create_subscription(
-                PointStamped, p['camera.topic'], quiet(self._on_camera), STATE_QOS
+                TransformStamped, p['camera.topic'], quiet(self._on_camera), STATE_QOS
             )
         self._timer = self.create_timer(self.period_s, quiet(self._on_timer))
         self.create_timer(STATUS_PERIOD_S, quiet(self._update_status))
         self._markers_timer: Any = None
         self._set_markers_rate(float(p['markers_rate_hz']))
+        self._start_tf(p)
         self.diagnostics.set_status(diag.WARN, 'waiting for input')
         self._warm_up()
 
@@ -889,13 +900,16 @@ class ObserverNode(Node):
             self._reject('imu', 'nonfinite')
 
     # ------------------------------------------------------------------ obstacle inputs
-    def _on_camera(self, message: PointStamped) -> None:
-        track = self.by_id.get(message.header.frame_id)
+    def _on_camera(self, message: TransformStamped) -> None:
+        track = self.by_id.get(message.child_frame_id)
         if track is None:
             self._reject('camera', 'unknown_id')
             return
+        if message.header.frame_id != WORLD_FRAME:
+            self._reject('camera', 'wrong_frame')  # no transforms here: only world is usable
+            return
         t = stamp_to_s(message.header.stamp)
-        point = message.point
+        point = message.transform.translation
         x, y, z = point.x, point.y, point.z
         if not _finite(x, y, z):
             self._reject('camera', 'nonfinite')
@@ -990,6 +1004,26 @@ class ObserverNode(Node):
             self._tick(best.sonar_key)
 
     # ------------------------------------------------------------------ outputs
+    def _start_tf(self, p: dict[str, Any]) -> None:
+        self.tf: TfBroadcaster | None = None
+        if not p['tf.enabled']:
+            self.diagnostics.set_value('tf', 'off (tf.enabled is false)')
+            return
+        static = frames.static_transforms(self.mount.offset_m, self.mount.axis)
+        self.tf = TfBroadcaster(self, static, s_to_stamp(self._now_s()))
+        self.diagnostics.set_value('tf', self.tf.reason)
+        if not self.tf.available:
+            self.get_logger().info(self.tf.reason)
+            return
+        self.create_timer(1.0 / float(p['tf.rate_hz']), _quiet_on_shutdown(self._publish_tf))
+
+    def _publish_tf(self) -> None:
+        """base_link -> tip of the last published arm state, stamped like it."""
+        if self.tf is None or self._last_arm_publish_s == -math.inf:
+            return
+        tip = frames.tip_transform(self._u, self.rig.arm_length_m)
+        self.tf.publish(self._arm_msg.header.stamp, tip)
+
     def _publish_arm(self, t_s: float | None = None) -> None:
         """Publish the arm state at the sample time ``t_s`` or, coasting, at the node clock."""
         clock_now = self._now_s() if t_s is None else self._now_checked_s

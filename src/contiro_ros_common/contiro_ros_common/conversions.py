@@ -7,15 +7,18 @@ from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
-from geometry_msgs.msg import Pose, Quaternion
+from geometry_msgs.msg import PointStamped, Pose, Quaternion, TransformStamped
 from numpy.typing import NDArray
 from sensor_msgs.msg import JointState
 
+from contiro_model.frames import FrameTransform
 from contiro_model.kinematics import quaternion_xyzw_from_rotation
 
 ARM_JOINTS = ('bend_x', 'bend_y')
 SERVO_JOINTS = ('servo_0', 'servo_1', 'servo_2', 'servo_3')
 ENCODER_JOINTS = ('enc_0', 'enc_1', 'enc_2', 'enc_3')
+#: The fixed frame of the rig (REP 105's ``world``/``map`` role): base at the origin, z up.
+WORLD_FRAME = 'world'
 
 
 class MessageError(ValueError):
@@ -95,3 +98,46 @@ def pose(position: NDArray[np.float64], rotation: NDArray[np.float64]) -> Pose:
     message.position.x, message.position.y, message.position.z = (float(v) for v in position)
     message.orientation = rotation_to_quaternion(rotation)
     return message
+
+
+def obstacle_detection(
+    stamp: TimeMsg, obstacle_id: str, position_m: Sequence[float]
+) -> TransformStamped:
+    """One camera detection on /camera/obstacles: the obstacle's frame in ``world``.
+
+    ``header.frame_id`` is the frame the position is given in (``world``) and
+    ``child_frame_id`` the obstacle's id, as a pose of a tracked body is written on /tf
+    (REP 105); the rotation is the identity (the camera measures a centre only).
+    """
+    message = TransformStamped()
+    message.header.stamp = stamp
+    message.header.frame_id = WORLD_FRAME
+    message.child_frame_id = obstacle_id
+    t = message.transform.translation
+    t.x, t.y, t.z = (float(v) for v in position_m)
+    message.transform.rotation.w = 1.0
+    return message
+
+
+def obstacle_detection_from_point(message: PointStamped) -> TransformStamped:
+    """A detection in the format bags recorded before 2026-12 carry: a PointStamped in world
+    with the obstacle id in ``header.frame_id``."""
+    p = message.point
+    return obstacle_detection(message.header.stamp, message.header.frame_id, (p.x, p.y, p.z))
+
+
+def transform_stamped(stamp: TimeMsg, transform: FrameTransform) -> TransformStamped:
+    """A frame transform of contiro_model.frames as the /tf entry ``parent -> child``."""
+    message = TransformStamped()
+    write_transform(message, stamp, transform)
+    return message
+
+
+def write_transform(message: TransformStamped, stamp: TimeMsg, transform: FrameTransform) -> None:
+    """Fill ``message`` in place (a publisher that reuses its message allocates nothing)."""
+    message.header.stamp = stamp
+    message.header.frame_id = transform.parent
+    message.child_frame_id = transform.child
+    t, q = message.transform.translation, message.transform.rotation
+    t.x, t.y, t.z = transform.translation_m
+    q.x, q.y, q.z, q.w = transform.quaternion_xyzw

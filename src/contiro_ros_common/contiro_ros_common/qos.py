@@ -47,6 +47,19 @@ EVENT_LOG_QOS = QoSProfile(
 )
 # Viewers, diagnostics: the ROS default.
 DEFAULT_QOS = QoSProfile(depth=10)
+# /tf and /tf_static as tf2_ros' broadcasters offer them (its listeners request the same).
+TF_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+TF_STATIC_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 
 # Topic -> profile for every topic of the graph (bags write these as offered QoS).
 TOPIC_QOS: dict[str, QoSProfile] = {
@@ -68,6 +81,8 @@ TOPIC_QOS: dict[str, QoSProfile] = {
     '/estop': LATCHED_QOS,
     '/servo/output_active': LATCHED_QOS,
     '/diagnostics': DEFAULT_QOS,
+    '/tf': TF_QOS,
+    '/tf_static': TF_STATIC_QOS,
     '/mock/fault_events': EVENT_LOG_QOS,
     '/mock/servo_torque_enable': EVENT_LOG_QOS,
 }
