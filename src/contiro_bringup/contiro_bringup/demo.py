@@ -133,6 +133,8 @@ def run_demo(
                 )
                 bar.refresh()
                 time.sleep(0.25)
+            bar.n = round(duration_s, 1)  # the run is over: the bar shows it full
+            bar.refresh()
         wall_s = time.monotonic() - wall_started_s
         if run_clock.sim_time:
             notes.append(
