@@ -19,7 +19,8 @@ dynamixel_bridge:
     safe_state: torque_off       # live; torque_off | hold (hold the present angle); also on shutdown
     bus_error_tolerance_s: 0.2   # live; failed reads tolerated this long, then close and reconnect
     reconnect_period_s: 0.25     # live; reopen attempts while the port is gone
-    enable_on_start: true        # operator enable at start (torque still waits for a command);
+    autostart: true              # configure + activate at start (false: a lifecycle manager does)
+    enable_on_start: true        # activation arms the output (torque still waits for a command);
                                  # after an e-stop release only ~/enable_torque re-arms
     lockstep: false              # true in sim_lockstep.yaml: each command written once, at once,
                                  # and command ages on the node (sim) clock

@@ -20,3 +20,4 @@ encoder:
     reconnect_max_backoff_s: 0.5
     stale_timeout_s: 0.2
     diagnostics_period_s: 1.0
+    autostart: true                   # configure + activate at start (false: a lifecycle manager does)

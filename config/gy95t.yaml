@@ -29,3 +29,4 @@ gy95t:
     reconnect_max_backoff_s: 0.5
     stale_timeout_s: 0.2
     diagnostics_period_s: 1.0
+    autostart: true                   # configure + activate at start (false: a lifecycle manager does)

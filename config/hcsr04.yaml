@@ -20,3 +20,4 @@ hcsr04:
     reconnect_max_backoff_s: 0.5      # backoff cap (doubling); a reappearing port is retried at once
     stale_timeout_s: 0.5              # no valid frame this long -> diagnostics WARN
     diagnostics_period_s: 1.0
+    autostart: true                   # configure + activate at start (false: a lifecycle manager does)

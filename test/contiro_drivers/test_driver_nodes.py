@@ -604,6 +604,64 @@ def test_encoder_node(emulators: Emulators, launcher, probe) -> None:
     assert process.stop() == 0  # clean exit on SIGINT
 
 
+def test_a_driver_is_a_managed_node(emulators: Emulators, launcher, probe) -> None:
+    """``autostart: false``: the encoder driver waits unconfigured with the port closed;
+    configure opens it (the board gets its SET_PERIOD) but sends nothing, activate lets the
+    angles out, deactivate holds them back, cleanup closes the port, and it comes back."""
+    from contiro_ros_common.lifecycle import change_state, get_state
+
+    driver = DRIVERS['encoder']
+    joints = probe.record(driver.topic, JointState)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray)
+    process = start(launcher, driver, emulators, autostart=False, **ENCODER_PARAMS)
+
+    def lifecycle_reported(state: str, t0_s: float) -> tuple[float, DiagnosticStatus]:
+        return wait_status(
+            diagnostics,
+            'encoder',
+            t0_s,
+            lambda s: values(s).get('lifecycle') == state,
+            5.0,
+            f'lifecycle {state} on /diagnostics',
+        )
+
+    lifecycle_reported('unconfigured', 0.0)
+    assert get_state(probe.node, 'encoder') == 'unconfigured'
+    time.sleep(0.5)
+    assert emulators.encoders.period_ms == 50, 'unconfigured, the port must stay closed'
+    assert joints.count() == 0
+
+    assert change_state(probe.node, 'encoder', 'configure')
+    assert get_state(probe.node, 'encoder') == 'inactive'
+    wait_for(lambda: emulators.encoders.period_ms == 10, 5.0, 'SET_PERIOD after configure')
+    lifecycle_reported('inactive', 0.0)
+    time.sleep(0.5)
+    assert joints.count() == 0, 'inactive, nothing is published'
+
+    assert change_state(probe.node, 'encoder', 'activate')
+    t_active = time.monotonic()
+    messages = fresh(joints, t_active, 10, timeout_s=5.0, skip=0)
+    check_truth(driver, messages, n_sigma=0.0)
+    lifecycle_reported('active', t_active)
+
+    assert change_state(probe.node, 'encoder', 'deactivate')
+    t_inactive = time.monotonic()
+    time.sleep(0.5)
+    # what was in flight when the answer came may still arrive, nothing after
+    assert len(after(joints, t_inactive + 0.1)) == 0, 'deactivated, nothing is published'
+
+    assert change_state(probe.node, 'encoder', 'cleanup')
+    t_clean = time.monotonic()
+    assert get_state(probe.node, 'encoder') == 'unconfigured'
+    lifecycle_reported('unconfigured', t_clean)
+    emulators.call(lambda: setattr(emulators.encoders, 'period_ms', 50))
+    assert change_state(probe.node, 'encoder', 'configure')
+    wait_for(lambda: emulators.encoders.period_ms == 10, 5.0, 'the port reopened')
+    assert change_state(probe.node, 'encoder', 'activate')
+    fresh(joints, time.monotonic(), 5, timeout_s=5.0, skip=0)
+    assert process.stop() == 0
+
+
 @pytest.mark.parametrize(
     ('name', 'parameters', 'named'),
     [

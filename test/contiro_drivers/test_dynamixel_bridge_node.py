@@ -128,7 +128,9 @@ class Graph:
         return future.result()
 
 
-def start(launcher: Any, tmp_path: Path, model: int) -> tuple[Any, Any, Path]:
+def start(
+    launcher: Any, tmp_path: Path, model: int, **bridge_parameters: object
+) -> tuple[Any, Any, Path]:
     device_dir = tmp_path / 'dev'
     mock = launcher.start(
         'mock_hardware',
@@ -158,9 +160,58 @@ def start(launcher: Any, tmp_path: Path, model: int) -> tuple[Any, Any, Path]:
             'cycle_rate_hz': CYCLE_RATE_HZ,
             # the probe streams at 50 Hz from a loaded test machine: some slack over 0.1 s
             'command_timeout_s': COMMAND_TIMEOUT_S,
-        },
+        }
+        | bridge_parameters,
     )
     return mock, bridge, port
+
+
+def test_the_bridge_is_a_managed_node(launcher: Any, probe: Any, tmp_path: Path) -> None:
+    """``autostart: false``: unconfigured the bus stays closed and enabling is refused;
+    configured the servos are read (joint states) but commands do not drive them; activated
+    they do; deactivated the torque goes off; cleaned up the bus closes."""
+    from contiro_ros_common.lifecycle import change_state, get_state
+
+    graph = Graph(probe)
+    try:
+        _mock, bridge, _port = start(launcher, tmp_path, 311, autostart=False)
+        assert wait_until(lambda: graph.value('lifecycle') == 'unconfigured', 30.0), bridge.output()
+        assert get_state(probe.node, 'dynamixel_bridge') == 'unconfigured'
+        assert graph.value('connection') == 'closed (unconfigured)'
+        refused = graph.call(SetBool, '/dynamixel_bridge/enable_torque', SetBool.Request(data=True))
+        assert not refused.success and 'activate' in refused.message, refused.message
+        time.sleep(0.5)
+        assert graph.states.count() == 0, 'unconfigured: the bus is not read'
+
+        assert change_state(probe.node, 'dynamixel_bridge', 'configure')
+        assert wait_until(lambda: graph.states.count() > 50, 10.0), 'configured: servos read'
+        assert graph.value('connection') == 'connected'
+        graph.stream(BEND)
+        time.sleep(1.0)
+        assert graph.bend() < 0.02, f'inactive, a command moved the arm ({graph.bend():.3f})'
+        assert graph.value('torque') == 'off'
+        assert graph.output_active.last().data is False
+
+        assert change_state(probe.node, 'dynamixel_bridge', 'activate')
+        assert wait_until(lambda: graph.bend_x() > 0.05, 20.0), 'active, commands drive it'
+        assert wait_until(lambda: graph.output_active.last().data is True, 5.0)
+
+        assert change_state(probe.node, 'dynamixel_bridge', 'deactivate')
+        assert wait_until(lambda: graph.value('torque') == 'off', 5.0), graph.bridge_status()
+        assert wait_until(lambda: graph.output_active.last().data is False, 5.0)
+        assert wait_until(lambda: graph.bend() < 0.02, 20.0), 'torque off: the arm goes limp'
+        assert graph.value('lifecycle') == 'inactive'
+
+        assert change_state(probe.node, 'dynamixel_bridge', 'cleanup')
+        t_clean = time.monotonic()
+        assert get_state(probe.node, 'dynamixel_bridge') == 'unconfigured'
+        time.sleep(0.5)
+        _, times = graph.states.snapshot()
+        assert not [t for t in times if t > t_clean + 0.1], 'cleaned up: the bus is closed'
+        graph.stream(None)
+        assert bridge.stop() == 0
+    finally:
+        graph.close()
 
 
 @pytest.mark.parametrize('model', [311, 310], ids=['mx64-2.0', 'mx64-1.0'])

@@ -47,6 +47,7 @@ ROSDEP_KEYS = {
     'rosgraph_msgs': 'rosgraph_msgs',
     'rcl_interfaces': 'rcl_interfaces',
     'tf2_msgs': 'tf2_msgs',
+    'lifecycle_msgs': 'lifecycle_msgs',
     'launch': 'launch',
     'launch_ros': 'launch_ros',
     'tqdm': 'python3-tqdm',

@@ -63,6 +63,15 @@ that is the wrong thing (a servo of another model or firmware) makes the node re
 On SIGINT/SIGTERM ``shutdown()`` applies ``safe_state`` through the SDK directly (torque off by
 default).
 
+Lifecycle (a managed node, as ROS 2 hardware drivers are; ros2_control's convention):
+*configure* opens the bus, pings and sets up the servos with torque off and starts the bus
+thread, which reads the servos and publishes /servo/joint_states from then on (a bus of the
+wrong models fails it; a missing one is retried); *activate* arms the output
+(``enable_on_start``; torque on with the next fresh command); *deactivate* disarms it and turns
+the torque off (the servos keep being read); *cleanup* and *shutdown* apply ``safe_state`` and
+close the bus. ~/enable_torque is refused unless active. With ``autostart`` (the default) the
+node configures and activates itself at start; ``lifecycle`` on /diagnostics gives the state.
+
 Services: ~/enable_torque (std_srvs/SetBool), ~/reboot (std_srvs/Trigger, all servos; 2.0
 REBOOT, 1.0 Torque Limit recovery), ~/reset_fault (std_srvs/Trigger).
 /diagnostics (1 Hz, and at once on a status change): cycle rate, read/write errors, rejected
@@ -87,7 +96,7 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
@@ -103,7 +112,7 @@ from contiro_drivers.dynamixel_bus_client import (
     ServoReading,
     describe_hardware_error,
 )
-from contiro_drivers.ros_serial_driver import set_stamp
+from contiro_drivers.ros_serial_driver import AUTOSTART_SPEC, set_stamp
 from contiro_ros_common.conversions import (
     SERVO_JOINTS,
     MessageError,
@@ -173,7 +182,12 @@ PARAMS = (
         10.0,
         live=True,
     ),
-    ParamSpec('enable_on_start', True, 'operator enable at start (torque waits for a command)'),
+    ParamSpec(
+        'enable_on_start',
+        True,
+        'activation enables the output (torque waits for a command); false: ~/enable_torque',
+    ),
+    AUTOSTART_SPEC,
     ParamSpec(
         'lockstep',
         False,
@@ -214,11 +228,12 @@ _COUNTERS = (
 )
 
 
-class DynamixelBridgeNode(Node):
+class DynamixelBridgeNode(LifecycleNode):
     """The servo bus driver (see the module docstring)."""
 
     def __init__(self) -> None:
         super().__init__('dynamixel_bridge')
+        self.lifecycle_state = 'unconfigured'
         self.rig = declare_rig_parameters(self)
         p = declare_node_parameters(self, PARAMS, apply=self._apply_parameters)
         # rig.servo_actuation: the one value the controller and the bridge must agree on.
@@ -250,7 +265,7 @@ class DynamixelBridgeNode(Node):
             command_timeout_s=float(p['command_timeout_s']),
             keep_last_goal_s=float(p['keep_last_goal_s']),
             safe_state=str(p['safe_state']),
-            enabled=bool(p['enable_on_start']),
+            enabled=False,  # until activated (lifecycle)
             clock=self._command_clock,
         )
         self._lock = threading.RLock()  # the bus and the output state
@@ -333,17 +348,84 @@ class DynamixelBridgeNode(Node):
         self.create_service(Trigger, '~/reboot', self._on_reboot)
         self.create_service(Trigger, '~/reset_fault', self._on_reset_fault)
 
+        self._enable_on_activate = bool(p['enable_on_start'])
+        self._thread: threading.Thread | None = None  # the bus thread, while configured
+        self._setup_error = ''
+        self._set_lifecycle('unconfigured')
+        self.diag.set_value('connection', 'closed (unconfigured)')
+        self.diag.set_status(WARN, 'unconfigured: waiting for a lifecycle manager')
+        if p['autostart']:
+            self.trigger_configure()
+            if self._setup_error:  # the bus is the wrong thing: refuse to start
+                raise StartupError(self._setup_error)
+            self.trigger_activate()
+
+    # ------------------------------------------------------------------ lifecycle
+    # ros2_control's convention for a hardware interface: configured, the servos are read and
+    # /servo/joint_states published with torque off; active, commands drive them.
+    def _set_lifecycle(self, state: str) -> None:
+        self.lifecycle_state = state
+        self.diag.set_value('lifecycle', state)
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the bus, ping and set up the servos (torque off), start the bus thread. A
+        missing bus or servo is retried every ``reconnect_period_s``; a bus of the wrong
+        models or firmware fails the transition."""
         with self._lock:
             try:
                 self._connect()
             except BusSetupError as error:
                 self.client.close()
-                raise StartupError(str(error)) from None
+                self._setup_error = str(error)
+                self.get_logger().error(f'configure: {error}')
+                return TransitionCallbackReturn.FAILURE
             except BusError as error:
                 self._disconnected(f'start-up: {error}')
+            self._set_lifecycle('inactive')
         self._update_status()
+        self._stop.clear()
         self._thread = threading.Thread(target=self._run, name='dynamixel-bus', daemon=True)
         self._thread.start()
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Arm the output (``enable_on_start``): torque on with the next fresh command."""
+        with self._lock:
+            if self._enable_on_activate:
+                problem = self.output.set_enabled(True)
+                if problem:
+                    self.get_logger().warning(f'activated, output not enabled: {problem}')
+            self.diag.set_value('enabled', str(self.output.enabled).lower())
+            self._set_lifecycle('active')
+        self._wake.set()
+        self._update_status()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Make safe: the output disarmed and torque off (the servos keep being read)."""
+        with self._lock:
+            self.output.set_enabled(False)
+            self._torque_off('deactivated')
+            self.diag.set_value('output', 'off (inactive)')
+            self.diag.set_value('enabled', 'false')
+            self._set_lifecycle('inactive')
+        self._update_status()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop the bus thread, apply the safe state and close the bus."""
+        self._stop_bus()
+        with self._lock:
+            self._set_lifecycle('unconfigured')
+            self.diag.set_value('connection', 'closed (unconfigured)')
+        self.diag.set_status(WARN, 'unconfigured: bus closed')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_bus()
+        with self._lock:
+            self._set_lifecycle('finalized')
+        return super().on_shutdown(state)
 
     # ------------------------------------------------------------------ parameters
     def _apply_parameters(self, changed: dict[str, Any]) -> None:
@@ -726,6 +808,8 @@ class DynamixelBridgeNode(Node):
 
     # ------------------------------------------------------------------ status
     def _update_status(self) -> None:
+        if self.lifecycle_state == 'unconfigured':
+            return  # the transition set the status; nothing is connected
         if self._fault:
             level, message = ERROR, 'hardware fault latched (torque off): call ~/reset_fault'
         elif not self._connected:
@@ -734,6 +818,8 @@ class DynamixelBridgeNode(Node):
             level, message = WARN, 'bus read errors (within tolerance)'
         elif self.output.estop:
             level, message = WARN, 'e-stop: torque off'
+        elif self.lifecycle_state == 'inactive':
+            level, message = WARN, 'inactive (lifecycle): servos read, torque off'
         elif not self.output.enabled:
             level, message = WARN, 'torque disabled: call ~/enable_torque'
         elif self.client.latency.value_ms is not None and self.client.latency.value_ms > 1:
@@ -827,6 +913,10 @@ class DynamixelBridgeNode(Node):
         self, request: SetBool.Request, response: SetBool.Response
     ) -> SetBool.Response:
         with self._lock:
+            if request.data and self.lifecycle_state != 'active':
+                response.success = False
+                response.message = f'{self.lifecycle_state}: activate the node first (lifecycle)'
+                return response
             if request.data:
                 problem = self.output.set_enabled(True)
                 response.success = not problem
@@ -926,9 +1016,15 @@ class DynamixelBridgeNode(Node):
     # ------------------------------------------------------------------ shutdown
     def shutdown(self) -> None:
         """Called on SIGINT/SIGTERM once the executor stopped: safe state through the SDK."""
+        self._stop_bus()
+
+    def _stop_bus(self) -> None:
+        """Stop the bus thread, then ``safe_state`` through the SDK, and close the bus."""
         self._stop.set()
         self._wake.set()
-        self._thread.join(timeout=2.0)
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(timeout=2.0)
         with self._lock:
             if self._connected:
                 if self.output.safe_state == 'hold' and self._torque_on:

@@ -94,7 +94,9 @@ class EncoderNode(SerialDriverNode):
         self._host_seq = 0
         self._fault_text = ''
         self._wrong_board = ''
-        self._publisher = self.create_publisher(JointState, '/encoders/joint_states', SENSOR_QOS)
+        self._publisher = self.create_lifecycle_publisher(
+            JointState, '/encoders/joint_states', SENSOR_QOS
+        )
         # One message for the node's life: the names are set once, per frame only the stamp and
         # the positions (a copy of the unwrapper's array('d'), no float conversion per value)
         # change; publish serialises at once, so reusing the message is safe.

@@ -170,7 +170,7 @@ class Gy95tNode(SerialDriverNode):
         self._pending: list[bytes] = []
         self._sent_s = 0.0
         self._configured = False
-        self._publisher = self.create_publisher(Imu, '/tip/imu', SENSOR_QOS)
+        self._publisher = self.create_lifecycle_publisher(Imu, '/tip/imu', SENSOR_QOS)
         # One message for the node's life (publish serialises at once): the frame id and the
         # covariances are set here, per frame only the stamp, the vectors, the quaternion and
         # which orientation covariance (given / "not provided") is referenced change.

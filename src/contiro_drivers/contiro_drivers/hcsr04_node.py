@@ -90,7 +90,7 @@ class Hcsr04Node(SerialDriverNode):
         self._decoder = BoardFrameDecoder()
         self._host_seq = 0
         self._wrong_board = ''
-        self._publisher = self.create_publisher(Range, '/tip/range', SENSOR_QOS)
+        self._publisher = self.create_lifecycle_publisher(Range, '/tip/range', SENSOR_QOS)
         # One message for the node's life: only the stamp and the range change per frame.
         message = Range()
         message.header.frame_id = self._frame_id

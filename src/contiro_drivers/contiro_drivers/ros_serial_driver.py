@@ -8,8 +8,18 @@ update, the link and parser counters, receipt stamps on the node clock and the s
 
 A driver subclasses it in two steps: ``__init__`` calls ``super().__init__(name)`` (declares
 the ``rig.*`` parameters into ``self.rig``), then :meth:`declare_driver_parameters` with its
-specs, sets up its own state and publisher, and calls :meth:`start_driver` last (that opens
-the port, so ``on_connected`` may run inside it). At run time the base calls the hooks:
+specs, sets up its own state and its data publisher (``create_lifecycle_publisher``), and
+calls :meth:`start_driver` last.
+
+The drivers are managed (lifecycle) nodes, the ROS 2 convention for hardware: *configure* opens
+the port (and keeps reconnecting to it; ``on_connected`` runs inside it when the device is
+there), *activate* lets the data out (the lifecycle publisher), *deactivate* holds it back while
+the port keeps being read, *cleanup* and *shutdown* close the port. With ``autostart`` (the
+default) the node configures and activates itself at start; with ``autostart: false`` it waits
+unconfigured for a manager (``contiro up`` with a graph node's ``lifecycle: managed``, or any
+lifecycle client on ``<node>/change_state``). The state is on /diagnostics as ``lifecycle``.
+
+At run time the base calls the hooks:
 
 * :meth:`on_bytes` with every non-empty read (parse, publish; stamps from
   :meth:`receipt_stamps`); :meth:`on_poll` after every poll, data or not;
@@ -31,7 +41,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from builtin_interfaces.msg import Time
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from contiro_drivers.board_clock import BoardClock
 from contiro_drivers.serial_link import LinkHealth, PortWatcher, SerialLink, receipt_stamps_ns
@@ -91,7 +101,16 @@ def link_parameter_specs(stale_timeout_s: float) -> tuple[ParamSpec, ...]:
             live=True,
         ),
         ParamSpec('diagnostics_period_s', 1.0, '/diagnostics publishing period [s]', 0.1, 60.0),
+        AUTOSTART_SPEC,
     )
+
+
+#: Every managed node's ``autostart`` (the drivers and the bridge).
+AUTOSTART_SPEC = ParamSpec(
+    'autostart',
+    True,
+    'configure and activate at start; false: wait unconfigured for a lifecycle manager',
+)
 
 
 #: The sensor boards' ``stamp_source`` (their frames carry the board's microsecond counter).
@@ -110,11 +129,14 @@ def set_stamp(stamp: Time, ns: int) -> None:
     stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
 
 
-class SerialDriverNode(Node):
+class SerialDriverNode(LifecycleNode):
     """Base of the serial sensor drivers (see the module docstring)."""
 
     def __init__(self, node_name: str) -> None:
         super().__init__(node_name)
+        self._link: SerialLink | None = None  # while configured
+        self._read_timer: Any = None
+        self._watcher: PortWatcher | None = None
         self._ros_clock = self.get_clock()
         self.rig = declare_rig_parameters(self)
         self._frame_period_ns = 1
@@ -140,7 +162,10 @@ class SerialDriverNode(Node):
         return None
 
     def apply_parameters(self, changed: Mapping[str, Any]) -> None:
-        """Apply live changes of the base parameters; drivers extend it (and call this)."""
+        """Apply live changes of the base parameters; drivers extend it (and call this).
+        Unconfigured, the values are kept (``_live_values``) for the next configure."""
+        if self._link is None:
+            return
         if 'read_rate_hz' in changed:
             self._read_timer.timer_period_ns = round(1e9 / self._timer_rate_hz())
         if 'reconnect_min_backoff_s' in changed:
@@ -171,13 +196,16 @@ class SerialDriverNode(Node):
         frame_period_ns: int,
         values: Mapping[str, object],
     ) -> None:
-        """Diagnostics, link and read timer; call last in the subclass ``__init__``.
+        """Diagnostics, then configure and activate with ``autostart``; call last in the
+        subclass ``__init__``.
 
         ``hardware`` names the device in the diagnostics hardware_id (``'<hardware> at
         <port>'``), ``frame_period_ns`` is the nominal frame period queued frames are
         back-dated by, ``values`` are constant diagnostics values (besides ``port``).
         """
         self._frame_period_ns = frame_period_ns
+        self._port = str(p['port'])
+        self._baud_rate = int(p['baud_rate'])
         # Reads run on the executor (timer) and on the port watcher's thread: one lock.
         self._read_lock = threading.RLock()
         self._diag = DiagnosticsReporter(
@@ -190,29 +218,85 @@ class SerialDriverNode(Node):
         self._diag.set_value('port', p['port'])
         for key, value in values.items():
             self._diag.set_value(key, value)
-        self._link = SerialLink(
-            str(p['port']),
-            int(p['baud_rate']),
-            reconnect_min_s=float(p['reconnect_min_backoff_s']),
-            reconnect_max_s=float(p['reconnect_max_backoff_s']),
-            on_connect=self.on_connected,
-            on_disconnect=self._on_disconnect,
-        )
-        self._health = LinkHealth(self._link, float(p['stale_timeout_s']))
-        if not self._link.open():
-            self.get_logger().warning(
-                f'{self._link.path} not available ({self._link.stats.last_error}); retrying'
+        self._set_lifecycle('unconfigured')
+        self._diag.set_status(WARN, 'unconfigured: waiting for a lifecycle manager')
+        if p['autostart']:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    def _set_lifecycle(self, state: str) -> None:
+        self.lifecycle_state = state
+        self._diag.set_value('lifecycle', state)
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the port (a missing one is retried with backoff) and start reading it."""
+        v = self._live_values
+        with self._read_lock:
+            self._link = SerialLink(
+                self._port,
+                self._baud_rate,
+                reconnect_min_s=float(v['reconnect_min_backoff_s']),
+                reconnect_max_s=float(v['reconnect_max_backoff_s']),
+                on_connect=self.on_connected,
+                on_disconnect=self._on_disconnect,
             )
-        self._update_status()
+            self._health = LinkHealth(self._link, float(v['stale_timeout_s']))
+            if not self._link.open():
+                self.get_logger().warning(
+                    f'{self._link.path} not available ({self._link.stats.last_error}); retrying'
+                )
+            self._set_lifecycle('inactive')
+            self._update_status()
         # Data-driven reads: the timer alone quantises receipt times (and so the stamps and the
         # control loop's period) to its period. A thread waits for the port to become readable
         # and reads at once (rclpy's EventsExecutor has no guard conditions to hand over with);
         # the timer keeps polling for reconnects and staleness. That needs no 250 Hz: at
         # 250 Hz the idle timer alone cost about 2 % of a core per driver (docs/status.md).
-        self._watcher: PortWatcher | None = None
         self._read_timer = self.create_timer(1.0 / self._timer_rate_hz(), self._on_read_timer)
-        if p['read_on_data']:
+        if v['read_on_data']:
             self._watcher = PortWatcher(self._link.fileno, self._read_on_data).start()
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Let the data out: the lifecycle publishers send from now on."""
+        result = super().on_activate(state)
+        with self._read_lock:
+            self._set_lifecycle('active')
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Hold the data back; the port stays open and read (the parser keeps its sync)."""
+        result = super().on_deactivate(state)
+        with self._read_lock:
+            self._set_lifecycle('inactive')
+        return result
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the port."""
+        self._close_port()
+        with self._read_lock:
+            self._set_lifecycle('unconfigured')
+            self._diag.set_status(WARN, 'unconfigured: port closed')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close_port()
+        with self._read_lock:
+            self._set_lifecycle('finalized')
+        return super().on_shutdown(state)
+
+    def _close_port(self) -> None:
+        watcher, self._watcher = self._watcher, None
+        if watcher is not None:
+            watcher.stop()
+        if self._read_timer is not None:
+            self.destroy_timer(self._read_timer)
+            self._read_timer = None
+        with self._read_lock:
+            link, self._link = self._link, None
+            if link is not None:
+                link.close()
 
     # ------------------------------------------------------------------ hooks
     def on_bytes(self, data: bytes, now_s: float) -> None:
@@ -250,11 +334,13 @@ class SerialDriverNode(Node):
             self._board_clock.reset()  # the board may come back rebooted
         self._diag.error(reason)
         self.on_disconnected(reason)
-        self.get_logger().warning(f'lost {self._link.path}: {reason}; reconnecting')
+        self.get_logger().warning(f'lost {self._port}: {reason}; reconnecting')
 
     # ------------------------------------------------------------------ reading
     def _on_read_timer(self) -> None:
         with self._read_lock:
+            if self._link is None:
+                return  # cleaned up while this read waited for the lock
             data = self._link.poll()
             now_s = time.monotonic()
             if data:
@@ -270,7 +356,7 @@ class SerialDriverNode(Node):
         except Exception as error:
             if not self.context.ok():
                 return
-            self.get_logger().error(f'reading {self._link.path}: {error!r}')
+            self.get_logger().error(f'reading {self._port}: {error!r}')
             with self._read_lock:
                 self._diag.error(f'read on data: {error!r}')
 
@@ -312,6 +398,9 @@ class SerialDriverNode(Node):
         counters = self._diag.counters
         for key, value in self.parser_counters().items():  # set, not add (Counter.update)
             counters[key] = value
+        if self._link is None:
+            self.before_report()
+            return
         link = self._link.stats
         counters['reconnects'] = link.reconnects
         counters['disconnects'] = link.disconnects
@@ -325,6 +414,8 @@ class SerialDriverNode(Node):
         self.before_report()
 
     def _update_status(self) -> None:
+        if self._link is None:
+            return
         now_s = time.monotonic()
         level, message, changed = self._health.evaluate(now_s, self.status_warning(now_s))
         if changed:
@@ -337,6 +428,4 @@ class SerialDriverNode(Node):
             self._diag.message = message
 
     def shutdown(self) -> None:
-        if self._watcher is not None:
-            self._watcher.stop()
-        self._link.close()
+        self._close_port()
