@@ -12,6 +12,7 @@ nodes:
     host: rig
     package: contiro_drivers
     executable: dynamixel_bridge
+    lifecycle: managed  # contiro up configures + activates it; on stop deactivates it first (torque off)
     params: [rig.yaml, dynamixel_bridge.yaml]
     rt_priority: 27
     parameters: {port: /dev/ttyUSB0}
@@ -21,6 +22,7 @@ nodes:
     host: rig
     package: contiro_drivers
     executable: gy95t_node
+    lifecycle: managed  # contiro up configures + activates it
     params: [rig.yaml, gy95t.yaml]
     parameters: {port: /dev/ttyUSB1}
     ready: [/tip/imu]
@@ -28,6 +30,7 @@ nodes:
     host: rig
     package: contiro_drivers
     executable: hcsr04_node
+    lifecycle: managed  # contiro up configures + activates it
     params: [rig.yaml, hcsr04.yaml]
     parameters: {port: /dev/ttyACM0}
     ready: [/tip/range]
@@ -35,6 +38,7 @@ nodes:
     host: rig
     package: contiro_drivers
     executable: encoder_node
+    lifecycle: managed  # contiro up configures + activates it
     params: [rig.yaml, encoder.yaml]
     rt_priority: 28
     parameters: {port: /dev/ttyACM1}

@@ -43,6 +43,10 @@ def test_shipped_graphs_load(name: str) -> None:
     assert {'observer', 'replanner', 'controller'} <= set(names)
     if name != 'sim_topics':
         assert graph.node('dynamixel_bridge').safe_stop
+    # on the rig the launcher drives the hardware nodes' lifecycle
+    managed = {s.name for s in graph.nodes if s.managed}
+    hardware = {'dynamixel_bridge', 'gy95t', 'hcsr04', 'encoder'}
+    assert managed == (hardware if name.startswith('real_rig') else set()), name
 
 
 @pytest.mark.parametrize(
@@ -56,6 +60,7 @@ def test_shipped_graphs_load(name: str) -> None:
         ({'name': 'x', 'package': 'p', 'executable': 'e', 'nice': 'low'}, '"nice"'),
         ({'name': 'x', 'package': 'p', 'executable': 'e', 'rt_priority': 100}, '"rt_priority"'),
         ({'name': 'x', 'package': 'p', 'executable': 'e', 'rt_priority': 5, 'nice': 5}, 'not both'),
+        ({'name': 'x', 'package': 'p', 'executable': 'e', 'lifecycle': 'manual'}, '"lifecycle"'),
     ],
 )
 def test_bad_graphs_are_refused_with_the_reason(tmp_path: Path, node: dict, words: str) -> None:
@@ -216,6 +221,80 @@ def test_a_node_that_dies_is_named(tmp_path: Path) -> None:
     assert died.value.name == 'mock_hardware'
     assert died.value.code == 2  # start-up refused
     assert 'interface' in died.value.tail
+
+
+@pytest.mark.ros
+def test_managed_nodes_are_brought_up_and_the_bridge_deactivated_first(tmp_path: Path) -> None:
+    """The mock with the bridge and an encoder driver as managed nodes: the launcher starts them
+    unconfigured, configures and activates them, the bridge drives the servos; on stop it
+    deactivates the bridge (torque off) while every process still runs, then stops them."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+
+    from contiro_ros_common.lifecycle import get_state
+    from contiro_ros_common.probe import RosProbe
+    from contiro_ros_common.process import wait_until
+
+    dev = tmp_path / 'dev'
+    bridge = {
+        'name': 'dynamixel_bridge',
+        'package': 'contiro_drivers',
+        'executable': 'dynamixel_bridge',
+        'params': ['rig.yaml', 'dynamixel_bridge.yaml'],
+        'parameters': {'port': str(dev / 'dynamixel')},
+        'ready': ['/servo/joint_states'],
+        'safe_stop': True,
+        'lifecycle': 'managed',
+    }
+    encoder = {
+        'name': 'encoder',
+        'package': 'contiro_drivers',
+        'executable': 'encoder_node',
+        'params': ['rig.yaml', 'encoder.yaml'],
+        'parameters': {'port': str(dev / 'encoders')},
+        'ready': ['/encoders/joint_states'],
+        'lifecycle': 'managed',
+    }
+    mock = dict(MOCK, parameters={'interface': 'serial', 'device_dir': str(dev)})
+    graph = load_graph(write_graph(tmp_path, [mock, bridge, encoder]))
+    assert [s.name for s in graph.nodes if s.managed] == ['dynamixel_bridge', 'encoder']
+    runner = GraphRunner(graph, tmp_path / 'logs')
+    probe = None
+    try:
+        runner.start()
+        runner.wait_ready(timeout_s=90.0)
+        probe = RosProbe('managed_graph_probe')
+        assert get_state(probe.node, 'dynamixel_bridge') == 'active'
+        assert get_state(probe.node, 'encoder') == 'active'
+        diagnostics = probe.record('/diagnostics', DiagnosticArray)
+        output = probe.record('/servo/output_active', Bool)
+        commands = probe.publisher('/servo/command', JointState)
+        names = ['servo_0', 'servo_1', 'servo_2', 'servo_3']
+
+        def driven() -> bool:
+            commands.publish(JointState(name=names, position=[0.0] * 4))  # hold straight
+            last = output.last()
+            return last is not None and bool(last.data)
+
+        assert wait_until(driven, 20.0), 'an active bridge drives the servos'
+    finally:
+        codes = runner.stop()
+    log = runner.processes['dynamixel_bridge'].output()
+    assert codes == {'dynamixel_bridge': 0, 'encoder': 0, 'mock_hardware': 0}, log[-3000:]
+    assert probe is not None
+    try:
+        # the bridge reported itself inactive (deactivated: torque off) before it was signalled
+        reported = [
+            {kv.key: kv.value for kv in status.values}.get('lifecycle')
+            for array in diagnostics.snapshot()[0]
+            for status in array.status
+            if 'dynamixel_bridge' in status.name
+        ]
+        assert 'inactive' in reported[reported.index('active') :], reported
+        assert output.last().data is False
+    finally:
+        probe.close()
 
 
 @pytest.mark.ros

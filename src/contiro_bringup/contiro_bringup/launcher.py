@@ -11,9 +11,15 @@ A graph file (config/graphs/*.yaml) lists nodes in start order::
         parameters: {interface: serial}          # -p overrides
         ready: [/mock/tip_pose]                  # topics whose publishers mean "up"
         safe_stop: false                         # stopped first on shutdown (the bridge)
+        lifecycle: auto                          # managed: the launcher drives its lifecycle
         nice: 0                                  # 0..19: raise for nodes off the control path
         rt_priority: 0                           # 1..99: SCHED_FIFO when permitted (see below)
         host: rig                                # a split graph: the computer it runs on
+
+A managed node (``lifecycle: managed``; the drivers and the bridge are lifecycle nodes) starts
+with ``autostart:=false``; once every process runs, the launcher configures and then activates
+each managed node in graph order, before it waits for the ready topics, and on shutdown it
+deactivates the safe-stop ones (the bridge: torque off) before it stops any process.
 
 A graph split over computers names a ``host`` for every node (all or none); ``contiro up GRAPH
 --host NAME`` starts that host's nodes only (:meth:`Graph.for_host`). docs/architecture.md,
@@ -66,6 +72,9 @@ class NodeSpec:
     rt_priority: int = 0
     #: The computer this node runs on in a split graph ('' = the graph is not split).
     host: str = ''
+    #: A lifecycle node the launcher configures and activates (``lifecycle: managed``) rather
+    #: than one that does so itself at start (``auto``).
+    managed: bool = False
 
     def prefixed(self, command: Sequence[str], realtime_allowed: bool = True) -> list[str]:
         """``command`` under ``chrt -f`` (real-time priority) or ``nice -n`` as configured."""
@@ -170,6 +179,7 @@ def load_graph(name_or_path: str | Path) -> Graph:
             'nice',
             'rt_priority',
             'host',
+            'lifecycle',
         }
         if unknown:
             raise ValueError(f'{where}: unknown key(s) {sorted(unknown)}')
@@ -183,6 +193,9 @@ def load_graph(name_or_path: str | Path) -> Graph:
         host = entry.get('host', '')
         if not isinstance(host, str) or (host and not host.replace('_', '').isalnum()):
             raise ValueError(f'{where}: "host" must be a name (letters, digits, _), got {host!r}')
+        lifecycle = entry.get('lifecycle', 'auto')
+        if lifecycle not in ('auto', 'managed'):
+            raise ValueError(f'{where}: "lifecycle" is auto or managed, got {lifecycle!r}')
         for params_file in entry.get('params', []):
             if not (config_dir() / params_file).is_file():
                 raise ValueError(f'{where}: params file {params_file!r} not in {config_dir()}')
@@ -198,6 +211,7 @@ def load_graph(name_or_path: str | Path) -> Graph:
                 nice=nice,
                 rt_priority=rt_priority,
                 host=host,
+                managed=lifecycle == 'managed',
             )
         )
     named = [spec.name for spec in nodes if spec.host]
@@ -216,6 +230,11 @@ def _int_in_range(entry: Mapping[str, Any], key: str, low: int, high: int, where
     if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
         raise ValueError(f'{where}: "{key}" must be an integer in {low}..{high}, got {value!r}')
     return value
+
+
+class GraphNotUp(TimeoutError):
+    """The graph did not come up: a ready topic without publisher, or a managed node that
+    refused or did not answer a lifecycle transition."""
 
 
 class NodeDied(RuntimeError):
@@ -276,6 +295,8 @@ class GraphRunner:
             )
         for spec in self.graph.nodes:
             parameters = dict(spec.parameters)
+            if spec.managed:
+                parameters['autostart'] = False
             parameters.update(self._overrides.get(spec.name, {}))
             command = spec.prefixed(
                 node_command(
@@ -330,7 +351,62 @@ class GraphRunner:
         count = self._restarts[name] = self._restarts.get(name, 0) + 1
         process = self._launch(name, self.log_dir / f'restart{count}')
         self.killed.discard(name)
+        if self.graph.node(name).managed:
+            self.bring_up([name])
         return process
+
+    def bring_up(self, names: Sequence[str] | None = None, timeout_s: float = 30.0) -> None:
+        """Configure, then activate, the managed nodes (``names``, or all) in graph order."""
+        from contiro_ros_common.lifecycle import change_state
+        from contiro_ros_common.probe import RosProbe
+
+        wanted = [
+            s.name
+            for s in self.graph.nodes
+            if s.managed and s.name in self.processes and (names is None or s.name in names)
+        ]
+        if not wanted:
+            return
+        probe = RosProbe('contiro_lifecycle_manager')
+        try:
+            for transition in ('configure', 'activate'):
+                for name in wanted:
+                    self.check_alive()
+                    try:
+                        done = change_state(probe.node, name, transition, timeout_s)
+                    except TimeoutError as error:
+                        raise GraphNotUp(f'{name}: {transition}: {error}') from None
+                    if not done:
+                        raise GraphNotUp(f'{name} refused to {transition} (see its log)')
+        finally:
+            probe.close()
+
+    def _deactivate_safe_stop_nodes(self, timeout_s: float = 5.0) -> None:
+        """Deactivate the managed safe-stop nodes (the bridge: torque off) before anything
+        stops; one that does not answer is stopped by its signal as any other node."""
+        from contiro_ros_common.lifecycle import change_state
+        from contiro_ros_common.probe import RosProbe
+
+        names = [
+            s.name
+            for s in self.graph.nodes
+            if s.managed
+            and s.safe_stop
+            and s.name in self.processes
+            and self.processes[s.name].is_running()
+        ]
+        if not names:
+            return
+        probe = RosProbe('contiro_lifecycle_manager')
+        try:
+            for name in names:
+                try:
+                    if not change_state(probe.node, name, 'deactivate', timeout_s):
+                        print(f'[contiro] {name} did not deactivate', file=sys.stderr)
+                except TimeoutError as error:
+                    print(f'[contiro] {name}: deactivate: {error}', file=sys.stderr)
+        finally:
+            probe.close()
 
     def pause(self, name: str, duration_s: float) -> float:
         """Freeze one node (SIGSTOP to its process group) for ``duration_s`` [s], then SIGCONT.
@@ -370,10 +446,12 @@ class GraphRunner:
                 raise NodeDied(name, process.returncode, process.output()[-3000:])
 
     def wait_ready(self, timeout_s: float = 30.0) -> float:
-        """Wait until every node's ready topics have publishers; returns the time it took."""
+        """Bring the managed nodes up, then wait until every node's ready topics have
+        publishers; returns the time it took (``GraphNotUp`` after ``timeout_s``)."""
         from contiro_ros_common.probe import RosProbe
 
         started = time.monotonic()
+        self.bring_up(timeout_s=timeout_s)
         wanted = {topic for spec in self.graph.nodes for topic in spec.ready}
         probe = RosProbe('contiro_launcher_probe')
         try:
@@ -384,7 +462,7 @@ class GraphRunner:
                     return time.monotonic() - started
                 if time.monotonic() - started > timeout_s:
                     owners = [s.name for s in self.graph.nodes if set(s.ready) & set(missing)]
-                    raise TimeoutError(
+                    raise GraphNotUp(
                         f'graph not up after {timeout_s:.0f} s: no publisher on '
                         f'{sorted(missing)} (nodes {owners})'
                     )
@@ -393,8 +471,10 @@ class GraphRunner:
             probe.close()
 
     def stop(self) -> dict[str, int]:
-        """Stop safe-stop nodes (the servo bridge) first, then the rest in reverse order."""
+        """Stop safe-stop nodes (the servo bridge) first, then the rest in reverse order; the
+        managed safe-stop nodes are deactivated before any process is signalled."""
         self._stopping.set()
+        self._deactivate_safe_stop_nodes()
         order = [s.name for s in self.graph.nodes if s.safe_stop]
         order += [s.name for s in reversed(self.graph.nodes) if not s.safe_stop]
         codes = {name: self.processes[name].stop() for name in order if name in self.processes}
