@@ -17,6 +17,7 @@ from rclpy.qos import QoSProfile
 
 from contiro_ros_common.node_main import make_executor, spin_until_shutdown
 from contiro_ros_common.qos import qos_for_topic
+from contiro_ros_common.services import call_service
 
 
 @dataclass
@@ -100,22 +101,11 @@ class RosProbe:
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        client = self.node.create_client(SetParameters, f'/{node_name}/set_parameters')
-        try:
-            if not client.wait_for_service(timeout_sec=timeout_s):
-                raise TimeoutError(f'{node_name} offers no set_parameters service')
-            request = SetParameters.Request(
-                parameters=[Parameter(name, value=value).to_parameter_msg()]
-            )
-            future = client.call_async(request)
-            deadline = time.monotonic() + timeout_s
-            while not future.done() and time.monotonic() < deadline:
-                time.sleep(0.01)
-            if not future.done():
-                raise TimeoutError(f'set_parameters {name} on {node_name} timed out')
-            return future.result().results[0]
-        finally:
-            self.node.destroy_client(client)
+        request = SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]
+        )
+        service = f'/{node_name}/set_parameters'
+        return call_service(self.node, SetParameters, service, request, timeout_s).results[0]
 
     def close(self) -> None:
         # The context first: that ends the spin loop; then the executor and the node.
