@@ -3,7 +3,7 @@
 # and by the ROS-free core through contiro_model.rig.load_rig().
 # Units are in every key name (SI). Floats carry a dot so ROS loads them as doubles.
 # "paper" = the seed paper, Sec. 3.1; "assumed" = not given by the paper, chosen by us
-# (see docs/model.md for the reasoning); "facts" = shared/reference/hardware-facts.md.
+# (see docs/model.md for the reasoning); "facts" = docs/hardware.md.
 /**:
   ros__parameters:
     rig:

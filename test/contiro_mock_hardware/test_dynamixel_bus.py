@@ -1,5 +1,5 @@
 """Emulated MX-64 bus against the real, unmodified dynamixel_sdk client, plus codec vectors
-from /work/shared/reference/hardware-facts.md §1.4-1.5 and robustness properties."""
+from docs/hardware.md §1.4-1.5 and robustness properties."""
 
 from __future__ import annotations
 

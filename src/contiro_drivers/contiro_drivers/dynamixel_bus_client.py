@@ -1,7 +1,7 @@
 """Dynamixel MX-64 bus client over ``dynamixel_sdk`` (ROS-free; the bridge node's whole bus side).
 
 Everything goes through the SDK's ``PortHandler`` / ``PacketHandler`` / group classes; no packet
-is built by hand. Facts from /work/shared/reference/hardware-facts.md §1 (tables, packets, SDK
+is built by hand. Facts from docs/hardware.md §1 (tables, packets, SDK
 behaviour); units and signs from :mod:`contiro_drivers.dynamixel_units` (raw 2048 = 0 rad,
 CCW positive, torque via the linear torque constant). No paper equation is implemented here.
 
@@ -78,7 +78,7 @@ FloatArray = npt.NDArray[np.float64]
 
 COMM_PORT_ERROR: Final = -9999  # not an SDK code: pyserial raised (port gone, EIO, EOF)
 
-# 2.0 Hardware Error Status(70) bits (facts §1.3).
+# 2.0 Hardware Error Status(70) bits (docs/hardware.md §1.3).
 P2_HARDWARE_ERROR_BITS: Final[dict[int, str]] = {
     0x01: 'input_voltage',
     0x04: 'overheating',
@@ -86,8 +86,8 @@ P2_HARDWARE_ERROR_BITS: Final[dict[int, str]] = {
     0x10: 'electrical_shock',
     0x20: 'overload',
 }
-# 1.0 status error byte bits that are hardware alarms (facts §1.4); the others (angle limit,
-# range, checksum, instruction) are about the instruction, not the servo.
+# 1.0 status error byte bits that are hardware alarms (docs/hardware.md §1.4); the others
+# (angle limit, range, checksum, instruction) are about the instruction, not the servo.
 P1_HARDWARE_ERROR_BITS: Final[dict[int, str]] = {
     0x01: 'input_voltage',
     0x04: 'overheating',
@@ -167,7 +167,7 @@ class LatencyTimerInfo:
 
 def latency_timer_info(port_path: str, sysfs_root: str | Path = '/sys') -> LatencyTimerInfo:
     """Read ``/sys/bus/usb-serial/devices/<tty>/latency_timer`` when ``port_path`` resolves to
-    a ttyUSB device (FTDI default 16 ms; 1 ms recommended, facts / conventions §5); report
+    a ttyUSB device (FTDI default 16 ms; 1 ms recommended, docs/hardware.md §1.6); report
     'not applicable' for anything else (ptys, ttyACM CDC devices)."""
     device = os.path.realpath(port_path)
     name = os.path.basename(device)
@@ -258,8 +258,9 @@ class ServoReading:
     """Fresh present values of all servos (index order = the client's ``ids``), SI units.
 
     ``effort_nm``: 2.0 Present Current x torque constant; 1.0 Present Load x max torque (an
-    estimate the servo infers, facts §1.2). ``raw``: (position, velocity, current/load) as
-    signed integers per servo. ``stamp_s``: ``time.monotonic()`` when the last status arrived.
+    estimate the servo infers, docs/hardware.md §1.2). ``raw``: (position, velocity,
+    current/load) as signed integers per servo. ``stamp_s``: ``time.monotonic()`` when the last
+    status arrived.
     """
 
     ids: tuple[int, ...]
@@ -971,7 +972,7 @@ class DynamixelBusClient:
 
     def recover(self, ids: Iterable[int] | None = None) -> None:
         """Clear latched alarms. 2.0: reboot. 1.0: write Torque Limit(34) = Max Torque(14)
-        (a shutdown sets Torque Limit to 0; a non-zero write recovers, facts §1.2)."""
+        (a shutdown sets Torque Limit to 0; a non-zero write recovers, docs/hardware.md §1.2)."""
         targets = list(self.ids if ids is None else ids)
         if self.protocol == 2:
             self.reboot(targets)

@@ -2,7 +2,7 @@
 
 ROS-free, pure, vectorised: every conversion takes an array-like of any shape and returns a
 numpy array of the same shape (call ``.tolist()`` / ``float()`` for message fields). Facts from
-/work/shared/reference/hardware-facts.md sections 1.2 (Protocol 1.0 firmware, model 310) and
+docs/hardware.md §1.2 (Protocol 1.0 firmware, model 310) and
 1.3 (2.0 firmware, model 311).
 
 Conventions (both firmwares, chosen here and used by the whole driver layer):
@@ -113,7 +113,8 @@ P1_DIRECTION_BIT: Final = 0x400
 
 # 2.0 firmware (model 311)
 P2_VELOCITY_RPM_PER_UNIT: Final = 0.229
-P2_CURRENT_A_PER_UNIT: Final = 3.36e-3  # MX-64(2.0); 2.69 mA is the XM430 unit (facts 1.3)
+# MX-64(2.0); 2.69 mA is the XM430 unit (docs/hardware.md §1.3)
+P2_CURRENT_A_PER_UNIT: Final = 3.36e-3
 P2_CURRENT_LIMIT_MAX_RAW: Final = 1941
 P2_GOAL_POSITION_EXTENDED_MAX: Final = 1_048_575
 P2_VELOCITY_LIMIT_MAX_RAW: Final = 1023
@@ -123,7 +124,8 @@ PRESENT_BLOCK_LEN: Final = 10  # 2.0 firmware addr 126..135: current(2), velocit
 
 class ControlTableP1:
     """Control-table addresses (ADDR_*) and sizes in bytes (LEN_*), Protocol 1.0 firmware
-    (model 310, facts 1.2). Names shared with :class:`ControlTableP2` mean the same item."""
+    (model 310, docs/hardware.md §1.2). Names shared with :class:`ControlTableP2` mean the
+    same item."""
 
     MODEL_NUMBER: Final = MODEL_NUMBER_P1
     ADDR_MODEL_NUMBER: Final = 0
@@ -193,7 +195,7 @@ class ControlTableP1:
 
 class ControlTableP2:
     """Control-table addresses (ADDR_*) and sizes in bytes (LEN_*), 2.0 firmware (model 311,
-    facts 1.3)."""
+    docs/hardware.md §1.3)."""
 
     MODEL_NUMBER: Final = MODEL_NUMBER_P2
     ADDR_MODEL_NUMBER: Final = 0

@@ -2,7 +2,7 @@
 
 ROS-free. The module gives no completion signal over UART: it echoes ``A4 06 05 00`` when it
 takes the command ([RF] waits at most 2 s for that echo; the [RFpy] host class then sleeps 7 s),
-and no register can be read back (hardware-facts.md section 2). So a frame may be used once the
+and no register can be read back (docs/hardware.md §2). So a frame may be used once the
 stream shows that the module's own clock has run a full calibration window since it took the
 command:
 

@@ -1,6 +1,6 @@
 """Host-side codec for the GY-95T 9-axis attitude module (UART, 115200 8N1).
 
-ROS-free. Facts from /work/shared/reference/hardware-facts.md section 2 (no vendor datasheet
+ROS-free. Facts from docs/hardware.md §2 (no vendor datasheet
 exists; the facts are the agreement of several independent code bases).
 
 Output frame (module -> host)::

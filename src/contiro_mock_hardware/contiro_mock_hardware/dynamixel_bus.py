@@ -4,8 +4,8 @@ pty server that real ``dynamixel_sdk`` clients talk to.
 Layers (each usable alone):
 - :mod:`.dynamixel_codec`: packets, checksum/CRC, byte stuffing, stream parsers.
 - :class:`EmulatedServo`: one MX-64 control table (model 310 = Protocol 1.0 firmware, model 311
-  = 2.0 firmware, facts §1.2 / §1.3) with the servo's rules (access rights, ranges, EEPROM lock,
-  status return level, reg write/action, shutdown latching) and the physics interface
+  = 2.0 firmware, docs/hardware.md §1.2 / §1.3) with the servo's rules (access rights, ranges,
+  EEPROM lock, status return level, reg write/action, shutdown latching) and the physics interface
   (:meth:`EmulatedServo.set_measured`, :meth:`EmulatedServo.command`).
 - :class:`DynamixelBus`: N servos on one wire; turns instruction packets into status packets.
 - :class:`DynamixelBusEmulator`: serves a :class:`DynamixelBus` on a :class:`PtyDevice`, either
@@ -653,7 +653,7 @@ class EmulatedServo:
         self._revision += 1
         if self.is_p2:
             if old_mode is not None and self._get('operating_mode') != old_mode:
-                # changing the mode resets Goal PWM/Current (facts §1.3)
+                # changing the mode resets Goal PWM/Current (docs/hardware.md §1.3)
                 self._put('goal_pwm', self._get('pwm_limit'))
                 self._put('goal_current', self._get('current_limit'))
         elif 'torque_limit' in touched and self._get('torque_limit') > 0:

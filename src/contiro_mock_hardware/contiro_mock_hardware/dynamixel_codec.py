@@ -1,6 +1,6 @@
 """Dynamixel Protocol 1.0 / 2.0 packet codec (ROS-free, no control-table knowledge).
 
-Facts used (/work/shared/reference/hardware-facts.md):
+Facts used (docs/hardware.md):
 - §1.4 Protocol 1.0: ``FF FF ID LEN INST P.. CHK``, LEN = n_params + 2,
   CHK = ~(ID + LEN + INST + sum(P)) & 0xFF.
 - §1.5 Protocol 2.0: ``FF FF FD 00 ID LEN_L LEN_H INST P.. CRC_L CRC_H``, LEN = n_params + 3

@@ -1,6 +1,6 @@
 """Dynamixel MX-64 control tables and unit constants for the bus emulator (ROS-free).
 
-All figures come from /work/shared/reference/hardware-facts.md:
+All figures come from docs/hardware.md:
 - §1.2 Protocol 1.0 firmware (model 310) control table,
 - §1.3 2.0 firmware (model 311) control table,
 - §1.4 / §1.5 status error bits and error numbers.
@@ -15,7 +15,7 @@ Unit choices worth knowing (each from the facts file):
 - Protocol 1.0 Current(68) and Goal Torque(71): 4.5 mA/unit (Current is offset by 2048).
 - Protocol 1.0 Present Load(40): 0.1 % of max torque per unit, bit 10 = CW direction.
 - 2.0 Present/Goal Current: **3.36 mA/unit** for MX-64(2.0). The 2.69 mA figure that appears
-  in some code (DWB) is the XM430 unit, see the caveat in facts §1.3.
+  in some code (DWB) is the XM430 unit, see the caveat in docs/hardware.md §1.3.
 - 2.0 velocity: 0.229 rpm/unit (SDK's mx_64.model rounds to 0.0239691227 rad/s/unit; we use
   0.229 rpm exactly = 0.02398 rad/s/unit).
 """
@@ -40,7 +40,7 @@ P1_LOAD_UNIT_RATIO = 1e-3  # Present Load(40), Max Torque(14), Torque Limit(34):
 VOLTAGE_UNIT_V = 0.1
 TEMPERATURE_UNIT_C = 1.0
 RETURN_DELAY_UNIT_S = 2e-6
-# Stall figures at 12 V (facts §1.1), used only to turn a current into a load ratio.
+# Stall figures at 12 V (docs/hardware.md §1.1), used only to turn a current into a load ratio.
 STALL_TORQUE_NM_12V = 6.0
 STALL_CURRENT_A_12V = 4.1
 
@@ -61,7 +61,7 @@ class OperatingMode(IntEnum):
 
 
 class P1ErrorBit(IntEnum):
-    """Protocol 1.0 status error byte bits (facts §1.4)."""
+    """Protocol 1.0 status error byte bits (docs/hardware.md §1.4)."""
 
     INPUT_VOLTAGE = 0x01
     ANGLE_LIMIT = 0x02
@@ -73,7 +73,7 @@ class P1ErrorBit(IntEnum):
 
 
 class P2ErrorNumber(IntEnum):
-    """Protocol 2.0 status error numbers (bits 6..0, facts §1.5)."""
+    """Protocol 2.0 status error numbers (bits 6..0, docs/hardware.md §1.5)."""
 
     NONE = 0
     RESULT_FAIL = 1
@@ -89,7 +89,7 @@ P2_ERRBIT_ALERT = 0x80
 
 
 class HardwareErrorBit(IntEnum):
-    """2.0 Hardware Error Status(70) bits (facts §1.3)."""
+    """2.0 Hardware Error Status(70) bits (docs/hardware.md §1.3)."""
 
     INPUT_VOLTAGE = 0x01
     OVERHEATING = 0x04
@@ -110,7 +110,7 @@ HARDWARE_ERROR_KINDS: dict[str, tuple[int, int]] = {
 
 
 class Instruction(IntEnum):
-    """Instruction codes (facts §1.4, §1.5)."""
+    """Instruction codes (docs/hardware.md §1.4, §1.5)."""
 
     PING = 0x01
     READ = 0x02
@@ -162,7 +162,7 @@ def _ro(
     return ControlItem(name, address, size, False, default, signed=signed)
 
 
-# Protocol 1.0 firmware, model 310 (facts §1.2). EEPROM = addresses < 24.
+# Protocol 1.0 firmware, model 310 (docs/hardware.md §1.2). EEPROM = addresses < 24.
 P1_ITEMS: tuple[ControlItem, ...] = (
     _ro('model_number', 0, 2, MODEL_MX64_P1),
     _ro('firmware_version', 2, 1, 41),
@@ -224,7 +224,7 @@ def _indirect_items() -> tuple[ControlItem, ...]:
     return tuple(items)
 
 
-# 2.0 firmware, model 311 (facts §1.3). EEPROM = addresses < 64.
+# 2.0 firmware, model 311 (docs/hardware.md §1.3). EEPROM = addresses < 64.
 P2_ITEMS: tuple[ControlItem, ...] = (
     _ro('model_number', 0, 2, MODEL_MX64_P2),
     _ro('model_information', 2, 4, 0),

@@ -5,7 +5,7 @@ The emulator is a pure byte producer/consumer: ``feed(host_bytes)`` takes what t
 the periodic data frames that fell due up to ``now_s``). ``EmulatorBinding`` (in
 ``sensor_board_emulator``) glues it to a pseudo-terminal.
 
-Wire format (shared/reference/hardware-facts.md section 2; docs/serial_protocols.md):
+Wire format (docs/hardware.md §2; docs/serial_protocols.md):
 
 * data frame ``A4 03 <start_reg> <n> <n register bytes> <SUM>``, SUM = sum of all preceding bytes
   mod 256. Continuous output always starts at reg 0x08: the 32-byte form covers regs 0x08-0x22
@@ -22,7 +22,8 @@ Wire format (shared/reference/hardware-facts.md section 2; docs/serial_protocols
   ``start_reg .. start_reg+n-1`` (``start_reg + n <= 0x2C``). A query is answered in continuous
   mode too.
 
-Scaling of the raw little-endian int16 values (facts section 2.4), idx = range index in reg 0x07:
+Scaling of the raw little-endian int16 values (docs/hardware.md §2.4), idx = range index in
+reg 0x07:
 accel g = v * 2^(idx+1) / 32768; gyro deg/s = v * (500/65536) * 2^idx; Euler deg = v/100;
 temperature degC = v/100; quaternion = v/10000; magnetometer gauss = v * 2^(idx+1) / 32768
 (the magnetometer unit is UNCONFIRMED, gauss is our assumption). Values saturate at int16.
@@ -72,7 +73,7 @@ INT16_MAX = 32767
 
 
 def checksum8(data: bytes) -> int:
-    """GY-95T checksum: sum of the bytes mod 256 (facts section 2.3)."""
+    """GY-95T checksum: sum of the bytes mod 256 (docs/hardware.md §2.3)."""
     return sum(data) & 0xFF
 
 
@@ -244,7 +245,7 @@ class ImuPhysicalState:
 @dataclass(frozen=True)
 class Gy95tConfig:
     """The module settings that survive a power cycle once saved (regs 0x02, 0x03, 0x07) plus the
-    frame form. The factory defaults are UNCONFIRMED (facts section 2.4); ours: 100 Hz,
+    frame form. The factory defaults are UNCONFIRMED (docs/hardware.md §2.4); ours: 100 Hz,
     continuous, reg 0x07 = 0x8F (horizontal, +-16 g, +-2000 deg/s, mag idx 0, as the [MH] parser
     assumes), 40-byte frames.
     """

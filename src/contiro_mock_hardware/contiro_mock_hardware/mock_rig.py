@@ -62,7 +62,7 @@ SENSOR_DEVICES = ('gy95t', 'sonar', 'encoders')
 DEFAULT_LINE_BAUD = 115_200
 MAX_STALL_S = 600.0  # longest ``stall`` a command may ask for [s]
 
-# Dynamixel 2.0 Hardware Error Status bits (facts §1.3) -> emulator alarm kinds.
+# Dynamixel 2.0 Hardware Error Status bits (docs/hardware.md §1.3) -> emulator alarm kinds.
 _ALARM_KINDS = {0x01: 'input_voltage', 0x04: 'overheating', 0x20: 'overload'}
 
 

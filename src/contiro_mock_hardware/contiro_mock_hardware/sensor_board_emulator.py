@@ -103,7 +103,7 @@ def set_period_payload(period_ms: int) -> bytes:
 
 
 def speed_of_sound_m_s(air_temperature_degc: float) -> float:
-    """c = 331.3 + 0.606 T [m/s] (facts section 3)."""
+    """c = 331.3 + 0.606 T [m/s] (docs/hardware.md §3)."""
     return 331.3 + 0.606 * air_temperature_degc
 
 
