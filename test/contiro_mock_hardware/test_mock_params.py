@@ -79,8 +79,12 @@ def _camera_points(node: Any) -> np.ndarray:
         node.pub_camera = real
     return np.array(
         [
-            np.array([m.point.x, m.point.y, m.point.z]) - truth[m.header.frame_id]
+            np.array(
+                [m.transform.translation.x, m.transform.translation.y, m.transform.translation.z]
+            )
+            - truth[m.child_frame_id]
             for m in capture.messages
+            if m.header.frame_id == 'world'
         ]
     )
 
