@@ -36,7 +36,7 @@ import numpy as np
 
 from contiro_drivers.dynamixel_bus_client import (
     ControlMode,
-    DynamixelBusClient,
+    bus_client,
     wire_bytes_per_cycle,
 )
 from contiro_mock_hardware.dynamixel_bus import DynamixelBus, DynamixelBusEmulator
@@ -56,7 +56,7 @@ def run(model: int, mode: ControlMode, cycles: int) -> dict[str, float]:
         emulator = DynamixelBusEmulator(
             bus, PtyDevice('dynamixel', directory), simulate_wire_time=True
         ).start()
-        client = DynamixelBusClient(str(emulator.link_path), BAUD, protocol, IDS)
+        client = bus_client(str(emulator.link_path), BAUD, protocol, IDS)
         try:
             client.connect()
             client.configure_mode(mode)

@@ -42,7 +42,7 @@ from contiro_control.controller_node import (
 )
 from contiro_drivers import dynamixel_units as du
 from contiro_drivers.dynamixel_bridge_node import DynamixelBridgeNode
-from contiro_drivers.dynamixel_bus_client import ControlMode, DynamixelBusClient
+from contiro_drivers.dynamixel_bus_client import ControlMode, bus_client
 from contiro_model.dynamics import NominalDynamics
 from contiro_model.rig import load_rig
 
@@ -838,7 +838,7 @@ class BridgeCheck:
     def __init__(self, actuation: str, protocol: int, torque_limit_nm: float) -> None:
         self.mode = ControlMode(actuation)
         self.torque_limit_nm = torque_limit_nm
-        self.client = DynamixelBusClient(
+        self.client = bus_client(
             '/dev/null', 1_000_000, protocol, RIG.servo_ids, torque_limit_nm=torque_limit_nm
         )
 

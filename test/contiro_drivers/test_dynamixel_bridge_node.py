@@ -26,7 +26,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 from std_srvs.srv import SetBool, Trigger
 
-from contiro_drivers.dynamixel_bus_client import DynamixelBusClient
+from contiro_drivers.dynamixel_bus_client import bus_client
 from contiro_mock_hardware.plant import PlantConfig
 from contiro_model import cables
 from contiro_model.rig import load_rig
@@ -382,7 +382,7 @@ def _scenario(graph: Graph, launcher: Any, tmp_path: Path, model: int) -> None:
     bridge.signal(signal.SIGINT)
     assert bridge.wait(15.0) == 0, bridge.output()
     graph.stream(None)
-    client = DynamixelBusClient(str(port), 1_000_000, protocol, RIG.servo_ids)
+    client = bus_client(str(port), 1_000_000, protocol, RIG.servo_ids)
     client.connect()
     try:
         assert client.read_torque_enabled() == {i: False for i in RIG.servo_ids}
@@ -492,7 +492,7 @@ def test_hold_safe_state_keeps_the_pose(launcher: Any, probe: Any, tmp_path: Pat
         assert wait_until(lambda: graph.value('output') == 'hold (timeout)', 5.0)
         bridge.signal(signal.SIGINT)
         assert bridge.wait(15.0) == 0, bridge.output()
-        client = DynamixelBusClient(str(port), 1_000_000, 2, RIG.servo_ids)
+        client = bus_client(str(port), 1_000_000, 2, RIG.servo_ids)
         client.connect()
         try:
             assert client.read_torque_enabled() == {i: True for i in RIG.servo_ids}

@@ -20,6 +20,7 @@ from contiro_drivers.dynamixel_bus_client import (
     DynamixelBusClient,
     ErrorBudget,
     ServoMissingError,
+    bus_client,
     describe_hardware_error,
     latency_timer_info,
     wire_bytes_per_cycle,
@@ -44,7 +45,7 @@ class Rig:
 
     def client(self, ids: tuple[int, ...] = IDS, protocol: int | None = None) -> DynamixelBusClient:
         # SDK packet timeout (16 ms latency assumption): the emulator shares this process
-        return DynamixelBusClient(self.path, 1_000_000, protocol or self.protocol, ids)
+        return bus_client(self.path, 1_000_000, protocol or self.protocol, ids)
 
 
 @pytest.fixture(params=[311, 310], ids=['mx64-2.0', 'mx64-1.0'])
@@ -81,7 +82,7 @@ def test_a_missing_id_is_reported_by_name_as_a_connection_failure(rig: Rig) -> N
 
 def test_model_must_match_the_protocol(rig: Rig, client: DynamixelBusClient) -> None:
     other = 1 if rig.protocol == 2 else 2
-    wrong = DynamixelBusClient(rig.path, 1_000_000, other, IDS)
+    wrong = bus_client(rig.path, 1_000_000, other, IDS)
     with pytest.raises(BusSetupError, match='311' if other == 1 else 'expected MX-64 model 311'):
         wrong.check_models({i: rig.model for i in IDS})
     client.check_models({i: rig.model for i in IDS})  # the right pair passes
@@ -151,7 +152,7 @@ def test_sync_write_of_torque_reaches_every_servo(rig: Rig, client: DynamixelBus
 
 
 def test_torque_commands_saturate_at_the_limit(rig: Rig) -> None:
-    c = DynamixelBusClient(rig.path, 1_000_000, rig.protocol, IDS, torque_limit_nm=2.0)
+    c = bus_client(rig.path, 1_000_000, rig.protocol, IDS, torque_limit_nm=2.0)
     raw = c.torque_to_raw([5.0, -5.0, 2.0, 0.0])
     if rig.protocol == 2:
         limit = round(2.0 / KT / du.P2_CURRENT_A_PER_UNIT)
@@ -252,11 +253,23 @@ def test_wire_bytes_from_the_packet_formats() -> None:
 
 def test_constructor_validates() -> None:
     with pytest.raises(ValueError, match='protocol'):
-        DynamixelBusClient('/dev/null', 1_000_000, 3, IDS)
+        bus_client('/dev/null', 1_000_000, 3, IDS)
     with pytest.raises(ValueError, match='distinct'):
-        DynamixelBusClient('/dev/null', 1_000_000, 2, (1, 1))
+        bus_client('/dev/null', 1_000_000, 2, (1, 1))
     with pytest.raises(ValueError, match='0..252'):
-        DynamixelBusClient('/dev/null', 1_000_000, 2, (1, 253))
+        bus_client('/dev/null', 1_000_000, 2, (1, 253))
+
+
+def test_the_protocol_picks_the_client_class_once() -> None:
+    from contiro_drivers.dynamixel_bus_client import Protocol1BusClient, Protocol2BusClient
+
+    one, two = (bus_client('/dev/null', 1_000_000, p, (1, 253 if p == 1 else 252)) for p in (1, 2))
+    assert type(one) is Protocol1BusClient and type(two) is Protocol2BusClient
+    assert (one.protocol, one.expected_model, one.table) == (1, 310, du.ControlTableP1)
+    assert (two.protocol, two.expected_model, two.table) == (2, 311, du.ControlTableP2)
+    assert one.packets.getProtocolVersion() == 1.0 and two.packets.getProtocolVersion() == 2.0
+    with pytest.raises(TypeError, match='one protocol'):
+        DynamixelBusClient('/dev/null', 1_000_000, IDS)
 
 
 @settings(max_examples=200, deadline=None)
@@ -265,7 +278,7 @@ def test_constructor_validates() -> None:
     torque=st.lists(st.floats(-6.0, 6.0, allow_nan=False), min_size=4, max_size=4),
 )
 def test_torque_raw_round_trip_within_half_a_unit(protocol: int, torque: list[float]) -> None:
-    c = DynamixelBusClient('/dev/null', 1_000_000, protocol, IDS)
+    c = bus_client('/dev/null', 1_000_000, protocol, IDS)
     raw = c.torque_to_raw(torque)
     if protocol == 2:
         back = np.array(raw) * du.P2_CURRENT_A_PER_UNIT * KT
@@ -318,9 +331,7 @@ def test_the_per_cycle_2_0_decode_equals_the_unit_functions_bit_for_bit(
     numpy conversions (the oracle): equal to the last bit, extremes of each field included."""
     import struct
 
-    client = DynamixelBusClient(
-        '/dev/null', 1_000_000, 2, (1, 2, 3, 4), torque_constant_nm_per_a=kt
-    )
+    client = bus_client('/dev/null', 1_000_000, 2, (1, 2, 3, 4), torque_constant_nm_per_a=kt)
     blocks = [struct.pack('<hii', c, v, p) for c, v, p in values]
     reading = client._decode(blocks, 1.5)
     arr = np.frombuffer(b''.join(blocks), dtype=np.uint8).reshape(4, -1)

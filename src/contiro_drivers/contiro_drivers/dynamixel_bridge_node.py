@@ -107,9 +107,9 @@ from contiro_drivers.dynamixel_bus_client import (
     BusError,
     BusSetupError,
     ControlMode,
-    DynamixelBusClient,
     ErrorBudget,
     ServoReading,
+    bus_client,
     describe_hardware_error,
 )
 from contiro_drivers.ros_serial_driver import AUTOSTART_SPEC, set_stamp
@@ -245,7 +245,7 @@ class DynamixelBridgeNode(LifecycleNode):
         if len(ids) != len(SERVO_JOINTS):
             raise StartupError(f'rig.servo_ids must list {len(SERVO_JOINTS)} ids, got {ids}')
         latency = float(p['latency_timer_ms'])
-        self.client = DynamixelBusClient(
+        self.client = bus_client(
             str(p['port']),
             int(p['baud']),
             int(p['protocol']),
@@ -952,11 +952,7 @@ class DynamixelBridgeNode(LifecycleNode):
             for dxl_id, bits in errors.items():
                 self.diag.set_value(f'hardware_error_{dxl_id}', f'0x{bits:02x}')
             response.success = True
-            response.message = (
-                'rebooted all servos'
-                if self.client.protocol == 2
-                else 'Protocol 1.0 has no reboot: Torque Limit restored on all servos'
-            )
+            response.message = self.client.reboot_description
             if self._fault:
                 response.message += '; fault still latched: call ~/reset_fault'
         return response

@@ -5,6 +5,10 @@ is built by hand. Facts from docs/hardware.md §1 (tables, packets, SDK
 behaviour); units and signs from :mod:`contiro_drivers.dynamixel_units` (raw 2048 = 0 rad,
 CCW positive, torque via the linear torque constant). No paper equation is implemented here.
 
+One class per protocol, as the SDK has one packet handler per protocol: :class:`DynamixelBusClient`
+holds what both share, :class:`Protocol1BusClient` (model 310) and :class:`Protocol2BusClient`
+(model 311) what differs, and :func:`bus_client` picks one from the configured protocol, once.
+
 Per control cycle the bridge makes exactly two bus transactions:
 
 * one Sync Write of Goal Current(102) (2.0, current mode) / Goal Torque(71) (1.0, torque control
@@ -65,9 +69,12 @@ __all__ = [
     'DynamixelBusClient',
     'ErrorBudget',
     'LatencyTimerInfo',
+    'Protocol1BusClient',
+    'Protocol2BusClient',
     'ReadResult',
     'ServoReading',
     'TimedPortHandler',
+    'bus_client',
     'describe_hardware_error',
     'latency_timer_info',
     'p1_goal_torque_block',
@@ -368,19 +375,31 @@ def wire_bytes_per_cycle(protocol: int, n_servos: int, mode: ControlMode) -> int
 class DynamixelBusClient:
     """One MX-64 bus: set-up checks, modes, torque, per-cycle write/read, faults, recovery.
 
-    ``protocol`` 1 (model 310, Protocol 1.0 firmware) or 2 (model 311, 2.0 firmware). All
-    methods are synchronous and not thread-safe: the caller serialises them (the bridge holds a
-    lock). ``latency_timer_ms``: packet-timeout latency (None: the ttyUSB's sysfs value, or the
-    SDK's 16 ms when there is none, e.g. a pty). ``retries``: extra attempts of a single-servo
-    transaction (ping, register read/write, torque) whose status timed out or was corrupt; the
-    per-cycle sync write / read are never retried.
+    What both protocols share; :class:`Protocol1BusClient` (model 310, Protocol 1.0 firmware)
+    and :class:`Protocol2BusClient` (model 311, 2.0 firmware) hold what differs, as the SDK
+    has one packet handler per protocol. :func:`bus_client` picks one from a protocol number,
+    once. All methods are synchronous and not thread-safe: the caller serialises them (the
+    bridge holds a lock). ``latency_timer_ms``: packet-timeout latency (None: the ttyUSB's
+    sysfs value, or the SDK's 16 ms when there is none, e.g. a pty). ``retries``: extra
+    attempts of a single-servo transaction (ping, register read/write, torque) whose status
+    timed out or was corrupt; the per-cycle sync write / read are never retried.
     """
+
+    #: Protocol major version, highest servo ID, the MX-64's model number on this firmware and
+    #: its control table (set by each subclass).
+    protocol: int
+    max_id: int
+    expected_model: int
+    table: type[du.ControlTableP1] | type[du.ControlTableP2]
+    #: How :meth:`reboot` clears an alarm on this firmware (for messages).
+    reboot_description: str
+    #: Bytes of one servo's answer to the per-cycle read.
+    _present_len: int
 
     def __init__(
         self,
         port_path: str,
         baud: int,
-        protocol: int,
         ids: Sequence[int],
         *,
         torque_constant_nm_per_a: float = du.TORQUE_CONSTANT_NM_PER_A,
@@ -390,15 +409,16 @@ class DynamixelBusClient:
         retries: int = 2,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        if protocol not in (1, 2):
-            raise ValueError(f'protocol must be 1 or 2, got {protocol}')
+        if not hasattr(type(self), 'protocol'):
+            raise TypeError('a bus client speaks one protocol: use bus_client() or a subclass')
         ids_t = tuple(int(i) for i in ids)
         if not ids_t or len(set(ids_t)) != len(ids_t):
             raise ValueError(f'ids must be non-empty and distinct, got {list(ids)}')
-        max_id = 253 if protocol == 1 else 252
-        bad = [i for i in ids_t if not 0 <= i <= max_id]
+        bad = [i for i in ids_t if not 0 <= i <= self.max_id]
         if bad:
-            raise ValueError(f'servo ids must be in 0..{max_id} for protocol {protocol}: {bad}')
+            raise ValueError(
+                f'servo ids must be in 0..{self.max_id} for protocol {self.protocol}: {bad}'
+            )
         if not math.isfinite(torque_limit_nm) or torque_limit_nm <= 0.0:
             raise ValueError(f'torque_limit_nm must be finite and > 0, got {torque_limit_nm}')
         if not math.isfinite(max_torque_nm) or max_torque_nm <= 0.0:
@@ -406,15 +426,10 @@ class DynamixelBusClient:
         du.torque_nm_to_current_a(0.0, torque_constant_nm_per_a)  # validates k_t
         self.port_path = port_path
         self.baud = int(baud)
-        self.protocol = protocol
         self.ids = ids_t
         self.torque_constant_nm_per_a = float(torque_constant_nm_per_a)
         self.torque_limit_nm = float(torque_limit_nm)
         self.max_torque_nm = float(max_torque_nm)
-        self.table: type[du.ControlTableP1] | type[du.ControlTableP2] = (
-            du.ControlTableP2 if protocol == 2 else du.ControlTableP1
-        )
-        self.expected_model = du.MODEL_NUMBER_P2 if protocol == 2 else du.MODEL_NUMBER_P1
         self._latency_override = latency_timer_ms
         if retries < 0:
             raise ValueError(f'retries must be >= 0, got {retries}')
@@ -422,16 +437,14 @@ class DynamixelBusClient:
         self.retried = 0  # single-servo transactions repeated after a timeout / corrupt status
         self._clock = clock
         self.port: Any = None
-        self.packets: Any = sdk.PacketHandler(1.0 if protocol == 1 else 2.0)
+        self.packets: Any = sdk.PacketHandler(float(self.protocol))
         self.mode: ControlMode | None = None
         self.latency = LatencyTimerInfo(port_path, None, 'not checked')
-        self.goal_current_limit_raw = du.P2_CURRENT_LIMIT_MAX_RAW
         self.read_errors = 0
         self.write_errors = 0
         #: When the last torque-off Sync Write left (``clock``), None before the first.
         self.last_torque_off_sent_s: float | None = None
-        self._sync_read: Any = None
-        self._bulk_read: Any = None
+        self._read_group: Any = None
         self._write_groups: dict[tuple[int, int], Any] = {}  # (address, length) -> group
 
     # ------------------------------------------------------------------ port
@@ -471,23 +484,8 @@ class DynamixelBusClient:
                 port.closePort()
 
     def _make_groups(self) -> None:
-        if self.protocol == 2:
-            group = sdk.GroupSyncRead(
-                self.port,
-                self.packets,
-                du.ControlTableP2.ADDR_PRESENT_BLOCK,
-                du.ControlTableP2.LEN_PRESENT_BLOCK,
-            )
-            for dxl_id in self.ids:
-                group.addParam(dxl_id)
-            group.makeParam()
-            self._sync_read = group
-        else:
-            bulk = sdk.GroupBulkRead(self.port, self.packets)
-            for dxl_id in self.ids:
-                bulk.addParam(dxl_id, P1_PRESENT_ADDR, P1_PRESENT_LEN)
-            bulk.makeParam()
-            self._bulk_read = bulk
+        """Build the per-cycle read group on the open port."""
+        raise NotImplementedError
 
     def _sdk(self, call: Callable[..., Any], *args: Any) -> tuple[Any, str]:
         """Run one SDK call; returns (its result, '' or a port-error message). Never raises."""
@@ -522,20 +520,8 @@ class DynamixelBusClient:
         return ''
 
     def _error_text(self, error: int) -> str:
-        if self.protocol == 2:
-            parts = []
-            if error & P2_ALERT_BIT:
-                parts.append('alert (hardware error)')
-            number = error & 0x7F
-            if number:
-                parts.append(P2_ERROR_NUMBERS.get(number, f'error {number}'))
-            return ', '.join(parts)
-        names = [
-            n
-            for b, n in {**P1_HARDWARE_ERROR_BITS, **P1_INSTRUCTION_ERROR_BITS}.items()
-            if error & b
-        ]
-        return ', '.join(names)
+        """The status error byte in words."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ single-servo access
     def read_register(self, dxl_id: int, address: int, length: int) -> tuple[int, int]:
@@ -572,9 +558,8 @@ class DynamixelBusClient:
         return int(error)
 
     def _instruction_error(self, error: int) -> bool:
-        if self.protocol == 2:
-            return (error & 0x7F) != 0
-        return any(error & b for b in P1_INSTRUCTION_ERROR_BITS if b != 0x02)
+        """Whether a status error byte says the instruction was refused."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ set-up checks
     def ping_all(self) -> dict[int, int]:
@@ -605,16 +590,15 @@ class DynamixelBusClient:
         wrong = {i: m for i, m in models.items() if m != self.expected_model}
         if not wrong:
             return
-        hint = ''
-        if self.protocol == 1 and du.MODEL_NUMBER_P2 in wrong.values():
-            hint = (
-                ' (model 311 is the 2.0 firmware; with Protocol Type 1 it keeps the 2.0 table,'
-                ' which this driver does not drive over Protocol 1.0: use protocol 2)'
-            )
+        hint = self._model_hint(wrong)
         raise BusSetupError(
             f'servo model(s) {wrong} on {self.port_path} do not match protocol '
             f'{self.protocol}.0 (expected MX-64 model {self.expected_model}){hint}'
         )
+
+    def _model_hint(self, wrong: dict[int, int]) -> str:
+        """What to tell a user whose servos have the ``wrong`` models ('' = nothing)."""
+        return ''
 
     def read_return_delay_times(self) -> dict[int, int]:
         """Return Delay Time raw (2 us/unit) per servo; rig practice is 0 (default 250)."""
@@ -685,47 +669,13 @@ class DynamixelBusClient:
         }
 
     def configure_mode(self, mode: ControlMode) -> None:
-        """Torque off, then select the operating mode on every servo.
-
-        2.0: Operating Mode(11) = 0 (current) or 3 (position), written only when different (it
-        is EEPROM); Current Limit(38) is read and bounds the goal current. 1.0: Torque Ctrl Mode
-        Enable(70) = 1 (torque) or 0 (position, joint mode: the angle limits must not select
-        wheel or multi-turn mode); a zero Torque Limit(34) left by an alarm is not touched here
-        (see :meth:`recover`).
-        """
+        """Torque off, then select the operating mode on every servo (per firmware)."""
         self.set_torque(False)
-        if self.protocol == 2:
-            t2 = du.ControlTableP2
-            wanted = (
-                t2.OPERATING_MODE_CURRENT
-                if mode is ControlMode.TORQUE
-                else t2.OPERATING_MODE_POSITION
-            )
-            limits = []
-            for dxl_id in self.ids:
-                current, _ = self.read_register(dxl_id, t2.ADDR_OPERATING_MODE, 1)
-                if current != wanted:
-                    self.write_register(dxl_id, t2.ADDR_OPERATING_MODE, 1, wanted)
-                limits.append(self.read_register(dxl_id, t2.ADDR_CURRENT_LIMIT, 2)[0])
-            self.goal_current_limit_raw = min(*limits, du.P2_CURRENT_LIMIT_MAX_RAW)
-        else:
-            t1 = du.ControlTableP1
-            for dxl_id in self.ids:
-                if mode is ControlMode.POSITION:
-                    cw, _ = self.read_register(dxl_id, t1.ADDR_CW_ANGLE_LIMIT, 2)
-                    ccw, _ = self.read_register(dxl_id, t1.ADDR_CCW_ANGLE_LIMIT, 2)
-                    if (cw, ccw) in ((0, 0), (4095, 4095)):
-                        raise BusSetupError(
-                            f'servo {dxl_id}: CW/CCW Angle Limit = {cw}/{ccw} selects wheel or '
-                            'multi-turn mode; position mode needs joint mode'
-                        )
-                self.write_register(
-                    dxl_id,
-                    t1.ADDR_TORQUE_CTRL_MODE_ENABLE,
-                    1,
-                    P1_TORQUE_CTRL_MODE_TORQUE if mode is ControlMode.TORQUE else 0,
-                )
+        self._select_mode(mode)
         self.mode = mode
+
+    def _select_mode(self, mode: ControlMode) -> None:
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ per-cycle write
     def torque_to_raw(self, torque_nm: npt.ArrayLike) -> list[int]:
@@ -740,16 +690,10 @@ class DynamixelBusClient:
         if not np.all(np.isfinite(t)):
             raise ValueError(f'torque commands must be finite, got {t.tolist()}')
         t = np.clip(t, -self.torque_limit_nm, self.torque_limit_nm)
-        if self.protocol == 2:
-            raw = du.p2_torque_nm_to_goal_current_raw(
-                t,
-                self.torque_constant_nm_per_a,
-                limit_raw=self.goal_current_limit_raw,
-                clip=True,
-            )
-        else:
-            raw = du.p1_torque_nm_to_goal_torque_raw(t, self.torque_constant_nm_per_a, clip=True)
-        return [int(v) for v in raw]
+        return [int(v) for v in self._torque_raw(t)]
+
+    def _torque_raw(self, torque_nm: FloatArray) -> npt.NDArray[np.int64]:
+        raise NotImplementedError
 
     def position_to_raw(self, position_rad: npt.ArrayLike) -> list[int]:
         """Shaft angles (rad) -> Goal Position raw (0..4095 around raw 2048 = 0 rad).
@@ -758,11 +702,10 @@ class DynamixelBusClient:
         q = np.asarray(position_rad, dtype=np.float64).reshape(-1)
         if q.shape != (len(self.ids),):
             raise ValueError(f'need {len(self.ids)} positions, got {q.shape[0]}')
-        if self.protocol == 2:
-            raw = du.p2_rad_to_goal_position_raw(q)
-        else:
-            raw = du.p1_rad_to_goal_position_raw(q)
-        return [int(v) for v in raw]
+        return [int(v) for v in self._position_raw(q)]
+
+    def _position_raw(self, position_rad: FloatArray) -> npt.NDArray[np.int64]:
+        raise NotImplementedError
 
     def _sync_write(self, address: int, length: int, words: Sequence[int]) -> str:
         # One group per (port, address, length), its parameters changed in place each cycle
@@ -788,27 +731,13 @@ class DynamixelBusClient:
 
     def write_goal_torque(self, torque_nm: npt.ArrayLike) -> str:
         """One Sync Write of the torque command (see :meth:`torque_to_raw`); '' or the error."""
-        raw = self.torque_to_raw(torque_nm)
-        if self.protocol == 2:
-            words = [v & 0xFFFF for v in raw]  # two's complement (|raw| <= the current limit)
-            return self._sync_write(
-                du.ControlTableP2.ADDR_GOAL_CURRENT, du.ControlTableP2.LEN_GOAL_CURRENT, words
-            )
-        return self._sync_write(
-            du.ControlTableP1.ADDR_GOAL_TORQUE, du.ControlTableP1.LEN_GOAL_TORQUE, raw
-        )
+        raise NotImplementedError
 
     def write_goal_position(self, position_rad: npt.ArrayLike) -> str:
         """One Sync Write of Goal Position (see :meth:`position_to_raw`); '' or the error."""
-        raw = self.position_to_raw(position_rad)
-        if self.protocol == 2:
-            words = raw  # 0..4095: the unsigned word is the value
-            return self._sync_write(
-                du.ControlTableP2.ADDR_GOAL_POSITION, du.ControlTableP2.LEN_GOAL_POSITION, words
-            )
-        return self._sync_write(
-            du.ControlTableP1.ADDR_GOAL_POSITION, du.ControlTableP1.LEN_GOAL_POSITION, raw
-        )
+        raw = self.position_to_raw(position_rad)  # 0..4095: the unsigned word is the value
+        t = self.table
+        return self._sync_write(t.ADDR_GOAL_POSITION, t.LEN_GOAL_POSITION, raw)
 
     # ------------------------------------------------------------------ per-cycle read
     def read_present(self) -> ReadResult:
@@ -818,14 +747,8 @@ class DynamixelBusClient:
         ``reading`` is None if any servo's status is missing or corrupt."""
         if self.port is None:
             return ReadResult(None, 'port not open')
-        if self.protocol == 2:
-            out, port_error = self._sdk(lambda _port: self._sync_read.txPacket())
-            length = du.ControlTableP2.LEN_PRESENT_BLOCK
-        else:
-            bulk = self._bulk_read
-            n = len(self.ids)
-            out, port_error = self._sdk(self.packets.bulkReadTx, bulk.param, 3 * n)
-            length = P1_PRESENT_LEN
+        out, port_error = self._send_read_request()
+        length = self._present_len
         if port_error:
             self.read_errors += 1
             return ReadResult(None, port_error)
@@ -846,23 +769,30 @@ class DynamixelBusClient:
                 text = self._result_text(result) if result != sdk.COMM_SUCCESS else 'short data'
                 self.drain()
                 return ReadResult(None, f'servo {dxl_id}: {text}', alarms)
-            if self.protocol == 2:
-                if error & P2_ALERT_BIT:
-                    alerts.append(dxl_id)
-            else:
-                bits = int(error) & sum(P1_HARDWARE_ERROR_BITS)
-                if bits:
-                    alarms[dxl_id] = bits
+            if error & self._alert_bits:
+                alerts.append(dxl_id)
+            elif error & self._alarm_bits:
+                alarms[dxl_id] = int(error) & self._alarm_bits
             blocks.append(bytes(data))
         stamp = self._clock()
         for dxl_id in alerts:  # after the read: the status packets must all be consumed first
             try:
-                alarms[dxl_id] = self.read_register(
-                    dxl_id, du.ControlTableP2.ADDR_HARDWARE_ERROR_STATUS, 1
-                )[0]
+                alarms[dxl_id] = self._read_alarm_bits(dxl_id)
             except BusError:
                 alarms[dxl_id] = P2_ALERT_BIT  # alert seen, details unreadable
         return ReadResult(self._decode(blocks, stamp), '', alarms)
+
+    #: Status error bits that carry alarms themselves (1.0) or point to them (the 2.0 alert).
+    _alarm_bits: int = 0
+    _alert_bits: int = 0
+
+    def _send_read_request(self) -> tuple[Any, str]:
+        """Send the per-cycle read's request; (the SDK's result, '' or a port error)."""
+        raise NotImplementedError
+
+    def _read_alarm_bits(self, dxl_id: int) -> int:
+        """The servo's hardware alarm bits (0 = healthy)."""
+        raise NotImplementedError
 
     def drain(self, quiet_s: float = 0.003, max_s: float = 0.03) -> int:
         """Discard input until the line has been quiet for ``quiet_s`` (at most ``max_s``);
@@ -887,48 +817,13 @@ class DynamixelBusClient:
             return dropped
 
     def _decode(self, blocks: Sequence[bytes], stamp_s: float) -> ServoReading:
-        if self.protocol == 2:
-            # Per cycle: struct and float arithmetic on 4 servos (numpy's per-call overhead was
-            # most of the cost); the same formulas as du.p2_*_raw_to_* (tested bit for bit).
-            unpack = _P2_PRESENT.unpack
-            values = [unpack(b) for b in blocks]  # (current, velocity, position), signed
-            zero, rad = du.POSITION_ZERO_RAW, du.POSITION_RAD_PER_UNIT
-            kt_a = du.P2_CURRENT_A_PER_UNIT
-            kt = self.torque_constant_nm_per_a
-            pos = np.array([float(p - zero) * rad for _c, _v, p in values])
-            vel = np.array([float(v) * _P2_RAD_S_PER_UNIT for _c, v, _p in values])
-            eff = np.array([float(c) * kt_a * kt for c, _v, _p in values])
-            raw = tuple((p, v, c) for c, v, p in values)
-        else:
-            words = np.array(
-                [[int.from_bytes(b[k : k + 2], 'little') for k in (0, 2, 4)] for b in blocks],
-                dtype=np.int64,
-            )
-            pos = du.p1_position_raw_to_rad(words[:, 0])
-            vel = du.p1_speed_raw_to_rad_s(words[:, 1])
-            eff = du.p1_load_raw_to_nm(words[:, 2], self.max_torque_nm)
-            speed = du.decode_bit10_signed(words[:, 1])
-            load = du.decode_bit10_signed(words[:, 2])
-            raw = tuple(
-                (int(p), int(v), int(c)) for p, v, c in zip(words[:, 0], speed, load, strict=True)
-            )
-        return ServoReading(self.ids, pos, vel, eff, raw, stamp_s)
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ faults and recovery
     def read_hardware_errors(self) -> dict[int, int]:
         """ID -> hardware alarm bits (0 = healthy). 2.0: Hardware Error Status(70); 1.0: the
         hardware bits of a status error byte (from a 1-byte read of Torque Enable)."""
-        out: dict[int, int] = {}
-        for dxl_id in self.ids:
-            if self.protocol == 2:
-                value, _ = self.read_register(
-                    dxl_id, du.ControlTableP2.ADDR_HARDWARE_ERROR_STATUS, 1
-                )
-                out[dxl_id] = value
-            else:
-                _, error = self.read_register(dxl_id, du.ControlTableP1.ADDR_TORQUE_ENABLE, 1)
-                out[dxl_id] = error & sum(P1_HARDWARE_ERROR_BITS)
-        return out
+        return {dxl_id: self._read_alarm_bits(dxl_id) for dxl_id in self.ids}
 
     def read_temperatures(self) -> dict[int, tuple[int, int]]:
         """ID -> (Present Temperature, Temperature Limit) [degC]: an overheating alarm whose
@@ -942,13 +837,223 @@ class DynamixelBusClient:
         return out
 
     def reboot(self, ids: Iterable[int] | None = None, timeout_s: float = 2.0) -> None:
-        """2.0: REBOOT instruction (clears Hardware Error Status; RAM, incl. Torque Enable,
-        returns to power-on values), then wait until each servo answers a ping again.
-        1.0 has no reboot: the documented recovery is used (:meth:`recover`)."""
+        """Clear the servos' latched alarms (2.0: REBOOT; 1.0 has none: :meth:`recover`)."""
+        raise NotImplementedError
+
+    def recover(self, ids: Iterable[int] | None = None) -> None:
+        """Clear latched alarms (2.0: reboot; 1.0: restore Torque Limit)."""
+        raise NotImplementedError
+
+    def restore_after_reboot(self) -> None:
+        """Re-apply the operating mode after a reboot (2.0 mode is EEPROM, kept; 1.0 torque
+        control mode lives in RAM)."""
+        if self.mode is not None:
+            self.configure_mode(self.mode)
+
+
+class Protocol1BusClient(DynamixelBusClient):
+    """Model 310 (Protocol 1.0 firmware): Bulk Read of 36..41, bit-10 direction words, alarms
+    in the status error byte, Torque Ctrl Mode Enable(70), no reboot (docs/hardware.md §1.2,
+    §1.4)."""
+
+    protocol = 1
+    max_id = 253
+    expected_model = du.MODEL_NUMBER_P1
+    table = du.ControlTableP1
+    reboot_description = 'Protocol 1.0 has no reboot: Torque Limit restored on all servos'
+    _present_len = P1_PRESENT_LEN
+    _alarm_bits = sum(P1_HARDWARE_ERROR_BITS)
+
+    def _make_groups(self) -> None:
+        bulk = sdk.GroupBulkRead(self.port, self.packets)
+        for dxl_id in self.ids:
+            bulk.addParam(dxl_id, P1_PRESENT_ADDR, P1_PRESENT_LEN)
+        bulk.makeParam()
+        self._read_group = bulk
+
+    def _send_read_request(self) -> tuple[Any, str]:
+        # GroupBulkRead.txPacket passes bulkReadTx an argument it does not take (SDK 4.1.0)
+        return self._sdk(self.packets.bulkReadTx, self._read_group.param, 3 * len(self.ids))
+
+    def _error_text(self, error: int) -> str:
+        bits = {**P1_HARDWARE_ERROR_BITS, **P1_INSTRUCTION_ERROR_BITS}
+        return ', '.join(name for bit, name in bits.items() if error & bit)
+
+    def _instruction_error(self, error: int) -> bool:
+        # angle limit (0x02) is not a refusal of a register write
+        return any(error & b for b in P1_INSTRUCTION_ERROR_BITS if b != 0x02)
+
+    def _model_hint(self, wrong: dict[int, int]) -> str:
+        if du.MODEL_NUMBER_P2 not in wrong.values():
+            return ''
+        return (
+            ' (model 311 is the 2.0 firmware; with Protocol Type 1 it keeps the 2.0 table,'
+            ' which this driver does not drive over Protocol 1.0: use protocol 2)'
+        )
+
+    def _select_mode(self, mode: ControlMode) -> None:
+        """Torque Ctrl Mode Enable(70) = 1 (torque) or 0 (position, joint mode: the angle limits
+        must not select wheel or multi-turn mode); a zero Torque Limit(34) left by an alarm is
+        not touched here (see :meth:`recover`)."""
+        t1 = du.ControlTableP1
+        for dxl_id in self.ids:
+            if mode is ControlMode.POSITION:
+                cw, _ = self.read_register(dxl_id, t1.ADDR_CW_ANGLE_LIMIT, 2)
+                ccw, _ = self.read_register(dxl_id, t1.ADDR_CCW_ANGLE_LIMIT, 2)
+                if (cw, ccw) in ((0, 0), (4095, 4095)):
+                    raise BusSetupError(
+                        f'servo {dxl_id}: CW/CCW Angle Limit = {cw}/{ccw} selects wheel or '
+                        'multi-turn mode; position mode needs joint mode'
+                    )
+            self.write_register(
+                dxl_id,
+                t1.ADDR_TORQUE_CTRL_MODE_ENABLE,
+                1,
+                P1_TORQUE_CTRL_MODE_TORQUE if mode is ControlMode.TORQUE else 0,
+            )
+
+    def _torque_raw(self, torque_nm: FloatArray) -> npt.NDArray[np.int64]:
+        return du.p1_torque_nm_to_goal_torque_raw(
+            torque_nm, self.torque_constant_nm_per_a, clip=True
+        )
+
+    def _position_raw(self, position_rad: FloatArray) -> npt.NDArray[np.int64]:
+        return du.p1_rad_to_goal_position_raw(position_rad)
+
+    def write_goal_torque(self, torque_nm: npt.ArrayLike) -> str:
+        raw = self.torque_to_raw(torque_nm)  # bit-10 direction words
+        t1 = du.ControlTableP1
+        return self._sync_write(t1.ADDR_GOAL_TORQUE, t1.LEN_GOAL_TORQUE, raw)
+
+    def _read_alarm_bits(self, dxl_id: int) -> int:
+        # the hardware bits of the status error byte of a 1-byte read (of Torque Enable)
+        _, error = self.read_register(dxl_id, du.ControlTableP1.ADDR_TORQUE_ENABLE, 1)
+        return error & self._alarm_bits
+
+    def _decode(self, blocks: Sequence[bytes], stamp_s: float) -> ServoReading:
+        words = np.array(
+            [[int.from_bytes(b[k : k + 2], 'little') for k in (0, 2, 4)] for b in blocks],
+            dtype=np.int64,
+        )
+        pos = du.p1_position_raw_to_rad(words[:, 0])
+        vel = du.p1_speed_raw_to_rad_s(words[:, 1])
+        eff = du.p1_load_raw_to_nm(words[:, 2], self.max_torque_nm)
+        speed = du.decode_bit10_signed(words[:, 1])
+        load = du.decode_bit10_signed(words[:, 2])
+        raw = tuple(
+            (int(p), int(v), int(c)) for p, v, c in zip(words[:, 0], speed, load, strict=True)
+        )
+        return ServoReading(self.ids, pos, vel, eff, raw, stamp_s)
+
+    def reboot(self, ids: Iterable[int] | None = None, timeout_s: float = 2.0) -> None:
+        self.recover(ids)
+
+    def recover(self, ids: Iterable[int] | None = None) -> None:
+        """Write Torque Limit(34) = Max Torque(14): a shutdown sets Torque Limit to 0, a
+        non-zero write recovers (docs/hardware.md §1.2)."""
+        t1 = du.ControlTableP1
+        for dxl_id in list(self.ids if ids is None else ids):
+            max_torque, _ = self.read_register(dxl_id, t1.ADDR_MAX_TORQUE, t1.LEN_MAX_TORQUE)
+            self.write_register(
+                dxl_id, t1.ADDR_TORQUE_LIMIT, t1.LEN_TORQUE_LIMIT, max(max_torque, 1)
+            )
+
+
+class Protocol2BusClient(DynamixelBusClient):
+    """Model 311 (2.0 firmware): Sync Read of 126..135, two's complement values, the status
+    Alert bit and Hardware Error Status(70), Operating Mode(11), REBOOT (docs/hardware.md
+    §1.3, §1.5)."""
+
+    protocol = 2
+    max_id = 252
+    expected_model = du.MODEL_NUMBER_P2
+    table = du.ControlTableP2
+    reboot_description = 'rebooted all servos'
+    _present_len = du.ControlTableP2.LEN_PRESENT_BLOCK
+    _alert_bits = P2_ALERT_BIT
+
+    def __init__(self, port_path: str, baud: int, ids: Sequence[int], **options: Any) -> None:
+        super().__init__(port_path, baud, ids, **options)
+        self.goal_current_limit_raw = du.P2_CURRENT_LIMIT_MAX_RAW  # read at configure_mode
+
+    def _make_groups(self) -> None:
+        t2 = du.ControlTableP2
+        group = sdk.GroupSyncRead(
+            self.port, self.packets, t2.ADDR_PRESENT_BLOCK, t2.LEN_PRESENT_BLOCK
+        )
+        for dxl_id in self.ids:
+            group.addParam(dxl_id)
+        group.makeParam()
+        self._read_group = group
+
+    def _send_read_request(self) -> tuple[Any, str]:
+        return self._sdk(_tx_group, self._read_group)
+
+    def _error_text(self, error: int) -> str:
+        parts = []
+        if error & P2_ALERT_BIT:
+            parts.append('alert (hardware error)')
+        number = error & 0x7F
+        if number:
+            parts.append(P2_ERROR_NUMBERS.get(number, f'error {number}'))
+        return ', '.join(parts)
+
+    def _instruction_error(self, error: int) -> bool:
+        return (error & 0x7F) != 0
+
+    def _select_mode(self, mode: ControlMode) -> None:
+        """Operating Mode(11) = 0 (current) or 3 (position), written only when different (it
+        is EEPROM); Current Limit(38) is read and bounds the goal current."""
+        t2 = du.ControlTableP2
+        wanted = (
+            t2.OPERATING_MODE_CURRENT if mode is ControlMode.TORQUE else t2.OPERATING_MODE_POSITION
+        )
+        limits = []
+        for dxl_id in self.ids:
+            current, _ = self.read_register(dxl_id, t2.ADDR_OPERATING_MODE, 1)
+            if current != wanted:
+                self.write_register(dxl_id, t2.ADDR_OPERATING_MODE, 1, wanted)
+            limits.append(self.read_register(dxl_id, t2.ADDR_CURRENT_LIMIT, 2)[0])
+        self.goal_current_limit_raw = min(*limits, du.P2_CURRENT_LIMIT_MAX_RAW)
+
+    def _torque_raw(self, torque_nm: FloatArray) -> npt.NDArray[np.int64]:
+        return du.p2_torque_nm_to_goal_current_raw(
+            torque_nm,
+            self.torque_constant_nm_per_a,
+            limit_raw=self.goal_current_limit_raw,
+            clip=True,
+        )
+
+    def _position_raw(self, position_rad: FloatArray) -> npt.NDArray[np.int64]:
+        return du.p2_rad_to_goal_position_raw(position_rad)
+
+    def write_goal_torque(self, torque_nm: npt.ArrayLike) -> str:
+        raw = self.torque_to_raw(torque_nm)
+        words = [v & 0xFFFF for v in raw]  # two's complement (|raw| <= the current limit)
+        t2 = du.ControlTableP2
+        return self._sync_write(t2.ADDR_GOAL_CURRENT, t2.LEN_GOAL_CURRENT, words)
+
+    def _read_alarm_bits(self, dxl_id: int) -> int:
+        return self.read_register(dxl_id, du.ControlTableP2.ADDR_HARDWARE_ERROR_STATUS, 1)[0]
+
+    def _decode(self, blocks: Sequence[bytes], stamp_s: float) -> ServoReading:
+        # Per cycle: struct and float arithmetic on 4 servos (numpy's per-call overhead was
+        # most of the cost); the same formulas as du.p2_*_raw_to_* (tested bit for bit).
+        unpack = _P2_PRESENT.unpack
+        values = [unpack(b) for b in blocks]  # (current, velocity, position), signed
+        zero, rad = du.POSITION_ZERO_RAW, du.POSITION_RAD_PER_UNIT
+        kt_a = du.P2_CURRENT_A_PER_UNIT
+        kt = self.torque_constant_nm_per_a
+        pos = np.array([float(p - zero) * rad for _c, _v, p in values])
+        vel = np.array([float(v) * _P2_RAD_S_PER_UNIT for _c, v, _p in values])
+        eff = np.array([float(c) * kt_a * kt for c, _v, _p in values])
+        raw = tuple((p, v, c) for c, v, p in values)
+        return ServoReading(self.ids, pos, vel, eff, raw, stamp_s)
+
+    def reboot(self, ids: Iterable[int] | None = None, timeout_s: float = 2.0) -> None:
+        """REBOOT (clears Hardware Error Status; RAM, incl. Torque Enable, returns to power-on
+        values), then wait until each servo answers a ping again."""
         targets = list(self.ids if ids is None else ids)
-        if self.protocol == 1:
-            self.recover(targets)
-            return
         failures = []
         for dxl_id in targets:
             out, port_error = self._sdk(self.packets.reboot, dxl_id)
@@ -971,21 +1076,15 @@ class DynamixelBusClient:
             raise BusError('reboot: ' + '; '.join(failures))
 
     def recover(self, ids: Iterable[int] | None = None) -> None:
-        """Clear latched alarms. 2.0: reboot. 1.0: write Torque Limit(34) = Max Torque(14)
-        (a shutdown sets Torque Limit to 0; a non-zero write recovers, docs/hardware.md §1.2)."""
-        targets = list(self.ids if ids is None else ids)
-        if self.protocol == 2:
-            self.reboot(targets)
-            return
-        t1 = du.ControlTableP1
-        for dxl_id in targets:
-            max_torque, _ = self.read_register(dxl_id, t1.ADDR_MAX_TORQUE, t1.LEN_MAX_TORQUE)
-            self.write_register(
-                dxl_id, t1.ADDR_TORQUE_LIMIT, t1.LEN_TORQUE_LIMIT, max(max_torque, 1)
-            )
+        self.reboot(ids)
 
-    def restore_after_reboot(self) -> None:
-        """Re-apply the operating mode after a reboot (2.0 mode is EEPROM, kept; 1.0 torque
-        control mode lives in RAM)."""
-        if self.mode is not None:
-            self.configure_mode(self.mode)
+
+def bus_client(
+    port_path: str, baud: int, protocol: int, ids: Sequence[int], **options: Any
+) -> DynamixelBusClient:
+    """The client of the firmware's protocol (1: model 310, 2: model 311); ``options`` as
+    :class:`DynamixelBusClient` takes them."""
+    classes: dict[int, type[DynamixelBusClient]] = {1: Protocol1BusClient, 2: Protocol2BusClient}
+    if protocol not in classes:
+        raise ValueError(f'protocol must be 1 or 2, got {protocol}')
+    return classes[protocol](port_path, baud, ids, **options)

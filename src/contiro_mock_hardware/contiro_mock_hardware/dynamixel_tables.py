@@ -40,9 +40,11 @@ P1_LOAD_UNIT_RATIO = 1e-3  # Present Load(40), Max Torque(14), Torque Limit(34):
 VOLTAGE_UNIT_V = 0.1
 TEMPERATURE_UNIT_C = 1.0
 RETURN_DELAY_UNIT_S = 2e-6
-# Stall figures at 12 V (docs/hardware.md §1.1), used only to turn a current into a load ratio.
+# Stall figures at 12 V (docs/hardware.md §1.1): the load ratio of a current, and the plant's
+# torque constant and winding resistance.
 STALL_TORQUE_NM_12V = 6.0
 STALL_CURRENT_A_12V = 4.1
+SUPPLY_VOLTAGE_V = 12.0
 
 MODEL_MX64_P1 = 310
 MODEL_MX64_P2 = 311

@@ -28,6 +28,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from contiro_mock_hardware.dynamixel_tables import HardwareErrorBit
 from contiro_model.jit import kernel
 from contiro_model.kernels import shape_functions_at
 
@@ -111,8 +112,9 @@ OUT_SIZE = 19
 
 _BLOCK = 104  # per mass group in a table row: M (16), G (12), Christoffel C (64), B (12)
 _ROW = 2 * _BLOCK + 12  # + the tip's Jq (12)
-HW_ERROR_OVERLOAD = 0x20
-HW_ERROR_OVERHEAT = 0x04
+# Plain ints: the compiled kernels take module globals as constants.
+HW_ERROR_OVERLOAD = int(HardwareErrorBit.OVERLOAD)
+HW_ERROR_OVERHEAT = int(HardwareErrorBit.OVERHEATING)
 
 
 @kernel

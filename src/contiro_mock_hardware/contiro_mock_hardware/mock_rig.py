@@ -39,7 +39,7 @@ from contiro_mock_hardware.dynamixel_bus import (
     OutputState,
     ServoCommand,
 )
-from contiro_mock_hardware.dynamixel_tables import OperatingMode
+from contiro_mock_hardware.dynamixel_tables import HARDWARE_ERROR_KINDS, OperatingMode
 from contiro_mock_hardware.gy95t_emulator import Gy95tEmulator, ImuPhysicalState
 from contiro_mock_hardware.line_noise import LineNoise
 from contiro_mock_hardware.obstacles import SliderMotion
@@ -62,8 +62,8 @@ SENSOR_DEVICES = ('gy95t', 'sonar', 'encoders')
 DEFAULT_LINE_BAUD = 115_200
 MAX_STALL_S = 600.0  # longest ``stall`` a command may ask for [s]
 
-# Dynamixel 2.0 Hardware Error Status bits (docs/hardware.md §1.3) -> emulator alarm kinds.
-_ALARM_KINDS = {0x01: 'input_voltage', 0x04: 'overheating', 0x20: 'overload'}
+# Dynamixel 2.0 Hardware Error Status bits (the plant's alarms) -> emulator alarm kinds.
+_ALARM_KINDS = {int(p2_bit): kind for kind, (_p1_bit, p2_bit) in HARDWARE_ERROR_KINDS.items()}
 
 
 @dataclass(frozen=True)

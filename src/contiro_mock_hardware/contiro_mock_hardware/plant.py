@@ -70,6 +70,11 @@ from contiro_mock_hardware.disturbances import (
     PayloadStep,
     SinusoidalForce,
 )
+from contiro_mock_hardware.dynamixel_tables import (
+    STALL_CURRENT_A_12V,
+    STALL_TORQUE_NM_12V,
+    SUPPLY_VOLTAGE_V,
+)
 from contiro_mock_hardware.obstacles import (
     CylinderShape,
     Obstacle,
@@ -105,11 +110,9 @@ __all__ = [
     'servo_constants',
 ]
 
-HW_ERROR_OVERLOAD = 0x20  # Dynamixel Hardware Error Status bit 5
-HW_ERROR_OVERHEAT = 0x04  # Dynamixel Hardware Error Status bit 2
-
-_MX64_STALL_CURRENT_A = 4.1  # facts: 6.0 N m at 12 V / 4.1 A
-_MX64_VOLTAGE_V = 12.0
+# The servo alarms the plant raises, as Dynamixel Hardware Error Status bits.
+HW_ERROR_OVERLOAD = kernels.HW_ERROR_OVERLOAD
+HW_ERROR_OVERHEAT = kernels.HW_ERROR_OVERHEAT
 
 
 class ServoMode(enum.StrEnum):
@@ -173,8 +176,8 @@ class PlantConfig:
     servo_position_damping_ratio: float = 0.7
     servo_position_integral_rate_hz: float = 0.0  # Ki = Kp * 2 pi f_i (MX default I gain 0)
     servo_torque_time_constant_s: float | None = None  # None: rig.servo_response_time_s / 3
-    servo_torque_constant_nm_per_a: float = 6.0 / _MX64_STALL_CURRENT_A
-    servo_winding_resistance_ohm: float = _MX64_VOLTAGE_V / _MX64_STALL_CURRENT_A
+    servo_torque_constant_nm_per_a: float = STALL_TORQUE_NM_12V / STALL_CURRENT_A_12V
+    servo_winding_resistance_ohm: float = SUPPLY_VOLTAGE_V / STALL_CURRENT_A_12V
     servo_thermal_capacity_j_per_k: float = 30.0
     servo_thermal_resistance_k_per_w: float = 2.5
     ambient_temperature_degc: float = 25.0
