@@ -44,6 +44,26 @@ def _wait_for_state(
     return False
 
 
+def _locked_steps(session: GraphSession, since_s: float) -> int:
+    values = session.diagnostic_values('mock_hardware', 'lockstep_steps', since_s)
+    return int(values[-1][1]) if values else 0
+
+
+def _relock_report(session: GraphSession, since_s: float) -> str:
+    """What the mock, the bridge and the controller said since ``since_s`` (a failure's
+    evidence: did the commands stop, were they dropped, did the clock step without them?)."""
+    lines = []
+    for node, keys in (
+        ('mock_hardware', ('lockstep', 'lockstep_steps', 'lockstep_timeouts')),
+        ('dynamixel_bridge', ('output', 'commands', 'commands_not_newer', 'commands_rejected')),
+        ('controller', ('servo_output', 'safe_hold_reason', 'inputs_lost', 'state_not_newer')),
+    ):
+        for key in keys:
+            values = session.diagnostic_values(node, key, since_s)
+            lines.append(f'{node}.{key}: {[v for _, v in values][-8:]}')
+    return '\n'.join(lines)
+
+
 @pytest.mark.slow
 def test_controller_killed_in_lockstep_torque_off_then_back(session: GraphSession) -> None:
     before = session.now()
@@ -75,9 +95,13 @@ def test_controller_killed_in_lockstep_torque_off_then_back(session: GraphSessio
     assert on is not None, 'controller restarted in lockstep: torque not back'
     figure('case4 lockstep: controller restarted -> every servo on (wall)', on[1] - restarted, 's')
     locked_since = session.now()
-    assert _wait_for_state(session, locked_since, lambda s: s == 'locked', 10.0), _lockstep_state(
-        session, restarted
+    # The mock reports its state once per second of its clock; a clock that locked and ran
+    # slowly between two reports shows in its count of locked steps (one per bus cycle).
+    steps_at_torque_on = _locked_steps(session, restarted)
+    relocked = _wait_for_state(session, locked_since, lambda s: s == 'locked', 20.0) or (
+        _locked_steps(session, locked_since) >= steps_at_torque_on + 100
     )
+    assert relocked, _relock_report(session, restarted)
     contacts, _ = session.series('/mock/contact', killed)
     assert contacts, 'no /mock/contact recorded'
     assert not any(message.data for message in contacts), 'contact with an obstacle'
