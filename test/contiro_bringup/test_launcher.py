@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+import time
 import types
 from dataclasses import replace
 from pathlib import Path
@@ -228,7 +229,7 @@ def test_managed_nodes_are_brought_up_and_the_bridge_deactivated_first(tmp_path:
     """The mock with the bridge and an encoder driver as managed nodes: the launcher starts them
     unconfigured, configures and activates them, the bridge drives the servos; on stop it
     deactivates the bridge (torque off) while every process still runs, then stops them."""
-    from diagnostic_msgs.msg import DiagnosticArray
+    from lifecycle_msgs.msg import TransitionEvent
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool
 
@@ -267,7 +268,7 @@ def test_managed_nodes_are_brought_up_and_the_bridge_deactivated_first(tmp_path:
         probe = RosProbe('managed_graph_probe')
         assert get_state(probe.node, 'dynamixel_bridge') == 'active'
         assert get_state(probe.node, 'encoder') == 'active'
-        diagnostics = probe.record('/diagnostics', DiagnosticArray)
+        transitions = probe.record('/dynamixel_bridge/transition_event', TransitionEvent)
         output = probe.record('/servo/output_active', Bool)
         commands = probe.publisher('/servo/command', JointState)
         names = ['servo_0', 'servo_1', 'servo_2', 'servo_3']
@@ -278,20 +279,18 @@ def test_managed_nodes_are_brought_up_and_the_bridge_deactivated_first(tmp_path:
             return last is not None and bool(last.data)
 
         assert wait_until(driven, 20.0), 'an active bridge drives the servos'
+        topic = '/dynamixel_bridge/transition_event'
+        assert wait_until(lambda: probe.publisher_count(topic) > 0, 10.0), 'no transition events'
+        time.sleep(0.5)  # discovery is asymmetric: the writer may match the probe a little later
     finally:
         codes = runner.stop()
     log = runner.processes['dynamixel_bridge'].output()
     assert codes == {'dynamixel_bridge': 0, 'encoder': 0, 'mock_hardware': 0}, log[-3000:]
     assert probe is not None
     try:
-        # the bridge reported itself inactive (deactivated: torque off) before it was signalled
-        reported = [
-            {kv.key: kv.value for kv in status.values}.get('lifecycle')
-            for array in diagnostics.snapshot()[0]
-            for status in array.status
-            if 'dynamixel_bridge' in status.name
-        ]
-        assert 'inactive' in reported[reported.index('active') :], reported
+        # the bridge went through deactivate (torque off) before it was signalled
+        events = [(e.start_state.label, e.goal_state.label) for e in transitions.snapshot()[0]]
+        assert ('deactivating', 'inactive') in events, events
         assert output.last().data is False
     finally:
         probe.close()
@@ -342,7 +341,6 @@ def _process_state(pid: int) -> str:
 @pytest.mark.ros
 def test_pause_stops_a_node_for_the_given_time_then_continues(tmp_path: Path) -> None:
     import threading
-    import time
 
     graph = load_graph(write_graph(tmp_path, [MOCK]))
     runner = GraphRunner(graph, tmp_path / 'logs')
